@@ -1,0 +1,405 @@
+//! Pose recovery: PnP (camera pose from 3D points and their pixels) and the rigid fit of two
+//! point sets (Kabsch, no reflection).
+
+use nalgebra::{
+    DMatrix, Isometry3, Matrix3, Matrix6, Point3, Rotation3, Translation3, UnitQuaternion,
+    Vector2, Vector3, Vector6,
+};
+
+use crate::PinholeIntrinsics;
+
+/// Why a pose could not be recovered.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[non_exhaustive]
+pub enum PoseError {
+    #[error("PnP needs at least 4 point–pixel pairs, got {0}")]
+    TooFewPoints(usize),
+    #[error("{points} points but {pixels} pixels")]
+    CountMismatch { points: usize, pixels: usize },
+    #[error("a point or pixel is not finite")]
+    NonFinite,
+    #[error("the points are degenerate (collinear or coincident)")]
+    Degenerate,
+}
+
+/// A PnP result.
+#[derive(Debug, Clone, Copy)]
+pub struct PnpSolution {
+    pub camera_from_base: Isometry3<f64>,
+    /// Root-mean-square reprojection error, pixels.
+    pub rms_px: f64,
+}
+
+fn check_inputs(points: &[Point3<f64>], pixels: &[Vector2<f64>]) -> Result<(), PoseError> {
+    if points.len() != pixels.len() {
+        return Err(PoseError::CountMismatch {
+            points: points.len(),
+            pixels: pixels.len(),
+        });
+    }
+    if points.len() < 4 {
+        return Err(PoseError::TooFewPoints(points.len()));
+    }
+    if points.iter().any(|p| !p.coords.iter().all(|v| v.is_finite()))
+        || pixels.iter().any(|p| !p.iter().all(|v| v.is_finite()))
+    {
+        return Err(PoseError::NonFinite);
+    }
+    Ok(())
+}
+
+/// `camera_from_base` from points in the base frame and their pixels under `intrinsics`.
+///
+/// Initial pose from a normalised DLT (non-planar points), a plane homography (near-planar
+/// points), or several rotation starts (otherwise), then Levenberg–Marquardt on the pixel
+/// reprojection error.
+///
+/// # Errors
+/// Fewer than 4 pairs, mismatched counts, non-finite values, degenerate points.
+pub fn solve_pnp(
+    points_in_base: &[Point3<f64>],
+    pixels: &[Vector2<f64>],
+    intrinsics: &PinholeIntrinsics,
+) -> Result<PnpSolution, PoseError> {
+    check_inputs(points_in_base, pixels)?;
+    let normalized: Vec<Vector2<f64>> = pixels.iter().map(|p| intrinsics.normalize(p)).collect();
+    let (centroid, axes, spread) = principal_axes(points_in_base);
+    if spread[1] < 1e-9 * spread[0].max(1e-300) || spread[0] < 1e-18 {
+        return Err(PoseError::Degenerate);
+    }
+    let mut starts: Vec<Isometry3<f64>> = Vec::new();
+    let planar = spread[2] < 1e-4 * spread[0];
+    if !planar && points_in_base.len() >= 6 {
+        if let Some(p) = dlt_pose(points_in_base, &normalized) {
+            starts.push(p);
+        }
+    }
+    if planar || starts.is_empty() {
+        if let Some(p) = homography_pose(points_in_base, &normalized, &centroid, &axes) {
+            starts.push(p);
+        }
+    }
+    let mut best: Option<PnpSolution> = None;
+    let consider = |best: &mut Option<PnpSolution>, start: Isometry3<f64>, iterations: usize| {
+        let s = refine_pnp(start, points_in_base, pixels, intrinsics, iterations);
+        if best.is_none_or(|b| s.rms_px < b.rms_px) {
+            *best = Some(s);
+        }
+    };
+    for s in &starts {
+        consider(&mut best, *s, 30);
+    }
+    // Multi-start fallback: when no closed form applied or it fitted badly.
+    let good = best.is_some_and(|b| b.rms_px < 0.02 * intrinsics.fx.max(intrinsics.fy));
+    if !good {
+        for start in rotation_starts(points_in_base, &normalized, &centroid) {
+            consider(&mut best, start, 40);
+        }
+    }
+    best.ok_or(PoseError::Degenerate)
+}
+
+/// Levenberg–Marquardt on the pixel reprojection error from `initial`, `iterations` steps
+/// (left-multiplied twist updates; a step is taken only if it lowers the error).
+pub fn refine_pnp(
+    initial: Isometry3<f64>,
+    points_in_base: &[Point3<f64>],
+    pixels: &[Vector2<f64>],
+    intrinsics: &PinholeIntrinsics,
+    iterations: usize,
+) -> PnpSolution {
+    let cost = |t: &Isometry3<f64>| -> f64 {
+        points_in_base
+            .iter()
+            .zip(pixels)
+            .map(|(x, u)| {
+                let p = t * x;
+                if p.z <= 1e-9 {
+                    1e12
+                } else {
+                    (intrinsics.project(&p) - u).norm_squared()
+                }
+            })
+            .sum()
+    };
+    let mut pose = initial;
+    let mut current = cost(&pose);
+    let mut lambda = 1e-3;
+    for _ in 0..iterations {
+        let mut h = Matrix6::<f64>::zeros();
+        let mut g = Vector6::<f64>::zeros();
+        for (x, u) in points_in_base.iter().zip(pixels) {
+            let p = pose * x;
+            if p.z <= 1e-9 {
+                continue;
+            }
+            let (proj, jp) = intrinsics.project_with_jacobian(&p);
+            let r = proj - u;
+            for row in 0..2 {
+                // d(proj)/d(omega) = Jp·(−[p]×), d/dv = Jp.
+                let a = Vector3::new(jp[row][0], jp[row][1], jp[row][2]);
+                let j_omega = p.coords.cross(&a); // aᵀ(−[p]×) = (p × a)ᵀ
+                let j = Vector6::new(j_omega.x, j_omega.y, j_omega.z, a.x, a.y, a.z);
+                h += j * j.transpose();
+                g += j * r[row];
+            }
+        }
+        let mut improved = false;
+        for _ in 0..8 {
+            let mut damped = h;
+            for k in 0..6 {
+                damped[(k, k)] += lambda * (h[(k, k)] + 1e-9);
+            }
+            let Some(step) = damped.cholesky().map(|c| c.solve(&(-g))) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let candidate = twist_exp(&step) * pose;
+            let c = cost(&candidate);
+            if c < current {
+                pose = candidate;
+                current = c;
+                lambda = (lambda * 0.3).max(1e-9);
+                improved = true;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    PnpSolution {
+        camera_from_base: pose,
+        rms_px: (current / points_in_base.len() as f64).sqrt(),
+    }
+}
+
+/// The rigid motion for a twist `(ω, v)` applied on the left: `p ↦ exp([ω]×)·p + v`.
+pub fn twist_exp(xi: &Vector6<f64>) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(xi[3], xi[4], xi[5]),
+        UnitQuaternion::from_scaled_axis(Vector3::new(xi[0], xi[1], xi[2])),
+    )
+}
+
+/// Centroid, principal axes (columns, right-handed, by decreasing spread) and the spreads
+/// (eigenvalues of the covariance).
+fn principal_axes(points: &[Point3<f64>]) -> (Point3<f64>, Matrix3<f64>, [f64; 3]) {
+    let n = points.len() as f64;
+    let c = points.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n;
+    let mut cov = Matrix3::zeros();
+    for p in points {
+        let d = p.coords - c;
+        cov += d * d.transpose();
+    }
+    cov /= n;
+    let eig = cov.symmetric_eigen();
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    let e1: Vector3<f64> = eig.eigenvectors.column(order[0]).into();
+    let e2: Vector3<f64> = eig.eigenvectors.column(order[1]).into();
+    let e3 = e1.cross(&e2);
+    (
+        Point3::from(c),
+        Matrix3::from_columns(&[e1, e2, e3]),
+        order.map(|k| eig.eigenvalues[k].max(0.0)),
+    )
+}
+
+fn rotation_from_scaled(m: &Matrix3<f64>) -> Option<(Rotation3<f64>, f64)> {
+    let svd = m.svd(true, true);
+    let (u, v_t) = (svd.u?, svd.v_t?);
+    let mut r = u * v_t;
+    if r.determinant() < 0.0 {
+        return None;
+    }
+    r = Rotation3::from_matrix(&r).into_inner();
+    Some((Rotation3::from_matrix_unchecked(r), svd.singular_values.mean()))
+}
+
+/// Normalised direct linear transform (≥ 6 non-coplanar points).
+fn dlt_pose(points: &[Point3<f64>], normalized: &[Vector2<f64>]) -> Option<Isometry3<f64>> {
+    let n = points.len();
+    let c = points.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n as f64;
+    let sigma = (points.iter().map(|p| (p.coords - c).norm_squared()).sum::<f64>() / n as f64)
+        .sqrt()
+        .max(1e-12);
+    let mut a = DMatrix::<f64>::zeros(2 * n, 12);
+    for (k, (p, x)) in points.iter().zip(normalized).enumerate() {
+        let q = (p.coords - c) / sigma;
+        let xh = [q.x, q.y, q.z, 1.0];
+        for j in 0..4 {
+            a[(2 * k, j)] = xh[j];
+            a[(2 * k, 8 + j)] = -x.x * xh[j];
+            a[(2 * k + 1, 4 + j)] = xh[j];
+            a[(2 * k + 1, 8 + j)] = -x.y * xh[j];
+        }
+    }
+    let ata = a.transpose() * &a;
+    let eig = ata.symmetric_eigen();
+    let k = eig.eigenvalues.imin();
+    let v = eig.eigenvectors.column(k);
+    let mut m = Matrix3::new(v[0], v[1], v[2], v[4], v[5], v[6], v[8], v[9], v[10]);
+    let mut p4 = Vector3::new(v[3], v[7], v[11]);
+    if m.determinant() < 0.0 {
+        m = -m;
+        p4 = -p4;
+    }
+    let (r, s) = rotation_from_scaled(&m)?;
+    if s < 1e-15 {
+        return None;
+    }
+    // P' = [M' | p4'] acts on normalised points q = (X − c)/σ: undo it.
+    let r_mat = r.into_inner();
+    let t = p4 / s - r_mat * c;
+    let pose = Isometry3::from_parts(
+        Translation3::from(t),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r_mat)),
+    );
+    let in_front = points.iter().filter(|p| (pose * *p).z > 0.0).count();
+    (in_front * 2 > n).then_some(pose)
+}
+
+/// Plane homography (≥ 4 points near a plane).
+fn homography_pose(
+    points: &[Point3<f64>],
+    normalized: &[Vector2<f64>],
+    centroid: &Point3<f64>,
+    axes: &Matrix3<f64>,
+) -> Option<Isometry3<f64>> {
+    let n = points.len();
+    let e1: Vector3<f64> = axes.column(0).into();
+    let e2: Vector3<f64> = axes.column(1).into();
+    let mut a = DMatrix::<f64>::zeros(2 * n, 9);
+    for (k, (p, x)) in points.iter().zip(normalized).enumerate() {
+        let d = p - centroid;
+        let h = [d.dot(&e1), d.dot(&e2), 1.0];
+        for j in 0..3 {
+            a[(2 * k, j)] = h[j];
+            a[(2 * k, 6 + j)] = -x.x * h[j];
+            a[(2 * k + 1, 3 + j)] = h[j];
+            a[(2 * k + 1, 6 + j)] = -x.y * h[j];
+        }
+    }
+    let ata = a.transpose() * &a;
+    let eig = ata.symmetric_eigen();
+    let v = eig.eigenvectors.column(eig.eigenvalues.imin());
+    let h1 = Vector3::new(v[0], v[3], v[6]);
+    let h2 = Vector3::new(v[1], v[4], v[7]);
+    let h3 = Vector3::new(v[2], v[5], v[8]);
+    let mut lambda = 0.5 * (h1.norm() + h2.norm());
+    if lambda < 1e-15 {
+        return None;
+    }
+    if h3.z < 0.0 {
+        lambda = -lambda;
+    }
+    let r1 = h1 / lambda;
+    let r2 = h2 / lambda;
+    let a_mat = Matrix3::from_columns(&[r1, r2, r1.cross(&r2)]);
+    let (ra, _) = rotation_from_scaled(&a_mat)?;
+    let r = ra.into_inner() * axes.transpose();
+    let t = h3 / lambda - r * centroid.coords;
+    Some(Isometry3::from_parts(
+        Translation3::from(t),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+    ))
+}
+
+/// A spread of starting poses: 24 orientations, each translated so the centroid sits on the
+/// ray of the mean pixel at the depth the image spread suggests.
+fn rotation_starts(
+    points: &[Point3<f64>],
+    normalized: &[Vector2<f64>],
+    centroid: &Point3<f64>,
+) -> Vec<Isometry3<f64>> {
+    let n = points.len() as f64;
+    let mean_px = normalized.iter().fold(Vector2::zeros(), |a, p| a + p) / n;
+    let img_spread = (normalized
+        .iter()
+        .map(|p| (p - mean_px).norm_squared())
+        .sum::<f64>()
+        / n)
+        .sqrt()
+        .max(1e-6);
+    let obj_spread = (points
+        .iter()
+        .map(|p| (p - centroid).norm_squared())
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    let depth = (obj_spread / img_spread).max(1e-3);
+    let target = Vector3::new(mean_px.x * depth, mean_px.y * depth, depth);
+    let mut starts = Vec::with_capacity(24);
+    let dirs = [
+        Vector3::x(),
+        -Vector3::x(),
+        Vector3::y(),
+        -Vector3::y(),
+        Vector3::z(),
+        -Vector3::z(),
+    ];
+    for up in dirs {
+        for k in 0..4 {
+            let base = UnitQuaternion::rotation_between(&Vector3::z(), &up)
+                .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
+            let spin = UnitQuaternion::from_axis_angle(
+                &Vector3::z_axis(),
+                k as f64 * std::f64::consts::FRAC_PI_2,
+            );
+            let rot = base * spin;
+            let t = target - rot * centroid.coords;
+            starts.push(Isometry3::from_parts(Translation3::from(t), rot));
+        }
+    }
+    starts
+}
+
+/// The rigid motion `T` (no reflection) minimising `Σ |T·from_k − to_k|²` (Kabsch).
+///
+/// # Errors
+/// Mismatched counts, fewer than 3 points, non-finite values, or collinear points.
+pub fn rigid_fit(from: &[Point3<f64>], to: &[Point3<f64>]) -> Result<Isometry3<f64>, PoseError> {
+    if from.len() != to.len() {
+        return Err(PoseError::CountMismatch {
+            points: from.len(),
+            pixels: to.len(),
+        });
+    }
+    if from.len() < 3 {
+        return Err(PoseError::TooFewPoints(from.len()));
+    }
+    if from
+        .iter()
+        .chain(to)
+        .any(|p| !p.coords.iter().all(|v| v.is_finite()))
+    {
+        return Err(PoseError::NonFinite);
+    }
+    let n = from.len() as f64;
+    let ca = from.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n;
+    let cb = to.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n;
+    let mut h = Matrix3::zeros();
+    for (a, b) in from.iter().zip(to) {
+        h += (a.coords - ca) * (b.coords - cb).transpose();
+    }
+    let svd = h.svd(true, true);
+    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+        return Err(PoseError::Degenerate);
+    };
+    let s = &svd.singular_values;
+    let mut sv = [s[0], s[1], s[2]];
+    sv.sort_by(|a, b| b.total_cmp(a));
+    if sv[1] < 1e-12 * sv[0].max(1e-300) {
+        return Err(PoseError::Degenerate);
+    }
+    let v = v_t.transpose();
+    let d = (v * u.transpose()).determinant().signum();
+    let r = v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
+    let t = cb - r * ca;
+    Ok(Isometry3::from_parts(
+        Translation3::from(t),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+    ))
+}

@@ -1,0 +1,108 @@
+//! Forward kinematics and point Jacobians, written into caller-owned buffers.
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+
+use crate::{LinkMotion, RobotError, RobotModel};
+
+/// Per-configuration kinematic state sized once from a [`RobotModel`] (one per thread).
+///
+/// After [`forward_kinematics`]: `base_from_link[l]` is the pose of link `l` in the base frame
+/// and `base_from_joint[i]` the frame of chain joint `i` (before its rotation; its z axis is
+/// the joint axis, its origin a point on the axis).
+#[derive(Debug, Clone)]
+pub struct KinematicsData {
+    pub base_from_link: Vec<Isometry3<f64>>,
+    pub base_from_joint: Vec<Isometry3<f64>>,
+    /// The configuration the data was last computed at.
+    pub q: Vec<f64>,
+}
+
+impl KinematicsData {
+    pub fn new(model: &RobotModel) -> Self {
+        Self {
+            base_from_link: vec![Isometry3::identity(); model.links().len()],
+            base_from_joint: vec![Isometry3::identity(); model.dof()],
+            q: vec![0.0; model.dof()],
+        }
+    }
+
+    /// Origin of link `l` in the base frame, metres.
+    pub fn link_origin(&self, l: usize) -> Point3<f64> {
+        Point3::from(self.base_from_link[l].translation.vector)
+    }
+}
+
+/// Compute every link frame at configuration `q` (radians, chain order).
+///
+/// # Errors
+/// [`RobotError::JointCount`] or [`RobotError::NonFiniteJoint`] for a bad `q`.
+///
+/// # Performance
+/// No allocation: writes into `data`.
+pub fn forward_kinematics(
+    model: &RobotModel,
+    data: &mut KinematicsData,
+    q: &[f64],
+) -> Result<(), RobotError> {
+    model.check_joints(q)?;
+    data.q.copy_from_slice(q);
+    for (l, link) in model.links().iter().enumerate() {
+        let Some(p) = link.parent else {
+            data.base_from_link[l] = Isometry3::identity();
+            continue;
+        };
+        let base_from_joint = data.base_from_link[p] * link.parent_from_joint;
+        let motion = match link.motion {
+            LinkMotion::Chain { index } => {
+                data.base_from_joint[index] = base_from_joint;
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q[index]) * link.joint_from_link
+            }
+            LinkMotion::Fixed | LinkMotion::Root => link.joint_from_link,
+        };
+        data.base_from_link[l] =
+            base_from_joint * Isometry3::from_parts(Translation3::identity(), motion);
+    }
+    Ok(())
+}
+
+/// Position Jacobian of a point fixed to `link`, in the base frame: column `i` is
+/// `∂ point_in_base / ∂ q_i` (zero for joints that do not move the link).
+///
+/// `data` must hold the result of [`forward_kinematics`]; `jacobian` must have `model.dof()`
+/// columns.
+///
+/// # Errors
+/// [`RobotError::LinkIndex`] for a bad link, [`RobotError::JointCount`] for a wrongly sized
+/// output.
+pub fn point_jacobian(
+    model: &RobotModel,
+    data: &KinematicsData,
+    link: usize,
+    point_in_link: &Point3<f64>,
+    jacobian: &mut [Vector3<f64>],
+) -> Result<(), RobotError> {
+    let Some(l) = model.links().get(link) else {
+        return Err(RobotError::LinkIndex {
+            index: link,
+            count: model.links().len(),
+        });
+    };
+    if jacobian.len() != model.dof() {
+        return Err(RobotError::JointCount {
+            expected: model.dof(),
+            got: jacobian.len(),
+        });
+    }
+    let point_in_base = data.base_from_link[link] * point_in_link;
+    for (i, column) in jacobian.iter_mut().enumerate() {
+        *column = if i < l.moved_by {
+            let frame = &data.base_from_joint[i];
+            let axis = frame.rotation * Vector3::z();
+            let origin = Point3::from(frame.translation.vector);
+            axis.cross(&(point_in_base - origin))
+        } else {
+            Vector3::zeros()
+        };
+    }
+    Ok(())
+}

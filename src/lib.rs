@@ -1,0 +1,92 @@
+//! # edmpose
+//!
+//! Recover a serial robot arm's joint angles and the camera-to-robot pose from one RGB image.
+//! This root crate is the facade: it re-exports the stage crates and bundles what every
+//! command needs about a robot ([`Robot`]: model, keypoint map, point set) behind one loader.
+//! The `edmpose` binary (the CLI) is built on it.
+
+use std::path::{Path, PathBuf};
+
+pub use edmpose_dataset as dataset;
+pub use edmpose_geometry as geometry;
+pub use edmpose_robot as robot;
+
+use edmpose_geometry::point_set::PointSetError;
+use edmpose_geometry::PointSetModel;
+use edmpose_robot::{KeypointMap, RobotError, RobotModel};
+
+/// Errors of the facade.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    #[error(transparent)]
+    PointSet(#[from] PointSetError),
+    #[error(transparent)]
+    Dataset(#[from] edmpose_dataset::DatasetError),
+    #[error(transparent)]
+    Pose(#[from] edmpose_geometry::PoseError),
+    #[error("{0}")]
+    Input(String),
+}
+
+/// A robot as every stage sees it: the kinematic model, its keypoint map (keypoint → link
+/// index), and its distance-geometric point set.
+#[derive(Debug, Clone)]
+pub struct Robot {
+    pub model: RobotModel,
+    pub keypoints: KeypointMap,
+    /// Link index of each keypoint, in the map's order.
+    pub keypoint_links: Vec<usize>,
+    pub point_set: PointSetModel,
+}
+
+impl Robot {
+    /// Load a robot from its URDF; the keypoint map defaults to `<stem>.keypoints.json` beside
+    /// it.
+    pub fn load(urdf: &Path, keypoints: Option<&Path>) -> Result<Self, Error> {
+        let map_path = keypoints
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| KeypointMap::default_path_for(urdf));
+        let keypoints = KeypointMap::read_file(&map_path)?;
+        let model = RobotModel::from_urdf_file(urdf, &keypoints.chain_spec())?;
+        let keypoint_links = keypoints.link_indices(&model)?;
+        let point_set = PointSetModel::new(&model, &keypoint_links)?;
+        Ok(Self {
+            model,
+            keypoints,
+            keypoint_links,
+            point_set,
+        })
+    }
+
+    /// Names of the joints the keypoints determine.
+    pub fn observable_joint_names(&self) -> Vec<&str> {
+        self.model
+            .joints()
+            .iter()
+            .zip(self.point_set.observable())
+            .filter(|(_, &o)| o)
+            .map(|(j, _)| j.name.as_str())
+            .collect()
+    }
+}
+
+/// The folder of shipped assets: `$EDMPOSE_ASSETS` if set, else `./assets` if it holds the
+/// default robot, else the `assets/` of the source tree the binary was built from.
+pub fn assets_dir() -> PathBuf {
+    if let Some(dir) = std::env::var_os("EDMPOSE_ASSETS") {
+        return PathBuf::from(dir);
+    }
+    let local = PathBuf::from("assets");
+    if local.join("panda/panda.urdf").exists() {
+        return local;
+    }
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets")
+}
+
+/// The shipped default robot's URDF (the Franka Panda).
+pub fn default_robot_urdf() -> PathBuf {
+    assets_dir().join("panda/panda.urdf")
+}
