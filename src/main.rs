@@ -9,7 +9,11 @@ use edmpose::robot::{forward_kinematics, load_visual_meshes, KinematicsData};
 use edmpose::{default_robot_urdf, Robot};
 
 #[derive(Parser)]
-#[command(name = "edmpose", version, about = "Robot joint angles and camera pose from one RGB image")]
+#[command(
+    name = "edmpose",
+    version,
+    about = "Robot joint angles and camera pose from one RGB image"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -45,7 +49,12 @@ enum Command {
         #[command(flatten)]
         robot: RobotArgs,
         /// Joint angles in radians, chain order, comma-separated.
-        #[arg(long, value_delimiter = ',', allow_hyphen_values = true, required = true)]
+        #[arg(
+            long,
+            value_delimiter = ',',
+            allow_hyphen_values = true,
+            required = true
+        )]
         joints: Vec<f64>,
         /// Print exactly `{"links": {"<link>": [x, y, z], ...}}`.
         #[arg(long)]
@@ -117,7 +126,11 @@ fn inspect(robot: &Robot) -> Result<()> {
             "  {:>2} {:<24} {:<10} [{}, {}]  {}",
             i + 1,
             j.name,
-            if j.continuous { "continuous" } else { "revolute" },
+            if j.continuous {
+                "continuous"
+            } else {
+                "revolute"
+            },
             fmt_limit(j.limits.lower_rad),
             fmt_limit(j.limits.upper_rad),
             if robot.point_set.observable()[i] {

@@ -183,15 +183,18 @@ fn number_array<const N: usize>(
     }
     let mut out = [0.0; N];
     for (o, v) in out.iter_mut().zip(arr) {
-        *o = v
-            .as_f64()
-            .filter(|x| x.is_finite())
-            .ok_or_else(|| DatasetError::invalid(path, field, format!("`{v}` is not a finite number")))?;
+        *o = v.as_f64().filter(|x| x.is_finite()).ok_or_else(|| {
+            DatasetError::invalid(path, field, format!("`{v}` is not a finite number"))
+        })?;
     }
     Ok(Some(out))
 }
 
-fn matrix4(path: &Path, field: &str, value: &serde_json::Value) -> Result<Matrix4<f64>, DatasetError> {
+fn matrix4(
+    path: &Path,
+    field: &str,
+    value: &serde_json::Value,
+) -> Result<Matrix4<f64>, DatasetError> {
     let rows = value
         .as_array()
         .filter(|r| r.len() == 4)
@@ -206,7 +209,11 @@ fn matrix4(path: &Path, field: &str, value: &serde_json::Value) -> Result<Matrix
     }
     let bottom = [m[(3, 0)], m[(3, 1)], m[(3, 2)], m[(3, 3)]];
     if bottom != [0.0, 0.0, 0.0, 1.0] {
-        return Err(DatasetError::invalid(path, field, "last row must be [0, 0, 0, 1]"));
+        return Err(DatasetError::invalid(
+            path,
+            field,
+            "last row must be [0, 0, 0, 1]",
+        ));
     }
     let r = m.fixed_view::<3, 3>(0, 0);
     let orth = (r.transpose() * r - nalgebra::Matrix3::identity()).norm();
@@ -234,7 +241,9 @@ pub fn read_frame(path: &Path) -> Result<Frame, DatasetError> {
 /// Parse frame JSON text (`path` only names it in errors).
 pub fn parse_frame(path: &Path, text: &str) -> Result<Frame, DatasetError> {
     let raw: RawFrame = parse_json(path, text)?;
-    let objects = raw.objects.ok_or_else(|| DatasetError::missing(path, "objects"))?;
+    let objects = raw
+        .objects
+        .ok_or_else(|| DatasetError::missing(path, "objects"))?;
     let object = objects
         .into_iter()
         .next()

@@ -64,7 +64,10 @@ impl PinholeIntrinsics {
             ));
         }
         if self.width == 0 || self.height == 0 {
-            return Err(format!("image size {}×{} is empty", self.width, self.height));
+            return Err(format!(
+                "image size {}×{} is empty",
+                self.width, self.height
+            ));
         }
         Ok(())
     }

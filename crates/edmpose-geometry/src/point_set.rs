@@ -64,7 +64,11 @@ impl PointSetModel {
                 count: model.links().len(),
             })?;
             let origin = data.link_origin(l);
-            for (i, obs) in keypoint_observable.iter_mut().enumerate().take(link.moved_by) {
+            for (i, obs) in keypoint_observable
+                .iter_mut()
+                .enumerate()
+                .take(link.moved_by)
+            {
                 let local = data.base_from_joint[i].inverse() * origin;
                 if local.x.hypot(local.y) > AXIS_EPS {
                     *obs = true;

@@ -2,8 +2,8 @@
 //! point sets (Kabsch, no reflection).
 
 use nalgebra::{
-    DMatrix, Isometry3, Matrix3, Matrix6, Point3, Rotation3, Translation3, UnitQuaternion,
-    Vector2, Vector3, Vector6,
+    DMatrix, Isometry3, Matrix3, Matrix6, Point3, Rotation3, Translation3, UnitQuaternion, Vector2,
+    Vector3, Vector6,
 };
 
 use crate::PinholeIntrinsics;
@@ -40,7 +40,9 @@ fn check_inputs(points: &[Point3<f64>], pixels: &[Vector2<f64>]) -> Result<(), P
     if points.len() < 4 {
         return Err(PoseError::TooFewPoints(points.len()));
     }
-    if points.iter().any(|p| !p.coords.iter().all(|v| v.is_finite()))
+    if points
+        .iter()
+        .any(|p| !p.coords.iter().all(|v| v.is_finite()))
         || pixels.iter().any(|p| !p.iter().all(|v| v.is_finite()))
     {
         return Err(PoseError::NonFinite);
@@ -215,14 +217,21 @@ fn rotation_from_scaled(m: &Matrix3<f64>) -> Option<(Rotation3<f64>, f64)> {
         return None;
     }
     r = Rotation3::from_matrix(&r).into_inner();
-    Some((Rotation3::from_matrix_unchecked(r), svd.singular_values.mean()))
+    Some((
+        Rotation3::from_matrix_unchecked(r),
+        svd.singular_values.mean(),
+    ))
 }
 
 /// Normalised direct linear transform (≥ 6 non-coplanar points).
 fn dlt_pose(points: &[Point3<f64>], normalized: &[Vector2<f64>]) -> Option<Isometry3<f64>> {
     let n = points.len();
     let c = points.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n as f64;
-    let sigma = (points.iter().map(|p| (p.coords - c).norm_squared()).sum::<f64>() / n as f64)
+    let sigma = (points
+        .iter()
+        .map(|p| (p.coords - c).norm_squared())
+        .sum::<f64>()
+        / n as f64)
         .sqrt()
         .max(1e-12);
     let mut a = DMatrix::<f64>::zeros(2 * n, 12);
@@ -342,8 +351,9 @@ fn rotation_starts(
     ];
     for up in dirs {
         for k in 0..4 {
-            let base = UnitQuaternion::rotation_between(&Vector3::z(), &up)
-                .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
+            let base = UnitQuaternion::rotation_between(&Vector3::z(), &up).unwrap_or_else(|| {
+                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+            });
             let spin = UnitQuaternion::from_axis_angle(
                 &Vector3::z_axis(),
                 k as f64 * std::f64::consts::FRAC_PI_2,

@@ -78,15 +78,17 @@ impl KeypointMap {
         self.keypoints
             .iter()
             .map(|k| {
-                model.link_index(&k.link).ok_or_else(|| RobotError::KeypointMap {
-                    path: self.source.clone().unwrap_or_default(),
-                    message: format!(
-                        "keypoint `{}` names link `{}`, which is not below the base of `{}`",
-                        k.name,
-                        k.link,
-                        model.name()
-                    ),
-                })
+                model
+                    .link_index(&k.link)
+                    .ok_or_else(|| RobotError::KeypointMap {
+                        path: self.source.clone().unwrap_or_default(),
+                        message: format!(
+                            "keypoint `{}` names link `{}`, which is not below the base of `{}`",
+                            k.name,
+                            k.link,
+                            model.name()
+                        ),
+                    })
             })
             .collect()
     }

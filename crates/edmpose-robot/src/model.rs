@@ -236,7 +236,12 @@ impl RobotModel {
             }
         };
         // Does the subtree below joint j contain a rotary joint (j included)?
-        fn has_rotary(urdf: &urdf_rs::Robot, children: &[Vec<usize>], lookup: &dyn Fn(&str) -> usize, j: usize) -> bool {
+        fn has_rotary(
+            urdf: &urdf_rs::Robot,
+            children: &[Vec<usize>],
+            lookup: &dyn Fn(&str) -> usize,
+            j: usize,
+        ) -> bool {
             if is_rotary(&urdf.joints[j].joint_type) {
                 return true;
             }
@@ -334,9 +339,7 @@ impl RobotModel {
         let mut held_value: HashMap<String, f64> = HashMap::new();
         for name in spec.held_values.keys() {
             let ok = urdf.joints.iter().enumerate().any(|(j, joint)| {
-                &joint.name == name
-                    && !on_chain[j]
-                    && joint.joint_type != urdf_rs::JointType::Fixed
+                &joint.name == name && !on_chain[j] && joint.joint_type != urdf_rs::JointType::Fixed
             });
             if !ok {
                 return Err(RobotError::UnknownHeldJoint {
@@ -623,7 +626,10 @@ fn held_joint_value(
                 why: "is on the chain (a mimic of a chain joint is not representable)".into(),
             });
         }
-        let base = match given.get(&mimic.joint).or_else(|| held_so_far.get(&mimic.joint)) {
+        let base = match given
+            .get(&mimic.joint)
+            .or_else(|| held_so_far.get(&mimic.joint))
+        {
             Some(v) => *v,
             None => {
                 let l = &urdf.joints[target].limit;
