@@ -9,6 +9,7 @@
 //! points and their pixels, and the rigid (Kabsch) fit of two point sets ([`pose`]). All f64;
 //! it depends only on the robot model.
 
+pub mod backward;
 pub mod camera;
 pub mod edm;
 pub mod ik_layer;
