@@ -7,8 +7,12 @@
 
 use std::path::{Path, PathBuf};
 
+pub mod eval;
+pub mod frame;
+
 pub use edmpose_dataset as dataset;
 pub use edmpose_geometry as geometry;
+pub use edmpose_regress as regress;
 pub use edmpose_robot as robot;
 
 use edmpose_geometry::point_set::PointSetError;
@@ -27,6 +31,10 @@ pub enum Error {
     Dataset(#[from] edmpose_dataset::DatasetError),
     #[error(transparent)]
     Pose(#[from] edmpose_geometry::PoseError),
+    #[error(transparent)]
+    Weights(#[from] edmpose_regress::MlpError),
+    #[error(transparent)]
+    Init(#[from] edmpose_regress::InitError),
     #[error("{0}")]
     Input(String),
 }
@@ -59,6 +67,46 @@ impl Robot {
             keypoint_links,
             point_set,
         })
+    }
+
+    /// The regressor weights beside the URDF by the naming convention
+    /// `<urdf stem>.<features>.safetensors` (e.g. `panda.chiral.safetensors`).
+    pub fn default_weights(&self, features: edmpose_regress::FeatureKind) -> Option<PathBuf> {
+        let urdf = self.model.source()?;
+        let stem = urdf.file_stem()?.to_str()?;
+        Some(urdf.with_file_name(format!("{stem}.{}.safetensors", features.as_str())))
+    }
+
+    /// The keypoint initializer with the given weights (default: the chiral model beside the
+    /// URDF).
+    pub fn initializer(
+        &self,
+        weights: Option<&Path>,
+        config: edmpose_regress::InitializerConfig,
+    ) -> Result<edmpose_regress::Initializer, Error> {
+        let path = match weights {
+            Some(p) => p.to_path_buf(),
+            None => self
+                .default_weights(edmpose_regress::FeatureKind::Chiral)
+                .ok_or_else(|| {
+                    Error::Input("no URDF path to find default weights beside".into())
+                })?,
+        };
+        let mlp = edmpose_regress::Mlp::load(&path)?;
+        let names: Vec<String> = self
+            .keypoints
+            .keypoints
+            .iter()
+            .map(|k| k.name.clone())
+            .collect();
+        Ok(edmpose_regress::Initializer::new(
+            self.model.clone(),
+            &names,
+            self.keypoint_links.clone(),
+            self.point_set.clone(),
+            mlp,
+            config,
+        )?)
     }
 
     /// Names of the joints the keypoints determine.

@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use edmpose::frame::{isometry_from_matrix, matrix_rows, LoadedFrame};
 use edmpose::robot::{forward_kinematics, load_visual_meshes, KinematicsData};
 use edmpose::{default_robot_urdf, Robot};
 
@@ -60,6 +61,113 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Estimate joints and camera pose of one DREAM frame.
+    Estimate {
+        #[command(flatten)]
+        robot: RobotArgs,
+        #[command(flatten)]
+        init: InitArgs,
+        /// The frame's JSON (`DIR/NNNNNN.json`).
+        #[arg(long)]
+        frame: PathBuf,
+        /// Camera settings (default: `_camera_settings.json` beside the frame).
+        #[arg(long)]
+        camera: Option<PathBuf>,
+        /// Print exactly one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Evaluate on every frame of DREAM-format folders.
+    Eval {
+        #[command(flatten)]
+        robot: RobotArgs,
+        #[command(flatten)]
+        init: InitArgs,
+        /// A DREAM-format folder (repeatable).
+        #[arg(long, required = true)]
+        dataset: Vec<PathBuf>,
+        /// Write the results as JSON to this file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Train the EDM regressor on synthetic data generated from the URDF.
+    Train {
+        #[command(flatten)]
+        robot: RobotArgs,
+        /// Output weights (safetensors); a JSON record of the run is written beside it.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 200_000)]
+        samples: usize,
+        #[arg(long, default_value_t = 100)]
+        epochs: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// `chiral` (2D EDM + signed triangle areas) or `paper` (2D EDM only).
+        #[arg(long, default_value = "chiral", value_parser = ["paper", "chiral"])]
+        features: String,
+    },
+}
+
+#[derive(clap::Args)]
+struct InitArgs {
+    /// Regressor weights (default: `<urdf stem>.chiral.safetensors` beside the URDF).
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// A calibrated camera: a JSON 4×4 `camera_from_base` file, or `truth` for the frame's
+    /// ground truth (evaluation).
+    #[arg(long)]
+    camera_pose: Option<String>,
+    /// `off`: the paper's regressor alone; `on`: plus the multi-hypothesis keypoint fit.
+    #[arg(long, default_value = "on", value_parser = ["on", "off"])]
+    keypoint_fit: String,
+    /// Render-and-compare iterations (0: the initializer only).
+    #[arg(long, default_value = "0")]
+    iterations: String,
+}
+
+impl InitArgs {
+    fn iterations(&self) -> Result<Vec<usize>> {
+        let v: Vec<usize> = self
+            .iterations
+            .split(',')
+            .map(|s| s.trim().parse::<usize>())
+            .collect::<Result<_, _>>()
+            .map_err(|e| edmpose::Error::Input(format!("--iterations {}: {e}", self.iterations)))?;
+        if v.iter().any(|&n| n > 0) {
+            return Err(edmpose::Error::Input(
+                "--iterations > 0 needs the render-and-compare refiner, which this build does not \
+                 have yet; use --iterations 0"
+                    .into(),
+            )
+            .into());
+        }
+        Ok(v)
+    }
+
+    fn initializer(&self, robot: &Robot) -> Result<edmpose::regress::Initializer> {
+        let config = edmpose::regress::InitializerConfig {
+            keypoint_fit: self.keypoint_fit == "on",
+            ..Default::default()
+        };
+        Ok(robot.initializer(self.weights.as_deref(), config)?)
+    }
+
+    /// The calibrated camera for a frame, if one was asked for.
+    fn camera_pose(
+        &self,
+        robot: &Robot,
+        frame: &LoadedFrame,
+    ) -> Result<Option<nalgebra::Isometry3<f64>>> {
+        match self.camera_pose.as_deref() {
+            None => Ok(None),
+            Some("truth") => Ok(Some(frame.true_camera_from_base(robot)?)),
+            Some(file) => {
+                let m = edmpose::dataset::read_camera_pose(std::path::Path::new(file))?;
+                Ok(Some(isometry_from_matrix(&m)))
+            }
+        }
+    }
 }
 
 /// An error caused by the user's input (exit code 2) rather than by edmpose (exit code 3).
@@ -95,6 +203,37 @@ fn run(cli: Cli) -> Result<()> {
             joints,
             json,
         } => fk(&robot.load()?, &joints, json),
+        Command::Estimate {
+            robot,
+            init,
+            frame,
+            camera,
+            json,
+        } => estimate(&robot.load()?, &init, &frame, camera.as_deref(), json),
+        Command::Eval {
+            robot,
+            init,
+            dataset,
+            json,
+        } => eval(&robot.load()?, &init, &dataset, json.as_deref()),
+        Command::Train {
+            robot,
+            out,
+            samples,
+            epochs,
+            seed,
+            features,
+        } => {
+            let cfg = edmpose::regress::train::TrainConfig {
+                features: edmpose::regress::FeatureKind::parse(&features).expect("clap checked"),
+                samples,
+                epochs,
+                seed,
+                progress: true,
+                ..Default::default()
+            };
+            train(&robot.load()?, &cfg, &out)
+        }
     }
 }
 
@@ -207,4 +346,246 @@ fn fk(robot: &Robot, joints: &[f64], json: bool) -> Result<()> {
         }
     }
     Ok(())
+}
+
+fn train(
+    robot: &Robot,
+    cfg: &edmpose::regress::train::TrainConfig,
+    out: &std::path::Path,
+) -> Result<()> {
+    let names: Vec<String> = robot
+        .keypoints
+        .keypoints
+        .iter()
+        .map(|k| k.name.clone())
+        .collect();
+    eprintln!(
+        "training a {} regressor for {}: {} samples, {} epochs, seed {}",
+        cfg.features.as_str(),
+        robot.model.name(),
+        cfg.samples,
+        cfg.epochs,
+        cfg.seed
+    );
+    let report = edmpose::regress::train::train(
+        &robot.model,
+        &names,
+        &robot.keypoint_links,
+        &robot.point_set,
+        cfg,
+        out,
+    )
+    .context("training")?;
+    let command: Vec<String> = std::env::args().collect();
+    let revision = std::process::Command::new("git")
+        .args(["rev-parse", "--short", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_else(|| "unknown".into());
+    let record = serde_json::json!({
+        "command": command.join(" "),
+        "git_revision": revision,
+        "robot": robot.model.name(),
+        "weights": out.file_name().map(|n| n.to_string_lossy().to_string()),
+        "report": report,
+    });
+    let sidecar = out.with_extension("json");
+    std::fs::write(&sidecar, serde_json::to_string_pretty(&record)? + "\n")
+        .with_context(|| format!("writing {}", sidecar.display()))?;
+    eprintln!(
+        "wrote {} and {}: final loss {:.4} (angle {:.4}, EDM {:.4}), validation error {:.2}° in {:.0} s",
+        out.display(),
+        sidecar.display(),
+        report.final_loss,
+        report.final_angle_loss,
+        report.final_edm_loss,
+        report.validation_mae_deg,
+        report.seconds
+    );
+    Ok(())
+}
+
+fn estimate(
+    robot: &Robot,
+    args: &InitArgs,
+    frame_path: &std::path::Path,
+    camera: Option<&std::path::Path>,
+    json: bool,
+) -> Result<()> {
+    let started = std::time::Instant::now();
+    let iterations = args.iterations()?;
+    let mut init = args.initializer(robot)?;
+    let frame = LoadedFrame::read(robot, frame_path, camera)?;
+    let camera_from_base = args.camera_pose(robot, &frame)?;
+    let t0 = std::time::Instant::now();
+    let est = init
+        .estimate(&edmpose::regress::KeypointInput {
+            pixels: &frame.pixels,
+            intrinsics: &frame.intrinsics,
+            camera_from_base,
+        })
+        .with_context(|| format!("estimating {}", frame_path.display()))?;
+    let init_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let total_ms = started.elapsed().as_secs_f64() * 1e3;
+    let names = robot.model.joint_names();
+    if json {
+        let mut joints = serde_json::Map::new();
+        for (n, v) in names.iter().zip(&est.joints) {
+            joints.insert(n.to_string(), serde_json::json!(v));
+        }
+        let observed: Vec<&str> = names
+            .iter()
+            .zip(&est.observed)
+            .filter(|(_, &o)| o)
+            .map(|(n, _)| *n)
+            .collect();
+        let out = serde_json::json!({
+            "joints": joints,
+            "camera_from_base": matrix_rows(&est.camera_from_base),
+            "observed_joints": observed,
+            "iterations": iterations.iter().max().copied().unwrap_or(0),
+            "timing_ms": {"initializer": init_ms, "total": total_ms},
+        });
+        println!("{out}");
+    } else {
+        println!("frame      {}", frame_path.display());
+        println!(
+            "camera     {}",
+            if camera_from_base.is_some() {
+                "calibrated (given)"
+            } else {
+                "unknown (estimated)"
+            }
+        );
+        println!("joint                      rad        deg   ");
+        for ((n, v), o) in names.iter().zip(&est.joints).zip(&est.observed) {
+            println!(
+                "  {n:<22} {v:+9.4} {:+9.2}   {}",
+                v.to_degrees(),
+                if *o {
+                    "observed"
+                } else {
+                    "not observed (default)"
+                }
+            );
+        }
+        println!("camera_from_base");
+        for row in matrix_rows(&est.camera_from_base) {
+            println!(
+                "  [{:+.6}, {:+.6}, {:+.6}, {:+.6}]",
+                row[0], row[1], row[2], row[3]
+            );
+        }
+        println!(
+            "keypoint reprojection {:.2} px over {} hypotheses; initializer {:.2} ms, total {:.1} ms",
+            est.reprojection_rms_px, est.hypotheses, init_ms, total_ms
+        );
+    }
+    Ok(())
+}
+
+fn eval(
+    robot: &Robot,
+    args: &InitArgs,
+    datasets: &[PathBuf],
+    json_out: Option<&std::path::Path>,
+) -> Result<()> {
+    let iterations = args.iterations()?;
+    let mut init = args.initializer(robot)?;
+    let mut out_sets = Vec::new();
+    for dir in datasets {
+        let frames = edmpose::dataset::list_frames(dir)?;
+        let mut scores = Vec::with_capacity(frames.len());
+        let mut skipped = 0;
+        for path in &frames {
+            let result = (|| -> Result<edmpose::eval::FrameScore> {
+                let frame = LoadedFrame::read(robot, path, None)?;
+                let camera_from_base = args.camera_pose(robot, &frame)?;
+                let t0 = std::time::Instant::now();
+                let est = init.estimate(&edmpose::regress::KeypointInput {
+                    pixels: &frame.pixels,
+                    intrinsics: &frame.intrinsics,
+                    camera_from_base,
+                })?;
+                let ms = t0.elapsed().as_secs_f64() * 1e3;
+                Ok(edmpose::eval::score_frame(
+                    robot,
+                    &frame,
+                    &est.joints,
+                    &est.camera_from_base,
+                    &est.observed,
+                    ms,
+                )?)
+            })();
+            match result {
+                Ok(s) => scores.push(s),
+                Err(e) => {
+                    skipped += 1;
+                    eprintln!("warning: skipping {}: {e:#}", path.display());
+                }
+            }
+        }
+        let observed = init.observed_joints(args.camera_pose.is_some());
+        let rows: Vec<_> = iterations
+            .iter()
+            .map(|&k| edmpose::eval::aggregate(robot, k, &scores))
+            .collect();
+        print_table(robot, dir, scores.len(), skipped, &observed, &rows);
+        out_sets.push(serde_json::json!({
+            "path": dir.display().to_string(),
+            "frames": scores.len(),
+            "skipped": skipped,
+            "results": rows,
+        }));
+    }
+    if let Some(path) = json_out {
+        let doc = serde_json::json!({ "datasets": out_sets });
+        std::fs::write(path, serde_json::to_string_pretty(&doc)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn print_table(
+    robot: &Robot,
+    dir: &std::path::Path,
+    frames: usize,
+    skipped: usize,
+    observed: &[bool],
+    rows: &[edmpose::eval::ResultRow],
+) {
+    println!("\n{}: {frames} frames ({skipped} skipped)", dir.display());
+    let names = robot.model.joint_names();
+    let short: Vec<String> = names
+        .iter()
+        .zip(observed)
+        .map(|(n, o)| {
+            format!(
+                "{}{}",
+                n.rsplit('_').next().unwrap_or(n),
+                if *o { "" } else { "*" }
+            )
+        })
+        .collect();
+    print!("{:>5}", "iter");
+    for s in &short {
+        print!(" {s:>8}");
+    }
+    println!(
+        " {:>9} {:>8} {:>8} {:>8} {:>8}",
+        "observed", "all", "top50", "ADD mm", "ms"
+    );
+    for r in rows {
+        print!("{:>5}", r.iterations);
+        for n in &names {
+            print!(" {:>8.2}", r.mae_deg[*n].as_f64().unwrap_or(f64::NAN));
+        }
+        println!(
+            " {:>9.2} {:>8.2} {:>8.2} {:>8.1} {:>8.2}",
+            r.mae_deg_observed, r.mae_deg_all, r.top50_mae_deg_observed, r.add_mm, r.ms_per_frame
+        );
+    }
+    println!("(mean absolute error, degrees; * = not observed by the input)");
 }

@@ -13,6 +13,7 @@ pub mod backward;
 pub mod camera;
 pub mod edm;
 pub mod ik_layer;
+pub mod keypoint_fit;
 pub mod mds;
 pub mod point_set;
 pub mod pose;

@@ -1,0 +1,427 @@
+//! The keypoint initializer: regressor → cMDS → IK layer, then a multi-hypothesis keypoint
+//! fit (Levenberg–Marquardt on the reprojection of the FK keypoints) and PnP.
+
+use edmpose_geometry::edm::unpack_upper;
+use edmpose_geometry::keypoint_fit::{fit_keypoints, FitOptions, KeypointObservation};
+use edmpose_geometry::{
+    classical_mds, ik_layer, solve_pnp, wrap_into_limits, PinholeIntrinsics, PointSetModel,
+    PoseError,
+};
+use edmpose_robot::{angle_difference, forward_kinematics, KinematicsData, RobotError, RobotModel};
+use nalgebra::{DMatrix, Isometry3, Point3, Vector2};
+
+use crate::features::compute_features;
+use crate::{FeatureError, Mlp, MlpScratch};
+
+/// Settings of the initializer.
+#[derive(Debug, Clone)]
+pub struct InitializerConfig {
+    /// Refine the regressor's estimate by fitting the keypoints (off: the paper's method).
+    pub keypoint_fit: bool,
+    /// Levenberg–Marquardt iterations per hypothesis, and for polishing the best.
+    pub fit_iterations: usize,
+    pub polish_iterations: usize,
+    /// Try the "other side" of each joint (the depth-flip ambiguity) as extra hypotheses.
+    pub flip_hypotheses: bool,
+}
+
+impl Default for InitializerConfig {
+    fn default() -> Self {
+        Self {
+            keypoint_fit: true,
+            fit_iterations: 12,
+            polish_iterations: 25,
+            flip_hypotheses: true,
+        }
+    }
+}
+
+/// Why an estimate could not be made.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum InitError {
+    #[error("expected {expected} keypoints (the model's input), got {got}")]
+    KeypointCount { expected: usize, got: usize },
+    #[error(transparent)]
+    Features(#[from] FeatureError),
+    #[error("camera pose: {0}")]
+    Pose(#[from] PoseError),
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    #[error("weights do not match the robot: {0}")]
+    ModelMismatch(String),
+}
+
+/// What the initializer reads.
+#[derive(Debug, Clone, Copy)]
+pub struct KeypointInput<'a> {
+    /// Pixels in the keypoint map's order; `None` for a missing keypoint.
+    pub pixels: &'a [Option<Vector2<f64>>],
+    pub intrinsics: &'a PinholeIntrinsics,
+    /// A calibrated camera; `None` = unknown (estimated by PnP).
+    pub camera_from_base: Option<Isometry3<f64>>,
+}
+
+/// The initializer's estimate.
+#[derive(Debug, Clone)]
+pub struct InitialEstimate {
+    /// All chain joints, radians (unobserved ones at their documented default).
+    pub joints: Vec<f64>,
+    /// The regressor + cMDS + IK-layer joints, before the keypoint fit.
+    pub regressor_joints: Vec<f64>,
+    pub camera_from_base: Isometry3<f64>,
+    /// Per chain joint: whether the input determines it.
+    pub observed: Vec<bool>,
+    /// The distance-geometric point set at `joints`, base frame, metres.
+    pub points_in_base: Vec<Point3<f64>>,
+    /// RMS keypoint reprojection error at the estimate, pixels.
+    pub reprojection_rms_px: f64,
+    /// Number of hypotheses the keypoint fit tried.
+    pub hypotheses: usize,
+}
+
+/// The keypoint initializer, built once per robot and model; reuses its buffers.
+#[derive(Debug, Clone)]
+pub struct Initializer {
+    model: RobotModel,
+    keypoint_links: Vec<usize>,
+    point_set: PointSetModel,
+    mlp: Mlp,
+    scratch: MlpScratch,
+    features: Vec<f32>,
+    output: Vec<f32>,
+    data: KinematicsData,
+    /// Joints that are a gauge freedom of the camera pose (every keypoint they do not move
+    /// lies on their axis): unobservable without a calibrated camera.
+    gauge: Vec<bool>,
+    config: InitializerConfig,
+}
+
+impl Initializer {
+    /// Build an initializer; the model's metadata must match the robot and keypoint map.
+    pub fn new(
+        model: RobotModel,
+        keypoint_names: &[String],
+        keypoint_links: Vec<usize>,
+        point_set: PointSetModel,
+        mlp: Mlp,
+        config: InitializerConfig,
+    ) -> Result<Self, InitError> {
+        let info = mlp.info();
+        let joint_names: Vec<String> = model.joint_names().iter().map(|s| s.to_string()).collect();
+        if info.joints != joint_names {
+            return Err(InitError::ModelMismatch(format!(
+                "trained for joints [{}], the robot has [{}]",
+                info.joints.join(", "),
+                joint_names.join(", ")
+            )));
+        }
+        if info.keypoints != keypoint_names {
+            return Err(InitError::ModelMismatch(format!(
+                "trained for keypoints [{}], the map has [{}]",
+                info.keypoints.join(", "),
+                keypoint_names.join(", ")
+            )));
+        }
+        if info.num_points != point_set.num_points() {
+            return Err(InitError::ModelMismatch(format!(
+                "trained for {} points, the robot's point set has {}",
+                info.num_points,
+                point_set.num_points()
+            )));
+        }
+        // Gauge test at a generic configuration (at special ones, e.g. the Panda's q2 = 0, a
+        // later axis can line up with an earlier one).
+        let generic: Vec<f64> = model
+            .joints()
+            .iter()
+            .map(|j| {
+                if j.limits.is_bounded() {
+                    j.limits.lower_rad + 0.37 * (j.limits.upper_rad - j.limits.lower_rad)
+                } else {
+                    0.37
+                }
+            })
+            .collect();
+        let mut data = KinematicsData::new(&model);
+        forward_kinematics(&model, &mut data, &generic)?;
+        let gauge = (0..model.dof())
+            .map(|i| {
+                let frame = data.base_from_joint[i];
+                keypoint_links
+                    .iter()
+                    .filter(|&&l| model.links()[l].moved_by <= i)
+                    .all(|&l| {
+                        let local = frame.inverse() * data.link_origin(l);
+                        local.x.hypot(local.y) < 1e-9
+                    })
+            })
+            .collect();
+        Ok(Self {
+            scratch: MlpScratch::new(&mlp),
+            features: vec![0.0; info.input_len()],
+            output: vec![0.0; info.output_len()],
+            data,
+            gauge,
+            model,
+            keypoint_links,
+            point_set,
+            mlp,
+            config,
+        })
+    }
+
+    pub fn model(&self) -> &RobotModel {
+        &self.model
+    }
+
+    pub fn point_set(&self) -> &PointSetModel {
+        &self.point_set
+    }
+
+    pub fn config_mut(&mut self) -> &mut InitializerConfig {
+        &mut self.config
+    }
+
+    /// Joints that are a gauge freedom with an unknown camera (the Panda's joint 1).
+    pub fn gauge_joints(&self) -> &[bool] {
+        &self.gauge
+    }
+
+    /// Which joints an input determines: observable from the point set, minus the gauge
+    /// joints when the camera is unknown.
+    pub fn observed_joints(&self, camera_known: bool) -> Vec<bool> {
+        (0..self.model.dof())
+            .map(|i| self.point_set.observable()[i] && (camera_known || !self.gauge[i]))
+            .collect()
+    }
+
+    /// The regressor alone: features → MLP → cMDS → IK layer, wrapped into the limits.
+    /// Joints the point set does not reach take their range midpoint.
+    pub fn regress(&mut self, input: &KeypointInput) -> Result<Vec<f64>, InitError> {
+        let k = self.keypoint_links.len();
+        if input.pixels.len() != k {
+            return Err(InitError::KeypointCount {
+                expected: k,
+                got: input.pixels.len(),
+            });
+        }
+        compute_features(
+            self.mlp.info().features,
+            input.pixels,
+            input.intrinsics,
+            &mut self.features,
+        )?;
+        self.mlp
+            .forward(&self.features, &mut self.scratch, &mut self.output);
+        let packed: Vec<f64> = self.output.iter().map(|&v| v as f64).collect();
+        let n = self.point_set.num_points();
+        let mut d = DMatrix::zeros(n, n);
+        unpack_upper(&packed, &mut d);
+        let angles = ik_layer(&self.point_set, &classical_mds(&d));
+        let mut q = self.model.mid_configuration();
+        for (i, a) in angles.iter().enumerate() {
+            if a.is_finite() {
+                q[i] = wrap_into_limits(*a, &self.model.joints()[i].limits);
+            }
+        }
+        Ok(q)
+    }
+
+    /// The mirror configuration: the point set reflected through `F_0`'s x–z plane with the
+    /// base kept, read back by the IK layer (for mirror-symmetric arms, e.g. the Panda,
+    /// `(−q1, q2, −q3, q4, −q5, q6, …)`).
+    pub fn mirror(&self, q: &[f64]) -> Vec<f64> {
+        let mut pts = self.point_set.points_vec(q);
+        for p in pts.iter_mut() {
+            p.y = -p.y;
+        }
+        pts[2] = Point3::new(0.0, -1.0, 0.0);
+        let angles = ik_layer(&self.point_set, &pts);
+        let mut out = q.to_vec();
+        for (i, a) in angles.iter().enumerate() {
+            out[i] = wrap_into_limits(*a, &self.model.joints()[i].limits);
+        }
+        out
+    }
+
+    /// The other local minimum, over joint `i` alone, of the image error of the first
+    /// keypoint it moves off its axis (the depth flip of the arm beyond joint `i`).
+    fn flip_joint(
+        &mut self,
+        q: &[f64],
+        i: usize,
+        camera_from_base: &Isometry3<f64>,
+        input: &KeypointInput,
+    ) -> Option<Vec<f64>> {
+        let limits = self.model.joints()[i].limits;
+        let (lo, hi) = if limits.is_bounded() {
+            (limits.lower_rad, limits.upper_rad)
+        } else {
+            (-std::f64::consts::PI, std::f64::consts::PI)
+        };
+        // First keypoint moved by joint i and off its axis.
+        forward_kinematics(&self.model, &mut self.data, q).ok()?;
+        let frame = self.data.base_from_joint[i];
+        let k = (0..self.keypoint_links.len()).find(|&k| {
+            let l = self.keypoint_links[k];
+            let local = frame.inverse() * self.data.link_origin(l);
+            self.model.links()[l].moved_by > i
+                && local.x.hypot(local.y) > 1e-6
+                && input.pixels[k].is_some()
+        })?;
+        let target = input.pixels[k]?;
+        const SAMPLES: usize = 72;
+        let mut errs = [0.0f64; SAMPLES];
+        let mut qq = q.to_vec();
+        for (s, e) in errs.iter_mut().enumerate() {
+            qq[i] = lo + (hi - lo) * s as f64 / (SAMPLES - 1) as f64;
+            forward_kinematics(&self.model, &mut self.data, &qq).ok()?;
+            let p = camera_from_base * self.data.link_origin(self.keypoint_links[k]);
+            *e = if p.z > 1e-6 {
+                (input.intrinsics.project(&p) - target).norm_squared()
+            } else {
+                f64::INFINITY
+            };
+        }
+        let mut best: Option<(f64, f64)> = None;
+        for s in 0..SAMPLES {
+            let left = if s > 0 { errs[s - 1] } else { f64::INFINITY };
+            let right = if s + 1 < SAMPLES {
+                errs[s + 1]
+            } else {
+                f64::INFINITY
+            };
+            if errs[s] <= left && errs[s] <= right {
+                let theta = lo + (hi - lo) * s as f64 / (SAMPLES - 1) as f64;
+                if angle_difference(theta, q[i]).abs() > 15f64.to_radians()
+                    && best.is_none_or(|(e, _)| errs[s] < e)
+                {
+                    best = Some((errs[s], theta));
+                }
+            }
+        }
+        let (_, theta) = best?;
+        let mut out = q.to_vec();
+        out[i] = theta;
+        Some(out)
+    }
+
+    fn pose_for(&mut self, q: &[f64], input: &KeypointInput) -> Result<Isometry3<f64>, InitError> {
+        if let Some(p) = input.camera_from_base {
+            return Ok(p);
+        }
+        forward_kinematics(&self.model, &mut self.data, q)?;
+        let (mut pts, mut px) = (Vec::new(), Vec::new());
+        for (k, &l) in self.keypoint_links.iter().enumerate() {
+            if let Some(p) = input.pixels[k] {
+                pts.push(self.data.link_origin(l));
+                px.push(p);
+            }
+        }
+        Ok(solve_pnp(&pts, &px, input.intrinsics)?.camera_from_base)
+    }
+
+    /// Estimate joints and camera pose from keypoints.
+    ///
+    /// # Errors
+    /// Wrong keypoint count, fewer than 4 present keypoints, degenerate keypoints.
+    pub fn estimate(&mut self, input: &KeypointInput) -> Result<InitialEstimate, InitError> {
+        let q_reg = self.regress(input)?;
+        let camera_known = input.camera_from_base.is_some();
+        let observed = self.observed_joints(camera_known);
+        let obs = KeypointObservation {
+            keypoint_links: &self.keypoint_links.clone(),
+            pixels: input.pixels,
+            intrinsics: input.intrinsics,
+        };
+        let (q, pose, rms, hypotheses) = if !self.config.keypoint_fit {
+            let pose = self.pose_for(&q_reg, input)?;
+            let fit = fit_keypoints(
+                &self.model,
+                &mut self.data,
+                &obs,
+                &q_reg,
+                &pose,
+                &FitOptions {
+                    free_joints: vec![false; self.model.dof()],
+                    free_pose: false,
+                    iterations: 0,
+                },
+            )?;
+            (q_reg.clone(), pose, fit.rms_px, 1)
+        } else {
+            let free_joints: Vec<bool> = (0..self.model.dof())
+                .map(|i| self.point_set.observable()[i])
+                .collect();
+            let mut starts = vec![q_reg.clone()];
+            let mirrored = self.mirror(&q_reg);
+            if mirrored
+                .iter()
+                .zip(&q_reg)
+                .any(|(a, b)| angle_difference(*a, *b).abs() > 1e-3)
+            {
+                starts.push(mirrored);
+            }
+            let mut best: Option<(Vec<f64>, Isometry3<f64>, f64)> = None;
+            let mut tried = 0;
+            let base_starts = starts.clone();
+            let mut all_starts = Vec::new();
+            for s in &base_starts {
+                let pose = self.pose_for(s, input)?;
+                all_starts.push((s.clone(), pose));
+                if self.config.flip_hypotheses {
+                    for i in 0..self.model.dof() {
+                        if free_joints[i] && !(self.gauge[i] && !camera_known) {
+                            if let Some(f) = self.flip_joint(s, i, &pose, input) {
+                                let fp = self.pose_for(&f, input)?;
+                                all_starts.push((f, fp));
+                            }
+                        }
+                    }
+                }
+            }
+            let options = FitOptions {
+                free_joints: free_joints.clone(),
+                free_pose: !camera_known,
+                iterations: self.config.fit_iterations,
+            };
+            for (s, pose) in &all_starts {
+                let fit = fit_keypoints(&self.model, &mut self.data, &obs, s, pose, &options)?;
+                tried += 1;
+                if best.as_ref().is_none_or(|(_, _, r)| fit.rms_px < *r) {
+                    best = Some((fit.joints, fit.camera_from_base, fit.rms_px));
+                }
+            }
+            let (bq, bp, _) = best.expect("at least one hypothesis");
+            let fit = fit_keypoints(
+                &self.model,
+                &mut self.data,
+                &obs,
+                &bq,
+                &bp,
+                &FitOptions {
+                    iterations: self.config.polish_iterations,
+                    ..options
+                },
+            )?;
+            (fit.joints, fit.camera_from_base, fit.rms_px, tried)
+        };
+        let base_from_f0 = *self.point_set.base_from_f0();
+        let points_in_base = self
+            .point_set
+            .points_vec(&q)
+            .into_iter()
+            .map(|p| base_from_f0 * p)
+            .collect();
+        Ok(InitialEstimate {
+            joints: q,
+            regressor_joints: q_reg,
+            camera_from_base: pose,
+            observed,
+            points_in_base,
+            reprojection_rms_px: rms,
+            hypotheses,
+        })
+    }
+}

@@ -1,0 +1,105 @@
+//! Scoring estimates against ground truth, per frame and per dataset.
+
+use nalgebra::Isometry3;
+use serde::Serialize;
+
+use crate::frame::LoadedFrame;
+use crate::robot::{angle_difference, forward_kinematics, KinematicsData};
+use crate::{Error, Robot};
+
+/// One frame's errors.
+#[derive(Debug, Clone)]
+pub struct FrameScore {
+    /// Absolute wrapped joint errors, degrees, chain order.
+    pub joint_error_deg: Vec<f64>,
+    /// Mean over the observed joints, degrees.
+    pub observed_mae_deg: f64,
+    /// Mean distance of the estimated keypoints (camera frame) from the true ones, mm.
+    pub add_mm: f64,
+    pub ms: f64,
+}
+
+/// Score an estimate of one frame.
+pub fn score_frame(
+    robot: &Robot,
+    frame: &LoadedFrame,
+    joints: &[f64],
+    camera_from_base: &Isometry3<f64>,
+    observed: &[bool],
+    ms: f64,
+) -> Result<FrameScore, Error> {
+    let truth = frame.true_joints(robot)?;
+    let joint_error_deg: Vec<f64> = joints
+        .iter()
+        .zip(&truth)
+        .map(|(a, b)| angle_difference(*a, *b).abs().to_degrees())
+        .collect();
+    let obs: Vec<f64> = joint_error_deg
+        .iter()
+        .zip(observed)
+        .filter(|(_, &o)| o)
+        .map(|(e, _)| *e)
+        .collect();
+    let observed_mae_deg = obs.iter().sum::<f64>() / obs.len().max(1) as f64;
+    // ADD: estimated keypoints in the camera frame vs the truth.
+    let true_cam = frame.true_camera_from_base(robot)?;
+    let mut data = KinematicsData::new(&robot.model);
+    forward_kinematics(&robot.model, &mut data, &truth)?;
+    let true_pts: Vec<_> = robot
+        .keypoint_links
+        .iter()
+        .map(|&l| true_cam * data.link_origin(l))
+        .collect();
+    forward_kinematics(&robot.model, &mut data, joints)?;
+    let add_mm = robot
+        .keypoint_links
+        .iter()
+        .zip(&true_pts)
+        .map(|(&l, t)| (camera_from_base * data.link_origin(l) - t).norm())
+        .sum::<f64>()
+        / true_pts.len() as f64
+        * 1000.0;
+    Ok(FrameScore {
+        joint_error_deg,
+        observed_mae_deg,
+        add_mm,
+        ms,
+    })
+}
+
+/// One row of a dataset's results (one iteration count).
+#[derive(Debug, Clone, Serialize)]
+pub struct ResultRow {
+    pub iterations: usize,
+    pub mae_deg: serde_json::Map<String, serde_json::Value>,
+    pub mae_deg_observed: f64,
+    pub mae_deg_all: f64,
+    pub top50_mae_deg_observed: f64,
+    pub add_mm: f64,
+    pub ms_per_frame: f64,
+}
+
+/// Aggregate frame scores into a result row.
+pub fn aggregate(robot: &Robot, iterations: usize, scores: &[FrameScore]) -> ResultRow {
+    let n = scores.len().max(1) as f64;
+    let dof = robot.model.dof();
+    let mut mae_deg = serde_json::Map::new();
+    let mut all = 0.0;
+    for (i, j) in robot.model.joints().iter().enumerate() {
+        let m = scores.iter().map(|s| s.joint_error_deg[i]).sum::<f64>() / n;
+        all += m;
+        mae_deg.insert(j.name.clone(), serde_json::json!(m));
+    }
+    let mut per_frame: Vec<f64> = scores.iter().map(|s| s.observed_mae_deg).collect();
+    per_frame.sort_by(f64::total_cmp);
+    let half = per_frame.len().div_ceil(2).max(1);
+    ResultRow {
+        iterations,
+        mae_deg,
+        mae_deg_observed: per_frame.iter().sum::<f64>() / n,
+        mae_deg_all: all / dof as f64,
+        top50_mae_deg_observed: per_frame.iter().take(half).sum::<f64>() / half as f64,
+        add_mm: scores.iter().map(|s| s.add_mm).sum::<f64>() / n,
+        ms_per_frame: scores.iter().map(|s| s.ms).sum::<f64>() / n,
+    }
+}

@@ -1,0 +1,128 @@
+//! From DREAM files to the stages' inputs, and ground truth for scoring.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{
+    Isometry3, Matrix3, Matrix4, Point3, Rotation3, Translation3, UnitQuaternion, Vector2,
+};
+
+use crate::dataset::{read_camera_settings, read_frame, Frame};
+use crate::geometry::{rigid_fit, PinholeIntrinsics};
+use crate::robot::{forward_kinematics, KinematicsData};
+use crate::{Error, Robot};
+
+/// A 4×4 row-major rigid transform as an isometry (the rotation re-orthonormalised).
+pub fn isometry_from_matrix(m: &Matrix4<f64>) -> Isometry3<f64> {
+    let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into();
+    let rot = Rotation3::from_matrix(&r);
+    Isometry3::from_parts(
+        Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+        UnitQuaternion::from_rotation_matrix(&rot),
+    )
+}
+
+/// `[[4 rows of 4]]` for JSON output.
+pub fn matrix_rows(pose: &Isometry3<f64>) -> [[f64; 4]; 4] {
+    let m = pose.to_homogeneous();
+    let mut rows = [[0.0; 4]; 4];
+    for (i, row) in rows.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = m[(i, j)];
+        }
+    }
+    rows
+}
+
+/// A frame with everything the stages need.
+#[derive(Debug, Clone)]
+pub struct LoadedFrame {
+    pub frame: Frame,
+    pub intrinsics: PinholeIntrinsics,
+    /// Pixels in the robot's keypoint order; `None` where the frame lacks the keypoint or its
+    /// pixel is null.
+    pub pixels: Vec<Option<Vector2<f64>>>,
+}
+
+impl LoadedFrame {
+    /// Read a frame and its camera file (default `_camera_settings.json` beside it).
+    /// Keypoints the robot's map does not name are ignored.
+    pub fn read(robot: &Robot, path: &Path, camera: Option<&Path>) -> Result<Self, Error> {
+        let frame = read_frame(path)?;
+        let camera_path: PathBuf = camera
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| frame.camera_settings_path());
+        let c = read_camera_settings(&camera_path)?;
+        let intrinsics = PinholeIntrinsics {
+            fx: c.fx,
+            fy: c.fy,
+            cx: c.cx,
+            cy: c.cy,
+            width: c.width,
+            height: c.height,
+        };
+        let pixels = robot
+            .keypoints
+            .keypoints
+            .iter()
+            .map(|k| {
+                frame
+                    .keypoint(&k.name)
+                    .and_then(|kp| kp.pixel)
+                    .map(|p| Vector2::new(p[0], p[1]))
+            })
+            .collect();
+        Ok(Self {
+            frame,
+            intrinsics,
+            pixels,
+        })
+    }
+
+    /// Ground-truth joints in chain order (names matched with or without a prefix such as
+    /// `panda/`; extra joints such as fingers ignored).
+    pub fn true_joints(&self, robot: &Robot) -> Result<Vec<f64>, Error> {
+        robot
+            .model
+            .joints()
+            .iter()
+            .map(|j| {
+                self.frame.joint(&j.name).ok_or_else(|| {
+                    Error::Input(format!(
+                        "{}: sim_state.joints has no `{}`",
+                        self.frame.path.display(),
+                        j.name
+                    ))
+                })
+            })
+            .collect()
+    }
+
+    /// Ground-truth `camera_from_base`: the frame's key when present, else the rigid fit of
+    /// the FK keypoints (at the true joints) to the frame's 3D `location`s (real DREAM).
+    pub fn true_camera_from_base(&self, robot: &Robot) -> Result<Isometry3<f64>, Error> {
+        if let Some(m) = &self.frame.camera_from_base {
+            return Ok(isometry_from_matrix(m));
+        }
+        let (fk, cam) = self.true_keypoints(robot)?;
+        Ok(rigid_fit(&fk, &cam)?)
+    }
+
+    /// FK keypoints (base frame, true joints) and the frame's camera-frame locations, for the
+    /// keypoints that have both.
+    pub fn true_keypoints(
+        &self,
+        robot: &Robot,
+    ) -> Result<(Vec<Point3<f64>>, Vec<Point3<f64>>), Error> {
+        let q = self.true_joints(robot)?;
+        let mut data = KinematicsData::new(&robot.model);
+        forward_kinematics(&robot.model, &mut data, &q)?;
+        let (mut fk, mut cam) = (Vec::new(), Vec::new());
+        for (k, &l) in robot.keypoints.keypoints.iter().zip(&robot.keypoint_links) {
+            if let Some(loc) = self.frame.keypoint(&k.name).and_then(|kp| kp.location_m) {
+                fk.push(data.link_origin(l));
+                cam.push(Point3::from(loc));
+            }
+        }
+        Ok((fk, cam))
+    }
+}
