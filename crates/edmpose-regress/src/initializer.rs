@@ -228,21 +228,119 @@ impl Initializer {
         Ok(q)
     }
 
-    /// The mirror configuration: the point set reflected through `F_0`'s x–z plane with the
-    /// base kept, read back by the IK layer (for mirror-symmetric arms, e.g. the Panda,
-    /// `(−q1, q2, −q3, q4, −q5, q6, …)`).
-    pub fn mirror(&self, q: &[f64]) -> Vec<f64> {
-        let mut pts = self.point_set.points_vec(q);
-        for p in pts.iter_mut() {
-            p.y = -p.y;
+    /// The mirror configuration: the configuration whose link origins are the reflection of
+    /// `q`'s through the base's x–z plane (`F_0`'s), base kept. Read off the reflected point
+    /// set by the IK layer (axes reflected as polar and as pseudo-vectors: two readings), then
+    /// Levenberg–Marquardt on the reflected link origins; the better fit wins. For
+    /// mirror-symmetric arms (the Panda) this is `(−q1, q2, −q3, q4, −q5, q6, …)`; joints
+    /// beyond the point set keep their value.
+    pub fn mirror(&mut self, q: &[f64]) -> Vec<f64> {
+        let f0 = *self.point_set.base_from_f0();
+        let reflect = |p: Point3<f64>| {
+            let l = f0.inverse() * p;
+            f0 * Point3::new(l.x, -l.y, l.z)
+        };
+        if forward_kinematics(&self.model, &mut self.data, q).is_err() {
+            return q.to_vec();
         }
-        pts[2] = Point3::new(0.0, -1.0, 0.0);
-        let angles = ik_layer(&self.point_set, &pts);
-        let mut out = q.to_vec();
-        for (i, a) in angles.iter().enumerate() {
-            out[i] = wrap_into_limits(*a, &self.model.joints()[i].limits);
+        let links: Vec<usize> = (0..self.model.links().len())
+            .filter(|&l| self.model.links()[l].moved_by > 0 && self.model.is_on_chain(l))
+            .collect();
+        let targets: Vec<Point3<f64>> = links
+            .iter()
+            .map(|&l| reflect(self.data.link_origin(l)))
+            .collect();
+        let mut best = (f64::INFINITY, q.to_vec());
+        for pseudo in [false, true] {
+            let mut pts = self.point_set.points_vec(q);
+            for i in 0..self.point_set.joints_in_set() {
+                let p = pts[4 + 2 * i].coords;
+                let axis = pts[5 + 2 * i].coords - p;
+                let sp = nalgebra::Vector3::new(p.x, -p.y, p.z);
+                let sa = nalgebra::Vector3::new(axis.x, -axis.y, axis.z);
+                pts[4 + 2 * i] = Point3::from(sp);
+                pts[5 + 2 * i] = Point3::from(if pseudo { sp - sa } else { sp + sa });
+            }
+            let mut start = q.to_vec();
+            for (i, a) in ik_layer(&self.point_set, &pts).iter().enumerate() {
+                start[i] = wrap_into_limits(*a, &self.model.joints()[i].limits);
+            }
+            let (cost, fit) = self.fit_link_origins(&start, &links, &targets);
+            if cost < best.0 {
+                best = (cost, fit);
+            }
         }
-        out
+        best.1
+    }
+
+    /// Least squares of `links`' origins onto `targets` (base frame) over the point set's
+    /// joints: Levenberg–Marquardt, 20 steps. Returns the final cost and joints.
+    fn fit_link_origins(
+        &mut self,
+        q0: &[f64],
+        links: &[usize],
+        targets: &[Point3<f64>],
+    ) -> (f64, Vec<f64>) {
+        let m = self.point_set.joints_in_set();
+        let n = self.model.dof();
+        let mut q = q0.to_vec();
+        let mut jac = vec![nalgebra::Vector3::zeros(); n];
+        let cost_at = |s: &mut Self, q: &[f64]| -> f64 {
+            if forward_kinematics(&s.model, &mut s.data, q).is_err() {
+                return f64::INFINITY;
+            }
+            links
+                .iter()
+                .zip(targets)
+                .map(|(&l, t)| (s.data.link_origin(l) - t).norm_squared())
+                .sum()
+        };
+        let mut cost = cost_at(self, &q);
+        let mut lambda = 1e-3;
+        for _ in 0..20 {
+            let mut h = DMatrix::<f64>::zeros(m, m);
+            let mut g = nalgebra::DVector::<f64>::zeros(m);
+            forward_kinematics(&self.model, &mut self.data, &q).ok();
+            for (&l, t) in links.iter().zip(targets) {
+                let r = self.data.link_origin(l) - t;
+                if edmpose_robot::point_jacobian(
+                    &self.model,
+                    &self.data,
+                    l,
+                    &Point3::origin(),
+                    &mut jac,
+                )
+                .is_err()
+                {
+                    continue;
+                }
+                for a in 0..m {
+                    g[a] += jac[a].dot(&r);
+                    for b in 0..m {
+                        h[(a, b)] += jac[a].dot(&jac[b]);
+                    }
+                }
+            }
+            for a in 0..m {
+                h[(a, a)] += lambda * (h[(a, a)] + 1e-9);
+            }
+            let Some(step) = h.cholesky().map(|c| c.solve(&(-&g))) else {
+                break;
+            };
+            let mut trial = q.clone();
+            for a in 0..m {
+                trial[a] = self.model.joints()[a].limits.clamp(q[a] + step[a]);
+            }
+            let c = cost_at(self, &trial);
+            if c < cost {
+                q = trial;
+                cost = c;
+                lambda = (lambda * 0.3).max(1e-12);
+            } else {
+                lambda *= 10.0;
+            }
+        }
+        (cost, q)
     }
 
     /// The other local minimum, over joint `i` alone, of the image error of the first
@@ -367,19 +465,31 @@ impl Initializer {
             let mut tried = 0;
             let base_starts = starts.clone();
             let mut all_starts = Vec::new();
+            let mut last_err = None;
             for s in &base_starts {
-                let pose = self.pose_for(s, input)?;
+                // A hypothesis whose keypoints admit no pose is dropped, not fatal.
+                let pose = match self.pose_for(s, input) {
+                    Ok(p) => p,
+                    Err(e) => {
+                        last_err = Some(e);
+                        continue;
+                    }
+                };
                 all_starts.push((s.clone(), pose));
                 if self.config.flip_hypotheses {
                     for i in 0..self.model.dof() {
                         if free_joints[i] && !(self.gauge[i] && !camera_known) {
                             if let Some(f) = self.flip_joint(s, i, &pose, input) {
-                                let fp = self.pose_for(&f, input)?;
-                                all_starts.push((f, fp));
+                                if let Ok(fp) = self.pose_for(&f, input) {
+                                    all_starts.push((f, fp));
+                                }
                             }
                         }
                     }
                 }
+            }
+            if all_starts.is_empty() {
+                return Err(last_err.expect("a start failed"));
             }
             let options = FitOptions {
                 free_joints: free_joints.clone(),

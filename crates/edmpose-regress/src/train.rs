@@ -64,8 +64,8 @@ impl Default for TrainConfig {
             validation_fraction: 0.02,
             camera: CameraRange::default(),
             progress: true,
-            angle_loss_ramp_epochs: 0,
-            angle_grad_clip: 100.0,
+            angle_loss_ramp_epochs: 5,
+            angle_grad_clip: 1.0,
         }
     }
 }
@@ -82,7 +82,8 @@ pub struct TrainReport {
     pub final_loss: f64,
     pub final_angle_loss: f64,
     pub final_edm_loss: f64,
-    /// Mean absolute error over the point set's joints on the held-out samples, degrees.
+    /// Mean absolute error over the point set's joints that are not a gauge freedom of the
+    /// camera (for the Panda: joints 2–6), held-out samples with 1 px noise, degrees.
     pub validation_mae_deg: f64,
     pub seconds: f64,
 }
@@ -297,6 +298,31 @@ fn dropout_mask(rng: &mut impl Rng, b: usize, h: usize) -> candle_core::Result<T
     Tensor::from_vec(v, (b, h), &Device::Cpu)
 }
 
+/// He-normal weights and zero biases for the dense layers from a seeded generator (candle's
+/// CPU generator cannot be seeded), so a seed fixes the whole run.
+fn seeded_he_init(varmap: &VarMap, seed: u64) -> candle_core::Result<()> {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed.wrapping_mul(31).wrapping_add(17));
+    let vars = varmap.data().lock().expect("not poisoned");
+    let mut names: Vec<&String> = vars.keys().collect();
+    names.sort();
+    for name in names {
+        let var = &vars[name];
+        let dims = var.as_tensor().dims().to_vec();
+        if !name.starts_with('l') {
+            continue; // batch norm: candle's constant init
+        }
+        let count: usize = dims.iter().product();
+        let values: Vec<f32> = if name.ends_with(".weight") {
+            let normal = Normal::new(0.0, (2.0 / dims[1] as f64).sqrt()).expect("finite");
+            (0..count).map(|_| normal.sample(&mut rng) as f32).collect()
+        } else {
+            vec![0.0; count]
+        };
+        var.set(&Tensor::from_vec(values, dims.as_slice(), &Device::Cpu)?)?;
+    }
+    Ok(())
+}
+
 /// Train a regressor for a robot and write it (safetensors, with metadata) to `out`.
 pub fn train(
     model: &RobotModel,
@@ -336,6 +362,7 @@ pub fn train(
     let varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
     let net = Net::new(vb, info.input_len(), info.output_len())?;
+    seeded_he_init(&varmap, cfg.seed)?;
     let mut opt = candle_nn::AdamW::new(
         varmap.all_vars(),
         candle_nn::ParamsAdamW {
@@ -450,7 +477,18 @@ pub fn train(
     }
     Mlp::save_parameters(out, &info, &params)?;
     let mlp = Mlp::load(out)?;
-    let validation_mae_deg = validate(&mlp, point_set, val, cfg.seed);
+    let gauge = crate::Initializer::new(
+        model.clone(),
+        keypoint_names,
+        keypoint_links.to_vec(),
+        point_set.clone(),
+        mlp.clone(),
+        crate::InitializerConfig::default(),
+    )
+    .map_err(|e| TrainError::Config(e.to_string()))?
+    .gauge_joints()
+    .to_vec();
+    let validation_mae_deg = validate(&mlp, point_set, val, &gauge, cfg.seed);
     Ok(TrainReport {
         samples: train_set.len(),
         validation_samples: val.len(),
@@ -467,8 +505,14 @@ pub fn train(
 }
 
 /// Mean absolute angle error (degrees) of the regressor + cMDS + IK on held-out samples with
-/// 1 px keypoint noise.
-pub fn validate(mlp: &Mlp, ps: &PointSetModel, samples: &[Sample], seed: u64) -> f64 {
+/// 1 px keypoint noise, over the point set's joints except `gauge` ones.
+pub fn validate(
+    mlp: &Mlp,
+    ps: &PointSetModel,
+    samples: &[Sample],
+    gauge: &[bool],
+    seed: u64,
+) -> f64 {
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0xABCD);
     let mut scratch = crate::MlpScratch::new(mlp);
     let mut feat = vec![0.0f32; mlp.info().input_len()];
@@ -489,6 +533,9 @@ pub fn validate(mlp: &Mlp, ps: &PointSetModel, samples: &[Sample], seed: u64) ->
         unpack_upper(&packed, &mut d);
         let angles = edmpose_geometry::ik_layer(ps, &edmpose_geometry::classical_mds(&d));
         for (i, a) in angles.iter().enumerate() {
+            if gauge[i] {
+                continue;
+            }
             if a.is_finite() {
                 total += angle_difference(*a, s.joints[i]).abs().to_degrees();
             } else {
