@@ -8,6 +8,8 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("edmpose-robot", &[]),
     ("edmpose-dataset", &[]),
     ("edmpose-geometry", &["edmpose-robot"]),
+    ("edmpose-render", &["edmpose-robot", "edmpose-geometry"]),
+    ("edmpose-regress", &["edmpose-robot", "edmpose-geometry"]),
 ];
 
 #[test]

@@ -51,6 +51,21 @@ impl PinholeIntrinsics {
             && pixel.y < self.height as f64 - 0.5
     }
 
+    /// The same camera at another resolution (a scaled image): pixel centres map as
+    /// `u' + ½ = s·(u + ½)`.
+    pub fn scaled(&self, width: u32, height: u32) -> Self {
+        let sx = width as f64 / self.width as f64;
+        let sy = height as f64 / self.height as f64;
+        Self {
+            fx: self.fx * sx,
+            fy: self.fy * sy,
+            cx: (self.cx + 0.5) * sx - 0.5,
+            cy: (self.cy + 0.5) * sy - 0.5,
+            width,
+            height,
+        }
+    }
+
     /// Check the values are usable (finite, positive focal lengths, non-zero size).
     pub fn validate(&self) -> Result<(), String> {
         let vals = [self.fx, self.fy, self.cx, self.cy];

@@ -449,14 +449,22 @@ impl Initializer {
             )?;
             (q_reg.clone(), pose, fit.rms_px, 1)
         } else {
+            // Gauge joints (unknown camera) are held at their range midpoint: the camera pose
+            // absorbs the rotation, and the pair stays consistent.
             let free_joints: Vec<bool> = (0..self.model.dof())
-                .map(|i| self.point_set.observable()[i])
+                .map(|i| self.point_set.observable()[i] && (camera_known || !self.gauge[i]))
                 .collect();
-            let mut starts = vec![q_reg.clone()];
-            let mirrored = self.mirror(&q_reg);
+            let mut q_start = q_reg.clone();
+            for (i, v) in q_start.iter_mut().enumerate() {
+                if !camera_known && self.gauge[i] {
+                    *v = self.model.joints()[i].limits.midpoint();
+                }
+            }
+            let mut starts = vec![q_start.clone()];
+            let mirrored = self.mirror(&q_start);
             if mirrored
                 .iter()
-                .zip(&q_reg)
+                .zip(&q_start)
                 .any(|(a, b)| angle_difference(*a, *b).abs() > 1e-3)
             {
                 starts.push(mirrored);
@@ -478,7 +486,7 @@ impl Initializer {
                 all_starts.push((s.clone(), pose));
                 if self.config.flip_hypotheses {
                     for i in 0..self.model.dof() {
-                        if free_joints[i] && !(self.gauge[i] && !camera_known) {
+                        if free_joints[i] {
                             if let Some(f) = self.flip_joint(s, i, &pose, input) {
                                 if let Ok(fp) = self.pose_for(&f, input) {
                                     all_starts.push((f, fp));

@@ -1,0 +1,22 @@
+//! # edmpose-render: the wgpu silhouette renderer
+//!
+//! This crate owns the render half of render-and-compare: a headless wgpu device
+//! ([`GpuContext`]: a real GPU when there is one, Mesa's software Vulkan (lavapipe) or GL
+//! (llvmpipe) otherwise, and a clear error naming what to install when there is none), and a
+//! [`SilhouetteRenderer`] built once over a robot's meshes that renders, for a batch of
+//! hypotheses (joints + `camera_from_base`) in one submission, each pixel's link index
+//! (0 = background), camera-frame depth and surface point in its link's frame, read back into
+//! preallocated [`RenderOutput`]s. Projection is DREAM's exact pinhole (pixel centres at
+//! integer coordinates, y down). It also builds simplified meshes for the refinement
+//! ([`simplify_meshes`], meshoptimizer). The shader lives in `shaders/silhouette.wgsl`.
+
+mod context;
+mod lod;
+mod renderer;
+
+pub use context::{GpuContext, RenderError};
+pub use lod::simplify_meshes;
+pub use renderer::{Hypothesis, RenderOutput, SilhouetteRenderer};
+
+/// The WGSL source of the silhouette shader (`MAX_LINKS` not yet substituted).
+pub const SILHOUETTE_WGSL: &str = include_str!("../../../shaders/silhouette.wgsl");

@@ -1,0 +1,248 @@
+//! The renderer against an independent renderer (pybullet's masks in the fixtures), FK depth,
+//! batch = singles, and the shader through naga's validator.
+
+use std::path::{Path, PathBuf};
+
+use edmpose_dataset::{read_camera_settings, read_frame};
+use edmpose_geometry::PinholeIntrinsics;
+use edmpose_render::{GpuContext, Hypothesis, RenderOutput, SilhouetteRenderer};
+use edmpose_robot::{
+    forward_kinematics, load_visual_meshes, KeypointMap, KinematicsData, RobotModel,
+};
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn panda() -> (RobotModel, KeypointMap) {
+    let urdf = root().join("assets/panda/panda.urdf");
+    let map = KeypointMap::read_file(&KeypointMap::default_path_for(&urdf)).unwrap();
+    (
+        RobotModel::from_urdf_file(&urdf, &map.chain_spec()).unwrap(),
+        map,
+    )
+}
+
+fn context() -> GpuContext {
+    match GpuContext::new() {
+        Ok(c) => c,
+        Err(e) => panic!("{e} (set up with scripts/setup.sh)"),
+    }
+}
+
+fn truth(frame: &edmpose_dataset::Frame, model: &RobotModel) -> (Vec<f64>, Isometry3<f64>) {
+    let q = model
+        .joints()
+        .iter()
+        .map(|j| frame.joint(&j.name).unwrap())
+        .collect();
+    let m = frame.camera_from_base.unwrap();
+    let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into();
+    let pose = Isometry3::from_parts(
+        Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r)),
+    );
+    (q, pose)
+}
+
+fn fixture_frames() -> Vec<PathBuf> {
+    ["000000", "000007", "000042"]
+        .iter()
+        .map(|f| root().join(format!("tests/fixtures/realsense/{f}.json")))
+        .collect()
+}
+
+fn intrinsics() -> PinholeIntrinsics {
+    let c = read_camera_settings(&root().join("tests/fixtures/realsense/_camera_settings.json"))
+        .unwrap();
+    PinholeIntrinsics {
+        fx: c.fx,
+        fy: c.fy,
+        cx: c.cx,
+        cy: c.cy,
+        width: c.width,
+        height: c.height,
+    }
+}
+
+#[test]
+fn shader_validates_with_naga() {
+    let src = edmpose_render::SILHOUETTE_WGSL.replace("MAX_LINKS", "13");
+    let module = naga::front::wgsl::parse_str(&src).expect("WGSL parses");
+    naga::valid::Validator::new(
+        naga::valid::ValidationFlags::all(),
+        naga::valid::Capabilities::empty(),
+    )
+    .validate(&module)
+    .expect("WGSL validates");
+}
+
+/// IoU of our render with the mask, the mask read `row_offset` rows up (`mask[y − offset]`
+/// against ours at `y`).
+fn iou(out: &RenderOutput, mask: &image::GrayImage, row_offset: i64) -> f64 {
+    let (w, h) = (out.width as i64, out.height as i64);
+    let (mut inter, mut union) = (0usize, 0usize);
+    for y in 0..h {
+        for x in 0..w {
+            let my = y - row_offset;
+            let a = my >= 0 && my < h && mask.get_pixel(x as u32, my as u32).0[0] > 127;
+            let b = out.link[(y * w + x) as usize] != 0;
+            inter += (a && b) as usize;
+            union += (a || b) as usize;
+        }
+    }
+    inter as f64 / union as f64
+}
+
+/// The dev sets' masks come from pybullet's TinyRenderer, which draws one pixel row higher
+/// than the exact pinhole that the keypoints' `projected_location` (and this renderer) follow.
+/// Measured on every fixture frame: the one-row shift is the best integer alignment, and
+/// after it the silhouettes agree to IoU ≥ 0.99.
+#[test]
+fn ground_truth_silhouettes_match_the_independent_renderer() {
+    let (model, _) = panda();
+    let meshes = load_visual_meshes(&model).unwrap();
+    let cam = intrinsics();
+    let mut r =
+        SilhouetteRenderer::new(context(), &model, &meshes, cam.width, cam.height, 1).unwrap();
+    let mut out = vec![RenderOutput::new(cam.width, cam.height)];
+    for path in fixture_frames() {
+        let frame = read_frame(&path).unwrap();
+        let (q, pose) = truth(&frame, &model);
+        r.render(
+            &cam,
+            &[Hypothesis {
+                joints: &q,
+                camera_from_base: pose,
+            }],
+            &mut out,
+            false,
+        )
+        .unwrap();
+        let mask = image::open(frame.mask_path()).unwrap().to_luma8();
+        let shifted = iou(&out[0], &mask, 1);
+        assert!(
+            shifted >= 0.97,
+            "{}: IoU {shifted:.4} (mask shifted one row)",
+            path.display()
+        );
+        let exact = iou(&out[0], &mask, 0);
+        assert!(
+            exact >= 0.96,
+            "{}: IoU {exact:.4} unshifted",
+            path.display()
+        );
+        for other in [-1, 2] {
+            assert!(
+                iou(&out[0], &mask, other) < shifted,
+                "{}: offset {other} fits better",
+                path.display()
+            );
+        }
+    }
+}
+
+#[test]
+fn depth_matches_fk_at_keypoints_inside_the_silhouette() {
+    let (model, map) = panda();
+    let links = map.link_indices(&model).unwrap();
+    let meshes = load_visual_meshes(&model).unwrap();
+    let cam = intrinsics();
+    let mut r =
+        SilhouetteRenderer::new(context(), &model, &meshes, cam.width, cam.height, 1).unwrap();
+    let mut out = vec![RenderOutput::new(cam.width, cam.height)];
+    let mut data = KinematicsData::new(&model);
+    let mut checked = 0;
+    for path in fixture_frames() {
+        let frame = read_frame(&path).unwrap();
+        let (q, pose) = truth(&frame, &model);
+        r.render(
+            &cam,
+            &[Hypothesis {
+                joints: &q,
+                camera_from_base: pose,
+            }],
+            &mut out,
+            true,
+        )
+        .unwrap();
+        forward_kinematics(&model, &mut data, &q).unwrap();
+        for &l in &links {
+            let p = pose * data.link_origin(l);
+            let px = cam.project(&p);
+            let (x, y) = (px.x.round() as i64, px.y.round() as i64);
+            if x < 0 || y < 0 || x >= cam.width as i64 || y >= cam.height as i64 {
+                continue;
+            }
+            let i = (y as u32 * cam.width + x as u32) as usize;
+            // Only where the keypoint's own link (or its parent, which meets it at the joint)
+            // is what the pixel shows; elsewhere another link occludes the joint centre.
+            let shown = out[0].link[i] as usize;
+            if shown == 0 || (shown - 1 != l && Some(shown - 1) != model.links()[l].parent) {
+                continue;
+            }
+            // The visible surface belongs to the shown link, so it is no farther from the joint
+            // centre than that link's farthest vertex; and it is in front of the centre.
+            let d = out[0].depth_m[i] as f64;
+            let k_in_link = data.base_from_link[shown - 1].inverse() * data.link_origin(l);
+            let reach = meshes[shown - 1]
+                .positions
+                .iter()
+                .map(|v| {
+                    (nalgebra::Point3::new(v[0] as f64, v[1] as f64, v[2] as f64) - k_in_link)
+                        .norm()
+                })
+                .fold(0.0, f64::max);
+            assert!(
+                d <= p.z + 1e-3 && d >= p.z - reach,
+                "{}: depth {d} vs keypoint {} (reach {reach})",
+                path.display(),
+                p.z
+            );
+            // The surface point maps back to the same depth.
+            let link = out[0].link[i] as usize - 1;
+            let sp = out[0].point_in_link[i];
+            let back = pose
+                * data.base_from_link[link]
+                * nalgebra::Point3::new(sp[0] as f64, sp[1] as f64, sp[2] as f64);
+            assert!(
+                (back.z - d).abs() < 2e-3,
+                "surface point depth {} vs {d}",
+                back.z
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked >= 6, "only {checked} keypoints checked");
+}
+
+#[test]
+fn a_batch_equals_single_renders_pixel_for_pixel() {
+    let (model, _) = panda();
+    let meshes = edmpose_render::simplify_meshes(&load_visual_meshes(&model).unwrap(), 0.2);
+    let cam = intrinsics().scaled(320, 240);
+    let frames: Vec<_> = fixture_frames()
+        .iter()
+        .map(|p| truth(&read_frame(p).unwrap(), &model))
+        .collect();
+    let mut r = SilhouetteRenderer::new(context(), &model, &meshes, 320, 240, 4).unwrap();
+    let mut hyps: Vec<Hypothesis> = frames
+        .iter()
+        .map(|(q, p)| Hypothesis {
+            joints: q,
+            camera_from_base: *p,
+        })
+        .collect();
+    hyps.push(hyps[0]);
+    let mut batch: Vec<RenderOutput> = (0..4).map(|_| RenderOutput::new(320, 240)).collect();
+    r.render(&cam, &hyps, &mut batch, true).unwrap();
+    for (h, b) in hyps.iter().zip(&batch) {
+        let mut single = vec![RenderOutput::new(320, 240)];
+        r.render(&cam, std::slice::from_ref(h), &mut single, true)
+            .unwrap();
+        assert_eq!(single[0].link, b.link);
+        assert_eq!(single[0].depth_m, b.depth_m);
+        assert!(b.area() > 500);
+    }
+}

@@ -1,0 +1,221 @@
+//! The initializer end to end through the CLI with the shipped weights, on fixture frames.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use edmpose::dataset::read_frame;
+use edmpose::robot::angle_difference;
+
+fn fixture(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(rel)
+}
+
+fn edmpose(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_edmpose"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn estimate_json(frame: &Path, extra: &[&str]) -> serde_json::Value {
+    let f = frame.to_str().unwrap();
+    let mut args = vec!["estimate", "--frame", f, "--json"];
+    args.extend_from_slice(extra);
+    let out = edmpose(&args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("stdout is exactly one JSON object")
+}
+
+fn max_error_deg(json: &serde_json::Value, frame: &Path, joints: &[&str]) -> f64 {
+    let truth = read_frame(frame).unwrap();
+    joints
+        .iter()
+        .map(|j| {
+            let est = json["joints"][*j].as_f64().unwrap();
+            angle_difference(est, truth.joint(j).unwrap())
+                .abs()
+                .to_degrees()
+        })
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn estimate_json_has_the_documented_shape_and_is_accurate() {
+    for name in ["000000.json", "000007.json", "000042.json"] {
+        let frame = fixture(&format!("realsense/{name}"));
+        let json = estimate_json(&frame, &[]);
+        let keys: Vec<&String> = json.as_object().unwrap().keys().collect();
+        assert_eq!(
+            keys,
+            [
+                "joints",
+                "camera_from_base",
+                "observed_joints",
+                "iterations",
+                "timing_ms"
+            ]
+        );
+        assert_eq!(json["joints"].as_object().unwrap().len(), 7);
+        assert_eq!(json["camera_from_base"].as_array().unwrap().len(), 4);
+        let observed: Vec<&str> = json["observed_joints"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_str().unwrap())
+            .collect();
+        assert_eq!(
+            observed,
+            [
+                "panda_joint2",
+                "panda_joint3",
+                "panda_joint4",
+                "panda_joint5",
+                "panda_joint6"
+            ]
+        );
+        assert!(json["timing_ms"]["initializer"].as_f64().unwrap() > 0.0);
+        let err = max_error_deg(&json, &frame, &observed);
+        assert!(
+            err < 10.0,
+            "{name}: unknown camera, worst observed joint {err}°"
+        );
+
+        // A calibrated camera makes joint 1 observable too.
+        let json = estimate_json(&frame, &["--camera-pose", "truth"]);
+        let observed: Vec<&str> = json["observed_joints"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_str().unwrap())
+            .collect();
+        assert_eq!(observed.len(), 6);
+        let err = max_error_deg(&json, &frame, &observed);
+        assert!(err < 10.0, "{name}: known camera, worst joint {err}°");
+    }
+}
+
+#[test]
+fn estimate_is_deterministic_and_regressor_alone_runs() {
+    let frame = fixture("realsense/000007.json");
+    let a = estimate_json(&frame, &[]);
+    let b = estimate_json(&frame, &[]);
+    assert_eq!(a["joints"], b["joints"]);
+    assert_eq!(a["camera_from_base"], b["camera_from_base"]);
+    let paper = estimate_json(&frame, &["--keypoint-fit", "off"]);
+    assert_eq!(paper["joints"].as_object().unwrap().len(), 7);
+}
+
+#[test]
+fn real_dream_frames_estimate_with_a_calibrated_camera_file() {
+    // Real annotations have no camera_from_base: `truth` is the rigid fit of FK keypoints.
+    let frame = fixture("dream-real/000000.json");
+    let json = estimate_json(&frame, &["--camera-pose", "truth"]);
+    let err = max_error_deg(
+        &json,
+        &frame,
+        &["panda_joint2", "panda_joint4", "panda_joint6"],
+    );
+    assert!(err < 10.0, "worst {err}°");
+    // A camera-pose file gives the same thing.
+    let dir = std::env::temp_dir().join(format!("edmpose-pose-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let pose_file = dir.join("pose.json");
+    std::fs::write(
+        &pose_file,
+        serde_json::json!({"camera_from_base": json["camera_from_base"]}).to_string(),
+    )
+    .unwrap();
+    let from_file = estimate_json(&frame, &["--camera-pose", pose_file.to_str().unwrap()]);
+    let e2 = max_error_deg(
+        &from_file,
+        &frame,
+        &["panda_joint2", "panda_joint4", "panda_joint6"],
+    );
+    assert!(e2 < 10.0, "worst {e2}°");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn missing_keypoints_are_handled_then_refused() {
+    let dir = std::env::temp_dir().join(format!("edmpose-missing-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::copy(
+        fixture("realsense/_camera_settings.json"),
+        dir.join("_camera_settings.json"),
+    )
+    .unwrap();
+    let text = std::fs::read_to_string(fixture("realsense/000042.json")).unwrap();
+    let mut json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    json["objects"][0]["keypoints"][3]["projected_location"] = serde_json::Value::Null;
+    std::fs::write(dir.join("000001.json"), json.to_string()).unwrap();
+    let out = edmpose(&[
+        "estimate",
+        "--frame",
+        dir.join("000001.json").to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "one missing keypoint is handled: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for k in [0, 1, 2] {
+        json["objects"][0]["keypoints"][k]["projected_location"] = serde_json::Value::Null;
+    }
+    std::fs::write(dir.join("000002.json"), json.to_string()).unwrap();
+    let out = edmpose(&[
+        "estimate",
+        "--frame",
+        dir.join("000002.json").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("only 3 of 7 keypoints are present"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn eval_writes_the_documented_json() {
+    let dir = std::env::temp_dir().join(format!("edmpose-eval-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out_json = dir.join("eval.json");
+    let out = edmpose(&[
+        "eval",
+        "--dataset",
+        fixture("realsense").to_str().unwrap(),
+        "--camera-pose",
+        "truth",
+        "--json",
+        out_json.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out_json).unwrap()).unwrap();
+    let set = &doc["datasets"][0];
+    assert_eq!(set["frames"], 3);
+    let row = &set["results"][0];
+    assert_eq!(row["iterations"], 0);
+    for key in [
+        "mae_deg",
+        "mae_deg_observed",
+        "mae_deg_all",
+        "top50_mae_deg_observed",
+        "add_mm",
+        "ms_per_frame",
+    ] {
+        assert!(!row[key].is_null(), "missing {key}");
+    }
+    assert_eq!(row["mae_deg"].as_object().unwrap().len(), 7);
+    assert!(row["mae_deg_observed"].as_f64().unwrap() < 5.0);
+    std::fs::remove_dir_all(&dir).ok();
+}
