@@ -33,6 +33,9 @@ pub fn matrix_rows(pose: &Isometry3<f64>) -> [[f64; 4]; 4] {
     rows
 }
 
+/// FK keypoints (base frame) and the matching camera-frame locations.
+pub type KeypointPairs = (Vec<Point3<f64>>, Vec<Point3<f64>>);
+
 /// A frame with everything the stages need.
 #[derive(Debug, Clone)]
 pub struct LoadedFrame {
@@ -109,10 +112,7 @@ impl LoadedFrame {
 
     /// FK keypoints (base frame, true joints) and the frame's camera-frame locations, for the
     /// keypoints that have both.
-    pub fn true_keypoints(
-        &self,
-        robot: &Robot,
-    ) -> Result<(Vec<Point3<f64>>, Vec<Point3<f64>>), Error> {
+    pub fn true_keypoints(&self, robot: &Robot) -> Result<KeypointPairs, Error> {
         let q = self.true_joints(robot)?;
         let mut data = KinematicsData::new(&robot.model);
         forward_kinematics(&robot.model, &mut data, &q)?;

@@ -9,10 +9,12 @@ use std::path::{Path, PathBuf};
 
 pub mod eval;
 pub mod frame;
+pub mod overlay;
 
 pub use edmpose_dataset as dataset;
 pub use edmpose_geometry as geometry;
 pub use edmpose_regress as regress;
+pub use edmpose_render as render;
 pub use edmpose_robot as robot;
 
 use edmpose_geometry::point_set::PointSetError;
@@ -35,6 +37,10 @@ pub enum Error {
     Weights(#[from] edmpose_regress::MlpError),
     #[error(transparent)]
     Init(#[from] edmpose_regress::InitError),
+    #[error(transparent)]
+    Render(#[from] edmpose_render::RenderError),
+    #[error("{path}: {message}")]
+    Image { path: PathBuf, message: String },
     #[error("{0}")]
     Input(String),
 }

@@ -90,6 +90,34 @@ enum Command {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Render a silhouette mask: of a frame's ground truth (`--frame F --truth`), or of given
+    /// joints, camera and pose (`--joints … --camera FILE --pose FILE`).
+    Render {
+        #[command(flatten)]
+        robot: RobotArgs,
+        /// A DREAM frame whose ground truth to render (with `--truth`).
+        #[arg(long)]
+        frame: Option<PathBuf>,
+        /// Render the frame's ground truth (its joints and camera_from_base, or the rigid fit
+        /// of its 3D keypoints).
+        #[arg(long)]
+        truth: bool,
+        /// Joint angles, radians, chain order (without `--frame`).
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        joints: Option<Vec<f64>>,
+        /// Camera settings (`_camera_settings.json` format); default beside the frame.
+        #[arg(long)]
+        camera: Option<PathBuf>,
+        /// Camera pose file: a JSON 4×4 `camera_from_base` (without `--frame`).
+        #[arg(long)]
+        pose: Option<PathBuf>,
+        /// Output mask PNG (0 background / 255 robot), the image's size.
+        #[arg(long)]
+        out: PathBuf,
+        /// Also draw the silhouette outline and keypoints over the frame's RGB image.
+        #[arg(long)]
+        overlay: Option<PathBuf>,
+    },
     /// Train the EDM regressor on synthetic data generated from the URDF.
     Train {
         #[command(flatten)]
@@ -178,6 +206,7 @@ fn is_input_error(e: &anyhow::Error) -> bool {
             || c.is::<edmpose::dataset::DatasetError>()
             || c.is::<edmpose::geometry::PoseError>()
             || c.is::<edmpose::geometry::point_set::PointSetError>()
+            || c.is::<edmpose::render::RenderError>()
     })
 }
 
@@ -216,6 +245,27 @@ fn run(cli: Cli) -> Result<()> {
             dataset,
             json,
         } => eval(&robot.load()?, &init, &dataset, json.as_deref()),
+        Command::Render {
+            robot,
+            frame,
+            truth,
+            joints,
+            camera,
+            pose,
+            out,
+            overlay,
+        } => render(
+            &robot.load()?,
+            RenderRequest {
+                frame: frame.as_deref(),
+                truth,
+                joints: joints.as_deref(),
+                camera: camera.as_deref(),
+                pose: pose.as_deref(),
+                out: &out,
+                overlay: overlay.as_deref(),
+            },
+        ),
         Command::Train {
             robot,
             out,
@@ -588,4 +638,118 @@ fn print_table(
         );
     }
     println!("(mean absolute error, degrees; * = not observed by the input)");
+}
+
+struct RenderRequest<'a> {
+    frame: Option<&'a std::path::Path>,
+    truth: bool,
+    joints: Option<&'a [f64]>,
+    camera: Option<&'a std::path::Path>,
+    pose: Option<&'a std::path::Path>,
+    out: &'a std::path::Path,
+    overlay: Option<&'a std::path::Path>,
+}
+
+fn render(robot: &Robot, req: RenderRequest) -> Result<()> {
+    use edmpose::geometry::PinholeIntrinsics;
+    let (q, camera_from_base, intrinsics, frame) = match req.frame {
+        Some(path) => {
+            if !req.truth {
+                return Err(edmpose::Error::Input(
+                    "--frame needs --truth (render the frame's ground truth)".into(),
+                )
+                .into());
+            }
+            if req.joints.is_some() || req.pose.is_some() {
+                return Err(edmpose::Error::Input(
+                    "--frame --truth takes no --joints or --pose".into(),
+                )
+                .into());
+            }
+            let f = LoadedFrame::read(robot, path, req.camera)?;
+            (
+                f.true_joints(robot)?,
+                f.true_camera_from_base(robot)?,
+                f.intrinsics,
+                Some(f),
+            )
+        }
+        None => {
+            let (Some(joints), Some(camera), Some(pose)) = (req.joints, req.camera, req.pose)
+            else {
+                return Err(edmpose::Error::Input(
+                    "give --frame F --truth, or --joints, --camera and --pose".into(),
+                )
+                .into());
+            };
+            let c = edmpose::dataset::read_camera_settings(camera)?;
+            let m = edmpose::dataset::read_camera_pose(pose)?;
+            robot.model.check_joints(joints)?;
+            let intrinsics = PinholeIntrinsics {
+                fx: c.fx,
+                fy: c.fy,
+                cx: c.cx,
+                cy: c.cy,
+                width: c.width,
+                height: c.height,
+            };
+            (joints.to_vec(), isometry_from_matrix(&m), intrinsics, None)
+        }
+    };
+    let meshes = load_visual_meshes(&robot.model)?;
+    let ctx = edmpose::render::GpuContext::new()?;
+    let mut renderer = edmpose::render::SilhouetteRenderer::new(
+        ctx,
+        &robot.model,
+        &meshes,
+        intrinsics.width,
+        intrinsics.height,
+        1,
+    )?;
+    let mut out = vec![edmpose::render::RenderOutput::new(
+        intrinsics.width,
+        intrinsics.height,
+    )];
+    renderer.render(
+        &intrinsics,
+        &[edmpose::render::Hypothesis {
+            joints: &q,
+            camera_from_base,
+        }],
+        &mut out,
+        false,
+    )?;
+    edmpose::overlay::save_png(
+        &image::DynamicImage::ImageLuma8(edmpose::overlay::mask_image(&out[0])),
+        req.out,
+    )?;
+    eprintln!(
+        "wrote {} ({} robot pixels, {})",
+        req.out.display(),
+        out[0].area(),
+        renderer.adapter()
+    );
+    if let Some(path) = req.overlay {
+        let frame = frame.as_ref().ok_or_else(|| {
+            edmpose::Error::Input("--overlay draws over a frame's RGB image: give --frame".into())
+        })?;
+        let rgb_path = frame.frame.rgb_path().ok_or_else(|| {
+            edmpose::Error::Input(format!(
+                "{}: no NNNNNN.rgb.png/jpg beside the frame",
+                frame.frame.path.display()
+            ))
+        })?;
+        let mut img = edmpose::overlay::load_rgb(&rgb_path)?;
+        let mut data = KinematicsData::new(&robot.model);
+        forward_kinematics(&robot.model, &mut data, &q)?;
+        let model_px: Vec<_> = robot
+            .keypoint_links
+            .iter()
+            .map(|&l| intrinsics.project(&(camera_from_base * data.link_origin(l))))
+            .collect();
+        edmpose::overlay::draw_overlay(&mut img, &out[0], &frame.pixels, &model_px);
+        edmpose::overlay::save_png(&image::DynamicImage::ImageRgb8(img), path)?;
+        eprintln!("wrote {}", path.display());
+    }
+    Ok(())
 }

@@ -57,7 +57,7 @@ pub fn mds_backward(tape: &MdsTape, g_points: &[Vector3<f64>], g_d: &mut DMatrix
         let gp = nalgebra::DVector::from_vec(gp);
         let g_lambda = gp.dot(&uk) / (2.0 * sl);
         let g_u = &gp * sl;
-        g_g += (&uk * uk.transpose()) * g_lambda;
+        g_g += (uk * uk.transpose()) * g_lambda;
         for j in 0..n {
             if j == e {
                 continue;
@@ -68,7 +68,7 @@ pub fn mds_backward(tape: &MdsTape, g_points: &[Vector3<f64>], g_d: &mut DMatrix
             }
             let uj = u.column(j);
             let coef = uj.dot(&g_u) / gap;
-            g_g += (&uj * uk.transpose()) * coef;
+            g_g += (uj * uk.transpose()) * coef;
         }
     }
     let g_g = (&g_g + g_g.transpose()) * 0.5;

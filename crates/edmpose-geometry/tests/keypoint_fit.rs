@@ -157,11 +157,8 @@ fn fit_from_a_perturbed_start_recovers_clean_keypoints() {
         };
         let fit = fit_keypoints(&model, &mut data, &obs, &q0, &pose, &options).unwrap();
         assert!(fit.rms_px < 1e-6, "rms {}", fit.rms_px);
-        for i in 0..6 {
-            assert!(
-                angle_difference(fit.joints[i], q[i]).abs() < 1e-5,
-                "joint {i}"
-            );
+        for (i, (a, b)) in fit.joints.iter().zip(&q).take(6).enumerate() {
+            assert!(angle_difference(*a, *b).abs() < 1e-5, "joint {i}");
         }
         // Unknown camera: pose moves too; the reprojection still reaches zero.
         let pose0 = twist_exp(&Vector6::new(0.02, -0.02, 0.01, 0.02, 0.01, -0.03)) * pose;

@@ -95,7 +95,7 @@ pub fn compute_features(
         r2 += (intrinsics.normalize(p) - centre).norm_squared();
     }
     let scale2 = r2 / present as f64;
-    if !(scale2 > 1e-18) {
+    if scale2.is_nan() || scale2 <= 1e-18 {
         return Err(FeatureError::Degenerate);
     }
     let inv = 1.0 / scale2.sqrt();

@@ -485,8 +485,8 @@ impl Initializer {
                 };
                 all_starts.push((s.clone(), pose));
                 if self.config.flip_hypotheses {
-                    for i in 0..self.model.dof() {
-                        if free_joints[i] {
+                    for (i, &free) in free_joints.iter().enumerate() {
+                        if free {
                             if let Some(f) = self.flip_joint(s, i, &pose, input) {
                                 if let Ok(fp) = self.pose_for(&f, input) {
                                     all_starts.push((f, fp));

@@ -448,7 +448,7 @@ pub fn train(
             sum_d += d;
             iteration += 1;
             bar.inc(1);
-            if iteration % 20 == 0 {
+            if iteration.is_multiple_of(20) {
                 bar.set_message(format!(
                     "epoch {}/{} loss {l:.3} (Lc {c:.3} Ld {d:.3}) lr {lr:.1e}",
                     epoch + 1,

@@ -12,6 +12,7 @@
 
 mod context;
 mod lod;
+pub mod metrics;
 mod renderer;
 
 pub use context::{GpuContext, RenderError};

@@ -123,9 +123,8 @@ impl SilhouetteRenderer {
         max_batch: u32,
     ) -> Result<Self, RenderError> {
         let num_links = model.links().len();
-        let max_links = ((ctx.device.limits().max_uniform_buffer_binding_size as u64
-            - HEADER_BYTES)
-            / 64) as usize;
+        let max_links =
+            ((ctx.device.limits().max_uniform_buffer_binding_size - HEADER_BYTES) / 64) as usize;
         if num_links > max_links.min(1024) {
             return Err(RenderError::TooManyLinks {
                 links: num_links,
@@ -419,6 +418,7 @@ impl SilhouetteRenderer {
             }
         }
         self.ctx.queue.submit(Some(encoder.finish()));
+        #[allow(clippy::needless_range_loop)]
         for k in 0..kinds {
             let row = self.targets.padded_row[k] as u64;
             let bytes = row * h as u64 * hypotheses.len() as u64;

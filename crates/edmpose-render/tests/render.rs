@@ -246,3 +246,38 @@ fn a_batch_equals_single_renders_pixel_for_pixel() {
         assert!(b.area() > 500);
     }
 }
+
+/// The refinement's simplified meshes (15 % of the triangles) against the full meshes, at the
+/// refinement's 320×240 on the fixture frames.
+#[test]
+fn simplified_meshes_stay_within_a_pixel_of_the_full_meshes() {
+    use edmpose_render::metrics::{boundary_distance, iou};
+    let (model, _) = panda();
+    let full = load_visual_meshes(&model).unwrap();
+    let lod = edmpose_render::simplify_meshes(&full, 0.15);
+    let tris: usize = lod.iter().map(|m| m.triangle_count()).sum();
+    assert!(tris < 25_000, "{tris} triangles");
+    let cam = intrinsics().scaled(320, 240);
+    let mut rf = SilhouetteRenderer::new(context(), &model, &full, 320, 240, 1).unwrap();
+    let mut rl = SilhouetteRenderer::new(context(), &model, &lod, 320, 240, 1).unwrap();
+    let mut a = vec![RenderOutput::new(320, 240)];
+    let mut b = vec![RenderOutput::new(320, 240)];
+    for path in fixture_frames() {
+        let (q, pose) = truth(&read_frame(&path).unwrap(), &model);
+        let h = [Hypothesis {
+            joints: &q,
+            camera_from_base: pose,
+        }];
+        rf.render(&cam, &h, &mut a, false).unwrap();
+        rl.render(&cam, &h, &mut b, false).unwrap();
+        let ma: Vec<bool> = a[0].link.iter().map(|&l| l != 0).collect();
+        let mb: Vec<bool> = b[0].link.iter().map(|&l| l != 0).collect();
+        let i = iou(&ma, &mb);
+        let (mean, max) = boundary_distance(&ma, &mb, 320, 240);
+        assert!(
+            i > 0.97 && mean < 0.5 && max <= 3.0,
+            "{}: IoU {i:.4}, boundary mean {mean:.2} max {max:.2} px",
+            path.display()
+        );
+    }
+}

@@ -1,0 +1,46 @@
+//! Render + readback on whatever adapter `GpuContext::new` finds (lavapipe without a GPU):
+//! single silhouettes at 640×480 and 320×240 (full and simplified meshes) and a batch of 16.
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use edmpose::frame::LoadedFrame;
+use edmpose::render::{simplify_meshes, GpuContext, Hypothesis, RenderOutput, SilhouetteRenderer};
+use edmpose::robot::load_visual_meshes;
+use edmpose::{assets_dir, default_robot_urdf, Robot};
+
+fn bench(c: &mut Criterion) {
+    let robot = Robot::load(&default_robot_urdf(), None).unwrap();
+    let frame =
+        LoadedFrame::read(&robot, &assets_dir().join("examples/000000.json"), None).unwrap();
+    let q = frame.true_joints(&robot).unwrap();
+    let pose = frame.true_camera_from_base(&robot).unwrap();
+    let full = load_visual_meshes(&robot.model).unwrap();
+    let lod = simplify_meshes(&full, 0.15);
+    let mut group = c.benchmark_group("render");
+    group.sample_size(20);
+    for (name, meshes, w, h, batch) in [
+        ("full 640x480", &full, 640, 480, 1),
+        ("lod 640x480", &lod, 640, 480, 1),
+        ("lod 320x240", &lod, 320, 240, 1),
+        ("lod 320x240 batch 16", &lod, 320, 240, 16),
+    ] {
+        let ctx = GpuContext::new().unwrap();
+        eprintln!("adapter: {}", ctx.describe());
+        let mut r = SilhouetteRenderer::new(ctx, &robot.model, meshes, w, h, batch).unwrap();
+        let cam = frame.intrinsics.scaled(w, h);
+        let hyps: Vec<Hypothesis> = (0..batch)
+            .map(|_| Hypothesis {
+                joints: &q,
+                camera_from_base: pose,
+            })
+            .collect();
+        let mut outs: Vec<RenderOutput> = (0..batch).map(|_| RenderOutput::new(w, h)).collect();
+        group.throughput(Throughput::Elements(batch as u64));
+        group.bench_function(name, |b| {
+            b.iter(|| r.render(&cam, &hyps, &mut outs, true).unwrap())
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

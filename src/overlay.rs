@@ -1,0 +1,86 @@
+//! Mask PNGs and overlays (silhouette outline and keypoints drawn over the RGB image).
+
+use std::path::Path;
+
+use image::{GrayImage, Luma, Rgb, RgbImage};
+use nalgebra::Vector2;
+
+use crate::render::RenderOutput;
+use crate::Error;
+
+/// The rendered silhouette as a binary mask (0 / 255).
+pub fn mask_image(out: &RenderOutput) -> GrayImage {
+    GrayImage::from_fn(out.width, out.height, |x, y| {
+        Luma([if out.is_robot(x, y) { 255 } else { 0 }])
+    })
+}
+
+/// Write a PNG, naming the file in errors.
+pub fn save_png(img: &image::DynamicImage, path: &Path) -> Result<(), Error> {
+    img.save_with_format(path, image::ImageFormat::Png)
+        .map_err(|e| Error::Image {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })
+}
+
+/// Read an RGB image, naming the file in errors.
+pub fn load_rgb(path: &Path) -> Result<RgbImage, Error> {
+    Ok(image::open(path)
+        .map_err(|e| Error::Image {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?
+        .to_rgb8())
+}
+
+/// Draw the silhouette's outline (green) and keypoints: `observed` as red crosses, `model`
+/// (projected FK keypoints) as blue dots.
+pub fn draw_overlay(
+    base: &mut RgbImage,
+    out: &RenderOutput,
+    observed: &[Option<Vector2<f64>>],
+    model: &[Vector2<f64>],
+) {
+    let (w, h) = (out.width.min(base.width()), out.height.min(base.height()));
+    for y in 0..h {
+        for x in 0..w {
+            if !out.is_robot(x, y) {
+                continue;
+            }
+            let edge = [(-1i32, 0i32), (1, 0), (0, -1), (0, 1)]
+                .iter()
+                .any(|(dx, dy)| {
+                    let (nx, ny) = (x as i32 + dx, y as i32 + dy);
+                    nx < 0
+                        || ny < 0
+                        || nx >= w as i32
+                        || ny >= h as i32
+                        || !out.is_robot(nx as u32, ny as u32)
+                });
+            if edge {
+                base.put_pixel(x, y, Rgb([0, 255, 0]));
+            }
+        }
+    }
+    let mut put = |x: i64, y: i64, c: Rgb<u8>| {
+        if x >= 0 && y >= 0 && (x as u32) < base.width() && (y as u32) < base.height() {
+            base.put_pixel(x as u32, y as u32, c);
+        }
+    };
+    for p in observed.iter().flatten() {
+        let (x, y) = (p.x.round() as i64, p.y.round() as i64);
+        for d in -4..=4 {
+            put(x + d, y, Rgb([255, 0, 0]));
+            put(x, y + d, Rgb([255, 0, 0]));
+        }
+    }
+    for p in model {
+        let (x, y) = (p.x.round() as i64, p.y.round() as i64);
+        for dy in -2..=2 {
+            for dx in -2..=2 {
+                put(x + dx, y + dy, Rgb([0, 80, 255]));
+            }
+        }
+    }
+}

@@ -1,0 +1,119 @@
+//! `edmpose render` end to end on fixture frames.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn fixture(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(rel)
+}
+
+fn edmpose(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_edmpose"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("edmpose-render-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+#[test]
+fn truth_mask_matches_the_dataset_mask_and_arbitrary_input_agrees() {
+    let frame = fixture("realsense/000007.json");
+    let out = tmp("mask.png");
+    let overlay = tmp("overlay.png");
+    let r = edmpose(&[
+        "render",
+        "--frame",
+        frame.to_str().unwrap(),
+        "--truth",
+        "--out",
+        out.to_str().unwrap(),
+        "--overlay",
+        overlay.to_str().unwrap(),
+    ]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let ours = image::open(&out).unwrap().to_luma8();
+    let theirs = image::open(fixture("realsense/000007.mask.png"))
+        .unwrap()
+        .to_luma8();
+    assert_eq!(ours.dimensions(), theirs.dimensions());
+    assert!(
+        ours.pixels().all(|p| p.0[0] == 0 || p.0[0] == 255),
+        "binary mask"
+    );
+    // pybullet's masks sit one row above the exact pinhole (see the renderer's tests).
+    let (w, h) = ours.dimensions();
+    let (mut inter, mut union) = (0, 0);
+    for y in 1..h {
+        for x in 0..w {
+            let a = ours.get_pixel(x, y).0[0] > 0;
+            let b = theirs.get_pixel(x, y - 1).0[0] > 127;
+            inter += (a && b) as u32;
+            union += (a || b) as u32;
+        }
+    }
+    assert!(inter as f64 / union as f64 > 0.97);
+    assert_eq!(
+        image::open(&overlay).unwrap().to_rgb8().dimensions(),
+        (w, h)
+    );
+
+    // The same pose given explicitly renders the same mask.
+    let text = std::fs::read_to_string(&frame).unwrap();
+    let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let joints: Vec<String> = json["sim_state"]["joints"].as_array().unwrap()[..7]
+        .iter()
+        .map(|j| format!("{:.17}", j["position"].as_f64().unwrap()))
+        .collect();
+    let pose = tmp("pose.json");
+    std::fs::write(&pose, json["objects"][0]["camera_from_base"].to_string()).unwrap();
+    let out2 = tmp("mask2.png");
+    let r = edmpose(&[
+        "render",
+        "--joints",
+        &joints.join(","),
+        "--camera",
+        fixture("realsense/_camera_settings.json").to_str().unwrap(),
+        "--pose",
+        pose.to_str().unwrap(),
+        "--out",
+        out2.to_str().unwrap(),
+    ]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let again = image::open(&out2).unwrap().to_luma8();
+    let differ = ours
+        .pixels()
+        .zip(again.pixels())
+        .filter(|(a, b)| a != b)
+        .count();
+    assert!(differ < 20, "{differ} pixels differ");
+}
+
+#[test]
+fn render_rejects_incomplete_requests() {
+    let frame = fixture("realsense/000007.json");
+    let out = tmp("x.png");
+    let r = edmpose(&[
+        "render",
+        "--frame",
+        frame.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(r.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&r.stderr).contains("--truth"));
+    let r = edmpose(&[
+        "render",
+        "--joints",
+        "0,0,0,-1,0,1,0",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(r.status.code(), Some(2));
+}
