@@ -14,6 +14,9 @@ pub struct FrameScore {
     pub joint_error_deg: Vec<f64>,
     /// Mean over the observed joints, degrees.
     pub observed_mae_deg: f64,
+    /// The same, for the best of the estimate's exact keypoint aliases (the Panda's shoulder
+    /// flip): what keypoints can determine at all. Diagnostic; the truth only picks the alias.
+    pub observed_mae_deg_up_to_alias: f64,
     /// Mean distance of the estimated keypoints (camera frame) from the true ones, mm.
     pub add_mm: f64,
     pub ms: f64,
@@ -24,23 +27,33 @@ pub fn score_frame(
     robot: &Robot,
     frame: &LoadedFrame,
     joints: &[f64],
+    aliases: &[Vec<f64>],
     camera_from_base: &Isometry3<f64>,
     observed: &[bool],
     ms: f64,
 ) -> Result<FrameScore, Error> {
     let truth = frame.true_joints(robot)?;
-    let joint_error_deg: Vec<f64> = joints
+    let errors = |q: &[f64]| -> Vec<f64> {
+        q.iter()
+            .zip(&truth)
+            .map(|(a, b)| angle_difference(*a, *b).abs().to_degrees())
+            .collect()
+    };
+    let observed_mean = |e: &[f64]| -> f64 {
+        let obs: Vec<f64> = e
+            .iter()
+            .zip(observed)
+            .filter(|(_, &o)| o)
+            .map(|(e, _)| *e)
+            .collect();
+        obs.iter().sum::<f64>() / obs.len().max(1) as f64
+    };
+    let joint_error_deg = errors(joints);
+    let observed_mae_deg = observed_mean(&joint_error_deg);
+    let observed_mae_deg_up_to_alias = aliases
         .iter()
-        .zip(&truth)
-        .map(|(a, b)| angle_difference(*a, *b).abs().to_degrees())
-        .collect();
-    let obs: Vec<f64> = joint_error_deg
-        .iter()
-        .zip(observed)
-        .filter(|(_, &o)| o)
-        .map(|(e, _)| *e)
-        .collect();
-    let observed_mae_deg = obs.iter().sum::<f64>() / obs.len().max(1) as f64;
+        .map(|a| observed_mean(&errors(a)))
+        .fold(observed_mae_deg, f64::min);
     // ADD: estimated keypoints in the camera frame vs the truth.
     let true_cam = frame.true_camera_from_base(robot)?;
     let mut data = KinematicsData::new(&robot.model);
@@ -62,6 +75,7 @@ pub fn score_frame(
     Ok(FrameScore {
         joint_error_deg,
         observed_mae_deg,
+        observed_mae_deg_up_to_alias,
         add_mm,
         ms,
     })
@@ -75,6 +89,8 @@ pub struct ResultRow {
     pub mae_deg_observed: f64,
     pub mae_deg_all: f64,
     pub top50_mae_deg_observed: f64,
+    /// Mean over frames of [`FrameScore::observed_mae_deg_up_to_alias`].
+    pub alias_mae_deg_observed: f64,
     pub add_mm: f64,
     pub ms_per_frame: f64,
 }
@@ -99,6 +115,11 @@ pub fn aggregate(robot: &Robot, iterations: usize, scores: &[FrameScore]) -> Res
         mae_deg_observed: per_frame.iter().sum::<f64>() / n,
         mae_deg_all: all / dof as f64,
         top50_mae_deg_observed: per_frame.iter().take(half).sum::<f64>() / half as f64,
+        alias_mae_deg_observed: scores
+            .iter()
+            .map(|s| s.observed_mae_deg_up_to_alias)
+            .sum::<f64>()
+            / n,
         add_mm: scores.iter().map(|s| s.add_mm).sum::<f64>() / n,
         ms_per_frame: scores.iter().map(|s| s.ms).sum::<f64>() / n,
     }

@@ -560,10 +560,16 @@ fn eval(
                     camera_from_base,
                 })?;
                 let ms = t0.elapsed().as_secs_f64() * 1e3;
+                let aliases: Vec<Vec<f64>> = init
+                    .aliases()
+                    .iter()
+                    .map(|&a| init.apply_alias(&est.joints, a))
+                    .collect();
                 Ok(edmpose::eval::score_frame(
                     robot,
                     &frame,
                     &est.joints,
+                    &aliases,
                     &est.camera_from_base,
                     &est.observed,
                     ms,
@@ -633,11 +639,19 @@ fn print_table(
             print!(" {:>8.2}", r.mae_deg[*n].as_f64().unwrap_or(f64::NAN));
         }
         println!(
-            " {:>9.2} {:>8.2} {:>8.2} {:>8.1} {:>8.2}",
-            r.mae_deg_observed, r.mae_deg_all, r.top50_mae_deg_observed, r.add_mm, r.ms_per_frame
+            " {:>9.2} {:>8.2} {:>8.2} {:>8.2} {:>8.1} {:>8.2}",
+            r.mae_deg_observed,
+            r.mae_deg_all,
+            r.top50_mae_deg_observed,
+            r.alias_mae_deg_observed,
+            r.add_mm,
+            r.ms_per_frame
         );
     }
-    println!("(mean absolute error, degrees; * = not observed by the input)");
+    println!(
+        "(mean absolute error, degrees; * = not observed by the input; alias = observed error \
+         up to the exact keypoint aliases)"
+    );
 }
 
 struct RenderRequest<'a> {

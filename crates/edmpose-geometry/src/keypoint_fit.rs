@@ -7,6 +7,9 @@ use nalgebra::{DMatrix, DVector, Isometry3, Point3, Vector2, Vector3, Vector6};
 use crate::pose::twist_exp;
 use crate::PinholeIntrinsics;
 
+/// Residual (pixels, per axis) of a keypoint behind the camera.
+pub const BEHIND_CAMERA_PX: f64 = 1e4;
+
 /// What the fit sees: keypoint link indices and their pixels (`None` = missing).
 #[derive(Debug, Clone, Copy)]
 pub struct KeypointObservation<'a> {
@@ -36,7 +39,7 @@ pub struct KeypointFit {
 
 /// Reprojection residuals (2 per present keypoint, pixels) at `q`, `camera_from_base`, and
 /// their Jacobian: columns for the free joints in order, then 6 twist columns `(ω, v)` when
-/// `free_pose`. Points behind the camera get residual 0 and a zero row.
+/// `free_pose`. Points behind the camera get [`BEHIND_CAMERA_PX`] and a zero row.
 #[allow(clippy::too_many_arguments)]
 pub fn keypoint_residuals(
     model: &RobotModel,
@@ -70,9 +73,11 @@ pub fn keypoint_residuals(
         let p_base = data.link_origin(link);
         let p = camera_from_base * p_base;
         let target = obs.pixels[k].expect("present");
-        if p.z <= 1e-6 {
-            residuals[2 * row] = 0.0;
-            residuals[2 * row + 1] = 0.0;
+        if p.z <= 1e-3 {
+            // Behind the camera: a large constant residual (no gradient), so no fit can hide
+            // a keypoint there.
+            residuals[2 * row] = BEHIND_CAMERA_PX;
+            residuals[2 * row + 1] = BEHIND_CAMERA_PX;
             if let Some(j) = jacobian.as_deref_mut() {
                 j.row_mut(2 * row).fill(0.0);
                 j.row_mut(2 * row + 1).fill(0.0);

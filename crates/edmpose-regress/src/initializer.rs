@@ -23,6 +23,9 @@ pub struct InitializerConfig {
     pub polish_iterations: usize,
     /// Try the "other side" of each joint (the depth-flip ambiguity) as extra hypotheses.
     pub flip_hypotheses: bool,
+    /// Rounds of basin hopping from the best fit (each tries every joint's flip and the
+    /// mirror, keeps what fits better; stops early when nothing does).
+    pub hop_rounds: usize,
 }
 
 impl Default for InitializerConfig {
@@ -32,6 +35,7 @@ impl Default for InitializerConfig {
             fit_iterations: 12,
             polish_iterations: 25,
             flip_hypotheses: true,
+            hop_rounds: 3,
         }
     }
 }
@@ -94,6 +98,10 @@ pub struct Initializer {
     /// Joints that are a gauge freedom of the camera pose (every keypoint they do not move
     /// lies on their axis): unobservable without a calibrated camera.
     gauge: Vec<bool>,
+    /// Exact keypoint aliases: triples `(i, i+1, i+2)` for which `(q_i + π, −q_{i+1},
+    /// q_{i+2} + π)` moves no keypoint (the Panda's shoulder flip). Keypoints cannot tell
+    /// these apart; the fit tries both and breaks the tie with the regressor's estimate.
+    aliases: Vec<usize>,
     config: InitializerConfig,
 }
 
@@ -157,7 +165,9 @@ impl Initializer {
                     })
             })
             .collect();
+        let aliases = find_aliases(&model, &keypoint_links, &mut data)?;
         Ok(Self {
+            aliases,
             scratch: MlpScratch::new(&mlp),
             features: vec![0.0; info.input_len()],
             output: vec![0.0; info.output_len()],
@@ -186,6 +196,21 @@ impl Initializer {
     /// Joints that are a gauge freedom with an unknown camera (the Panda's joint 1).
     pub fn gauge_joints(&self) -> &[bool] {
         &self.gauge
+    }
+
+    /// Joint triples `(i, i+1, i+2)` (by first index) that are exact keypoint aliases.
+    pub fn aliases(&self) -> &[usize] {
+        &self.aliases
+    }
+
+    /// Apply alias `i`: `(q_i + π, −q_{i+1}, q_{i+2} + π)`, wrapped into the limits.
+    pub fn apply_alias(&self, q: &[f64], i: usize) -> Vec<f64> {
+        let j = self.model.joints();
+        let mut out = q.to_vec();
+        out[i] = wrap_into_limits(q[i] + std::f64::consts::PI, &j[i].limits);
+        out[i + 1] = wrap_into_limits(-q[i + 1], &j[i + 1].limits);
+        out[i + 2] = wrap_into_limits(q[i + 2] + std::f64::consts::PI, &j[i + 2].limits);
+        out
     }
 
     /// Which joints an input determines: observable from the point set, minus the gauge
@@ -471,6 +496,17 @@ impl Initializer {
             }
             let mut best: Option<(Vec<f64>, Isometry3<f64>, f64)> = None;
             let mut tried = 0;
+            for a in self.aliases.clone() {
+                for s in starts.clone() {
+                    let mut t = self.apply_alias(&s, a);
+                    for (i, v) in t.iter_mut().enumerate() {
+                        if !camera_known && self.gauge[i] {
+                            *v = self.model.joints()[i].limits.midpoint();
+                        }
+                    }
+                    starts.push(t);
+                }
+            }
             let base_starts = starts.clone();
             let mut all_starts = Vec::new();
             let mut last_err = None;
@@ -504,14 +540,64 @@ impl Initializer {
                 free_pose: !camera_known,
                 iterations: self.config.fit_iterations,
             };
+            let mut fits: Vec<(Vec<f64>, Isometry3<f64>, f64)> = Vec::new();
             for (s, pose) in &all_starts {
                 let fit = fit_keypoints(&self.model, &mut self.data, &obs, s, pose, &options)?;
                 tried += 1;
-                if best.as_ref().is_none_or(|(_, _, r)| fit.rms_px < *r) {
-                    best = Some((fit.joints, fit.camera_from_base, fit.rms_px));
+                fits.push((fit.joints, fit.camera_from_base, fit.rms_px));
+            }
+            // Fits as good as the best (aliases are exactly as good) are told apart by the
+            // regressor's estimate, the learned prior.
+            let best_rms = fits.iter().map(|f| f.2).fold(f64::INFINITY, f64::min);
+            let prior_distance = |q: &[f64]| -> f64 {
+                (0..q.len())
+                    .filter(|&i| free_joints[i])
+                    .map(|i| angle_difference(q[i], q_reg[i]).abs())
+                    .sum()
+            };
+            for f in fits {
+                if f.2 > best_rms * 1.05 + 0.05 {
+                    continue;
+                }
+                if best
+                    .as_ref()
+                    .is_none_or(|b| prior_distance(&f.0) < prior_distance(&b.0))
+                {
+                    best = Some(f);
                 }
             }
-            let (bq, bp, _) = best.expect("at least one hypothesis");
+            let (mut bq, mut bp, mut br) = best.expect("at least one hypothesis");
+            // Basin hopping: from the best fit, try the other side of each joint (and the
+            // mirror) and keep any that fits better, for a few rounds.
+            for _ in 0..self.config.hop_rounds {
+                let mut improved = false;
+                let mut candidates: Vec<Vec<f64>> = Vec::new();
+                if self.config.flip_hypotheses {
+                    for (i, &free) in free_joints.iter().enumerate() {
+                        if free {
+                            if let Some(f) = self.flip_joint(&bq, i, &bp, input) {
+                                candidates.push(f);
+                            }
+                        }
+                    }
+                }
+                candidates.push(self.mirror(&bq));
+                for c in candidates {
+                    let starts_for_c = [Some(bp), self.pose_for(&c, input).ok()];
+                    for pose in starts_for_c.into_iter().flatten() {
+                        let fit =
+                            fit_keypoints(&self.model, &mut self.data, &obs, &c, &pose, &options)?;
+                        tried += 1;
+                        if fit.rms_px < br * 0.999 - 1e-9 {
+                            (bq, bp, br) = (fit.joints, fit.camera_from_base, fit.rms_px);
+                            improved = true;
+                        }
+                    }
+                }
+                if !improved {
+                    break;
+                }
+            }
             let fit = fit_keypoints(
                 &self.model,
                 &mut self.data,
@@ -542,4 +628,60 @@ impl Initializer {
             hypotheses,
         })
     }
+}
+
+/// Exact keypoint aliases of a chain (see [`Initializer::aliases`]), found numerically at a
+/// few configurations.
+fn find_aliases(
+    model: &RobotModel,
+    keypoint_links: &[usize],
+    data: &mut KinematicsData,
+) -> Result<Vec<usize>, InitError> {
+    let n = model.dof();
+    let configs: Vec<Vec<f64>> = [0.23, 0.61, 0.87]
+        .iter()
+        .map(|t| {
+            model
+                .joints()
+                .iter()
+                .enumerate()
+                .map(|(i, j)| {
+                    let f = (t + 0.13 * i as f64) % 1.0;
+                    if j.limits.is_bounded() {
+                        j.limits.lower_rad + f * (j.limits.upper_rad - j.limits.lower_rad)
+                    } else {
+                        f * 6.0 - 3.0
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    let mut out = Vec::new();
+    for i in 0..n.saturating_sub(2) {
+        let mut exact = true;
+        for q in &configs {
+            forward_kinematics(model, data, q)?;
+            let before: Vec<Point3<f64>> = keypoint_links
+                .iter()
+                .map(|&l| data.link_origin(l))
+                .collect();
+            let mut a = q.clone();
+            a[i] += std::f64::consts::PI;
+            a[i + 1] = -a[i + 1];
+            a[i + 2] += std::f64::consts::PI;
+            forward_kinematics(model, data, &a)?;
+            if keypoint_links
+                .iter()
+                .zip(&before)
+                .any(|(&l, b)| (data.link_origin(l) - b).norm() > 1e-9)
+            {
+                exact = false;
+                break;
+            }
+        }
+        if exact {
+            out.push(i);
+        }
+    }
+    Ok(out)
 }
