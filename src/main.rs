@@ -207,10 +207,19 @@ fn is_input_error(e: &anyhow::Error) -> bool {
             || c.is::<edmpose::geometry::PoseError>()
             || c.is::<edmpose::geometry::point_set::PointSetError>()
             || c.is::<edmpose::render::RenderError>()
+            || c.is::<edmpose::regress::InitError>()
+            || c.is::<edmpose::regress::MlpError>()
     })
 }
 
 fn main() -> ExitCode {
+    // Die quietly on a closed pipe (`edmpose … | head`) like other Unix tools, instead of
+    // panicking in println!.
+    #[cfg(unix)]
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,

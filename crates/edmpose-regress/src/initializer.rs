@@ -582,6 +582,17 @@ impl Initializer {
                     }
                 }
                 candidates.push(self.mirror(&bq));
+                // Half-aliases: (q_i + π, −q_{i+1}) turns a segment over its neighbour; with
+                // the rest refitted this reaches basins a single-joint flip cannot.
+                for i in 0..free_joints.len().saturating_sub(1) {
+                    if free_joints[i] && free_joints[i + 1] {
+                        let j = self.model.joints();
+                        let mut c = bq.clone();
+                        c[i] = wrap_into_limits(bq[i] + std::f64::consts::PI, &j[i].limits);
+                        c[i + 1] = wrap_into_limits(-bq[i + 1], &j[i + 1].limits);
+                        candidates.push(c);
+                    }
+                }
                 for c in candidates {
                     let starts_for_c = [Some(bp), self.pose_for(&c, input).ok()];
                     for pose in starts_for_c.into_iter().flatten() {
