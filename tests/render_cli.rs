@@ -117,3 +117,27 @@ fn render_rejects_incomplete_requests() {
     ]);
     assert_eq!(r.status.code(), Some(2));
 }
+
+#[test]
+fn no_gpu_adapter_is_a_clear_error_saying_what_to_install() {
+    // DX12 is not compiled in on Linux: restricting wgpu to it leaves no adapter.
+    let out = tmp("none.png");
+    let r = Command::new(env!("CARGO_BIN_EXE_edmpose"))
+        .args([
+            "render",
+            "--frame",
+            fixture("realsense/000007.json").to_str().unwrap(),
+            "--truth",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .env("WGPU_BACKEND", "dx12")
+        .output()
+        .unwrap();
+    assert_eq!(r.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        err.contains("no GPU adapter") && err.contains("mesa-vulkan-drivers"),
+        "{err}"
+    );
+}
