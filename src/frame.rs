@@ -33,6 +33,18 @@ pub fn matrix_rows(pose: &Isometry3<f64>) -> [[f64; 4]; 4] {
     rows
 }
 
+/// Pinhole intrinsics from a DREAM camera-settings file's values.
+pub fn intrinsics_from(c: &crate::dataset::CameraSettings) -> PinholeIntrinsics {
+    PinholeIntrinsics {
+        fx: c.fx,
+        fy: c.fy,
+        cx: c.cx,
+        cy: c.cy,
+        width: c.width,
+        height: c.height,
+    }
+}
+
 /// FK keypoints (base frame) and the matching camera-frame locations.
 pub type KeypointPairs = (Vec<Point3<f64>>, Vec<Point3<f64>>);
 
@@ -54,15 +66,7 @@ impl LoadedFrame {
         let camera_path: PathBuf = camera
             .map(Path::to_path_buf)
             .unwrap_or_else(|| frame.camera_settings_path());
-        let c = read_camera_settings(&camera_path)?;
-        let intrinsics = PinholeIntrinsics {
-            fx: c.fx,
-            fy: c.fy,
-            cx: c.cx,
-            cy: c.cy,
-            width: c.width,
-            height: c.height,
-        };
+        let intrinsics = intrinsics_from(&read_camera_settings(&camera_path)?);
         let pixels = robot
             .keypoints
             .keypoints

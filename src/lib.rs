@@ -99,12 +99,7 @@ impl Robot {
                 })?,
         };
         let mlp = edmpose_regress::Mlp::load(&path)?;
-        let names: Vec<String> = self
-            .keypoints
-            .keypoints
-            .iter()
-            .map(|k| k.name.clone())
-            .collect();
+        let names = self.keypoint_names();
         Ok(edmpose_regress::Initializer::new(
             self.model.clone(),
             &names,
@@ -113,6 +108,15 @@ impl Robot {
             mlp,
             config,
         )?)
+    }
+
+    /// Keypoint names in the map's (the regressor's input) order.
+    pub fn keypoint_names(&self) -> Vec<String> {
+        self.keypoints
+            .keypoints
+            .iter()
+            .map(|k| k.name.clone())
+            .collect()
     }
 
     /// Names of the joints the keypoints determine.

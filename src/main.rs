@@ -412,12 +412,7 @@ fn train(
     cfg: &edmpose::regress::train::TrainConfig,
     out: &std::path::Path,
 ) -> Result<()> {
-    let names: Vec<String> = robot
-        .keypoints
-        .keypoints
-        .iter()
-        .map(|k| k.name.clone())
-        .collect();
+    let names = robot.keypoint_names();
     eprintln!(
         "training a {} regressor for {}: {} samples, {} epochs, seed {}",
         cfg.features.as_str(),
@@ -674,7 +669,6 @@ struct RenderRequest<'a> {
 }
 
 fn render(robot: &Robot, req: RenderRequest) -> Result<()> {
-    use edmpose::geometry::PinholeIntrinsics;
     let (q, camera_from_base, intrinsics, frame) = match req.frame {
         Some(path) => {
             if !req.truth {
@@ -708,14 +702,7 @@ fn render(robot: &Robot, req: RenderRequest) -> Result<()> {
             let c = edmpose::dataset::read_camera_settings(camera)?;
             let m = edmpose::dataset::read_camera_pose(pose)?;
             robot.model.check_joints(joints)?;
-            let intrinsics = PinholeIntrinsics {
-                fx: c.fx,
-                fy: c.fy,
-                cx: c.cx,
-                cy: c.cy,
-                width: c.width,
-                height: c.height,
-            };
+            let intrinsics = edmpose::frame::intrinsics_from(&c);
             (joints.to_vec(), isometry_from_matrix(&m), intrinsics, None)
         }
     };
