@@ -33,6 +33,42 @@ pub fn matrix_rows(pose: &Isometry3<f64>) -> [[f64; 4]; 4] {
     rows
 }
 
+/// Read a robot mask PNG (nonzero = robot) of the image's size, moved down by `row_offset`
+/// rows (the dev sets' pybullet masks sit one row above the exact pinhole: use 1 for them).
+pub fn read_mask(
+    path: &Path,
+    intrinsics: &PinholeIntrinsics,
+    row_offset: i32,
+) -> Result<Vec<bool>, Error> {
+    let img = image::open(path)
+        .map_err(|e| Error::Image {
+            path: path.to_path_buf(),
+            message: format!("not a readable image ({e})"),
+        })?
+        .to_luma8();
+    let (w, h) = img.dimensions();
+    if (w, h) != (intrinsics.width, intrinsics.height) {
+        return Err(Error::Image {
+            path: path.to_path_buf(),
+            message: format!(
+                "mask is {w}×{h}, the camera's image is {}×{}",
+                intrinsics.width, intrinsics.height
+            ),
+        });
+    }
+    let mut mask = vec![false; (w * h) as usize];
+    for y in 0..h as i32 {
+        let sy = y - row_offset;
+        if sy < 0 || sy >= h as i32 {
+            continue;
+        }
+        for x in 0..w {
+            mask[(y as u32 * w + x) as usize] = img.get_pixel(x, sy as u32).0[0] != 0;
+        }
+    }
+    Ok(mask)
+}
+
 /// Pinhole intrinsics from a DREAM camera-settings file's values.
 pub fn intrinsics_from(c: &crate::dataset::CameraSettings) -> PinholeIntrinsics {
     PinholeIntrinsics {

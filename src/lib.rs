@@ -13,6 +13,7 @@ pub mod overlay;
 
 pub use edmpose_dataset as dataset;
 pub use edmpose_geometry as geometry;
+pub use edmpose_refine as refine;
 pub use edmpose_regress as regress;
 pub use edmpose_render as render;
 pub use edmpose_robot as robot;
@@ -39,6 +40,8 @@ pub enum Error {
     Init(#[from] edmpose_regress::InitError),
     #[error(transparent)]
     Render(#[from] edmpose_render::RenderError),
+    #[error(transparent)]
+    Refine(#[from] edmpose_refine::RefineError),
     #[error("{path}: {message}")]
     Image { path: PathBuf, message: String },
     #[error("{0}")]
@@ -106,6 +109,27 @@ impl Robot {
             self.keypoint_links.clone(),
             self.point_set.clone(),
             mlp,
+            config,
+        )?)
+    }
+
+    /// The render-and-compare refiner for this robot (simplified meshes, 15 % of the
+    /// triangles), with the initializer's aliases and observed joints.
+    pub fn refiner(
+        &self,
+        init: &edmpose_regress::Initializer,
+        config: edmpose_refine::RefineConfig,
+    ) -> Result<edmpose_refine::Refiner, Error> {
+        let meshes =
+            edmpose_render::simplify_meshes(&edmpose_robot::load_visual_meshes(&self.model)?, 0.15);
+        let ctx = edmpose_render::GpuContext::new()?;
+        Ok(edmpose_refine::Refiner::new(
+            ctx,
+            &self.model,
+            &meshes,
+            self.keypoint_links.clone(),
+            init.aliases().to_vec(),
+            init.observed_joints(true),
             config,
         )?)
     }

@@ -149,9 +149,17 @@ struct InitArgs {
     /// `off`: the paper's regressor alone; `on`: plus the multi-hypothesis keypoint fit.
     #[arg(long, default_value = "on", value_parser = ["on", "off"])]
     keypoint_fit: String,
-    /// Render-and-compare iterations (0: the initializer only).
+    /// Render-and-compare iterations (0: the initializer only); eval takes a list (`0,1,3`).
     #[arg(long, default_value = "0")]
     iterations: String,
+    /// Observed robot mask (PNG, nonzero = robot; default `NNNNNN.mask.png` beside the frame
+    /// when it exists; without one the refinement fits the keypoints alone).
+    #[arg(long)]
+    mask: Option<PathBuf>,
+    /// Move the mask down by this many pixel rows before use. The shared dev sets' pybullet
+    /// masks sit one row above the exact pinhole: pass 1 for them.
+    #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
+    mask_row_offset: i32,
 }
 
 impl InitArgs {
@@ -162,14 +170,6 @@ impl InitArgs {
             .map(|s| s.trim().parse::<usize>())
             .collect::<Result<_, _>>()
             .map_err(|e| edmpose::Error::Input(format!("--iterations {}: {e}", self.iterations)))?;
-        if v.iter().any(|&n| n > 0) {
-            return Err(edmpose::Error::Input(
-                "--iterations > 0 needs the render-and-compare refiner, which this build does not \
-                 have yet; use --iterations 0"
-                    .into(),
-            )
-            .into());
-        }
         Ok(v)
     }
 
@@ -179,6 +179,38 @@ impl InitArgs {
             ..Default::default()
         };
         Ok(robot.initializer(self.weights.as_deref(), config)?)
+    }
+
+    /// The refiner, when any iteration count is positive.
+    fn refiner(
+        &self,
+        robot: &Robot,
+        init: &edmpose::regress::Initializer,
+        iterations: &[usize],
+    ) -> Result<Option<edmpose::refine::Refiner>> {
+        if iterations.iter().all(|&k| k == 0) {
+            return Ok(None);
+        }
+        Ok(Some(robot.refiner(init, Default::default())?))
+    }
+
+    /// The frame's mask: `--mask`, else the one beside the frame if it exists.
+    fn mask(&self, frame: &LoadedFrame) -> Result<Option<Vec<bool>>> {
+        let path = match &self.mask {
+            Some(p) => p.clone(),
+            None => {
+                let p = frame.frame.mask_path();
+                if !p.exists() {
+                    return Ok(None);
+                }
+                p
+            }
+        };
+        Ok(Some(edmpose::frame::read_mask(
+            &path,
+            &frame.intrinsics,
+            self.mask_row_offset,
+        )?))
     }
 
     /// The calibrated camera for a frame, if one was asked for.
@@ -209,6 +241,7 @@ fn is_input_error(e: &anyhow::Error) -> bool {
             || c.is::<edmpose::render::RenderError>()
             || c.is::<edmpose::regress::InitError>()
             || c.is::<edmpose::regress::MlpError>()
+            || c.is::<edmpose::refine::RefineError>()
     })
 }
 
@@ -461,6 +494,81 @@ fn train(
     Ok(())
 }
 
+/// Joints, pose, the refiner's report (None for 0 iterations) and the refinement's ms.
+type IterationResult = (
+    Vec<f64>,
+    nalgebra::Isometry3<f64>,
+    Option<edmpose::refine::RefineReport>,
+    f64,
+);
+
+/// One frame through the initializer and, for each positive iteration count, the refiner.
+struct FrameRun {
+    init: edmpose::regress::InitialEstimate,
+    init_ms: f64,
+    /// Per requested iteration count: joints, pose, report (None for 0), refine ms.
+    results: Vec<IterationResult>,
+}
+
+fn run_frame(
+    robot: &Robot,
+    args: &InitArgs,
+    init: &mut edmpose::regress::Initializer,
+    refiner: &mut Option<edmpose::refine::Refiner>,
+    frame: &LoadedFrame,
+    iterations: &[usize],
+) -> Result<FrameRun> {
+    let camera_from_base = args.camera_pose(robot, frame)?;
+    let t0 = std::time::Instant::now();
+    let est = init
+        .estimate(&edmpose::regress::KeypointInput {
+            pixels: &frame.pixels,
+            intrinsics: &frame.intrinsics,
+            camera_from_base,
+        })
+        .with_context(|| format!("estimating {}", frame.frame.path.display()))?;
+    let init_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let mask = if iterations.iter().any(|&k| k > 0) {
+        args.mask(frame)?
+    } else {
+        None
+    };
+    let mut results = Vec::with_capacity(iterations.len());
+    for &k in iterations {
+        if k == 0 {
+            results.push((est.joints.clone(), est.camera_from_base, None, 0.0));
+            continue;
+        }
+        let r = refiner
+            .as_mut()
+            .expect("built when an iteration count is positive");
+        let t1 = std::time::Instant::now();
+        let report = r.refine(
+            &edmpose::refine::Observation {
+                mask: mask.as_deref(),
+                pixels: &frame.pixels,
+                intrinsics: &frame.intrinsics,
+                camera_known: camera_from_base.is_some(),
+            },
+            &est.joints,
+            &est.camera_from_base,
+            k,
+        )?;
+        let ms = t1.elapsed().as_secs_f64() * 1e3;
+        results.push((
+            report.joints.clone(),
+            report.camera_from_base,
+            Some(report),
+            ms,
+        ));
+    }
+    Ok(FrameRun {
+        init: est,
+        init_ms,
+        results,
+    })
+}
+
 fn estimate(
     robot: &Robot,
     args: &InitArgs,
@@ -470,51 +578,59 @@ fn estimate(
 ) -> Result<()> {
     let started = std::time::Instant::now();
     let iterations = args.iterations()?;
+    let n_iter = iterations.iter().max().copied().unwrap_or(0);
     let mut init = args.initializer(robot)?;
+    let mut refiner = args.refiner(robot, &init, &[n_iter])?;
     let frame = LoadedFrame::read(robot, frame_path, camera)?;
-    let camera_from_base = args.camera_pose(robot, &frame)?;
-    let t0 = std::time::Instant::now();
-    let est = init
-        .estimate(&edmpose::regress::KeypointInput {
-            pixels: &frame.pixels,
-            intrinsics: &frame.intrinsics,
-            camera_from_base,
-        })
-        .with_context(|| format!("estimating {}", frame_path.display()))?;
-    let init_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let run = run_frame(robot, args, &mut init, &mut refiner, &frame, &[n_iter])?;
+    let (joints, pose, report, refine_ms) = &run.results[0];
     let total_ms = started.elapsed().as_secs_f64() * 1e3;
     let names = robot.model.joint_names();
+    // After refinement every chain joint is estimated from the silhouette too.
+    let observed_flags: Vec<bool> = match report {
+        Some(r) if r.used_mask => vec![true; names.len()],
+        _ => run.init.observed.clone(),
+    };
     if json {
-        let mut joints = serde_json::Map::new();
-        for (n, v) in names.iter().zip(&est.joints) {
-            joints.insert(n.to_string(), serde_json::json!(v));
+        let mut jmap = serde_json::Map::new();
+        for (n, v) in names.iter().zip(joints) {
+            jmap.insert(n.to_string(), serde_json::json!(v));
         }
         let observed: Vec<&str> = names
             .iter()
-            .zip(&est.observed)
+            .zip(&observed_flags)
             .filter(|(_, &o)| o)
             .map(|(n, _)| *n)
             .collect();
-        let out = serde_json::json!({
-            "joints": joints,
-            "camera_from_base": matrix_rows(&est.camera_from_base),
+        let mut out = serde_json::json!({
+            "joints": jmap,
+            "camera_from_base": matrix_rows(pose),
             "observed_joints": observed,
-            "iterations": iterations.iter().max().copied().unwrap_or(0),
-            "timing_ms": {"initializer": init_ms, "total": total_ms},
+            "iterations": n_iter,
+            "timing_ms": {"initializer": run.init_ms, "refine": refine_ms, "total": total_ms},
         });
+        if let Some(r) = report {
+            out["objective"] = serde_json::json!(r.objective);
+            out["iou"] = serde_json::json!({"initial": r.iou_initial, "final": r.iou_final});
+            out["refined_on"] = serde_json::json!(if r.used_mask {
+                "mask+keypoints"
+            } else {
+                "keypoints only (no mask)"
+            });
+        }
         println!("{out}");
     } else {
         println!("frame      {}", frame_path.display());
         println!(
             "camera     {}",
-            if camera_from_base.is_some() {
+            if args.camera_pose.is_some() {
                 "calibrated (given)"
             } else {
                 "unknown (estimated)"
             }
         );
         println!("joint                      rad        deg   ");
-        for ((n, v), o) in names.iter().zip(&est.joints).zip(&est.observed) {
+        for ((n, v), o) in names.iter().zip(joints).zip(&observed_flags) {
             println!(
                 "  {n:<22} {v:+9.4} {:+9.2}   {}",
                 v.to_degrees(),
@@ -526,16 +642,28 @@ fn estimate(
             );
         }
         println!("camera_from_base");
-        for row in matrix_rows(&est.camera_from_base) {
+        for row in matrix_rows(pose) {
             println!(
                 "  [{:+.6}, {:+.6}, {:+.6}, {:+.6}]",
                 row[0], row[1], row[2], row[3]
             );
         }
         println!(
-            "keypoint reprojection {:.2} px over {} hypotheses; initializer {:.2} ms, total {:.1} ms",
-            est.reprojection_rms_px, est.hypotheses, init_ms, total_ms
+            "initializer: keypoint reprojection {:.2} px over {} hypotheses, {:.2} ms",
+            run.init.reprojection_rms_px, run.init.hypotheses, run.init_ms
         );
+        if let Some(r) = report {
+            println!(
+                "refinement:  {n_iter} iterations on {}, objective {:.1} → {:.1}, IoU {:.3} → {:.3}, {:.1} ms",
+                if r.used_mask { "mask + keypoints" } else { "keypoints only (no mask)" },
+                r.objective[0],
+                r.objective.last().copied().unwrap_or(f64::NAN),
+                r.iou_initial,
+                r.iou_final,
+                refine_ms
+            );
+        }
+        println!("total {total_ms:.1} ms");
     }
     Ok(())
 }
@@ -548,39 +676,45 @@ fn eval(
 ) -> Result<()> {
     let iterations = args.iterations()?;
     let mut init = args.initializer(robot)?;
+    let mut refiner = args.refiner(robot, &init, &iterations)?;
     let mut out_sets = Vec::new();
     for dir in datasets {
         let frames = edmpose::dataset::list_frames(dir)?;
-        let mut scores = Vec::with_capacity(frames.len());
+        let mut scores: Vec<Vec<edmpose::eval::FrameScore>> = vec![Vec::new(); iterations.len()];
         let mut skipped = 0;
         for path in &frames {
-            let result = (|| -> Result<edmpose::eval::FrameScore> {
+            let result = (|| -> Result<Vec<edmpose::eval::FrameScore>> {
                 let frame = LoadedFrame::read(robot, path, None)?;
-                let camera_from_base = args.camera_pose(robot, &frame)?;
-                let t0 = std::time::Instant::now();
-                let est = init.estimate(&edmpose::regress::KeypointInput {
-                    pixels: &frame.pixels,
-                    intrinsics: &frame.intrinsics,
-                    camera_from_base,
-                })?;
-                let ms = t0.elapsed().as_secs_f64() * 1e3;
-                let aliases: Vec<Vec<f64>> = init
-                    .aliases()
-                    .iter()
-                    .map(|&a| init.apply_alias(&est.joints, a))
-                    .collect();
-                Ok(edmpose::eval::score_frame(
-                    robot,
-                    &frame,
-                    &est.joints,
-                    &aliases,
-                    &est.camera_from_base,
-                    &est.observed,
-                    ms,
-                )?)
+                let run = run_frame(robot, args, &mut init, &mut refiner, &frame, &iterations)?;
+                let mut out = Vec::with_capacity(iterations.len());
+                for (joints, pose, report, ms) in &run.results {
+                    let aliases: Vec<Vec<f64>> = init
+                        .aliases()
+                        .iter()
+                        .map(|&a| init.apply_alias(joints, a))
+                        .collect();
+                    let observed = match report {
+                        Some(r) if r.used_mask => vec![true; robot.model.dof()],
+                        _ => run.init.observed.clone(),
+                    };
+                    out.push(edmpose::eval::score_frame(
+                        robot,
+                        &frame,
+                        joints,
+                        &aliases,
+                        pose,
+                        &observed,
+                        run.init_ms + ms,
+                    )?);
+                }
+                Ok(out)
             })();
             match result {
-                Ok(s) => scores.push(s),
+                Ok(s) => {
+                    for (k, sc) in s.into_iter().enumerate() {
+                        scores[k].push(sc);
+                    }
+                }
                 Err(e) => {
                     skipped += 1;
                     eprintln!("warning: skipping {}: {e:#}", path.display());
@@ -590,12 +724,13 @@ fn eval(
         let observed = init.observed_joints(args.camera_pose.is_some());
         let rows: Vec<_> = iterations
             .iter()
-            .map(|&k| edmpose::eval::aggregate(robot, k, &scores))
+            .zip(&scores)
+            .map(|(&k, s)| edmpose::eval::aggregate(robot, k, s))
             .collect();
-        print_table(robot, dir, scores.len(), skipped, &observed, &rows);
+        print_table(robot, dir, scores[0].len(), skipped, &observed, &rows);
         out_sets.push(serde_json::json!({
             "path": dir.display().to_string(),
-            "frames": scores.len(),
+            "frames": scores[0].len(),
             "skipped": skipped,
             "results": rows,
         }));
@@ -634,8 +769,8 @@ fn print_table(
         print!(" {s:>8}");
     }
     println!(
-        " {:>9} {:>8} {:>8} {:>8} {:>8}",
-        "observed", "all", "top50", "ADD mm", "ms"
+        " {:>9} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "observed", "all", "top50", "alias", "ADD mm", "ms"
     );
     for r in rows {
         print!("{:>5}", r.iterations);

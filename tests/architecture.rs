@@ -10,6 +10,15 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("edmpose-geometry", &["edmpose-robot"]),
     ("edmpose-render", &["edmpose-robot", "edmpose-geometry"]),
     ("edmpose-regress", &["edmpose-robot", "edmpose-geometry"]),
+    (
+        "edmpose-refine",
+        &[
+            "edmpose-robot",
+            "edmpose-geometry",
+            "edmpose-render",
+            "edmpose-regress",
+        ],
+    ),
 ];
 
 #[test]

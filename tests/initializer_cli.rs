@@ -249,3 +249,59 @@ fn eval_writes_the_documented_json() {
     assert!(row["alias_mae_deg_observed"].as_f64().unwrap() < 5.0);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn estimate_with_refinement_reports_objective_and_iou() {
+    let frame = fixture("realsense/000000.json");
+    let json = estimate_json(
+        &frame,
+        &[
+            "--iterations",
+            "2",
+            "--mask-row-offset",
+            "1",
+            "--camera-pose",
+            "truth",
+        ],
+    );
+    assert_eq!(json["iterations"], 2);
+    let objective: Vec<f64> = json["objective"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(objective.len(), 3);
+    assert!(objective.windows(2).all(|w| w[1] <= w[0]));
+    assert!(json["iou"]["final"].as_f64().unwrap() > 0.9);
+    assert_eq!(json["refined_on"], "mask+keypoints");
+    assert_eq!(json["observed_joints"].as_array().unwrap().len(), 7);
+    let err = max_error_deg(
+        &json,
+        &frame,
+        &[
+            "panda_joint1",
+            "panda_joint2",
+            "panda_joint3",
+            "panda_joint4",
+            "panda_joint5",
+            "panda_joint6",
+        ],
+    );
+    assert!(err < 3.0, "worst joint {err}°");
+    // A wrong-size mask is a clear input error.
+    let bad = std::env::temp_dir().join(format!("edmpose-badmask-{}.png", std::process::id()));
+    image::GrayImage::new(10, 10).save(&bad).unwrap();
+    let out = edmpose(&[
+        "estimate",
+        "--frame",
+        frame.to_str().unwrap(),
+        "--iterations",
+        "1",
+        "--mask",
+        bad.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("mask is 10×10"));
+    std::fs::remove_file(&bad).ok();
+}

@@ -1,0 +1,156 @@
+//! Exact Euclidean distance transforms (Felzenszwalb & Huttenlocher) and the signed distance
+//! to a mask's boundary.
+
+/// 1D squared distance transform of `f` into `d` (lower envelope of parabolas).
+fn edt_1d(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) {
+    let n = f.len();
+    if n == 0 {
+        return;
+    }
+    let mut k = 0usize;
+    v[0] = 0;
+    z[0] = f64::NEG_INFINITY;
+    z[1] = f64::INFINITY;
+    for q in 1..n {
+        loop {
+            let p = v[k];
+            let s =
+                ((f[q] + (q * q) as f64) - (f[p] + (p * p) as f64)) / (2.0 * (q as f64 - p as f64));
+            if s <= z[k] && k > 0 {
+                k -= 1;
+                continue;
+            }
+            if s <= z[k] {
+                // k == 0 and the new parabola dominates from the start.
+                v[0] = q;
+                z[0] = f64::NEG_INFINITY;
+                z[1] = f64::INFINITY;
+                break;
+            }
+            k += 1;
+            v[k] = q;
+            z[k] = s;
+            z[k + 1] = f64::INFINITY;
+            break;
+        }
+    }
+    k = 0;
+    for (q, out) in d.iter_mut().enumerate() {
+        while z[k + 1] < q as f64 {
+            k += 1;
+        }
+        let p = v[k];
+        let dq = q as f64 - p as f64;
+        *out = dq * dq + f[p];
+    }
+}
+
+/// Reusable buffers for [`distance_to`].
+#[derive(Debug, Clone, Default)]
+pub struct DtWorkspace {
+    f: Vec<f64>,
+    d: Vec<f64>,
+    v: Vec<usize>,
+    z: Vec<f64>,
+    grid: Vec<f64>,
+}
+
+/// Euclidean distance (pixels) from every pixel to the nearest pixel where `seed` is true
+/// (0 there; a large value everywhere if there is no seed), written into `out`.
+pub fn distance_to(
+    seed: &[bool],
+    width: usize,
+    height: usize,
+    ws: &mut DtWorkspace,
+    out: &mut [f64],
+) {
+    const BIG: f64 = 1e12;
+    let n = width.max(height);
+    ws.f.resize(n, 0.0);
+    ws.d.resize(n, 0.0);
+    ws.v.resize(n, 0);
+    ws.z.resize(n + 1, 0.0);
+    ws.grid.resize(width * height, 0.0);
+    for (g, &s) in ws.grid.iter_mut().zip(seed) {
+        *g = if s { 0.0 } else { BIG };
+    }
+    // Columns, then rows.
+    for x in 0..width {
+        for y in 0..height {
+            ws.f[y] = ws.grid[y * width + x];
+        }
+        edt_1d(&ws.f[..height], &mut ws.d[..height], &mut ws.v, &mut ws.z);
+        for y in 0..height {
+            ws.grid[y * width + x] = ws.d[y];
+        }
+    }
+    for y in 0..height {
+        ws.f[..width].copy_from_slice(&ws.grid[y * width..(y + 1) * width]);
+        edt_1d(&ws.f[..width], &mut ws.d[..width], &mut ws.v, &mut ws.z);
+        for x in 0..width {
+            out[y * width + x] = ws.d[x].sqrt();
+        }
+    }
+}
+
+/// Signed distance to a mask's boundary: positive outside the mask (distance to the nearest
+/// mask pixel), negative inside (minus the distance to the nearest background pixel).
+pub fn signed_distance(
+    mask: &[bool],
+    width: usize,
+    height: usize,
+    ws: &mut DtWorkspace,
+    out: &mut [f64],
+) {
+    let mut inside = vec![0.0; mask.len()];
+    let background: Vec<bool> = mask.iter().map(|m| !m).collect();
+    distance_to(mask, width, height, ws, out);
+    distance_to(&background, width, height, ws, &mut inside);
+    for (o, i) in out.iter_mut().zip(&inside) {
+        *o -= i;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn matches_brute_force() {
+        let (w, h) = (23, 17);
+        let seed: Vec<bool> = (0..w * h).map(|i| (i * 7919) % 29 == 0).collect();
+        let mut ws = DtWorkspace::default();
+        let mut out = vec![0.0; w * h];
+        distance_to(&seed, w, h, &mut ws, &mut out);
+        for y in 0..h {
+            for x in 0..w {
+                let mut best = f64::INFINITY;
+                for (i, &s) in seed.iter().enumerate() {
+                    if s {
+                        let (sx, sy) = ((i % w) as f64, (i / w) as f64);
+                        best = best.min(((sx - x as f64).powi(2) + (sy - y as f64).powi(2)).sqrt());
+                    }
+                }
+                assert!(
+                    (out[y * w + x] - best).abs() < 1e-9,
+                    "({x},{y}): {} vs {best}",
+                    out[y * w + x]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn signed_distance_is_negative_inside() {
+        let (w, h) = (20, 20);
+        let mask: Vec<bool> = (0..w * h)
+            .map(|i| (5..15).contains(&(i % w)) && (5..15).contains(&(i / w)))
+            .collect();
+        let mut ws = DtWorkspace::default();
+        let mut s = vec![0.0; w * h];
+        signed_distance(&mask, w, h, &mut ws, &mut s);
+        assert!(s[10 * w + 10] < -4.0);
+        assert!((s[10 * w + 2] - 3.0).abs() < 1e-9);
+        assert!((s[10 * w + 5] + 1.0).abs() < 1e-9);
+    }
+}

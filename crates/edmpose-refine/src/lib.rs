@@ -1,0 +1,15 @@
+//! # edmpose-refine: render-and-compare refinement
+//!
+//! This crate owns the second stage: from an initial estimate (joints + `camera_from_base`),
+//! a fixed number of Levenberg–Marquardt iterations that align the robot's rendered silhouette
+//! with the observed mask (each rendered contour pixel's residual is the observed mask's signed
+//! distance there; its Jacobian chains the distance-transform gradient, the projection and the
+//! kinematic Jacobian of the rendered surface point) together with the keypoint reprojection.
+//! Each iteration renders its trial steps in one batch and keeps the best, so the objective
+//! never increases. Before iterating, joint-7 values and the initializer's exact aliases are
+//! scored in one batched render. It owns its renderer and buffers ([`Refiner`]).
+
+pub mod dt;
+mod refiner;
+
+pub use refiner::{Observation, RefineConfig, RefineError, RefineReport, Refiner};

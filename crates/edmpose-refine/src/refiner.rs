@@ -1,0 +1,604 @@
+//! The refiner.
+
+use edmpose_geometry::keypoint_fit::{
+    fit_keypoints, keypoint_residuals, FitOptions, KeypointObservation,
+};
+use edmpose_geometry::pose::twist_exp;
+use edmpose_geometry::{wrap_into_limits, PinholeIntrinsics};
+use edmpose_render::{GpuContext, Hypothesis, RenderError, RenderOutput, SilhouetteRenderer};
+use edmpose_robot::{
+    forward_kinematics, point_jacobian, KinematicsData, LinkMesh, RobotError, RobotModel,
+};
+use nalgebra::{DMatrix, DVector, Isometry3, Point3, Vector2, Vector3, Vector6};
+
+use crate::dt::{signed_distance, DtWorkspace};
+
+/// Settings of the refiner.
+#[derive(Debug, Clone)]
+pub struct RefineConfig {
+    /// Render resolution (the observed mask is box-filtered to it).
+    pub width: u32,
+    pub height: u32,
+    /// Huber threshold of the silhouette residuals, render pixels.
+    pub huber_px: f64,
+    /// Signed distances beyond this (render pixels) count as this much.
+    pub clip_px: f64,
+    /// Keypoint weight relative to the whole silhouette term (1 = equal total weight).
+    pub keypoint_balance: f64,
+    /// Joint-7-style starts: values tried for joints the keypoints do not observe.
+    pub unobserved_starts: usize,
+}
+
+impl Default for RefineConfig {
+    fn default() -> Self {
+        Self {
+            width: 320,
+            height: 240,
+            huber_px: 2.0,
+            clip_px: 30.0,
+            keypoint_balance: 1.0,
+            unobserved_starts: 4,
+        }
+    }
+}
+
+/// Errors of the refiner.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum RefineError {
+    #[error(transparent)]
+    Render(#[from] RenderError),
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    #[error("mask has {got} pixels, the image {width}×{height} needs {expected}")]
+    MaskSize {
+        got: usize,
+        expected: usize,
+        width: u32,
+        height: u32,
+    },
+    #[error("mask is empty (no robot pixel)")]
+    EmptyMask,
+    #[error("mask is all robot (no background pixel)")]
+    FullMask,
+}
+
+/// What the refiner compares against.
+#[derive(Debug, Clone, Copy)]
+pub struct Observation<'a> {
+    /// Robot mask at the image's resolution (row-major); `None`: keypoints only.
+    pub mask: Option<&'a [bool]>,
+    /// Keypoint pixels in the keypoint map's order.
+    pub pixels: &'a [Option<Vector2<f64>>],
+    pub intrinsics: &'a PinholeIntrinsics,
+    /// Whether `camera_from_base` is calibrated (held fixed).
+    pub camera_known: bool,
+}
+
+/// The result of a refinement.
+#[derive(Debug, Clone)]
+pub struct RefineReport {
+    pub joints: Vec<f64>,
+    pub camera_from_base: Isometry3<f64>,
+    /// Objective before the first iteration, then after each.
+    pub objective: Vec<f64>,
+    pub iou_initial: f64,
+    pub iou_final: f64,
+    /// False when there was no mask and only the keypoints were fitted.
+    pub used_mask: bool,
+}
+
+/// Render-and-compare refinement; owns its renderer and buffers.
+pub struct Refiner {
+    renderer: SilhouetteRenderer,
+    model: RobotModel,
+    keypoint_links: Vec<usize>,
+    /// Exact keypoint aliases `(i, i+1, i+2)` to try at the start.
+    aliases: Vec<usize>,
+    /// Joints the keypoints observe (others get multi-starts).
+    observed: Vec<bool>,
+    config: RefineConfig,
+    data: KinematicsData,
+    ws: DtWorkspace,
+    observed_mask: Vec<bool>,
+    sdt: Vec<f64>,
+    outputs: Vec<RenderOutput>,
+    jac: Vec<Vector3<f64>>,
+}
+
+const BATCH: u32 = 8;
+
+impl std::fmt::Debug for Refiner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Refiner")
+            .field("renderer", &self.renderer)
+            .finish()
+    }
+}
+
+struct Eval {
+    objective: f64,
+}
+
+impl Refiner {
+    /// Build a refiner over `meshes` (use simplified ones), for a robot whose keypoints are
+    /// `keypoint_links`, with the initializer's `aliases` and `observed` joints.
+    pub fn new(
+        ctx: GpuContext,
+        model: &RobotModel,
+        meshes: &[LinkMesh],
+        keypoint_links: Vec<usize>,
+        aliases: Vec<usize>,
+        observed: Vec<bool>,
+        config: RefineConfig,
+    ) -> Result<Self, RefineError> {
+        let renderer =
+            SilhouetteRenderer::new(ctx, model, meshes, config.width, config.height, BATCH)?;
+        let n = (config.width * config.height) as usize;
+        Ok(Self {
+            renderer,
+            data: KinematicsData::new(model),
+            jac: vec![Vector3::zeros(); model.dof()],
+            model: model.clone(),
+            keypoint_links,
+            aliases,
+            observed,
+            ws: DtWorkspace::default(),
+            observed_mask: vec![false; n],
+            sdt: vec![0.0; n],
+            outputs: (0..BATCH)
+                .map(|_| RenderOutput::new(config.width, config.height))
+                .collect(),
+            config,
+        })
+    }
+
+    pub fn adapter(&self) -> String {
+        self.renderer.adapter()
+    }
+
+    /// Box-filter the image-resolution mask to the render resolution and take its signed
+    /// distance transform.
+    fn set_mask(&mut self, mask: &[bool], intr: &PinholeIntrinsics) -> Result<(), RefineError> {
+        let (iw, ih) = (intr.width as usize, intr.height as usize);
+        if mask.len() != iw * ih {
+            return Err(RefineError::MaskSize {
+                got: mask.len(),
+                expected: iw * ih,
+                width: intr.width,
+                height: intr.height,
+            });
+        }
+        let robot = mask.iter().filter(|&&m| m).count();
+        if robot == 0 {
+            return Err(RefineError::EmptyMask);
+        }
+        if robot == mask.len() {
+            return Err(RefineError::FullMask);
+        }
+        let (w, h) = (self.config.width as usize, self.config.height as usize);
+        for y in 0..h {
+            let (y0, y1) = (y * ih / h, ((y + 1) * ih / h).max(y * ih / h + 1));
+            for x in 0..w {
+                let (x0, x1) = (x * iw / w, ((x + 1) * iw / w).max(x * iw / w + 1));
+                let (mut on, mut all) = (0, 0);
+                for yy in y0..y1.min(ih) {
+                    for xx in x0..x1.min(iw) {
+                        on += mask[yy * iw + xx] as usize;
+                        all += 1;
+                    }
+                }
+                self.observed_mask[y * w + x] = 2 * on >= all.max(1);
+            }
+        }
+        signed_distance(&self.observed_mask, w, h, &mut self.ws, &mut self.sdt);
+        Ok(())
+    }
+
+    fn huber(&self, s: f64) -> f64 {
+        let a = s.abs().min(self.config.clip_px);
+        let d = self.config.huber_px;
+        if a <= d {
+            0.5 * a * a
+        } else {
+            d * (a - d * 0.5)
+        }
+    }
+
+    fn contour(out: &RenderOutput, x: usize, y: usize) -> bool {
+        let (w, h) = (out.width as usize, out.height as usize);
+        let i = y * w + x;
+        if out.link[i] == 0 {
+            return false;
+        }
+        x == 0
+            || y == 0
+            || x + 1 == w
+            || y + 1 == h
+            || out.link[i - 1] == 0
+            || out.link[i + 1] == 0
+            || out.link[i - w] == 0
+            || out.link[i + w] == 0
+    }
+
+    /// Mean silhouette cost over the rendered contour of output `k`, and the contour count.
+    fn silhouette_cost(&self, k: usize) -> (f64, usize) {
+        let out = &self.outputs[k];
+        let (w, h) = (out.width as usize, out.height as usize);
+        let (mut sum, mut n) = (0.0, 0usize);
+        for y in 0..h {
+            for x in 0..w {
+                if Self::contour(out, x, y) {
+                    sum += self.huber(self.sdt[y * w + x]);
+                    n += 1;
+                }
+            }
+        }
+        if n == 0 {
+            (self.huber(self.config.clip_px), 0)
+        } else {
+            (sum / n as f64, n)
+        }
+    }
+
+    fn iou(&self, k: usize) -> f64 {
+        let out = &self.outputs[k];
+        let (mut i, mut u) = (0usize, 0usize);
+        for (l, &m) in out.link.iter().zip(&self.observed_mask) {
+            let r = *l != 0;
+            i += (r && m) as usize;
+            u += (r || m) as usize;
+        }
+        if u == 0 {
+            1.0
+        } else {
+            i as f64 / u as f64
+        }
+    }
+
+    fn keypoint_cost(
+        &mut self,
+        obs: &Observation,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+    ) -> Result<f64, RefineError> {
+        let kobs = KeypointObservation {
+            keypoint_links: &self.keypoint_links,
+            pixels: obs.pixels,
+            intrinsics: obs.intrinsics,
+        };
+        let options = FitOptions {
+            free_joints: vec![false; q.len()],
+            free_pose: false,
+            iterations: 0,
+        };
+        let mut r = DVector::zeros(0);
+        keypoint_residuals(
+            &self.model,
+            &mut self.data,
+            &kobs,
+            q,
+            pose,
+            &options,
+            &mut r,
+            None,
+        )?;
+        Ok(0.5 * r.norm_squared())
+    }
+
+    /// Refine from `q0`, `pose0` for exactly `iterations` iterations.
+    pub fn refine(
+        &mut self,
+        obs: &Observation,
+        q0: &[f64],
+        pose0: &Isometry3<f64>,
+        iterations: usize,
+    ) -> Result<RefineReport, RefineError> {
+        self.model.check_joints(q0)?;
+        let Some(mask) = obs.mask else {
+            return self.keypoints_only(obs, q0, pose0, iterations);
+        };
+        self.set_mask(mask, obs.intrinsics)?;
+        let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
+        // Weights: keypoints (full-resolution pixels) against the silhouette's mean cost,
+        // scaled by the contour size at the start.
+        let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
+
+        // Render the start.
+        let start = [Hypothesis {
+            joints: q0,
+            camera_from_base: *pose0,
+        }];
+        self.renderer
+            .render(&cam, &start, &mut self.outputs[..1], true)?;
+        let (s0, n_ref) = self.silhouette_cost(0);
+        let n_ref = n_ref.max(50) as f64;
+        let kp_weight = self.config.keypoint_balance * n_ref / (2.0 * n_kp as f64);
+        let iou_initial = self.iou(0);
+        let mut q = q0.to_vec();
+        let mut pose = *pose0;
+        let mut current = Eval {
+            objective: n_ref * s0 + kp_weight * self.keypoint_cost(obs, q0, pose0)?,
+        };
+        let mut objective = vec![current.objective];
+        let mut mu = 1e-2;
+        let free_pose = !obs.camera_known;
+        let n = q.len();
+        let cols = n + if free_pose { 6 } else { 0 };
+        // After a first alignment, the multi-start: unobserved joints over their range and the
+        // exact aliases, scored in one batch.
+        let restart_at = usize::from(iterations >= 2);
+        for it in 0..iterations {
+            if it == restart_at {
+                if let Some((f, qq)) =
+                    self.multi_start(obs, &cam, &q, &pose, n_ref, kp_weight, current.objective)?
+                {
+                    current = Eval { objective: f };
+                    q = qq;
+                }
+            }
+            // Linearise at the current render.
+            let (mut h, mut g) = (
+                DMatrix::<f64>::zeros(cols, cols),
+                DVector::<f64>::zeros(cols),
+            );
+            forward_kinematics(&self.model, &mut self.data, &q)?;
+            let (w, hh) = (self.config.width as usize, self.config.height as usize);
+            let (_, n_c) = self.silhouette_cost(0);
+            let scale = n_ref / n_c.max(1) as f64;
+            let rot = pose.rotation.to_rotation_matrix();
+            let mut row = DVector::<f64>::zeros(cols);
+            for y in 1..hh - 1 {
+                for x in 1..w - 1 {
+                    if !Self::contour(&self.outputs[0], x, y) {
+                        continue;
+                    }
+                    let i = y * w + x;
+                    let s = self.sdt[i].clamp(-self.config.clip_px, self.config.clip_px);
+                    if s.abs() >= self.config.clip_px {
+                        continue;
+                    }
+                    let grad = Vector2::new(
+                        0.5 * (self.sdt[i + 1] - self.sdt[i - 1]),
+                        0.5 * (self.sdt[i + w] - self.sdt[i - w]),
+                    );
+                    let link = self.outputs[0].link[i] as usize - 1;
+                    let pl = self.outputs[0].point_in_link[i];
+                    let p_link = Point3::new(pl[0] as f64, pl[1] as f64, pl[2] as f64);
+                    let p_cam = pose * (self.data.base_from_link[link] * p_link);
+                    if p_cam.z <= 1e-3 {
+                        continue;
+                    }
+                    let (_, jp) = cam.project_with_jacobian(&p_cam);
+                    // d s / d p_cam = ∇sᵀ · Jπ.
+                    let a = Vector3::new(
+                        grad.x * jp[0][0] + grad.y * jp[1][0],
+                        grad.x * jp[0][1] + grad.y * jp[1][1],
+                        grad.x * jp[0][2] + grad.y * jp[1][2],
+                    );
+                    point_jacobian(&self.model, &self.data, link, &p_link, &mut self.jac)?;
+                    for c in 0..n {
+                        row[c] = a.dot(&(rot * self.jac[c]));
+                    }
+                    if free_pose {
+                        let wv = p_cam.coords.cross(&a);
+                        for c in 0..3 {
+                            row[n + c] = wv[c];
+                            row[n + 3 + c] = a[c];
+                        }
+                    }
+                    let weight = scale * (self.config.huber_px / s.abs().max(1e-9)).min(1.0);
+                    h.ger(weight, &row, &row, 1.0);
+                    g.axpy(weight * s, &row, 1.0);
+                }
+            }
+            // Keypoints.
+            let kobs = KeypointObservation {
+                keypoint_links: &self.keypoint_links,
+                pixels: obs.pixels,
+                intrinsics: obs.intrinsics,
+            };
+            let options = FitOptions {
+                free_joints: vec![true; n],
+                free_pose,
+                iterations: 0,
+            };
+            let mut r = DVector::zeros(0);
+            let mut jk = DMatrix::zeros(0, 0);
+            keypoint_residuals(
+                &self.model,
+                &mut self.data,
+                &kobs,
+                &q,
+                &pose,
+                &options,
+                &mut r,
+                Some(&mut jk),
+            )?;
+            h += jk.transpose() * &jk * kp_weight;
+            g += jk.transpose() * &r * kp_weight;
+            // Three damped steps, rendered in one batch.
+            let mus = [mu * 0.1, mu, mu * 10.0];
+            let mut trials: Vec<(Vec<f64>, Isometry3<f64>)> = Vec::with_capacity(3);
+            for m in mus {
+                let mut d = h.clone();
+                for c in 0..cols {
+                    d[(c, c)] += m * (h[(c, c)] + 1e-6);
+                }
+                let step = d
+                    .cholesky()
+                    .map(|c| c.solve(&(-&g)))
+                    .unwrap_or_else(|| DVector::zeros(cols));
+                let mut qt = q.clone();
+                for c in 0..n {
+                    qt[c] = self.model.joints()[c].limits.clamp(q[c] + step[c]);
+                }
+                let pt = if free_pose {
+                    let xi = Vector6::new(
+                        step[n],
+                        step[n + 1],
+                        step[n + 2],
+                        step[n + 3],
+                        step[n + 4],
+                        step[n + 5],
+                    );
+                    twist_exp(&xi) * pose
+                } else {
+                    pose
+                };
+                trials.push((qt, pt));
+            }
+            let hyps: Vec<Hypothesis> = trials
+                .iter()
+                .map(|(q, p)| Hypothesis {
+                    joints: q,
+                    camera_from_base: *p,
+                })
+                .collect();
+            self.renderer
+                .render(&cam, &hyps, &mut self.outputs[1..4], true)?;
+            let mut best: Option<(f64, usize)> = None;
+            for (t, (qt, pt)) in trials.iter().enumerate() {
+                let (s, _) = self.silhouette_cost(1 + t);
+                let f = n_ref * s + kp_weight * self.keypoint_cost(obs, qt, pt)?;
+                if f < current.objective && best.is_none_or(|(b, _)| f < b) {
+                    best = Some((f, t));
+                }
+            }
+            match best {
+                Some((f, t)) => {
+                    q = trials[t].0.clone();
+                    pose = trials[t].1;
+                    current = Eval { objective: f };
+                    self.outputs.swap(0, 1 + t);
+                    mu = mus[t].clamp(1e-6, 1e6);
+                }
+                None => mu = (mu * 100.0).min(1e6),
+            }
+            objective.push(current.objective);
+        }
+        Ok(RefineReport {
+            iou_final: self.iou(0),
+            joints: q,
+            camera_from_base: pose,
+            objective,
+            iou_initial,
+            used_mask: true,
+        })
+    }
+
+    /// Render the variants of `q` (unobserved joints across their range, exact aliases) in
+    /// one batch; if the best beats `current`, its objective and joints, with its render moved
+    /// to slot 0 (otherwise `None` and slot 0 untouched).
+    #[allow(clippy::too_many_arguments)]
+    fn multi_start(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        n_ref: f64,
+        kp_weight: f64,
+        current: f64,
+    ) -> Result<Option<(f64, Vec<f64>)>, RefineError> {
+        let mut bases: Vec<Vec<f64>> = vec![q.to_vec()];
+        for &a in &self.aliases {
+            let mut s = q.to_vec();
+            let j = self.model.joints();
+            s[a] = wrap_into_limits(s[a] + std::f64::consts::PI, &j[a].limits);
+            s[a + 1] = wrap_into_limits(-s[a + 1], &j[a + 1].limits);
+            s[a + 2] = wrap_into_limits(s[a + 2] + std::f64::consts::PI, &j[a + 2].limits);
+            bases.push(s);
+        }
+        let unobserved: Vec<usize> = (0..q.len()).filter(|&i| !self.observed[i]).collect();
+        let k = self.config.unobserved_starts;
+        let mut all = Vec::new();
+        for b in &bases {
+            if b.as_slice() != q {
+                all.push(b.clone());
+            }
+            for v in 0..k {
+                let mut t = b.clone();
+                for &i in &unobserved {
+                    let l = self.model.joints()[i].limits;
+                    let (lo, hi) = if l.is_bounded() {
+                        (l.lower_rad, l.upper_rad)
+                    } else {
+                        (-3.0, 3.0)
+                    };
+                    t[i] = lo + (hi - lo) * (v as f64 + 0.5) / k as f64;
+                }
+                all.push(t);
+            }
+        }
+        all.truncate(BATCH as usize - 1);
+        if all.is_empty() {
+            return Ok(None);
+        }
+        let hyps: Vec<Hypothesis> = all
+            .iter()
+            .map(|q| Hypothesis {
+                joints: q,
+                camera_from_base: *pose,
+            })
+            .collect();
+        let end = 1 + hyps.len();
+        self.renderer
+            .render(cam, &hyps, &mut self.outputs[1..end], true)?;
+        let mut best: Option<(f64, usize)> = None;
+        for (h, qq) in all.iter().enumerate() {
+            let (s, _) = self.silhouette_cost(1 + h);
+            let f = n_ref * s + kp_weight * self.keypoint_cost(obs, qq, pose)?;
+            if best.is_none_or(|(b, _)| f < b) {
+                best = Some((f, h));
+            }
+        }
+        let (f, h) = best.expect("non-empty");
+        if f >= current {
+            return Ok(None);
+        }
+        self.outputs.swap(0, 1 + h);
+        Ok(Some((f, all[h].clone())))
+    }
+
+    fn keypoints_only(
+        &mut self,
+        obs: &Observation,
+        q0: &[f64],
+        pose0: &Isometry3<f64>,
+        iterations: usize,
+    ) -> Result<RefineReport, RefineError> {
+        let mut objective = vec![self.keypoint_cost(obs, q0, pose0)?];
+        let (mut q, mut pose) = (q0.to_vec(), *pose0);
+        let links = self.keypoint_links.clone();
+        let kobs = KeypointObservation {
+            keypoint_links: &links,
+            pixels: obs.pixels,
+            intrinsics: obs.intrinsics,
+        };
+        let options = FitOptions {
+            free_joints: self.observed.clone(),
+            free_pose: !obs.camera_known,
+            iterations: 1,
+        };
+        for _ in 0..iterations {
+            let fit = fit_keypoints(&self.model, &mut self.data, &kobs, &q, &pose, &options)?;
+            q = fit.joints;
+            pose = fit.camera_from_base;
+            objective.push(self.keypoint_cost(obs, &q, &pose)?);
+        }
+        let fit = edmpose_geometry::keypoint_fit::KeypointFit {
+            joints: q,
+            camera_from_base: pose,
+            rms_px: 0.0,
+        };
+        Ok(RefineReport {
+            joints: fit.joints,
+            camera_from_base: fit.camera_from_base,
+            objective,
+            iou_initial: f64::NAN,
+            iou_final: f64::NAN,
+            used_mask: false,
+        })
+    }
+}

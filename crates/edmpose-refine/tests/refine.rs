@@ -1,0 +1,231 @@
+//! Refinement on fixture frames from perturbed ground truth.
+
+use std::path::{Path, PathBuf};
+
+use edmpose_dataset::{read_camera_settings, read_frame};
+use edmpose_geometry::pose::twist_exp;
+use edmpose_geometry::PinholeIntrinsics;
+use edmpose_refine::{Observation, RefineConfig, Refiner};
+use edmpose_render::{simplify_meshes, GpuContext};
+use edmpose_robot::{angle_difference, load_visual_meshes, KeypointMap, RobotModel};
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector2, Vector6};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+struct Setup {
+    model: RobotModel,
+    refiner: Refiner,
+    intr: PinholeIntrinsics,
+}
+
+fn setup() -> Setup {
+    let urdf = root().join("assets/panda/panda.urdf");
+    let map = KeypointMap::read_file(&KeypointMap::default_path_for(&urdf)).unwrap();
+    let model = RobotModel::from_urdf_file(&urdf, &map.chain_spec()).unwrap();
+    let links = map.link_indices(&model).unwrap();
+    let meshes = simplify_meshes(&load_visual_meshes(&model).unwrap(), 0.15);
+    let mut observed = vec![true; 7];
+    observed[6] = false;
+    let refiner = Refiner::new(
+        GpuContext::new().unwrap(),
+        &model,
+        &meshes,
+        links,
+        vec![0],
+        observed,
+        RefineConfig::default(),
+    )
+    .unwrap();
+    let c = read_camera_settings(&root().join("tests/fixtures/realsense/_camera_settings.json"))
+        .unwrap();
+    let intr = PinholeIntrinsics {
+        fx: c.fx,
+        fy: c.fy,
+        cx: c.cx,
+        cy: c.cy,
+        width: c.width,
+        height: c.height,
+    };
+    Setup {
+        model,
+        refiner,
+        intr,
+    }
+}
+
+/// The fixture's mask, moved down one row: pybullet draws masks one row above the exact
+/// pinhole (see the renderer's tests).
+fn mask(path: &Path) -> Vec<bool> {
+    let img = image::open(path).unwrap().to_luma8();
+    let (w, h) = img.dimensions();
+    let mut m = vec![false; (w * h) as usize];
+    for y in 1..h {
+        for x in 0..w {
+            m[(y * w + x) as usize] = img.get_pixel(x, y - 1).0[0] > 127;
+        }
+    }
+    m
+}
+
+fn truth(frame: &edmpose_dataset::Frame, model: &RobotModel) -> (Vec<f64>, Isometry3<f64>) {
+    let q = model
+        .joints()
+        .iter()
+        .map(|j| frame.joint(&j.name).unwrap())
+        .collect();
+    let m = frame.camera_from_base.unwrap();
+    let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into();
+    (
+        q,
+        Isometry3::from_parts(
+            Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r)),
+        ),
+    )
+}
+
+fn perturbed(q: &[f64]) -> Vec<f64> {
+    // ±10° per joint, alternating signs.
+    q.iter()
+        .enumerate()
+        .map(|(i, v)| v + 10f64.to_radians() * if i % 2 == 0 { 1.0 } else { -1.0 })
+        .collect()
+}
+
+fn errors_deg(a: &[f64], b: &[f64]) -> Vec<f64> {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| angle_difference(*x, *y).abs().to_degrees())
+        .collect()
+}
+
+fn pixels(frame: &edmpose_dataset::Frame) -> Vec<Option<Vector2<f64>>> {
+    frame
+        .keypoints
+        .iter()
+        .map(|k| k.pixel.map(|p| Vector2::new(p[0], p[1])))
+        .collect()
+}
+
+#[test]
+fn converges_from_perturbed_truth_and_never_raises_the_objective() {
+    let mut s = setup();
+    for name in ["000000", "000042"] {
+        let frame =
+            read_frame(&root().join(format!("tests/fixtures/realsense/{name}.json"))).unwrap();
+        let (q, pose) = truth(&frame, &s.model);
+        let m = mask(&frame.mask_path());
+        let px = pixels(&frame);
+        let obs = Observation {
+            mask: Some(&m),
+            pixels: &px,
+            intrinsics: &s.intr,
+            camera_known: true,
+        };
+        let report = s.refiner.refine(&obs, &perturbed(&q), &pose, 5).unwrap();
+        let errs = errors_deg(&report.joints, &q);
+        eprintln!(
+            "{name}: errors {errs:.2?} objective {:.1?} IoU {:.3} → {:.3}",
+            report.objective, report.iou_initial, report.iou_final
+        );
+        assert_eq!(report.objective.len(), 6, "initial + one per iteration");
+        assert!(
+            report.objective.windows(2).all(|w| w[1] <= w[0]),
+            "objective increased"
+        );
+        assert!(report.iou_final > report.iou_initial);
+        if name == "000000" {
+            // Joints 1–6 to under a degree; joint 7 (the hand's near half-turn symmetry) within 5°.
+            assert!(errs[..6].iter().all(|e| *e < 1.0), "{errs:?}");
+            assert!(errs[6] < 5.0, "{errs:?}");
+        }
+    }
+}
+
+#[test]
+fn unknown_camera_moves_the_pose_too() {
+    let mut s = setup();
+    let frame = read_frame(&root().join("tests/fixtures/realsense/000000.json")).unwrap();
+    let (q, pose) = truth(&frame, &s.model);
+    let m = mask(&frame.mask_path());
+    let px = pixels(&frame);
+    let pose0 = twist_exp(&Vector6::new(0.03, -0.03, 0.02, 0.02, -0.02, 0.03)) * pose;
+    let obs = Observation {
+        mask: Some(&m),
+        pixels: &px,
+        intrinsics: &s.intr,
+        camera_known: false,
+    };
+    let report = s.refiner.refine(&obs, &perturbed(&q), &pose0, 5).unwrap();
+    let errs = errors_deg(&report.joints, &q);
+    let dt = (report.camera_from_base.translation.vector - pose.translation.vector).norm();
+    eprintln!("unknown camera: errors {errs:.2?}, translation error {dt:.4} m");
+    // Joint 1 trades against the camera's yaw about the base axis; only the base's silhouette
+    // separates them, so it converges more slowly (measured 4.3° here).
+    assert!(errs[..6].iter().all(|e| *e < 5.0), "{errs:?}");
+    assert!(dt < 0.03, "translation off by {dt} m");
+}
+
+#[test]
+fn an_occluder_cut_from_the_mask_degrades_gracefully() {
+    let mut s = setup();
+    let frame = read_frame(&root().join("tests/fixtures/realsense/000000.json")).unwrap();
+    let (q, pose) = truth(&frame, &s.model);
+    let mut m = mask(&frame.mask_path());
+    // A 60×60 box over the upper arm (around the link-3 keypoint).
+    let kp = frame.keypoint("panda_link3").unwrap().pixel.unwrap();
+    let w = s.intr.width as i64;
+    for y in (kp[1] as i64 - 30)..(kp[1] as i64 + 30) {
+        for x in (kp[0] as i64 - 30)..(kp[0] as i64 + 30) {
+            if x >= 0 && y >= 0 && x < w && y < s.intr.height as i64 {
+                m[(y * w + x) as usize] = false;
+            }
+        }
+    }
+    let px = pixels(&frame);
+    let obs = Observation {
+        mask: Some(&m),
+        pixels: &px,
+        intrinsics: &s.intr,
+        camera_known: true,
+    };
+    let report = s.refiner.refine(&obs, &perturbed(&q), &pose, 5).unwrap();
+    let errs = errors_deg(&report.joints, &q);
+    eprintln!("occluded: errors {errs:.2?}");
+    assert!(errs[..6].iter().all(|e| *e < 3.0), "{errs:?}");
+}
+
+#[test]
+fn bad_masks_and_no_mask() {
+    let mut s = setup();
+    let frame = read_frame(&root().join("tests/fixtures/realsense/000000.json")).unwrap();
+    let (q, pose) = truth(&frame, &s.model);
+    let px = pixels(&frame);
+    let n = (s.intr.width * s.intr.height) as usize;
+    for (m, want) in [
+        (vec![false; n], "empty"),
+        (vec![true; n], "all robot"),
+        (vec![false; 10], "pixels"),
+    ] {
+        let obs = Observation {
+            mask: Some(&m),
+            pixels: &px,
+            intrinsics: &s.intr,
+            camera_known: true,
+        };
+        let err = s.refiner.refine(&obs, &q, &pose, 1).unwrap_err();
+        assert!(err.to_string().contains(want), "{err}");
+    }
+    // No mask: keypoints alone, and the report says so.
+    let obs = Observation {
+        mask: None,
+        pixels: &px,
+        intrinsics: &s.intr,
+        camera_known: true,
+    };
+    let report = s.refiner.refine(&obs, &perturbed(&q), &pose, 3).unwrap();
+    assert!(!report.used_mask);
+    assert_eq!(report.objective.len(), 4);
+}
