@@ -130,6 +130,7 @@ impl Robot {
             self.keypoint_links.clone(),
             init.aliases().to_vec(),
             init.observed_joints(true),
+            init.gauge_joints().to_vec(),
             config,
         )?)
     }

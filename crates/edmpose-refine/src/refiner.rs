@@ -97,6 +97,9 @@ pub struct Refiner {
     aliases: Vec<usize>,
     /// Joints the keypoints observe (others get multi-starts).
     observed: Vec<bool>,
+    /// Joints that are a gauge of the camera pose for the keypoints (swept when the camera
+    /// is unknown).
+    gauge: Vec<bool>,
     config: RefineConfig,
     data: KinematicsData,
     ws: DtWorkspace,
@@ -122,7 +125,8 @@ struct Eval {
 
 impl Refiner {
     /// Build a refiner over `meshes` (use simplified ones), for a robot whose keypoints are
-    /// `keypoint_links`, with the initializer's `aliases` and `observed` joints.
+    /// `keypoint_links`, with the initializer's `aliases`, `observed` and `gauge` joints.
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         ctx: GpuContext,
         model: &RobotModel,
@@ -130,6 +134,7 @@ impl Refiner {
         keypoint_links: Vec<usize>,
         aliases: Vec<usize>,
         observed: Vec<bool>,
+        gauge: Vec<bool>,
         config: RefineConfig,
     ) -> Result<Self, RefineError> {
         let renderer =
@@ -143,6 +148,7 @@ impl Refiner {
             keypoint_links,
             aliases,
             observed,
+            gauge,
             ws: DtWorkspace::default(),
             observed_mask: vec![false; n],
             sdt: vec![0.0; n],
@@ -328,13 +334,23 @@ impl Refiner {
         // After a first alignment, the multi-start: unobserved joints over their range and the
         // exact aliases, scored in one batch.
         let restart_at = usize::from(iterations >= 2);
+        if iterations > 0 && !obs.camera_known && self.gauge.iter().any(|&g| g) {
+            if let Some((f, qq, pp)) =
+                self.gauge_sweep(obs, &cam, &q, &pose, n_ref, kp_weight, current.objective)?
+            {
+                current = Eval { objective: f };
+                q = qq;
+                pose = pp;
+            }
+        }
         for it in 0..iterations {
             if it == restart_at {
-                if let Some((f, qq)) =
+                if let Some((f, qq, pp)) =
                     self.multi_start(obs, &cam, &q, &pose, n_ref, kp_weight, current.objective)?
                 {
                     current = Eval { objective: f };
                     q = qq;
+                    pose = pp;
                 }
             }
             // Linearise at the current render.
@@ -487,9 +503,105 @@ impl Refiner {
         })
     }
 
-    /// Render the variants of `q` (unobserved joints across their range, exact aliases) in
-    /// one batch; if the best beats `current`, its objective and joints, with its render moved
-    /// to slot 0 (otherwise `None` and slot 0 untouched).
+    /// With an unknown camera, the keypoints leave each gauge joint free with the camera's turn
+    /// about its axis: sweep it over the full turn in 22.5° steps (for the estimate and each
+    /// of its exact aliases), the camera turned back so the keypoints stay put, and keep the
+    /// turn whose silhouette fits best (a global 1D search; only the base's shape decides).
+    #[allow(clippy::too_many_arguments)]
+    fn gauge_sweep(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        n_ref: f64,
+        kp_weight: f64,
+        current: f64,
+    ) -> Result<Option<(f64, Vec<f64>, Isometry3<f64>)>, RefineError> {
+        let j = self.model.joints().to_vec();
+        let mut bases = vec![q.to_vec()];
+        for &a in &self.aliases {
+            let mut s = q.to_vec();
+            s[a] = wrap_into_limits(s[a] + std::f64::consts::PI, &j[a].limits);
+            s[a + 1] = wrap_into_limits(-s[a + 1], &j[a + 1].limits);
+            s[a + 2] = wrap_into_limits(s[a + 2] + std::f64::consts::PI, &j[a + 2].limits);
+            bases.push(s);
+        }
+        let mut candidates: Vec<(Vec<f64>, Isometry3<f64>)> = Vec::new();
+        for b in &bases {
+            forward_kinematics(&self.model, &mut self.data, b)?;
+            for g in (0..q.len()).filter(|&g| self.gauge[g]) {
+                let axis_frame = self.data.base_from_joint[g];
+                for v in 0..16 {
+                    let delta = v as f64 * std::f64::consts::PI / 8.0;
+                    if v == 0 && b.as_slice() == q {
+                        continue;
+                    }
+                    let turned = wrap_into_limits(b[g] + delta, &j[g].limits);
+                    if turned < j[g].limits.lower_rad || turned > j[g].limits.upper_rad {
+                        continue;
+                    }
+                    // The actual turn after wrapping into the limits.
+                    let applied = turned - b[g];
+                    let mut t = b.clone();
+                    t[g] = turned;
+                    let about_axis = axis_frame
+                        * edmpose_geometry::point_set::rz(applied)
+                        * axis_frame.inverse();
+                    candidates.push((t, pose * about_axis.inverse()));
+                }
+            }
+        }
+        self.best_of(obs, cam, &candidates, n_ref, kp_weight, current)
+    }
+
+    /// Score `candidates` in batches (slots 1..=6, the best kept in slot 7); if the best beats
+    /// `current`, move its render to slot 0 and return it.
+    fn best_of(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        candidates: &[(Vec<f64>, Isometry3<f64>)],
+        n_ref: f64,
+        kp_weight: f64,
+        current: f64,
+    ) -> Result<Option<(f64, Vec<f64>, Isometry3<f64>)>, RefineError> {
+        let chunk = BATCH as usize - 2;
+        let keep = BATCH as usize - 1;
+        let mut best: Option<(f64, usize)> = None;
+        for (c, group) in candidates.chunks(chunk).enumerate() {
+            let hyps: Vec<Hypothesis> = group
+                .iter()
+                .map(|(q, p)| Hypothesis {
+                    joints: q,
+                    camera_from_base: *p,
+                })
+                .collect();
+            self.renderer
+                .render(cam, &hyps, &mut self.outputs[1..1 + hyps.len()], true)?;
+            for (h, (qq, pp)) in group.iter().enumerate() {
+                let (s, _) = self.silhouette_cost(1 + h);
+                let f = n_ref * s + kp_weight * self.keypoint_cost(obs, qq, pp)?;
+                if best.is_none_or(|(b, _)| f < b) {
+                    best = Some((f, c * chunk + h));
+                    self.outputs.swap(keep, 1 + h);
+                }
+            }
+        }
+        let Some((f, idx)) = best else {
+            return Ok(None);
+        };
+        if f >= current {
+            return Ok(None);
+        }
+        self.outputs.swap(0, keep);
+        let (qq, pp) = candidates[idx].clone();
+        Ok(Some((f, qq, pp)))
+    }
+
+    /// Render the variants of `q` in batches: the exact aliases and the unobserved joints
+    /// across their range. If the best beats `current`, its objective, joints and pose, with
+    /// its render moved to slot 0 (otherwise `None` and slot 0 untouched).
     #[allow(clippy::too_many_arguments)]
     fn multi_start(
         &mut self,
@@ -500,11 +612,12 @@ impl Refiner {
         n_ref: f64,
         kp_weight: f64,
         current: f64,
-    ) -> Result<Option<(f64, Vec<f64>)>, RefineError> {
+    ) -> Result<Option<(f64, Vec<f64>, Isometry3<f64>)>, RefineError> {
+        let j = self.model.joints().to_vec();
+        let mut candidates: Vec<(Vec<f64>, Isometry3<f64>)> = Vec::new();
         let mut bases: Vec<Vec<f64>> = vec![q.to_vec()];
         for &a in &self.aliases {
             let mut s = q.to_vec();
-            let j = self.model.joints();
             s[a] = wrap_into_limits(s[a] + std::f64::consts::PI, &j[a].limits);
             s[a + 1] = wrap_into_limits(-s[a + 1], &j[a + 1].limits);
             s[a + 2] = wrap_into_limits(s[a + 2] + std::f64::consts::PI, &j[a + 2].limits);
@@ -512,15 +625,14 @@ impl Refiner {
         }
         let unobserved: Vec<usize> = (0..q.len()).filter(|&i| !self.observed[i]).collect();
         let k = self.config.unobserved_starts;
-        let mut all = Vec::new();
         for b in &bases {
             if b.as_slice() != q {
-                all.push(b.clone());
+                candidates.push((b.clone(), *pose));
             }
             for v in 0..k {
                 let mut t = b.clone();
                 for &i in &unobserved {
-                    let l = self.model.joints()[i].limits;
+                    let l = j[i].limits;
                     let (lo, hi) = if l.is_bounded() {
                         (l.lower_rad, l.upper_rad)
                     } else {
@@ -528,37 +640,10 @@ impl Refiner {
                     };
                     t[i] = lo + (hi - lo) * (v as f64 + 0.5) / k as f64;
                 }
-                all.push(t);
+                candidates.push((t, *pose));
             }
         }
-        all.truncate(BATCH as usize - 1);
-        if all.is_empty() {
-            return Ok(None);
-        }
-        let hyps: Vec<Hypothesis> = all
-            .iter()
-            .map(|q| Hypothesis {
-                joints: q,
-                camera_from_base: *pose,
-            })
-            .collect();
-        let end = 1 + hyps.len();
-        self.renderer
-            .render(cam, &hyps, &mut self.outputs[1..end], true)?;
-        let mut best: Option<(f64, usize)> = None;
-        for (h, qq) in all.iter().enumerate() {
-            let (s, _) = self.silhouette_cost(1 + h);
-            let f = n_ref * s + kp_weight * self.keypoint_cost(obs, qq, pose)?;
-            if best.is_none_or(|(b, _)| f < b) {
-                best = Some((f, h));
-            }
-        }
-        let (f, h) = best.expect("non-empty");
-        if f >= current {
-            return Ok(None);
-        }
-        self.outputs.swap(0, 1 + h);
-        Ok(Some((f, all[h].clone())))
+        self.best_of(obs, cam, &candidates, n_ref, kp_weight, current)
     }
 
     fn keypoints_only(

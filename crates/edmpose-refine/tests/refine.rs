@@ -28,6 +28,8 @@ fn setup() -> Setup {
     let meshes = simplify_meshes(&load_visual_meshes(&model).unwrap(), 0.15);
     let mut observed = vec![true; 7];
     observed[6] = false;
+    let mut gauge = vec![false; 7];
+    gauge[0] = true;
     let refiner = Refiner::new(
         GpuContext::new().unwrap(),
         &model,
@@ -35,6 +37,7 @@ fn setup() -> Setup {
         links,
         vec![0],
         observed,
+        gauge,
         RefineConfig::default(),
     )
     .unwrap();
