@@ -111,6 +111,9 @@ pub struct Refiner {
 
 const BATCH: u32 = 8;
 
+/// A scored start: objective, joints, camera pose.
+type Candidate = (f64, Vec<f64>, Isometry3<f64>);
+
 impl std::fmt::Debug for Refiner {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Refiner")
@@ -334,16 +337,16 @@ impl Refiner {
         // After a first alignment, the multi-start: unobserved joints over their range and the
         // exact aliases, scored in one batch.
         let restart_at = usize::from(iterations >= 2);
-        if iterations > 0 && !obs.camera_known && self.gauge.iter().any(|&g| g) {
-            if let Some((f, qq, pp)) =
-                self.gauge_sweep(obs, &cam, &q, &pose, n_ref, kp_weight, current.objective)?
-            {
-                current = Eval { objective: f };
-                q = qq;
-                pose = pp;
-            }
-        }
         for it in 0..iterations {
+            if it == restart_at && !obs.camera_known && self.gauge.iter().any(|&g| g) {
+                if let Some((f, qq, pp)) =
+                    self.gauge_sweep(obs, &cam, &q, &pose, n_ref, kp_weight, current.objective)?
+                {
+                    current = Eval { objective: f };
+                    q = qq;
+                    pose = pp;
+                }
+            }
             if it == restart_at {
                 if let Some((f, qq, pp)) =
                     self.multi_start(obs, &cam, &q, &pose, n_ref, kp_weight, current.objective)?
@@ -517,7 +520,7 @@ impl Refiner {
         n_ref: f64,
         kp_weight: f64,
         current: f64,
-    ) -> Result<Option<(f64, Vec<f64>, Isometry3<f64>)>, RefineError> {
+    ) -> Result<Option<Candidate>, RefineError> {
         let j = self.model.joints().to_vec();
         let mut bases = vec![q.to_vec()];
         for &a in &self.aliases {
@@ -565,7 +568,7 @@ impl Refiner {
         n_ref: f64,
         kp_weight: f64,
         current: f64,
-    ) -> Result<Option<(f64, Vec<f64>, Isometry3<f64>)>, RefineError> {
+    ) -> Result<Option<Candidate>, RefineError> {
         let chunk = BATCH as usize - 2;
         let keep = BATCH as usize - 1;
         let mut best: Option<(f64, usize)> = None;
@@ -612,7 +615,7 @@ impl Refiner {
         n_ref: f64,
         kp_weight: f64,
         current: f64,
-    ) -> Result<Option<(f64, Vec<f64>, Isometry3<f64>)>, RefineError> {
+    ) -> Result<Option<Candidate>, RefineError> {
         let j = self.model.joints().to_vec();
         let mut candidates: Vec<(Vec<f64>, Isometry3<f64>)> = Vec::new();
         let mut bases: Vec<Vec<f64>> = vec![q.to_vec()];
