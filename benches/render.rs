@@ -3,7 +3,9 @@
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use edmpose::frame::LoadedFrame;
-use edmpose::render::{simplify_meshes, GpuContext, Hypothesis, RenderOutput, SilhouetteRenderer};
+use edmpose::render::{
+    simplify_meshes, GpuContext, Hypothesis, Readback, RenderOutput, SilhouetteRenderer,
+};
 use edmpose::robot::load_visual_meshes;
 use edmpose::{assets_dir, default_robot_urdf, Robot};
 
@@ -17,11 +19,19 @@ fn bench(c: &mut Criterion) {
     let lod = simplify_meshes(&full, 0.15);
     let mut group = c.benchmark_group("render");
     group.sample_size(20);
-    for (name, meshes, w, h, batch) in [
-        ("full 640x480", &full, 640, 480, 1),
-        ("lod 640x480", &lod, 640, 480, 1),
-        ("lod 320x240", &lod, 320, 240, 1),
-        ("lod 320x240 batch 16", &lod, 320, 240, 16),
+    for (name, meshes, w, h, batch, readback) in [
+        ("full 640x480", &full, 640, 480, 1, Readback::All),
+        ("lod 640x480", &lod, 640, 480, 1, Readback::All),
+        ("lod 320x240", &lod, 320, 240, 1, Readback::All),
+        ("lod 320x240 batch 16", &lod, 320, 240, 16, Readback::All),
+        (
+            "lod 320x240 batch 16 silhouette only",
+            &lod,
+            320,
+            240,
+            16,
+            Readback::Silhouette,
+        ),
     ] {
         let ctx = GpuContext::new().unwrap();
         eprintln!("adapter: {}", ctx.describe());
@@ -36,7 +46,7 @@ fn bench(c: &mut Criterion) {
         let mut outs: Vec<RenderOutput> = (0..batch).map(|_| RenderOutput::new(w, h)).collect();
         group.throughput(Throughput::Elements(batch as u64));
         group.bench_function(name, |b| {
-            b.iter(|| r.render(&cam, &hyps, &mut outs, true).unwrap())
+            b.iter(|| r.render(&cam, &hyps, &mut outs, readback).unwrap())
         });
     }
     group.finish();

@@ -3,7 +3,9 @@
 
 use edmpose::frame::LoadedFrame;
 use edmpose::render::metrics::{boundary_distance, iou};
-use edmpose::render::{simplify_meshes, GpuContext, Hypothesis, RenderOutput, SilhouetteRenderer};
+use edmpose::render::{
+    simplify_meshes, GpuContext, Hypothesis, Readback, RenderOutput, SilhouetteRenderer,
+};
 use edmpose::robot::load_visual_meshes;
 use edmpose::{default_robot_urdf, Robot};
 
@@ -30,8 +32,8 @@ fn main() -> anyhow::Result<()> {
             joints: &q,
             camera_from_base: f.true_camera_from_base(&robot)?,
         }];
-        rf.render(&cam, &hyp, &mut a, false)?;
-        rl.render(&cam, &hyp, &mut b, false)?;
+        rf.render(&cam, &hyp, &mut a, Readback::Depth)?;
+        rl.render(&cam, &hyp, &mut b, Readback::Depth)?;
         let ma: Vec<bool> = a[0].link.iter().map(|&l| l != 0).collect();
         let mb: Vec<bool> = b[0].link.iter().map(|&l| l != 0).collect();
         ious.push(iou(&ma, &mb));

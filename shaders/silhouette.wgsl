@@ -64,3 +64,9 @@ fn fs_main(in: VsOut) -> FsOut {
     out.point = vec4<f32>(in.point_in_link, 1.0);
     return out;
 }
+
+// Link index only: the silhouette pipeline for searches that need no surface points.
+@fragment
+fn fs_link(in: VsOut) -> @location(0) u32 {
+    return in.link + 1u;
+}

@@ -862,7 +862,7 @@ fn render(robot: &Robot, req: RenderRequest) -> Result<()> {
             camera_from_base,
         }],
         &mut out,
-        false,
+        edmpose::render::Readback::Silhouette,
     )?;
     edmpose::overlay::save_png(
         &image::DynamicImage::ImageLuma8(edmpose::overlay::mask_image(&out[0])),

@@ -5,7 +5,9 @@ use edmpose_geometry::keypoint_fit::{
 };
 use edmpose_geometry::pose::twist_exp;
 use edmpose_geometry::{wrap_into_limits, PinholeIntrinsics};
-use edmpose_render::{GpuContext, Hypothesis, RenderError, RenderOutput, SilhouetteRenderer};
+use edmpose_render::{
+    GpuContext, Hypothesis, Readback, RenderError, RenderOutput, SilhouetteRenderer,
+};
 use edmpose_robot::{
     forward_kinematics, point_jacobian, KinematicsData, LinkMesh, RobotError, RobotModel,
 };
@@ -319,7 +321,7 @@ impl Refiner {
             camera_from_base: *pose0,
         }];
         self.renderer
-            .render(&cam, &start, &mut self.outputs[..1], true)?;
+            .render(&cam, &start, &mut self.outputs[..1], Readback::All)?;
         let (s0, n_ref) = self.silhouette_cost(0);
         let n_ref = n_ref.max(50) as f64;
         let kp_weight = self.config.keypoint_balance * n_ref / (2.0 * n_kp as f64);
@@ -475,7 +477,7 @@ impl Refiner {
                 })
                 .collect();
             self.renderer
-                .render(&cam, &hyps, &mut self.outputs[1..4], true)?;
+                .render(&cam, &hyps, &mut self.outputs[1..4], Readback::Silhouette)?;
             let mut best: Option<(f64, usize)> = None;
             for (t, (qt, pt)) in trials.iter().enumerate() {
                 let (s, _) = self.silhouette_cost(1 + t);
@@ -489,7 +491,13 @@ impl Refiner {
                     q = trials[t].0.clone();
                     pose = trials[t].1;
                     current = Eval { objective: f };
-                    self.outputs.swap(0, 1 + t);
+                    // The next linearisation needs the surface points: render the step fully.
+                    let accepted = [Hypothesis {
+                        joints: &q,
+                        camera_from_base: pose,
+                    }];
+                    self.renderer
+                        .render(&cam, &accepted, &mut self.outputs[..1], Readback::All)?;
                     mu = mus[t].clamp(1e-6, 1e6);
                 }
                 None => mu = (mu * 100.0).min(1e6),
@@ -558,8 +566,8 @@ impl Refiner {
         self.best_of(obs, cam, &candidates, n_ref, kp_weight, current)
     }
 
-    /// Score `candidates` in batches (slots 1..=6, the best kept in slot 7); if the best beats
-    /// `current`, move its render to slot 0 and return it.
+    /// Score `candidates` by their silhouettes in batches (slots 1..=7); if the best beats
+    /// `current`, render it fully into slot 0 and return it.
     fn best_of(
         &mut self,
         obs: &Observation,
@@ -569,8 +577,7 @@ impl Refiner {
         kp_weight: f64,
         current: f64,
     ) -> Result<Option<Candidate>, RefineError> {
-        let chunk = BATCH as usize - 2;
-        let keep = BATCH as usize - 1;
+        let chunk = BATCH as usize - 1;
         let mut best: Option<(f64, usize)> = None;
         for (c, group) in candidates.chunks(chunk).enumerate() {
             let hyps: Vec<Hypothesis> = group
@@ -580,14 +587,17 @@ impl Refiner {
                     camera_from_base: *p,
                 })
                 .collect();
-            self.renderer
-                .render(cam, &hyps, &mut self.outputs[1..1 + hyps.len()], true)?;
+            self.renderer.render(
+                cam,
+                &hyps,
+                &mut self.outputs[1..1 + hyps.len()],
+                Readback::Silhouette,
+            )?;
             for (h, (qq, pp)) in group.iter().enumerate() {
                 let (s, _) = self.silhouette_cost(1 + h);
                 let f = n_ref * s + kp_weight * self.keypoint_cost(obs, qq, pp)?;
                 if best.is_none_or(|(b, _)| f < b) {
                     best = Some((f, c * chunk + h));
-                    self.outputs.swap(keep, 1 + h);
                 }
             }
         }
@@ -597,8 +607,13 @@ impl Refiner {
         if f >= current {
             return Ok(None);
         }
-        self.outputs.swap(0, keep);
         let (qq, pp) = candidates[idx].clone();
+        let winner = [Hypothesis {
+            joints: &qq,
+            camera_from_base: pp,
+        }];
+        self.renderer
+            .render(cam, &winner, &mut self.outputs[..1], Readback::All)?;
         Ok(Some((f, qq, pp)))
     }
 

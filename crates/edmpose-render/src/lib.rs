@@ -17,7 +17,7 @@ mod renderer;
 
 pub use context::{GpuContext, RenderError};
 pub use lod::simplify_meshes;
-pub use renderer::{Hypothesis, RenderOutput, SilhouetteRenderer};
+pub use renderer::{Hypothesis, Readback, RenderOutput, SilhouetteRenderer};
 
 /// The WGSL source of the silhouette shader (`MAX_LINKS` not yet substituted).
 pub const SILHOUETTE_WGSL: &str = include_str!("../../../shaders/silhouette.wgsl");

@@ -14,6 +14,17 @@ pub struct Hypothesis<'a> {
     pub camera_from_base: Isometry3<f64>,
 }
 
+/// What a render reads back.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Readback {
+    /// The link index only, from a pipeline that writes nothing else (fastest).
+    Silhouette,
+    /// Link index and depth.
+    Depth,
+    /// Link index, depth and the surface point in its link's frame.
+    All,
+}
+
 /// A rendered image, row-major, `width × height`.
 #[derive(Debug, Clone)]
 pub struct RenderOutput {
@@ -90,6 +101,8 @@ pub struct SilhouetteRenderer {
     num_links: usize,
     triangle_count: usize,
     pipeline: wgpu::RenderPipeline,
+    /// Writes the link index only.
+    pipeline_link: wgpu::RenderPipeline,
     bind_group: wgpu::BindGroup,
     uniforms: wgpu::Buffer,
     block: u64,
@@ -245,6 +258,42 @@ impl SilhouetteRenderer {
             multiview_mask: None,
             cache: None,
         });
+        let link_target = [targets_state[0].clone()];
+        let pipeline_link = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("silhouette (link only)"),
+            layout: Some(&pipeline_layout),
+            vertex: wgpu::VertexState {
+                module: &shader,
+                entry_point: Some("vs_main"),
+                compilation_options: Default::default(),
+                buffers: &[Some(wgpu::VertexBufferLayout {
+                    array_stride: std::mem::size_of::<Vertex>() as u64,
+                    step_mode: wgpu::VertexStepMode::Vertex,
+                    attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Uint32],
+                })],
+            },
+            primitive: wgpu::PrimitiveState {
+                topology: wgpu::PrimitiveTopology::TriangleList,
+                cull_mode: None,
+                ..Default::default()
+            },
+            depth_stencil: Some(wgpu::DepthStencilState {
+                format: wgpu::TextureFormat::Depth32Float,
+                depth_write_enabled: Some(true),
+                depth_compare: Some(wgpu::CompareFunction::Less),
+                stencil: Default::default(),
+                bias: Default::default(),
+            }),
+            multisample: Default::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &shader,
+                entry_point: Some("fs_link"),
+                compilation_options: Default::default(),
+                targets: &link_target,
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
         let targets = Targets::new(device, width, height, max_batch);
         let triangle_count = idx.len() / 3;
         Ok(Self {
@@ -253,6 +302,7 @@ impl SilhouetteRenderer {
             num_links,
             triangle_count,
             pipeline,
+            pipeline_link,
             bind_group,
             uniforms,
             block,
@@ -284,15 +334,16 @@ impl SilhouetteRenderer {
 
     /// Render `hypotheses` (at most [`Self::max_batch`]) under `intrinsics` (whose size must be
     /// the renderer's: scale it with [`PinholeIntrinsics::scaled`]) in one submission, into
-    /// `outputs` (one per hypothesis, sized like the renderer). `point_in_link: false` skips
-    /// reading back the surface points (silhouette and depth only).
+    /// `outputs` (one per hypothesis, sized like the renderer); `readback` says which targets
+    /// are filled (the others keep their previous contents).
     pub fn render(
         &mut self,
         intrinsics: &PinholeIntrinsics,
         hypotheses: &[Hypothesis],
         outputs: &mut [RenderOutput],
-        point_in_link: bool,
+        readback: Readback,
     ) -> Result<(), RenderError> {
+        let link_only = readback == Readback::Silhouette;
         let (w, h) = (self.targets.width, self.targets.height);
         if intrinsics.width != w || intrinsics.height != h {
             return Err(RenderError::SizeMismatch {
@@ -352,19 +403,20 @@ impl SilhouetteRenderer {
                 label: Some("render"),
             });
         for b in 0..hypotheses.len() {
-            let attachments: Vec<Option<wgpu::RenderPassColorAttachment>> = (0..3)
-                .map(|k| {
-                    Some(wgpu::RenderPassColorAttachment {
-                        view: &self.targets.color_views[k][b],
-                        depth_slice: None,
-                        resolve_target: None,
-                        ops: wgpu::Operations {
-                            load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
-                            store: wgpu::StoreOp::Store,
-                        },
+            let attachments: Vec<Option<wgpu::RenderPassColorAttachment>> =
+                (0..if link_only { 1 } else { 3 })
+                    .map(|k| {
+                        Some(wgpu::RenderPassColorAttachment {
+                            view: &self.targets.color_views[k][b],
+                            depth_slice: None,
+                            resolve_target: None,
+                            ops: wgpu::Operations {
+                                load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
+                                store: wgpu::StoreOp::Store,
+                            },
+                        })
                     })
-                })
-                .collect();
+                    .collect();
             let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
                 label: Some("silhouette"),
                 color_attachments: &attachments,
@@ -380,13 +432,21 @@ impl SilhouetteRenderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            pass.set_pipeline(&self.pipeline);
+            pass.set_pipeline(if link_only {
+                &self.pipeline_link
+            } else {
+                &self.pipeline
+            });
             pass.set_bind_group(0, &self.bind_group, &[(b as u64 * self.block) as u32]);
             pass.set_vertex_buffer(0, self.vertices.slice(..));
             pass.set_index_buffer(self.indices.slice(..), wgpu::IndexFormat::Uint32);
             pass.draw_indexed(0..self.index_count, 0, 0..1);
         }
-        let kinds = if point_in_link { 3 } else { 2 };
+        let kinds = match readback {
+            Readback::Silhouette => 1,
+            Readback::Depth => 2,
+            Readback::All => 3,
+        };
         for k in 0..kinds {
             let row = self.targets.padded_row[k];
             for b in 0..hypotheses.len() {

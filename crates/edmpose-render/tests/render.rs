@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use edmpose_dataset::{read_camera_settings, read_frame};
 use edmpose_geometry::PinholeIntrinsics;
-use edmpose_render::{GpuContext, Hypothesis, RenderOutput, SilhouetteRenderer};
+use edmpose_render::{GpuContext, Hypothesis, Readback, RenderOutput, SilhouetteRenderer};
 use edmpose_robot::{
     forward_kinematics, load_visual_meshes, KeypointMap, KinematicsData, RobotModel,
 };
@@ -117,7 +117,7 @@ fn ground_truth_silhouettes_match_the_independent_renderer() {
                 camera_from_base: pose,
             }],
             &mut out,
-            false,
+            Readback::Silhouette,
         )
         .unwrap();
         let mask = image::open(frame.mask_path()).unwrap().to_luma8();
@@ -164,7 +164,7 @@ fn depth_matches_fk_at_keypoints_inside_the_silhouette() {
                 camera_from_base: pose,
             }],
             &mut out,
-            true,
+            Readback::All,
         )
         .unwrap();
         forward_kinematics(&model, &mut data, &q).unwrap();
@@ -236,13 +236,23 @@ fn a_batch_equals_single_renders_pixel_for_pixel() {
         .collect();
     hyps.push(hyps[0]);
     let mut batch: Vec<RenderOutput> = (0..4).map(|_| RenderOutput::new(320, 240)).collect();
-    r.render(&cam, &hyps, &mut batch, true).unwrap();
+    r.render(&cam, &hyps, &mut batch, Readback::All).unwrap();
     for (h, b) in hyps.iter().zip(&batch) {
         let mut single = vec![RenderOutput::new(320, 240)];
-        r.render(&cam, std::slice::from_ref(h), &mut single, true)
+        r.render(&cam, std::slice::from_ref(h), &mut single, Readback::All)
             .unwrap();
         assert_eq!(single[0].link, b.link);
         assert_eq!(single[0].depth_m, b.depth_m);
+        // The link-only pipeline draws the same silhouette.
+        let mut mask_only = vec![RenderOutput::new(320, 240)];
+        r.render(
+            &cam,
+            std::slice::from_ref(h),
+            &mut mask_only,
+            Readback::Silhouette,
+        )
+        .unwrap();
+        assert_eq!(mask_only[0].link, b.link);
         assert!(b.area() > 500);
     }
 }
@@ -268,8 +278,8 @@ fn simplified_meshes_stay_within_a_pixel_of_the_full_meshes() {
             joints: &q,
             camera_from_base: pose,
         }];
-        rf.render(&cam, &h, &mut a, false).unwrap();
-        rl.render(&cam, &h, &mut b, false).unwrap();
+        rf.render(&cam, &h, &mut a, Readback::Depth).unwrap();
+        rl.render(&cam, &h, &mut b, Readback::Depth).unwrap();
         let ma: Vec<bool> = a[0].link.iter().map(|&l| l != 0).collect();
         let mb: Vec<bool> = b[0].link.iter().map(|&l| l != 0).collect();
         let i = iou(&ma, &mb);
