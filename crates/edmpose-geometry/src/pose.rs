@@ -89,13 +89,14 @@ pub fn solve_pnp(
         }
     };
     for s in &starts {
-        consider(&mut best, *s, 30);
+        consider(&mut best, *s, 60);
     }
-    // Multi-start fallback: when no closed form applied or it fitted badly.
+    // Multi-start fallback: when no closed form applied, it fitted badly, or there are too
+    // few points for a well-conditioned closed form (4–5 points can have several solutions).
     let good = best.is_some_and(|b| b.rms_px < 0.02 * intrinsics.fx.max(intrinsics.fy));
-    if !good {
+    if !good || points_in_base.len() < 6 {
         for start in rotation_starts(points_in_base, &normalized, &centroid) {
-            consider(&mut best, start, 40);
+            consider(&mut best, start, 100);
         }
     }
     best.ok_or(PoseError::Degenerate)

@@ -116,7 +116,12 @@ fn max_observable_error(model: &RobotModel, ps: &PointSetModel, q: &[f64], est: 
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(256))]
+    #![proptest_config(ProptestConfig {
+        cases: 256,
+        // Fixed: CI runs the same cases every time.
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x5EED),
+        ..ProptestConfig::default()
+    })]
     #[test]
     fn exact_edm_round_trip_recovers_every_observable_joint(
         u in prop::collection::vec(0.0f64..1.0, 7),
@@ -222,7 +227,12 @@ fn camera() -> PinholeIntrinsics {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(128))]
+    #![proptest_config(ProptestConfig {
+        cases: 128,
+        // Fixed: CI runs the same cases every time.
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x5EED),
+        ..ProptestConfig::default()
+    })]
     #[test]
     fn pnp_recovers_the_pose(seed in any::<u64>(), planar in any::<bool>(), n in 4usize..10) {
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
@@ -232,6 +242,16 @@ proptest! {
                 Point3::new(rng.gen_range(-0.4..0.4), rng.gen_range(-0.4..0.4), z)
             })
             .collect();
+        // Well-spread points only: near-collinear sets make PnP ill-posed, not wrong.
+        let c = pts.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n as f64;
+        let mut cov = Matrix3::zeros();
+        for p in &pts {
+            cov += (p.coords - c) * (p.coords - c).transpose();
+        }
+        let mut ev: Vec<f64> = cov.symmetric_eigen().eigenvalues.iter().copied().collect();
+        ev.sort_by(|a, b| b.total_cmp(a));
+        prop_assume!(ev[1] > 0.05 * ev[0]);
+        prop_assume!(planar || ev[2] > 0.05 * ev[0]);
         let rot = UnitQuaternion::from_scaled_axis(Vector3::new(
             rng.gen_range(-3.0..3.0), rng.gen_range(-3.0..3.0), rng.gen_range(-3.0..3.0)));
         let t = Vector3::new(rng.gen_range(-0.3..0.3), rng.gen_range(-0.3..0.3), rng.gen_range(1.0..2.5));

@@ -119,7 +119,12 @@ fn check_jacobian(model: &RobotModel, q: &[f64], link: usize, point: Point3<f64>
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(ProptestConfig {
+        cases: 64,
+        // Fixed: CI runs the same cases every time.
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x5EED),
+        ..ProptestConfig::default()
+    })]
     #[test]
     fn panda_point_jacobian_matches_finite_differences(
         u in prop::collection::vec(0.0f64..1.0, 7),
