@@ -532,11 +532,7 @@ impl Refiner {
         let j = self.model.joints().to_vec();
         let mut bases = vec![q.to_vec()];
         for &a in &self.aliases {
-            let mut s = q.to_vec();
-            s[a] = wrap_into_limits(s[a] + std::f64::consts::PI, &j[a].limits);
-            s[a + 1] = wrap_into_limits(-s[a + 1], &j[a + 1].limits);
-            s[a + 2] = wrap_into_limits(s[a + 2] + std::f64::consts::PI, &j[a + 2].limits);
-            bases.push(s);
+            bases.push(apply_alias(&j, q, a));
         }
         let mut candidates: Vec<(Vec<f64>, Isometry3<f64>)> = Vec::new();
         for b in &bases {
@@ -635,11 +631,7 @@ impl Refiner {
         let mut candidates: Vec<(Vec<f64>, Isometry3<f64>)> = Vec::new();
         let mut bases: Vec<Vec<f64>> = vec![q.to_vec()];
         for &a in &self.aliases {
-            let mut s = q.to_vec();
-            s[a] = wrap_into_limits(s[a] + std::f64::consts::PI, &j[a].limits);
-            s[a + 1] = wrap_into_limits(-s[a + 1], &j[a + 1].limits);
-            s[a + 2] = wrap_into_limits(s[a + 2] + std::f64::consts::PI, &j[a + 2].limits);
-            bases.push(s);
+            bases.push(apply_alias(&j, q, a));
         }
         let unobserved: Vec<usize> = (0..q.len()).filter(|&i| !self.observed[i]).collect();
         let k = self.config.unobserved_starts;
@@ -704,4 +696,13 @@ impl Refiner {
             used_mask: false,
         })
     }
+}
+
+/// `(q_a + π, −q_{a+1}, q_{a+2} + π)`, wrapped into the limits: an exact keypoint alias.
+fn apply_alias(joints: &[edmpose_robot::ChainJoint], q: &[f64], a: usize) -> Vec<f64> {
+    let mut s = q.to_vec();
+    s[a] = wrap_into_limits(s[a] + std::f64::consts::PI, &joints[a].limits);
+    s[a + 1] = wrap_into_limits(-s[a + 1], &joints[a + 1].limits);
+    s[a + 2] = wrap_into_limits(s[a + 2] + std::f64::consts::PI, &joints[a + 2].limits);
+    s
 }
