@@ -614,8 +614,8 @@ impl Refiner {
     }
 
     /// Render the variants of `q` in batches: the exact aliases and the unobserved joints
-    /// across their range. If the best beats `current`, its objective, joints and pose, with
-    /// its render moved to slot 0 (otherwise `None` and slot 0 untouched).
+    /// across their range. If the best beats `current`, its objective, joints and pose, fully
+    /// rendered into slot 0 (otherwise `None` and slot 0 untouched).
     #[allow(clippy::too_many_arguments)]
     fn multi_start(
         &mut self,
