@@ -29,6 +29,9 @@ pub struct RefineConfig {
     pub keypoint_balance: f64,
     /// Joint-7-style starts: values tried for joints the keypoints do not observe.
     pub unobserved_starts: usize,
+    /// Magnification of the view of the tip link used to choose the unobserved joints
+    /// (1 = off).
+    pub tip_zoom: f64,
 }
 
 impl Default for RefineConfig {
@@ -40,6 +43,7 @@ impl Default for RefineConfig {
             clip_px: 30.0,
             keypoint_balance: 1.0,
             unobserved_starts: 4,
+            tip_zoom: 3.0,
         }
     }
 }
@@ -107,6 +111,9 @@ pub struct Refiner {
     ws: DtWorkspace,
     observed_mask: Vec<bool>,
     sdt: Vec<f64>,
+    /// The observed mask and its signed distances in the zoomed view of the tip.
+    zoom_mask: Vec<bool>,
+    zoom_sdt: Vec<f64>,
     outputs: Vec<RenderOutput>,
     jac: Vec<Vector3<f64>>,
 }
@@ -157,6 +164,8 @@ impl Refiner {
             ws: DtWorkspace::default(),
             observed_mask: vec![false; n],
             sdt: vec![0.0; n],
+            zoom_mask: vec![false; n],
+            zoom_sdt: vec![0.0; n],
             outputs: (0..BATCH)
                 .map(|_| RenderOutput::new(config.width, config.height))
                 .collect(),
@@ -234,13 +243,18 @@ impl Refiner {
 
     /// Mean silhouette cost over the rendered contour of output `k`, and the contour count.
     fn silhouette_cost(&self, k: usize) -> (f64, usize) {
+        self.silhouette_cost_on(k, &self.sdt)
+    }
+
+    /// [`Self::silhouette_cost`] against the signed distances `sdt`.
+    fn silhouette_cost_on(&self, k: usize, sdt: &[f64]) -> (f64, usize) {
         let out = &self.outputs[k];
         let (w, h) = (out.width as usize, out.height as usize);
         let (mut sum, mut n) = (0.0, 0usize);
         for y in 0..h {
             for x in 0..w {
                 if Self::contour(out, x, y) {
-                    sum += self.huber(self.sdt[y * w + x]);
+                    sum += self.huber(sdt[y * w + x]);
                     n += 1;
                 }
             }
@@ -356,6 +370,12 @@ impl Refiner {
                     current = Eval { objective: f };
                     q = qq;
                     pose = pp;
+                }
+                if let Some((f, qq)) =
+                    self.tip_search(obs, mask, &q, &pose, n_ref, kp_weight, current.objective)?
+                {
+                    current = Eval { objective: f };
+                    q = qq;
                 }
             }
             // Linearise at the current render.
@@ -512,6 +532,118 @@ impl Refiner {
             iou_initial,
             used_mask: true,
         })
+    }
+
+    /// Choose the unobserved joints (the Panda's joint 7) in a magnified view of the tip link:
+    /// at the refinement's resolution a turn of the hand moves it by less than a pixel. The
+    /// candidates over each joint's range are scored on their silhouettes in the zoomed view;
+    /// the best is kept if the full objective does not rise.
+    #[allow(clippy::too_many_arguments)]
+    fn tip_search(
+        &mut self,
+        obs: &Observation,
+        mask: &[bool],
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        n_ref: f64,
+        kp_weight: f64,
+        current: f64,
+    ) -> Result<Option<(f64, Vec<f64>)>, RefineError> {
+        let unobserved: Vec<usize> = (0..q.len()).filter(|&i| !self.observed[i]).collect();
+        if unobserved.is_empty() || self.config.tip_zoom <= 1.0 {
+            return Ok(None);
+        }
+        let intr = obs.intrinsics;
+        forward_kinematics(&self.model, &mut self.data, q)?;
+        let tip = pose * self.data.link_origin(self.model.tip_link());
+        if tip.z <= 1e-3 {
+            return Ok(None);
+        }
+        let centre = intr.project(&tip);
+        let (w, h) = (self.config.width as usize, self.config.height as usize);
+        // Zoomed camera: render pixel = s·(image pixel − centre) + half the render size, with
+        // s the zoom over the image-to-render scale.
+        let s = self.config.tip_zoom * self.config.width as f64 / intr.width as f64;
+        let zoom = PinholeIntrinsics {
+            fx: intr.fx * s,
+            fy: intr.fy * s,
+            cx: s * (intr.cx - centre.x) + 0.5 * w as f64,
+            cy: s * (intr.cy - centre.y) + 0.5 * h as f64,
+            width: self.config.width,
+            height: self.config.height,
+        };
+        let (iw, ih) = (intr.width as i64, intr.height as i64);
+        for y in 0..h {
+            for x in 0..w {
+                let u = ((x as f64 - 0.5 * w as f64) / s + centre.x).round() as i64;
+                let v = ((y as f64 - 0.5 * h as f64) / s + centre.y).round() as i64;
+                self.zoom_mask[y * w + x] =
+                    u >= 0 && v >= 0 && u < iw && v < ih && mask[(v * iw + u) as usize];
+            }
+        }
+        if !self.zoom_mask.iter().any(|&m| m) || self.zoom_mask.iter().all(|&m| m) {
+            return Ok(None);
+        }
+        let mut zsdt = std::mem::take(&mut self.zoom_sdt);
+        signed_distance(&self.zoom_mask, w, h, &mut self.ws, &mut zsdt);
+        let k = BATCH as usize - 1;
+        let mut candidates = vec![q.to_vec()];
+        for v in 0..k {
+            let mut t = q.to_vec();
+            for &i in &unobserved {
+                let l = self.model.joints()[i].limits;
+                let (lo, hi) = if l.is_bounded() {
+                    (l.lower_rad, l.upper_rad)
+                } else {
+                    (-3.0, 3.0)
+                };
+                t[i] = lo + (hi - lo) * (v as f64 + 0.5) / k as f64;
+            }
+            candidates.push(t);
+        }
+        let hyps: Vec<Hypothesis> = candidates
+            .iter()
+            .map(|c| Hypothesis {
+                joints: c,
+                camera_from_base: *pose,
+            })
+            .collect();
+        self.renderer.render(
+            &zoom,
+            &hyps,
+            &mut self.outputs[..hyps.len()],
+            Readback::Silhouette,
+        )?;
+        let mut best = (f64::INFINITY, 0usize);
+        for c in 0..candidates.len() {
+            let (cost, _) = self.silhouette_cost_on(c, &zsdt);
+            if cost < best.0 {
+                best = (cost, c);
+            }
+        }
+        self.zoom_sdt = zsdt;
+        // Back to the full view: slot 0 must show the kept joints.
+        let cam = intr.scaled(self.config.width, self.config.height);
+        let chosen = candidates[best.1].clone();
+        let full = [Hypothesis {
+            joints: &chosen,
+            camera_from_base: *pose,
+        }];
+        self.renderer
+            .render(&cam, &full, &mut self.outputs[..1], Readback::All)?;
+        let (sc, _) = self.silhouette_cost(0);
+        let f = n_ref * sc + kp_weight * self.keypoint_cost(obs, &chosen, pose)?;
+        if best.1 != 0 && f <= current {
+            return Ok(Some((f, chosen)));
+        }
+        // Not kept: restore the current render.
+        let back = [Hypothesis {
+            joints: q,
+            camera_from_base: *pose,
+        }];
+        self.renderer
+            .render(&cam, &back, &mut self.outputs[..1], Readback::All)?;
+        Ok(None)
     }
 
     /// With an unknown camera, the keypoints leave each gauge joint free with the camera's turn
