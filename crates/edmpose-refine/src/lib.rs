@@ -6,8 +6,9 @@
 //! distance there; its Jacobian chains the distance-transform gradient, the projection and the
 //! kinematic Jacobian of the rendered surface point) together with the keypoint reprojection.
 //! Each iteration renders its trial steps in one batch and keeps the best, so the objective
-//! never increases. Before iterating, joint-7 values and the initializer's exact aliases are
-//! scored in one batched render. It owns its renderer and buffers ([`Refiner`]).
+//! never increases. After the first alignment, the initializer's exact aliases, the unobserved
+//! joint (in a magnified view of the tip) and, with an unknown camera, the joint-1 gauge are
+//! searched by batched renders. It owns its renderer and buffers ([`Refiner`]).
 
 pub mod dt;
 mod refiner;
