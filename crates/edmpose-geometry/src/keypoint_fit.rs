@@ -141,23 +141,8 @@ pub fn fit_keypoints(
             lambda *= 10.0;
             continue;
         };
-        for (c, &i) in free.iter().enumerate() {
-            q_try[i] = model.joints()[i].limits.clamp(q[i] + step[c]);
-        }
-        let pose_try = if options.free_pose {
-            let n = free.len();
-            let xi = Vector6::new(
-                step[n],
-                step[n + 1],
-                step[n + 2],
-                step[n + 3],
-                step[n + 4],
-                step[n + 5],
-            );
-            twist_exp(&xi) * pose
-        } else {
-            pose
-        };
+        let (stepped, pose_try) = apply_step(model, &q, &pose, &free, options.free_pose, &step);
+        q_try.copy_from_slice(&stepped);
         keypoint_residuals(
             model, data, obs, &q_try, &pose_try, options, &mut r_try, None,
         )?;
@@ -179,6 +164,38 @@ pub fn fit_keypoints(
         camera_from_base: pose,
         rms_px: (cost / present as f64).sqrt(),
     })
+}
+
+/// Apply a Gauss–Newton/LM step: `step[c]` moves joint `free[c]` (clamped into its limits);
+/// with `free_pose`, the six entries after them are a twist `(ω, v)` left-multiplied onto the
+/// pose.
+pub fn apply_step(
+    model: &RobotModel,
+    q: &[f64],
+    camera_from_base: &Isometry3<f64>,
+    free: &[usize],
+    free_pose: bool,
+    step: &DVector<f64>,
+) -> (Vec<f64>, Isometry3<f64>) {
+    let mut out = q.to_vec();
+    for (c, &i) in free.iter().enumerate() {
+        out[i] = model.joints()[i].limits.clamp(q[i] + step[c]);
+    }
+    let pose = if free_pose {
+        let n = free.len();
+        let xi = Vector6::new(
+            step[n],
+            step[n + 1],
+            step[n + 2],
+            step[n + 3],
+            step[n + 4],
+            step[n + 5],
+        );
+        twist_exp(&xi) * camera_from_base
+    } else {
+        *camera_from_base
+    };
+    (out, pose)
 }
 
 /// Camera-frame keypoints behind the camera make a pose useless: count them.

@@ -1,9 +1,8 @@
 //! The refiner.
 
 use edmpose_geometry::keypoint_fit::{
-    fit_keypoints, keypoint_residuals, FitOptions, KeypointObservation,
+    apply_step, fit_keypoints, keypoint_residuals, FitOptions, KeypointObservation,
 };
-use edmpose_geometry::pose::twist_exp;
 use edmpose_geometry::{wrap_into_limits, PinholeIntrinsics};
 use edmpose_render::{
     GpuContext, Hypothesis, Readback, RenderError, RenderOutput, SilhouetteRenderer,
@@ -11,7 +10,7 @@ use edmpose_render::{
 use edmpose_robot::{
     forward_kinematics, point_jacobian, KinematicsData, LinkMesh, RobotError, RobotModel,
 };
-use nalgebra::{DMatrix, DVector, Isometry3, Point3, Vector2, Vector3, Vector6};
+use nalgebra::{DMatrix, DVector, Isometry3, Point3, Vector2, Vector3};
 
 use crate::dt::{signed_distance, DtWorkspace};
 
@@ -460,6 +459,7 @@ impl Refiner {
             g += jk.transpose() * &r * kp_weight;
             // Three damped steps, rendered in one batch.
             let mus = [mu * 0.1, mu, mu * 10.0];
+            let all_joints: Vec<usize> = (0..n).collect();
             let mut trials: Vec<(Vec<f64>, Isometry3<f64>)> = Vec::with_capacity(3);
             for m in mus {
                 let mut d = h.clone();
@@ -470,24 +470,14 @@ impl Refiner {
                     .cholesky()
                     .map(|c| c.solve(&(-&g)))
                     .unwrap_or_else(|| DVector::zeros(cols));
-                let mut qt = q.clone();
-                for c in 0..n {
-                    qt[c] = self.model.joints()[c].limits.clamp(q[c] + step[c]);
-                }
-                let pt = if free_pose {
-                    let xi = Vector6::new(
-                        step[n],
-                        step[n + 1],
-                        step[n + 2],
-                        step[n + 3],
-                        step[n + 4],
-                        step[n + 5],
-                    );
-                    twist_exp(&xi) * pose
-                } else {
-                    pose
-                };
-                trials.push((qt, pt));
+                trials.push(apply_step(
+                    &self.model,
+                    &q,
+                    &pose,
+                    &all_joints,
+                    free_pose,
+                    &step,
+                ));
             }
             let hyps: Vec<Hypothesis> = trials
                 .iter()
@@ -588,19 +578,7 @@ impl Refiner {
         signed_distance(&self.zoom_mask, w, h, &mut self.ws, &mut zsdt);
         let k = BATCH as usize - 1;
         let mut candidates = vec![q.to_vec()];
-        for v in 0..k {
-            let mut t = q.to_vec();
-            for &i in &unobserved {
-                let l = self.model.joints()[i].limits;
-                let (lo, hi) = if l.is_bounded() {
-                    (l.lower_rad, l.upper_rad)
-                } else {
-                    (-3.0, 3.0)
-                };
-                t[i] = lo + (hi - lo) * (v as f64 + 0.5) / k as f64;
-            }
-            candidates.push(t);
-        }
+        candidates.extend((0..k).map(|v| self.spread_unobserved(q, v, k)));
         let hyps: Vec<Hypothesis> = candidates
             .iter()
             .map(|c| Hypothesis {
@@ -622,8 +600,17 @@ impl Refiner {
             }
         }
         self.zoom_sdt = zsdt;
-        // Back to the full view: slot 0 must show the kept joints.
+        // Back to the full view: slot 0 must show the kept joints (the zoomed renders used it).
         let cam = intr.scaled(self.config.width, self.config.height);
+        if best.1 == 0 {
+            let back = [Hypothesis {
+                joints: q,
+                camera_from_base: *pose,
+            }];
+            self.renderer
+                .render(&cam, &back, &mut self.outputs[..1], Readback::All)?;
+            return Ok(None);
+        }
         let chosen = candidates[best.1].clone();
         let full = [Hypothesis {
             joints: &chosen,
@@ -633,7 +620,7 @@ impl Refiner {
             .render(&cam, &full, &mut self.outputs[..1], Readback::All)?;
         let (sc, _) = self.silhouette_cost(0);
         let f = n_ref * sc + kp_weight * self.keypoint_cost(obs, &chosen, pose)?;
-        if best.1 != 0 && f <= current {
+        if f <= current {
             return Ok(Some((f, chosen)));
         }
         // Not kept: restore the current render.
@@ -662,10 +649,7 @@ impl Refiner {
         current: f64,
     ) -> Result<Option<Candidate>, RefineError> {
         let j = self.model.joints().to_vec();
-        let mut bases = vec![q.to_vec()];
-        for &a in &self.aliases {
-            bases.push(apply_alias(&j, q, a));
-        }
+        let bases = self.with_aliases(q);
         let mut candidates: Vec<(Vec<f64>, Isometry3<f64>)> = Vec::new();
         for b in &bases {
             forward_kinematics(&self.model, &mut self.data, b)?;
@@ -759,33 +743,44 @@ impl Refiner {
         kp_weight: f64,
         current: f64,
     ) -> Result<Option<Candidate>, RefineError> {
-        let j = self.model.joints().to_vec();
         let mut candidates: Vec<(Vec<f64>, Isometry3<f64>)> = Vec::new();
-        let mut bases: Vec<Vec<f64>> = vec![q.to_vec()];
-        for &a in &self.aliases {
-            bases.push(apply_alias(&j, q, a));
-        }
-        let unobserved: Vec<usize> = (0..q.len()).filter(|&i| !self.observed[i]).collect();
         let k = self.config.unobserved_starts;
-        for b in &bases {
+        for b in self.with_aliases(q) {
             if b.as_slice() != q {
                 candidates.push((b.clone(), *pose));
             }
             for v in 0..k {
-                let mut t = b.clone();
-                for &i in &unobserved {
-                    let l = j[i].limits;
-                    let (lo, hi) = if l.is_bounded() {
-                        (l.lower_rad, l.upper_rad)
-                    } else {
-                        (-3.0, 3.0)
-                    };
-                    t[i] = lo + (hi - lo) * (v as f64 + 0.5) / k as f64;
-                }
-                candidates.push((t, *pose));
+                candidates.push((self.spread_unobserved(&b, v, k), *pose));
             }
         }
         self.best_of(obs, cam, &candidates, n_ref, kp_weight, current)
+    }
+
+    /// `q` followed by each of its exact aliases.
+    fn with_aliases(&self, q: &[f64]) -> Vec<Vec<f64>> {
+        let j = self.model.joints();
+        std::iter::once(q.to_vec())
+            .chain(self.aliases.iter().map(|&a| apply_alias(j, q, a)))
+            .collect()
+    }
+
+    /// `base` with every unobserved joint at the `v`-th of `k` evenly spaced values of its
+    /// range (bin centres).
+    fn spread_unobserved(&self, base: &[f64], v: usize, k: usize) -> Vec<f64> {
+        let mut t = base.to_vec();
+        for (i, joint) in self.model.joints().iter().enumerate() {
+            if self.observed[i] {
+                continue;
+            }
+            let l = joint.limits;
+            let (lo, hi) = if l.is_bounded() {
+                (l.lower_rad, l.upper_rad)
+            } else {
+                (-3.0, 3.0)
+            };
+            t[i] = lo + (hi - lo) * (v as f64 + 0.5) / k as f64;
+        }
+        t
     }
 
     fn keypoints_only(
