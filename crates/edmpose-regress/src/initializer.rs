@@ -26,6 +26,10 @@ pub struct InitializerConfig {
     /// Rounds of basin hopping from the best fit (each tries every joint's flip and the
     /// mirror, keeps what fits better; stops early when nothing does).
     pub hop_rounds: usize,
+    /// When the best fit still reprojects worse than this (pixels RMS), it is in a wrong
+    /// basin or the keypoints are noisy: try `rescue_starts` spread-out starts too.
+    pub rescue_rms_px: f64,
+    pub rescue_starts: usize,
 }
 
 impl Default for InitializerConfig {
@@ -36,6 +40,8 @@ impl Default for InitializerConfig {
             polish_iterations: 25,
             flip_hypotheses: true,
             hop_rounds: 3,
+            rescue_rms_px: 1.0,
+            rescue_starts: 96,
         }
     }
 }
@@ -609,6 +615,37 @@ impl Initializer {
                     break;
                 }
             }
+            // Rescue: a fit that still misses the keypoints sits in a wrong basin (or the
+            // keypoints are noisy); spread-out starts over the free joints' ranges (a fixed
+            // low-discrepancy sequence: deterministic), kept only if clearly better.
+            if br > self.config.rescue_rms_px {
+                let j = self.model.joints().to_vec();
+                for r in 0..self.config.rescue_starts {
+                    let mut c = bq.clone();
+                    for (i, &free) in free_joints.iter().enumerate() {
+                        if free {
+                            let (lo, hi) = if j[i].limits.is_bounded()
+                                && j[i].limits.upper_rad - j[i].limits.lower_rad
+                                    <= std::f64::consts::TAU
+                            {
+                                (j[i].limits.lower_rad, j[i].limits.upper_rad)
+                            } else {
+                                (-std::f64::consts::PI, std::f64::consts::PI)
+                            };
+                            c[i] = lo + (hi - lo) * halton(r + 1, PRIMES[i % PRIMES.len()]);
+                        }
+                    }
+                    let Ok(pose) = self.pose_for(&c, input) else {
+                        continue;
+                    };
+                    let fit =
+                        fit_keypoints(&self.model, &mut self.data, &obs, &c, &pose, &options)?;
+                    tried += 1;
+                    if fit.rms_px < br * 0.8 {
+                        (bq, bp, br) = (fit.joints, fit.camera_from_base, fit.rms_px);
+                    }
+                }
+            }
             let fit = fit_keypoints(
                 &self.model,
                 &mut self.data,
@@ -639,6 +676,20 @@ impl Initializer {
             hypotheses,
         })
     }
+}
+
+const PRIMES: [usize; 8] = [2, 3, 5, 7, 11, 13, 17, 19];
+
+/// The `i`-th element of the van der Corput sequence in base `b` (one coordinate of a Halton
+/// sequence), in [0, 1).
+fn halton(mut i: usize, b: usize) -> f64 {
+    let (mut f, mut r) = (1.0, 0.0);
+    while i > 0 {
+        f /= b as f64;
+        r += f * (i % b) as f64;
+        i /= b;
+    }
+    r
 }
 
 /// Exact keypoint aliases of a chain (see [`Initializer::aliases`]), found numerically at a
