@@ -13,4 +13,4 @@
 pub mod dt;
 mod refiner;
 
-pub use refiner::{Observation, RefineConfig, RefineError, RefineReport, Refiner};
+pub use refiner::{Observation, RefineConfig, RefineError, RefineReport, Refiner, Solver};

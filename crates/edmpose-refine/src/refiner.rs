@@ -31,7 +31,47 @@ pub struct RefineConfig {
     /// Magnification of the view of the tip link used to choose the unobserved joints
     /// (1 = off).
     pub tip_zoom: f64,
+    /// How each iteration linearises the objective.
+    pub solver: Solver,
 }
+
+/// The refiner's linearisation of the objective; both run the same iterations, multi-starts
+/// and damped steps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Solver {
+    /// Gauss–Newton with analytic Jacobians: one full render per iteration.
+    #[default]
+    GaussNewton,
+    /// Central finite differences of the objective (the baseline): `2·(parameters)` renders
+    /// per iteration, batched.
+    FiniteDifference,
+}
+
+impl Solver {
+    /// `gn` or `fd`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "gn" => Some(Self::GaussNewton),
+            "fd" => Some(Self::FiniteDifference),
+            _ => None,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::GaussNewton => "gn",
+            Self::FiniteDifference => "fd",
+        }
+    }
+}
+
+/// Spacing of the tip search's fine candidates around the coarse winner and its half turn.
+const FINE_STEP_RAD: f64 = 0.14;
+
+/// Finite-difference probe widths: joints, camera rotation, camera translation.
+const FD_JOINT_RAD: f64 = 0.0175;
+const FD_ROTATION_RAD: f64 = 0.0087;
+const FD_TRANSLATION_M: f64 = 0.005;
 
 impl Default for RefineConfig {
     fn default() -> Self {
@@ -42,7 +82,8 @@ impl Default for RefineConfig {
             clip_px: 30.0,
             keypoint_balance: 1.0,
             unobserved_starts: 4,
-            tip_zoom: 3.0,
+            tip_zoom: 4.5,
+            solver: Solver::GaussNewton,
         }
     }
 }
@@ -377,86 +418,13 @@ impl Refiner {
                     q = qq;
                 }
             }
-            // Linearise at the current render.
-            let (mut h, mut g) = (
-                DMatrix::<f64>::zeros(cols, cols),
-                DVector::<f64>::zeros(cols),
-            );
-            forward_kinematics(&self.model, &mut self.data, &q)?;
-            let (w, hh) = (self.config.width as usize, self.config.height as usize);
-            let (_, n_c) = self.silhouette_cost(0);
-            let scale = n_ref / n_c.max(1) as f64;
-            let rot = pose.rotation.to_rotation_matrix();
-            let mut row = DVector::<f64>::zeros(cols);
-            for y in 1..hh - 1 {
-                for x in 1..w - 1 {
-                    if !Self::contour(&self.outputs[0], x, y) {
-                        continue;
-                    }
-                    let i = y * w + x;
-                    let s = self.sdt[i].clamp(-self.config.clip_px, self.config.clip_px);
-                    if s.abs() >= self.config.clip_px {
-                        continue;
-                    }
-                    let grad = Vector2::new(
-                        0.5 * (self.sdt[i + 1] - self.sdt[i - 1]),
-                        0.5 * (self.sdt[i + w] - self.sdt[i - w]),
-                    );
-                    let link = self.outputs[0].link[i] as usize - 1;
-                    let pl = self.outputs[0].point_in_link[i];
-                    let p_link = Point3::new(pl[0] as f64, pl[1] as f64, pl[2] as f64);
-                    let p_cam = pose * (self.data.base_from_link[link] * p_link);
-                    if p_cam.z <= 1e-3 {
-                        continue;
-                    }
-                    let (_, jp) = cam.project_with_jacobian(&p_cam);
-                    // d s / d p_cam = ∇sᵀ · Jπ.
-                    let a = Vector3::new(
-                        grad.x * jp[0][0] + grad.y * jp[1][0],
-                        grad.x * jp[0][1] + grad.y * jp[1][1],
-                        grad.x * jp[0][2] + grad.y * jp[1][2],
-                    );
-                    point_jacobian(&self.model, &self.data, link, &p_link, &mut self.jac)?;
-                    for c in 0..n {
-                        row[c] = a.dot(&(rot * self.jac[c]));
-                    }
-                    if free_pose {
-                        let wv = p_cam.coords.cross(&a);
-                        for c in 0..3 {
-                            row[n + c] = wv[c];
-                            row[n + 3 + c] = a[c];
-                        }
-                    }
-                    let weight = scale * (self.config.huber_px / s.abs().max(1e-9)).min(1.0);
-                    h.ger(weight, &row, &row, 1.0);
-                    g.axpy(weight * s, &row, 1.0);
+            // Linearise at the current render (slot 0).
+            let (h, g) = match self.config.solver {
+                Solver::GaussNewton => self.gn_system(obs, &cam, &q, &pose, n_ref, kp_weight)?,
+                Solver::FiniteDifference => {
+                    self.fd_system(obs, &cam, &q, &pose, n_ref, kp_weight, current.objective)?
                 }
-            }
-            // Keypoints.
-            let kobs = KeypointObservation {
-                keypoint_links: &self.keypoint_links,
-                pixels: obs.pixels,
-                intrinsics: obs.intrinsics,
             };
-            let options = FitOptions {
-                free_joints: vec![true; n],
-                free_pose,
-                iterations: 0,
-            };
-            let mut r = DVector::zeros(0);
-            let mut jk = DMatrix::zeros(0, 0);
-            keypoint_residuals(
-                &self.model,
-                &mut self.data,
-                &kobs,
-                &q,
-                &pose,
-                &options,
-                &mut r,
-                Some(&mut jk),
-            )?;
-            h += jk.transpose() * &jk * kp_weight;
-            g += jk.transpose() * &r * kp_weight;
             // Three damped steps, rendered in one batch.
             let mus = [mu * 0.1, mu, mu * 10.0];
             let all_joints: Vec<usize> = (0..n).collect();
@@ -524,6 +492,191 @@ impl Refiner {
         })
     }
 
+    /// The Gauss–Newton system `(JᵀWJ, JᵀWr)` at the current render (slot 0): analytic
+    /// Jacobians of the signed distance at every rendered contour pixel (kinematic Jacobian of
+    /// the rendered surface point, projection, distance-transform gradient; Huber weights),
+    /// plus the weighted keypoint reprojection residuals.
+    #[allow(clippy::too_many_arguments)]
+    fn gn_system(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        n_ref: f64,
+        kp_weight: f64,
+    ) -> Result<(DMatrix<f64>, DVector<f64>), RefineError> {
+        let free_pose = !obs.camera_known;
+        let n = q.len();
+        let cols = n + if free_pose { 6 } else { 0 };
+        let (mut h, mut g) = (
+            DMatrix::<f64>::zeros(cols, cols),
+            DVector::<f64>::zeros(cols),
+        );
+        forward_kinematics(&self.model, &mut self.data, q)?;
+        let (w, hh) = (self.config.width as usize, self.config.height as usize);
+        let (_, n_c) = self.silhouette_cost(0);
+        let scale = n_ref / n_c.max(1) as f64;
+        let rot = pose.rotation.to_rotation_matrix();
+        let mut row = DVector::<f64>::zeros(cols);
+        for y in 1..hh - 1 {
+            for x in 1..w - 1 {
+                if !Self::contour(&self.outputs[0], x, y) {
+                    continue;
+                }
+                let i = y * w + x;
+                let s = self.sdt[i].clamp(-self.config.clip_px, self.config.clip_px);
+                if s.abs() >= self.config.clip_px {
+                    continue;
+                }
+                let grad = Vector2::new(
+                    0.5 * (self.sdt[i + 1] - self.sdt[i - 1]),
+                    0.5 * (self.sdt[i + w] - self.sdt[i - w]),
+                );
+                let link = self.outputs[0].link[i] as usize - 1;
+                let pl = self.outputs[0].point_in_link[i];
+                let p_link = Point3::new(pl[0] as f64, pl[1] as f64, pl[2] as f64);
+                let p_cam = pose * (self.data.base_from_link[link] * p_link);
+                if p_cam.z <= 1e-3 {
+                    continue;
+                }
+                let (_, jp) = cam.project_with_jacobian(&p_cam);
+                // d s / d p_cam = ∇sᵀ · Jπ.
+                let a = Vector3::new(
+                    grad.x * jp[0][0] + grad.y * jp[1][0],
+                    grad.x * jp[0][1] + grad.y * jp[1][1],
+                    grad.x * jp[0][2] + grad.y * jp[1][2],
+                );
+                point_jacobian(&self.model, &self.data, link, &p_link, &mut self.jac)?;
+                for c in 0..n {
+                    row[c] = a.dot(&(rot * self.jac[c]));
+                }
+                if free_pose {
+                    let wv = p_cam.coords.cross(&a);
+                    for c in 0..3 {
+                        row[n + c] = wv[c];
+                        row[n + 3 + c] = a[c];
+                    }
+                }
+                let weight = scale * (self.config.huber_px / s.abs().max(1e-9)).min(1.0);
+                h.ger(weight, &row, &row, 1.0);
+                g.axpy(weight * s, &row, 1.0);
+            }
+        }
+        // Keypoints.
+        let kobs = KeypointObservation {
+            keypoint_links: &self.keypoint_links,
+            pixels: obs.pixels,
+            intrinsics: obs.intrinsics,
+        };
+        let options = FitOptions {
+            free_joints: vec![true; n],
+            free_pose,
+            iterations: 0,
+        };
+        let mut r = DVector::zeros(0);
+        let mut jk = DMatrix::zeros(0, 0);
+        keypoint_residuals(
+            &self.model,
+            &mut self.data,
+            &kobs,
+            q,
+            pose,
+            &options,
+            &mut r,
+            Some(&mut jk),
+        )?;
+        h += jk.transpose() * &jk * kp_weight;
+        g += jk.transpose() * &r * kp_weight;
+        Ok((h, g))
+    }
+
+    /// The finite-difference baseline on the same objective: central differences of the
+    /// objective along each parameter (all `2·cols` perturbed states rendered in batches)
+    /// give the gradient and the diagonal curvature; the system is that diagonal Newton
+    /// model, with the curvature floored at `|g|/(4h)` where the pixel-quantised objective
+    /// shows none (a step of at most four probe widths).
+    #[allow(clippy::too_many_arguments)]
+    fn fd_system(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        n_ref: f64,
+        kp_weight: f64,
+        f0: f64,
+    ) -> Result<(DMatrix<f64>, DVector<f64>), RefineError> {
+        let free_pose = !obs.camera_known;
+        let n = q.len();
+        let cols = n + if free_pose { 6 } else { 0 };
+        let probe = |c: usize| -> f64 {
+            if c < n {
+                FD_JOINT_RAD
+            } else if c < n + 3 {
+                FD_ROTATION_RAD
+            } else {
+                FD_TRANSLATION_M
+            }
+        };
+        let all_joints: Vec<usize> = (0..n).collect();
+        let mut states = Vec::with_capacity(2 * cols);
+        for c in 0..cols {
+            for sign in [1.0, -1.0] {
+                let mut step = DVector::zeros(cols);
+                step[c] = sign * probe(c);
+                states.push(apply_step(
+                    &self.model,
+                    q,
+                    pose,
+                    &all_joints,
+                    free_pose,
+                    &step,
+                ));
+            }
+        }
+        let mut values = Vec::with_capacity(states.len());
+        for group in states.chunks(BATCH as usize - 1) {
+            let hyps: Vec<Hypothesis> = group
+                .iter()
+                .map(|(qq, pp)| Hypothesis {
+                    joints: qq,
+                    camera_from_base: *pp,
+                })
+                .collect();
+            self.renderer.render(
+                cam,
+                &hyps,
+                &mut self.outputs[1..1 + hyps.len()],
+                Readback::Silhouette,
+            )?;
+            for (k, (qq, pp)) in group.iter().enumerate() {
+                let (s, _) = self.silhouette_cost(1 + k);
+                values.push(n_ref * s + kp_weight * self.keypoint_cost(obs, qq, pp)?);
+            }
+        }
+        let mut h = DMatrix::zeros(cols, cols);
+        let mut g = DVector::zeros(cols);
+        for c in 0..cols {
+            let (fp, fm, d) = (values[2 * c], values[2 * c + 1], probe(c));
+            // A probe clamped at a joint limit moved less: use the actual spacing.
+            let (dp, dm) = if c < n {
+                (states[2 * c].0[c] - q[c], q[c] - states[2 * c + 1].0[c])
+            } else {
+                (d, d)
+            };
+            let span = dp + dm;
+            if span <= 1e-12 {
+                h[(c, c)] = 1.0;
+                continue;
+            }
+            g[c] = (fp - fm) / span;
+            let curvature = 2.0 * (fp * dm + fm * dp - f0 * span) / (dp * dm * span).max(1e-18);
+            h[(c, c)] = curvature.max(g[c].abs() / (4.0 * d)).max(1e-9);
+        }
+        Ok((h, g))
+    }
+
     /// Choose the unobserved joints (the Panda's joint 7) in a magnified view of the tip link:
     /// at the refinement's resolution a turn of the hand moves it by less than a pixel. The
     /// candidates over each joint's range are scored on their silhouettes in the zoomed view;
@@ -576,33 +729,81 @@ impl Refiner {
         }
         let mut zsdt = std::mem::take(&mut self.zoom_sdt);
         signed_distance(&self.zoom_mask, w, h, &mut self.ws, &mut zsdt);
+        // A 1D sweep per unobserved joint, in chain order (joints nearer the tip see the
+        // previous one's choice): the current value and `BATCH − 1` bin centres of a turn,
+        // in one batch.
         let k = BATCH as usize - 1;
-        let mut candidates = vec![q.to_vec()];
-        candidates.extend((0..k).map(|v| self.spread_unobserved(q, v, k)));
-        let hyps: Vec<Hypothesis> = candidates
-            .iter()
-            .map(|c| Hypothesis {
-                joints: c,
-                camera_from_base: *pose,
-            })
-            .collect();
-        self.renderer.render(
-            &zoom,
-            &hyps,
-            &mut self.outputs[..hyps.len()],
-            Readback::Silhouette,
-        )?;
-        let mut best = (f64::INFINITY, 0usize);
-        for c in 0..candidates.len() {
-            let (cost, _) = self.silhouette_cost_on(c, &zsdt);
-            if cost < best.0 {
-                best = (cost, c);
+        let mut chosen = q.to_vec();
+        for i in unobserved {
+            let mut candidates = vec![chosen.clone()];
+            candidates.extend((0..k).map(|v| self.sweep_joint(&chosen, i, v, k)));
+            let hyps: Vec<Hypothesis> = candidates
+                .iter()
+                .map(|c| Hypothesis {
+                    joints: c,
+                    camera_from_base: *pose,
+                })
+                .collect();
+            self.renderer.render(
+                &zoom,
+                &hyps,
+                &mut self.outputs[..hyps.len()],
+                Readback::Silhouette,
+            )?;
+            let mut best = (f64::INFINITY, 0usize);
+            for c in 0..hyps.len() {
+                let (cost, _) = self.silhouette_cost_on(c, &zsdt);
+                if cost < best.0 {
+                    best = (cost, c);
+                }
             }
+            chosen = candidates.swap_remove(best.1);
+            // Finer: around the winner and around its half turn (the hand's near-symmetry:
+            // the two must be compared at the same resolution, not one on the coarse grid).
+            let b = chosen[i];
+            let l = self.model.joints()[i].limits;
+            let d = FINE_STEP_RAD;
+            let flip = b + std::f64::consts::PI;
+            let mut fine = vec![chosen.clone()];
+            for v in [
+                b - 2.0 * d,
+                b - d,
+                b + d,
+                b + 2.0 * d,
+                flip - d,
+                flip,
+                flip + d,
+            ] {
+                let mut c = chosen.clone();
+                c[i] = l.clamp(wrap_into_limits(v, &l));
+                fine.push(c);
+            }
+            let hyps: Vec<Hypothesis> = fine
+                .iter()
+                .map(|c| Hypothesis {
+                    joints: c,
+                    camera_from_base: *pose,
+                })
+                .collect();
+            self.renderer.render(
+                &zoom,
+                &hyps,
+                &mut self.outputs[..hyps.len()],
+                Readback::Silhouette,
+            )?;
+            let mut best = (f64::INFINITY, 0usize);
+            for c in 0..hyps.len() {
+                let (cost, _) = self.silhouette_cost_on(c, &zsdt);
+                if cost < best.0 {
+                    best = (cost, c);
+                }
+            }
+            chosen = fine.swap_remove(best.1);
         }
         self.zoom_sdt = zsdt;
         // Back to the full view: slot 0 must show the kept joints (the zoomed renders used it).
         let cam = intr.scaled(self.config.width, self.config.height);
-        if best.1 == 0 {
+        if chosen.as_slice() == q {
             let back = [Hypothesis {
                 joints: q,
                 camera_from_base: *pose,
@@ -611,7 +812,6 @@ impl Refiner {
                 .render(&cam, &back, &mut self.outputs[..1], Readback::All)?;
             return Ok(None);
         }
-        let chosen = candidates[best.1].clone();
         let full = [Hypothesis {
             joints: &chosen,
             camera_from_base: *pose,
@@ -744,12 +944,14 @@ impl Refiner {
         current: f64,
     ) -> Result<Option<Candidate>, RefineError> {
         let mut candidates: Vec<(Vec<f64>, Isometry3<f64>)> = Vec::new();
-        let k = self.config.unobserved_starts;
+        // `unobserved_starts` values per unobserved joint (a product grid).
+        let m = self.observed.iter().filter(|&&o| !o).count() as u32;
+        let k = self.config.unobserved_starts.pow(m);
         for b in self.with_aliases(q) {
             if b.as_slice() != q {
                 candidates.push((b.clone(), *pose));
             }
-            for v in 0..k {
+            for v in 0..self.grid_len(k) {
                 candidates.push((self.spread_unobserved(&b, v, k), *pose));
             }
         }
@@ -764,23 +966,54 @@ impl Refiner {
             .collect()
     }
 
-    /// `base` with every unobserved joint at the `v`-th of `k` evenly spaced values of its
-    /// range (bin centres).
+    /// `base` with the unobserved joints at the `v`-th point of a grid of about `k` points:
+    /// `k` values for one unobserved joint, `⌈k^(1/m)⌉` values each (a product grid) for `m`
+    /// of them. Each joint's values are the bin centres of its range, or of one turn centred
+    /// on zero when the range is wider than a turn (the UR5's ±2π).
     fn spread_unobserved(&self, base: &[f64], v: usize, k: usize) -> Vec<f64> {
         let mut t = base.to_vec();
+        let per = self.grid_per_joint(k);
+        let mut rest = v;
         for (i, joint) in self.model.joints().iter().enumerate() {
             if self.observed[i] {
                 continue;
             }
             let l = joint.limits;
-            let (lo, hi) = if l.is_bounded() {
-                (l.lower_rad, l.upper_rad)
-            } else {
-                (-3.0, 3.0)
-            };
-            t[i] = lo + (hi - lo) * (v as f64 + 0.5) / k as f64;
+            let (lo, hi) = sweep_range(&l);
+            let idx = rest % per;
+            rest /= per;
+            t[i] = wrap_into_limits(lo + (hi - lo) * (idx as f64 + 0.5) / per as f64, &l);
         }
         t
+    }
+
+    /// `base` with joint `i` at the `v`-th of `k` bin centres of its range (or of one turn
+    /// centred on zero when the range is wider).
+    fn sweep_joint(&self, base: &[f64], i: usize, v: usize, k: usize) -> Vec<f64> {
+        let mut t = base.to_vec();
+        let l = self.model.joints()[i].limits;
+        let (lo, hi) = sweep_range(&l);
+        t[i] = wrap_into_limits(lo + (hi - lo) * (v as f64 + 0.5) / k as f64, &l);
+        t
+    }
+
+    /// Values per unobserved joint in a grid of about `k` points.
+    fn grid_per_joint(&self, k: usize) -> usize {
+        let m = self.observed.iter().filter(|&&o| !o).count().max(1) as u32;
+        let mut per = 1usize;
+        while per.pow(m) < k {
+            per += 1;
+        }
+        per.max(1)
+    }
+
+    /// Size of the grid [`Self::spread_unobserved`] spans for about `k` points.
+    fn grid_len(&self, k: usize) -> usize {
+        let m = self.observed.iter().filter(|&&o| !o).count() as u32;
+        if m == 0 {
+            return 0;
+        }
+        self.grid_per_joint(k).pow(m)
     }
 
     fn keypoints_only(
@@ -822,6 +1055,16 @@ impl Refiner {
             iou_final: f64::NAN,
             used_mask: false,
         })
+    }
+}
+
+/// The interval a search over a joint spans: its limits, or one turn centred on zero when they
+/// are wider (the UR5's ±2π) or absent.
+fn sweep_range(l: &edmpose_robot::JointLimits) -> (f64, f64) {
+    if l.is_bounded() && l.upper_rad - l.lower_rad < std::f64::consts::TAU {
+        (l.lower_rad, l.upper_rad)
+    } else {
+        (-std::f64::consts::PI, std::f64::consts::PI)
     }
 }
 
