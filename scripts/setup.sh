@@ -5,7 +5,7 @@
 set -euo pipefail
 
 # Mesa's software Vulkan (lavapipe) and GL (llvmpipe) for the renderer on machines without a GPU.
-packages=(build-essential pkg-config mesa-vulkan-drivers libvulkan1 libegl1 libgl1-mesa-dri)
+packages=(build-essential pkg-config mesa-vulkan-drivers libvulkan1 libegl1 libgl1-mesa-dri fonts-dejavu-core)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

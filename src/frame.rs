@@ -56,17 +56,23 @@ pub fn read_mask(
             ),
         });
     }
-    let mut mask = vec![false; (w * h) as usize];
-    for y in 0..h as i32 {
-        let sy = y - row_offset;
-        if sy < 0 || sy >= h as i32 {
+    let mask: Vec<bool> = img.pixels().map(|p| p.0[0] != 0).collect();
+    Ok(shift_rows(&mask, w as usize, h as usize, row_offset))
+}
+
+/// `mask` (row-major, `w`×`h`) moved down by `row_offset` rows (up when negative); rows
+/// moved in are background.
+pub fn shift_rows(mask: &[bool], w: usize, h: usize, row_offset: i32) -> Vec<bool> {
+    let mut out = vec![false; w * h];
+    for y in 0..h as i64 {
+        let sy = y - row_offset as i64;
+        if sy < 0 || sy >= h as i64 {
             continue;
         }
-        for x in 0..w {
-            mask[(y as u32 * w + x) as usize] = img.get_pixel(x, sy as u32).0[0] != 0;
-        }
+        let (dst, src) = (y as usize * w, sy as usize * w);
+        out[dst..dst + w].copy_from_slice(&mask[src..src + w]);
     }
-    Ok(mask)
+    out
 }
 
 /// Pinhole intrinsics from a DREAM camera-settings file's values.

@@ -7,9 +7,16 @@
 
 use std::path::{Path, PathBuf};
 
+pub mod background;
+pub mod estimator;
 pub mod eval;
 pub mod frame;
 pub mod overlay;
+pub mod plot;
+
+pub use estimator::{
+    Estimate, Estimator, EstimatorConfig, InitMode, Observation, RefinedOn, Timing,
+};
 
 pub use edmpose_dataset as dataset;
 pub use edmpose_geometry as geometry;

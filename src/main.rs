@@ -76,6 +76,9 @@ enum Command {
         /// Print exactly one JSON object on stdout.
         #[arg(long)]
         json: bool,
+        /// Draw the estimate (silhouette outline, keypoints) over the frame's RGB image.
+        #[arg(long)]
+        overlay: Option<PathBuf>,
     },
     /// Evaluate on every frame of DREAM-format folders.
     Eval {
@@ -89,6 +92,12 @@ enum Command {
         /// Write the results as JSON to this file.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Plot mean error vs iterations (one line per dataset and start) to this PNG.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Evaluate only the first N frames of each dataset (in name order).
+        #[arg(long)]
+        max_frames: Option<usize>,
     },
     /// Render a silhouette mask: of a frame's ground truth (`--frame F --truth`), or of given
     /// joints, camera and pose (`--joints … --camera FILE --pose FILE`).
@@ -149,53 +158,129 @@ struct InitArgs {
     /// `off`: the paper's regressor alone; `on`: plus the multi-hypothesis keypoint fit.
     #[arg(long, default_value = "on", value_parser = ["on", "off"])]
     keypoint_fit: String,
-    /// Render-and-compare iterations (0: the initializer only); eval takes a list (`0,1,3`).
-    #[arg(long, default_value = "0")]
-    iterations: String,
+    /// Render-and-compare iterations (0: the initializer only; estimate's default 3); eval
+    /// takes a list (default `0,3`).
+    #[arg(long)]
+    iterations: Option<String>,
+    /// Where the refinement starts: `regressor` (the keypoint initializer), `mid-range`
+    /// (joints at the middle of their limits) or `random` (seeded by `--seed` and the
+    /// keypoints); eval takes a list (`regressor,random`).
+    #[arg(long, default_value = "regressor")]
+    init: String,
+    /// Seed of `--init random`.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// `gn`: Gauss–Newton with analytic Jacobians; `fd`: finite differences (the baseline).
+    #[arg(long, default_value = "gn", value_parser = ["gn", "fd"])]
+    solver: String,
     /// Observed robot mask (PNG, nonzero = robot; default `NNNNNN.mask.png` beside the frame
     /// when it exists; without one the refinement fits the keypoints alone).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "background")]
     mask: Option<PathBuf>,
-    /// Move the mask down by this many pixel rows before use. The shared dev sets' pybullet
-    /// masks sit one row above the exact pinhole: pass 1 for them.
+    /// A picture of the scene without the robot (same camera and size): the mask is the
+    /// colour difference of the frame's RGB image from it, cleaned up morphologically.
+    #[arg(long)]
+    background: Option<PathBuf>,
+    /// Colour difference (0–255, largest channel) above which `--background` calls a pixel
+    /// robot.
+    #[arg(long, default_value_t = 30)]
+    background_threshold: u8,
+    /// Move the mask (given, beside the frame or from `--background`) down by this many pixel
+    /// rows before use. The shared dev sets' pybullet images sit one row above the exact
+    /// pinhole: pass 1 for them.
     #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
     mask_row_offset: i32,
 }
 
 impl InitArgs {
-    fn iterations(&self) -> Result<Vec<usize>> {
-        let v: Vec<usize> = self
-            .iterations
+    fn iterations(&self, default: &str) -> Result<Vec<usize>> {
+        let text = self.iterations.as_deref().unwrap_or(default);
+        let v: Vec<usize> = text
             .split(',')
             .map(|s| s.trim().parse::<usize>())
             .collect::<Result<_, _>>()
-            .map_err(|e| edmpose::Error::Input(format!("--iterations {}: {e}", self.iterations)))?;
+            .map_err(|e| edmpose::Error::Input(format!("--iterations {text}: {e}")))?;
         Ok(v)
     }
 
-    fn initializer(&self, robot: &Robot) -> Result<edmpose::regress::Initializer> {
-        let config = edmpose::regress::InitializerConfig {
-            keypoint_fit: self.keypoint_fit == "on",
-            ..Default::default()
-        };
-        Ok(robot.initializer(self.weights.as_deref(), config)?)
+    fn inits(&self) -> Result<Vec<edmpose::InitMode>> {
+        self.init
+            .split(',')
+            .map(|s| {
+                let mode = edmpose::InitMode::parse(s.trim()).ok_or_else(|| {
+                    edmpose::Error::Input(format!(
+                        "--init {s}: expected regressor, mid-range or random"
+                    ))
+                })?;
+                Ok(match mode {
+                    edmpose::InitMode::Random { .. } => {
+                        edmpose::InitMode::Random { seed: self.seed }
+                    }
+                    m => m,
+                })
+            })
+            .collect()
     }
 
-    /// The refiner, when any iteration count is positive.
-    fn refiner(
+    /// An estimator for `robot` starting from `init`; the refiner is built when an
+    /// iteration count is positive.
+    fn estimator(
         &self,
         robot: &Robot,
-        init: &edmpose::regress::Initializer,
+        init: edmpose::InitMode,
         iterations: &[usize],
-    ) -> Result<Option<edmpose::refine::Refiner>> {
-        if iterations.iter().all(|&k| k == 0) {
-            return Ok(None);
-        }
-        Ok(Some(robot.refiner(init, Default::default())?))
+    ) -> Result<edmpose::Estimator> {
+        let mut config = edmpose::EstimatorConfig::new(
+            robot
+                .model
+                .source()
+                .map(std::path::Path::to_path_buf)
+                .unwrap_or_default(),
+        );
+        config.weights = self.weights.clone();
+        config.keypoint_fit = self.keypoint_fit == "on";
+        config.init = init;
+        config.iterations = iterations.iter().copied().max().unwrap_or(0);
+        config.refine.solver = edmpose::refine::Solver::parse(&self.solver).expect("clap checked");
+        Ok(edmpose::Estimator::with_robot(robot.clone(), config)?)
     }
 
-    /// The frame's mask: `--mask`, else the one beside the frame if it exists.
+    /// The frame's mask: `--mask`, `--background` differencing, else the one beside the frame
+    /// if it exists.
     fn mask(&self, frame: &LoadedFrame) -> Result<Option<Vec<bool>>> {
+        if let Some(bg) = &self.background {
+            let rgb_path = frame.frame.rgb_path().ok_or_else(|| {
+                edmpose::Error::Input(format!(
+                    "{}: --background needs the frame's NNNNNN.rgb.jpg/png beside it",
+                    frame.frame.path.display()
+                ))
+            })?;
+            let rgb = edmpose::overlay::load_rgb(&rgb_path)?;
+            if rgb.dimensions() != (frame.intrinsics.width, frame.intrinsics.height) {
+                return Err(edmpose::Error::Input(format!(
+                    "{}: image is {}×{}, the camera {}×{}",
+                    rgb_path.display(),
+                    rgb.width(),
+                    rgb.height(),
+                    frame.intrinsics.width,
+                    frame.intrinsics.height
+                ))
+                .into());
+            }
+            let background = edmpose::overlay::load_rgb(bg)?;
+            let config = edmpose::background::BackgroundConfig {
+                threshold: self.background_threshold,
+                ..Default::default()
+            };
+            let mask = edmpose::background::mask_from_background(&rgb, &background, &config)
+                .map_err(|m| edmpose::Error::Input(format!("{}: {m}", bg.display())))?;
+            return Ok(Some(edmpose::frame::shift_rows(
+                &mask,
+                rgb.width() as usize,
+                rgb.height() as usize,
+                self.mask_row_offset,
+            )));
+        }
         let path = match &self.mask {
             Some(p) => p.clone(),
             None => {
@@ -280,13 +365,34 @@ fn run(cli: Cli) -> Result<()> {
             frame,
             camera,
             json,
-        } => estimate(&robot.load()?, &init, &frame, camera.as_deref(), json),
+            overlay,
+        } => estimate(
+            &robot.load()?,
+            &init,
+            EstimateRequest {
+                frame: &frame,
+                camera: camera.as_deref(),
+                json,
+                overlay: overlay.as_deref(),
+            },
+        ),
         Command::Eval {
             robot,
             init,
             dataset,
             json,
-        } => eval(&robot.load()?, &init, &dataset, json.as_deref()),
+            plot,
+            max_frames,
+        } => eval(
+            &robot.load()?,
+            &init,
+            &dataset,
+            EvalOutputs {
+                json: json.as_deref(),
+                plot: plot.as_deref(),
+                max_frames,
+            },
+        ),
         Command::Render {
             robot,
             frame,
@@ -494,133 +600,91 @@ fn train(
     Ok(())
 }
 
-/// Joints, pose, the refiner's report (None for 0 iterations) and the refinement's ms.
-type IterationResult = (
-    Vec<f64>,
-    nalgebra::Isometry3<f64>,
-    Option<edmpose::refine::RefineReport>,
-    f64,
-);
-
-/// One frame through the initializer and, for each positive iteration count, the refiner.
-struct FrameRun {
-    init: edmpose::regress::InitialEstimate,
-    init_ms: f64,
-    /// Per requested iteration count: joints, pose, report (None for 0), refine ms.
-    results: Vec<IterationResult>,
-}
-
-fn run_frame(
-    robot: &Robot,
-    args: &InitArgs,
-    init: &mut edmpose::regress::Initializer,
-    refiner: &mut Option<edmpose::refine::Refiner>,
-    frame: &LoadedFrame,
-    iterations: &[usize],
-) -> Result<FrameRun> {
-    let camera_from_base = args.camera_pose(robot, frame)?;
-    let t0 = std::time::Instant::now();
-    let est = init
-        .estimate(&edmpose::regress::KeypointInput {
-            pixels: &frame.pixels,
-            intrinsics: &frame.intrinsics,
-            camera_from_base,
-        })
-        .with_context(|| format!("estimating {}", frame.frame.path.display()))?;
-    let init_ms = t0.elapsed().as_secs_f64() * 1e3;
-    let mask = if iterations.iter().any(|&k| k > 0) {
-        args.mask(frame)?
-    } else {
-        None
-    };
-    let mut results = Vec::with_capacity(iterations.len());
-    for &k in iterations {
-        if k == 0 {
-            results.push((est.joints.clone(), est.camera_from_base, None, 0.0));
-            continue;
-        }
-        let r = refiner
-            .as_mut()
-            .expect("built when an iteration count is positive");
-        let t1 = std::time::Instant::now();
-        let report = r.refine(
-            &edmpose::refine::Observation {
-                mask: mask.as_deref(),
-                pixels: &frame.pixels,
-                intrinsics: &frame.intrinsics,
-                camera_known: camera_from_base.is_some(),
-            },
-            &est.joints,
-            &est.camera_from_base,
-            k,
-        )?;
-        let ms = t1.elapsed().as_secs_f64() * 1e3;
-        results.push((
-            report.joints.clone(),
-            report.camera_from_base,
-            Some(report),
-            ms,
-        ));
+/// A frame as the estimator sees it (the camera pose only when `--camera-pose` asks).
+fn observation<'a>(
+    frame: &'a LoadedFrame,
+    mask: Option<&'a [bool]>,
+    camera_from_base: Option<nalgebra::Isometry3<f64>>,
+) -> edmpose::Observation<'a> {
+    edmpose::Observation {
+        pixels: &frame.pixels,
+        intrinsics: &frame.intrinsics,
+        mask,
+        camera_from_base,
     }
-    Ok(FrameRun {
-        init: est,
-        init_ms,
-        results,
-    })
 }
 
-fn estimate(
-    robot: &Robot,
-    args: &InitArgs,
-    frame_path: &std::path::Path,
-    camera: Option<&std::path::Path>,
+struct EstimateRequest<'a> {
+    frame: &'a std::path::Path,
+    camera: Option<&'a std::path::Path>,
     json: bool,
-) -> Result<()> {
+    overlay: Option<&'a std::path::Path>,
+}
+
+fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<()> {
     let started = std::time::Instant::now();
-    let iterations = args.iterations()?;
-    let n_iter = iterations.iter().max().copied().unwrap_or(0);
-    let mut init = args.initializer(robot)?;
-    let mut refiner = args.refiner(robot, &init, &[n_iter])?;
-    let frame = LoadedFrame::read(robot, frame_path, camera)?;
-    let run = run_frame(robot, args, &mut init, &mut refiner, &frame, &[n_iter])?;
-    let (joints, pose, report, refine_ms) = &run.results[0];
+    let iterations = args.iterations("3")?;
+    let [n_iter] = iterations[..] else {
+        return Err(edmpose::Error::Input(format!(
+            "estimate takes one --iterations count, got {:?}",
+            iterations
+        ))
+        .into());
+    };
+    let inits = args.inits()?;
+    let [init] = inits[..] else {
+        return Err(edmpose::Error::Input("estimate takes one --init".into()).into());
+    };
+    let mut estimator = args.estimator(robot, init, &iterations)?;
+    let frame = LoadedFrame::read(robot, req.frame, req.camera)?;
+    let camera_from_base = args.camera_pose(robot, &frame)?;
+    let mask = if n_iter > 0 { args.mask(&frame)? } else { None };
+    let est = estimator
+        .estimate(&observation(&frame, mask.as_deref(), camera_from_base))
+        .with_context(|| format!("estimating {}", req.frame.display()))?;
+    let mut overlay_ms = 0.0;
+    if let Some(path) = req.overlay {
+        let t = std::time::Instant::now();
+        draw_estimate_overlay(robot, &frame, &est.joints, &est.camera_from_base, path)?;
+        overlay_ms = t.elapsed().as_secs_f64() * 1e3;
+    }
     let total_ms = started.elapsed().as_secs_f64() * 1e3;
     let names = robot.model.joint_names();
-    // After refinement every chain joint is estimated from the silhouette too.
-    let observed_flags: Vec<bool> = match report {
-        Some(r) if r.used_mask => vec![true; names.len()],
-        _ => run.init.observed.clone(),
-    };
-    if json {
+    if req.json {
         let mut jmap = serde_json::Map::new();
-        for (n, v) in names.iter().zip(joints) {
+        for (n, v) in names.iter().zip(&est.joints) {
             jmap.insert(n.to_string(), serde_json::json!(v));
         }
         let observed: Vec<&str> = names
             .iter()
-            .zip(&observed_flags)
+            .zip(&est.observed)
             .filter(|(_, &o)| o)
             .map(|(n, _)| *n)
             .collect();
         let mut out = serde_json::json!({
             "joints": jmap,
-            "camera_from_base": matrix_rows(pose),
+            "camera_from_base": matrix_rows(&est.camera_from_base),
             "observed_joints": observed,
             "iterations": n_iter,
-            "timing_ms": {"initializer": run.init_ms, "refine": refine_ms, "total": total_ms},
+            "init": init.as_str(),
+            "solver": args.solver,
+            "timing_ms": {
+                "initializer": est.timing.initializer_ms,
+                "refine": est.timing.refine_ms,
+                "overlay": overlay_ms,
+                "total": total_ms,
+            },
         });
-        if let Some(r) = report {
-            out["objective"] = serde_json::json!(r.objective);
-            out["iou"] = serde_json::json!({"initial": r.iou_initial, "final": r.iou_final});
-            out["refined_on"] = serde_json::json!(if r.used_mask {
-                "mask+keypoints"
-            } else {
-                "keypoints only (no mask)"
-            });
+        if n_iter > 0 {
+            out["objective"] = serde_json::json!(est.objective);
+            out["refined_on"] = serde_json::json!(est.refined_on.as_str());
+            if let (Some(a), Some(b)) = (est.iou_initial, est.iou_final) {
+                out["iou"] = serde_json::json!({"initial": a, "final": b});
+            }
         }
         println!("{out}");
     } else {
-        println!("frame      {}", frame_path.display());
+        println!("frame      {}", req.frame.display());
         println!(
             "camera     {}",
             if args.camera_pose.is_some() {
@@ -630,7 +694,7 @@ fn estimate(
             }
         );
         println!("joint                      rad        deg   ");
-        for ((n, v), o) in names.iter().zip(joints).zip(&observed_flags) {
+        for ((n, v), o) in names.iter().zip(&est.joints).zip(&est.observed) {
             println!(
                 "  {n:<22} {v:+9.4} {:+9.2}   {}",
                 v.to_degrees(),
@@ -642,131 +706,300 @@ fn estimate(
             );
         }
         println!("camera_from_base");
-        for row in matrix_rows(pose) {
+        for row in matrix_rows(&est.camera_from_base) {
             println!(
                 "  [{:+.6}, {:+.6}, {:+.6}, {:+.6}]",
                 row[0], row[1], row[2], row[3]
             );
         }
-        println!(
-            "initializer: keypoint reprojection {:.2} px over {} hypotheses, {:.2} ms",
-            run.init.reprojection_rms_px, run.init.hypotheses, run.init_ms
-        );
-        if let Some(r) = report {
+        if init == edmpose::InitMode::Regressor {
             println!(
-                "refinement:  {n_iter} iterations on {}, objective {:.1} → {:.1}, IoU {:.3} → {:.3}, {:.1} ms",
-                if r.used_mask { "mask + keypoints" } else { "keypoints only (no mask)" },
-                r.objective[0],
-                r.objective.last().copied().unwrap_or(f64::NAN),
-                r.iou_initial,
-                r.iou_final,
-                refine_ms
+                "initializer: keypoint reprojection {:.2} px over {} hypotheses, {:.2} ms",
+                est.reprojection_rms_px, est.hypotheses, est.timing.initializer_ms
             );
+        } else {
+            println!(
+                "start:       {} ({:.2} ms)",
+                init.as_str(),
+                est.timing.initializer_ms
+            );
+        }
+        if n_iter > 0 {
+            let iou = match (est.iou_initial, est.iou_final) {
+                (Some(a), Some(b)) => format!(", IoU {a:.3} → {b:.3}"),
+                _ => String::new(),
+            };
+            println!(
+                "refinement:  {n_iter} {} iterations on {}, objective {:.1} → {:.1}{iou}, {:.1} ms",
+                args.solver,
+                est.refined_on.as_str(),
+                est.objective[0],
+                est.objective.last().copied().unwrap_or(f64::NAN),
+                est.timing.refine_ms
+            );
+        }
+        if let Some(p) = req.overlay {
+            println!("overlay     {}", p.display());
         }
         println!("total {total_ms:.1} ms");
     }
     Ok(())
 }
 
-fn eval(
+/// Render the estimate at the image's full resolution (full meshes) and draw its outline,
+/// the observed keypoints and the estimate's keypoints over the frame's RGB image.
+fn draw_estimate_overlay(
     robot: &Robot,
-    args: &InitArgs,
-    datasets: &[PathBuf],
-    json_out: Option<&std::path::Path>,
+    frame: &LoadedFrame,
+    q: &[f64],
+    camera_from_base: &nalgebra::Isometry3<f64>,
+    path: &std::path::Path,
 ) -> Result<()> {
-    let iterations = args.iterations()?;
-    let mut init = args.initializer(robot)?;
-    let mut refiner = args.refiner(robot, &init, &iterations)?;
-    let mut out_sets = Vec::new();
-    for dir in datasets {
-        let frames = edmpose::dataset::list_frames(dir)?;
-        let mut scores: Vec<Vec<edmpose::eval::FrameScore>> = vec![Vec::new(); iterations.len()];
-        let mut skipped = 0;
-        for path in &frames {
-            let result = (|| -> Result<Vec<edmpose::eval::FrameScore>> {
-                let frame = LoadedFrame::read(robot, path, None)?;
-                let run = run_frame(robot, args, &mut init, &mut refiner, &frame, &iterations)?;
-                let mut out = Vec::with_capacity(iterations.len());
-                for (joints, pose, report, ms) in &run.results {
-                    let aliases: Vec<Vec<f64>> = init
-                        .aliases()
-                        .iter()
-                        .map(|&a| init.apply_alias(joints, a))
-                        .collect();
-                    let observed = match report {
-                        Some(r) if r.used_mask => vec![true; robot.model.dof()],
-                        _ => run.init.observed.clone(),
+    let intrinsics = frame.intrinsics;
+    let rgb_path = frame.frame.rgb_path().ok_or_else(|| {
+        edmpose::Error::Input(format!(
+            "{}: --overlay needs the frame's NNNNNN.rgb.png/jpg beside it",
+            frame.frame.path.display()
+        ))
+    })?;
+    let mut img = edmpose::overlay::load_rgb(&rgb_path)?;
+    let meshes = load_visual_meshes(&robot.model)?;
+    let ctx = edmpose::render::GpuContext::new()?;
+    let mut renderer = edmpose::render::SilhouetteRenderer::new(
+        ctx,
+        &robot.model,
+        &meshes,
+        intrinsics.width,
+        intrinsics.height,
+        1,
+    )?;
+    let mut out = vec![edmpose::render::RenderOutput::new(
+        intrinsics.width,
+        intrinsics.height,
+    )];
+    renderer.render(
+        &intrinsics,
+        &[edmpose::render::Hypothesis {
+            joints: q,
+            camera_from_base: *camera_from_base,
+        }],
+        &mut out,
+        edmpose::render::Readback::Silhouette,
+    )?;
+    let mut data = KinematicsData::new(&robot.model);
+    forward_kinematics(&robot.model, &mut data, q)?;
+    let model_px: Vec<_> = robot
+        .keypoint_links
+        .iter()
+        .map(|&l| intrinsics.project(&(camera_from_base * data.link_origin(l))))
+        .collect();
+    edmpose::overlay::draw_overlay(&mut img, &out[0], &frame.pixels, &model_px);
+    edmpose::overlay::save_png(&image::DynamicImage::ImageRgb8(img), path)?;
+    Ok(())
+}
+
+/// One dataset × start's scores per iteration count.
+struct EvalRun {
+    dataset: PathBuf,
+    init: edmpose::InitMode,
+    frames: usize,
+    skipped: usize,
+    rows: Vec<edmpose::eval::ResultRow>,
+}
+
+struct EvalOutputs<'a> {
+    json: Option<&'a std::path::Path>,
+    plot: Option<&'a std::path::Path>,
+    max_frames: Option<usize>,
+}
+
+fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutputs) -> Result<()> {
+    let (json_out, plot) = (outs.json, outs.plot);
+    let iterations = args.iterations("0,3")?;
+    let mut runs = Vec::new();
+    for init in args.inits()? {
+        let mut estimator = args.estimator(robot, init, &iterations)?;
+        for dir in datasets {
+            let mut frames = edmpose::dataset::list_frames(dir)?;
+            frames.truncate(outs.max_frames.unwrap_or(usize::MAX));
+            let mut scores: Vec<Vec<edmpose::eval::FrameScore>> =
+                vec![Vec::new(); iterations.len()];
+            let mut skipped = 0;
+            for path in &frames {
+                let result = (|| -> Result<Vec<edmpose::eval::FrameScore>> {
+                    let frame = LoadedFrame::read(robot, path, None)?;
+                    let camera_from_base = args.camera_pose(robot, &frame)?;
+                    let mask = if iterations.iter().any(|&k| k > 0) {
+                        args.mask(&frame)?
+                    } else {
+                        None
                     };
-                    out.push(edmpose::eval::score_frame(
-                        robot,
-                        &frame,
-                        joints,
-                        &aliases,
-                        pose,
-                        &observed,
-                        run.init_ms + ms,
-                    )?);
-                }
-                Ok(out)
-            })();
-            match result {
-                Ok(s) => {
-                    for (k, sc) in s.into_iter().enumerate() {
-                        scores[k].push(sc);
+                    let ests = estimator
+                        .estimate_at(
+                            &observation(&frame, mask.as_deref(), camera_from_base),
+                            &iterations,
+                        )
+                        .with_context(|| format!("estimating {}", path.display()))?;
+                    ests.iter()
+                        .map(|e| {
+                            Ok(edmpose::eval::score_frame(
+                                robot,
+                                &frame,
+                                &e.joints,
+                                &estimator.aliases_of(&e.joints),
+                                &e.camera_from_base,
+                                &e.observed,
+                                e.timing.initializer_ms + e.timing.refine_ms,
+                            )?)
+                        })
+                        .collect()
+                })();
+                match result {
+                    Ok(s) => {
+                        for (k, sc) in s.into_iter().enumerate() {
+                            scores[k].push(sc);
+                        }
+                    }
+                    Err(e) => {
+                        skipped += 1;
+                        eprintln!("warning: skipping {}: {e:#}", path.display());
                     }
                 }
-                Err(e) => {
-                    skipped += 1;
-                    eprintln!("warning: skipping {}: {e:#}", path.display());
-                }
             }
+            let observed = estimator.keypoint_observed(args.camera_pose.is_some());
+            let rows: Vec<_> = iterations
+                .iter()
+                .zip(&scores)
+                .map(|(&k, s)| edmpose::eval::aggregate(robot, k, s))
+                .collect();
+            let title = format!(
+                "{} (init {}, solver {}, camera {})",
+                dir.display(),
+                init.as_str(),
+                args.solver,
+                if args.camera_pose.is_some() {
+                    "known"
+                } else {
+                    "unknown"
+                }
+            );
+            print_table(robot, &title, scores[0].len(), skipped, &observed, &rows);
+            runs.push(EvalRun {
+                dataset: dir.clone(),
+                init,
+                frames: scores[0].len(),
+                skipped,
+                rows,
+            });
         }
-        let observed = init.observed_joints(args.camera_pose.is_some());
-        let rows: Vec<_> = iterations
-            .iter()
-            .zip(&scores)
-            .map(|(&k, s)| edmpose::eval::aggregate(robot, k, s))
-            .collect();
-        print_table(robot, dir, scores[0].len(), skipped, &observed, &rows);
-        out_sets.push(serde_json::json!({
-            "path": dir.display().to_string(),
-            "frames": scores[0].len(),
-            "skipped": skipped,
-            "results": rows,
-        }));
     }
     if let Some(path) = json_out {
-        let doc = serde_json::json!({ "datasets": out_sets });
+        let sets: Vec<_> = runs
+            .iter()
+            .map(|r| {
+                serde_json::json!({
+                    "path": r.dataset.display().to_string(),
+                    "init": r.init.as_str(),
+                    "solver": args.solver,
+                    "camera": if args.camera_pose.is_some() { "known" } else { "unknown" },
+                    "frames": r.frames,
+                    "skipped": r.skipped,
+                    "results": r.rows,
+                })
+            })
+            .collect();
+        let doc = serde_json::json!({ "datasets": sets });
         std::fs::write(path, serde_json::to_string_pretty(&doc)? + "\n")
             .with_context(|| format!("writing {}", path.display()))?;
+    }
+    if let Some(path) = plot {
+        let series: Vec<edmpose::plot::Series> = runs
+            .iter()
+            .map(|r| edmpose::plot::Series {
+                label: format!(
+                    "{} · {}",
+                    r.dataset
+                        .file_name()
+                        .map(|n| n.to_string_lossy().to_string())
+                        .unwrap_or_default(),
+                    r.init.as_str()
+                ),
+                points: r
+                    .rows
+                    .iter()
+                    .map(|row| (row.iterations as f64, row.mae_deg_all))
+                    .collect(),
+            })
+            .collect();
+        let title = format!(
+            "mean joint error vs iterations ({}, camera {})",
+            args.solver,
+            if args.camera_pose.is_some() {
+                "known"
+            } else {
+                "unknown"
+            }
+        );
+        edmpose::plot::line_plot(
+            path,
+            &title,
+            "iterations",
+            "mean error, all joints (°)",
+            &series,
+        )?;
+        eprintln!("wrote {}", path.display());
     }
     Ok(())
 }
 
+/// Column headers for joints: the names without their common `prefix_` and a `_joint`
+/// suffix (`panda_joint1` → `joint1`, `shoulder_pan_joint` → `shoulder_pan`).
+fn short_joint_names(names: &[&str]) -> Vec<String> {
+    let stripped: Vec<&str> = names
+        .iter()
+        .map(|n| n.strip_suffix("_joint").unwrap_or(n))
+        .collect();
+    let first = stripped.first().copied().unwrap_or("");
+    let mut prefix = first.len();
+    for n in &stripped[1..] {
+        prefix = prefix.min(
+            first
+                .bytes()
+                .zip(n.bytes())
+                .take_while(|(a, b)| a == b)
+                .count(),
+        );
+    }
+    // Cut only at an underscore, and never the whole name.
+    let cut = first[..prefix].rfind('_').map_or(0, |i| i + 1);
+    stripped
+        .iter()
+        .map(|n| {
+            let s = &n[cut.min(n.len())..];
+            if s.is_empty() { n } else { s }.to_string()
+        })
+        .collect()
+}
+
 fn print_table(
     robot: &Robot,
-    dir: &std::path::Path,
+    title: &str,
     frames: usize,
     skipped: usize,
     observed: &[bool],
     rows: &[edmpose::eval::ResultRow],
 ) {
-    println!("\n{}: {frames} frames ({skipped} skipped)", dir.display());
+    println!("\n{title}: {frames} frames ({skipped} skipped)");
     let names = robot.model.joint_names();
-    let short: Vec<String> = names
-        .iter()
+    let short: Vec<String> = short_joint_names(&names)
+        .into_iter()
         .zip(observed)
-        .map(|(n, o)| {
-            format!(
-                "{}{}",
-                n.rsplit('_').next().unwrap_or(n),
-                if *o { "" } else { "*" }
-            )
-        })
+        .map(|(n, o)| format!("{n}{}", if *o { "" } else { "*" }))
         .collect();
     print!("{:>5}", "iter");
-    for s in &short {
-        print!(" {s:>8}");
+    let width: Vec<usize> = short.iter().map(|s| s.chars().count().max(8)).collect();
+    for (s, w) in short.iter().zip(&width) {
+        print!(" {s:>w$}");
     }
     println!(
         " {:>9} {:>8} {:>8} {:>8} {:>8} {:>8}",
@@ -774,8 +1007,8 @@ fn print_table(
     );
     for r in rows {
         print!("{:>5}", r.iterations);
-        for n in &names {
-            print!(" {:>8.2}", r.mae_deg[*n].as_f64().unwrap_or(f64::NAN));
+        for (n, w) in names.iter().zip(&width) {
+            print!(" {:>w$.2}", r.mae_deg[*n].as_f64().unwrap_or(f64::NAN));
         }
         println!(
             " {:>9.2} {:>8.2} {:>8.2} {:>8.2} {:>8.1} {:>8.2}",

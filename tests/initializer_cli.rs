@@ -19,10 +19,15 @@ fn edmpose(args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
+/// `estimate --json` on a frame; the initializer alone (`--iterations 0`) unless `extra`
+/// asks for iterations.
 fn estimate_json(frame: &Path, extra: &[&str]) -> serde_json::Value {
     let f = frame.to_str().unwrap();
     let mut args = vec!["estimate", "--frame", f, "--json"];
     args.extend_from_slice(extra);
+    if !extra.contains(&"--iterations") {
+        args.extend_from_slice(&["--iterations", "0"]);
+    }
     let out = edmpose(&args);
     assert!(
         out.status.success(),

@@ -1,0 +1,467 @@
+//! The library entry point: an [`Estimator`] built once (robot, regressor weights, renderer
+//! and the refiner's buffers) whose [`Estimator::estimate`] turns one [`Observation`] into an
+//! [`Estimate`], reusing everything it built.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use edmpose_geometry::pose::solve_pnp;
+use edmpose_geometry::PinholeIntrinsics;
+use edmpose_refine::{RefineConfig, Refiner};
+use edmpose_regress::{Initializer, InitializerConfig, KeypointInput};
+use edmpose_robot::{forward_kinematics, KinematicsData};
+use nalgebra::{Isometry3, Vector2};
+
+use crate::{Error, Robot};
+
+/// Where the refinement starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum InitMode {
+    /// The keypoint initializer (regressor + keypoint fit): the product's path.
+    #[default]
+    Regressor,
+    /// Every joint at the middle of its range (0 for a joint wider than a turn); the camera
+    /// from PnP of those joints' keypoints when it is unknown.
+    MidRange,
+    /// Joints drawn uniformly within their limits by a generator seeded from `seed` and the
+    /// observation's keypoints (the same input gives the same start); camera as for
+    /// `MidRange`.
+    Random { seed: u64 },
+}
+
+impl InitMode {
+    /// `regressor`, `mid-range` or `random` (seed 0).
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "regressor" => Some(Self::Regressor),
+            "mid-range" => Some(Self::MidRange),
+            "random" => Some(Self::Random { seed: 0 }),
+            _ => None,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Regressor => "regressor",
+            Self::MidRange => "mid-range",
+            Self::Random { .. } => "random",
+        }
+    }
+}
+
+/// Everything an [`Estimator`] is built from.
+#[derive(Debug, Clone)]
+pub struct EstimatorConfig {
+    /// The robot's URDF.
+    pub urdf: PathBuf,
+    /// Keypoint map (default `<stem>.keypoints.json` beside the URDF).
+    pub keypoints: Option<PathBuf>,
+    /// Regressor weights (default `<stem>.chiral.safetensors` beside the URDF).
+    pub weights: Option<PathBuf>,
+    /// Render-and-compare iterations of [`Estimator::estimate`] (0: the initializer only).
+    pub iterations: usize,
+    pub init: InitMode,
+    /// The initializer's multi-hypothesis keypoint fit (off: the paper's regressor alone).
+    pub keypoint_fit: bool,
+    /// The refiner's settings (resolution, robust loss, solver).
+    pub refine: RefineConfig,
+}
+
+impl EstimatorConfig {
+    /// Defaults for a robot: 3 Gauss–Newton iterations from the keypoint initializer.
+    pub fn new(urdf: impl Into<PathBuf>) -> Self {
+        Self {
+            urdf: urdf.into(),
+            keypoints: None,
+            weights: None,
+            iterations: 3,
+            init: InitMode::Regressor,
+            keypoint_fit: true,
+            refine: RefineConfig::default(),
+        }
+    }
+}
+
+/// One image's evidence.
+#[derive(Debug, Clone, Copy)]
+pub struct Observation<'a> {
+    /// Keypoint pixels in the robot's keypoint-map order; `None` = not detected.
+    pub pixels: &'a [Option<Vector2<f64>>],
+    pub intrinsics: &'a PinholeIntrinsics,
+    /// The robot mask at the image's resolution (row-major, `true` = robot); `None`: the
+    /// refinement fits the keypoints alone.
+    pub mask: Option<&'a [bool]>,
+    /// A calibrated camera (held fixed); `None`: estimated.
+    pub camera_from_base: Option<Isometry3<f64>>,
+}
+
+/// What the refinement aligned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RefinedOn {
+    /// No iterations were run.
+    Nothing,
+    /// No mask: the keypoint reprojection alone.
+    KeypointsOnly,
+    MaskAndKeypoints,
+}
+
+impl RefinedOn {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Nothing => "nothing (initializer only)",
+            Self::KeypointsOnly => "keypoints only (no mask)",
+            Self::MaskAndKeypoints => "mask+keypoints",
+        }
+    }
+}
+
+/// Milliseconds per stage.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Timing {
+    pub initializer_ms: f64,
+    pub refine_ms: f64,
+}
+
+/// The estimate of one observation.
+#[derive(Debug, Clone)]
+pub struct Estimate {
+    /// Joint angles, radians, chain order.
+    pub joints: Vec<f64>,
+    pub camera_from_base: Isometry3<f64>,
+    /// Per joint: whether the evidence used determines it (the keypoints' observable joints,
+    /// or every joint after refinement on a mask). Joints not observed keep a default.
+    pub observed: Vec<bool>,
+    pub iterations: usize,
+    /// The refinement's objective before the first iteration and after each (empty for 0).
+    pub objective: Vec<f64>,
+    /// Rendered-vs-observed mask IoU before and after the refinement (mask refinements).
+    pub iou_initial: Option<f64>,
+    pub iou_final: Option<f64>,
+    pub refined_on: RefinedOn,
+    /// The initializer's keypoint reprojection RMS and how many hypotheses it tried.
+    pub reprojection_rms_px: f64,
+    pub hypotheses: usize,
+    pub timing: Timing,
+}
+
+/// Joint estimation for one robot; build once, call per image. `Send`: keep one per thread.
+pub struct Estimator {
+    robot: Robot,
+    init: Initializer,
+    refiner: Option<Refiner>,
+    config: EstimatorConfig,
+    data: KinematicsData,
+}
+
+impl std::fmt::Debug for Estimator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Estimator")
+            .field("robot", &self.robot.model.name())
+            .field("iterations", &self.config.iterations)
+            .field("init", &self.config.init)
+            .finish()
+    }
+}
+
+/// The start of a refinement.
+struct Start {
+    joints: Vec<f64>,
+    camera_from_base: Isometry3<f64>,
+    observed: Vec<bool>,
+    rms_px: f64,
+    hypotheses: usize,
+    ms: f64,
+}
+
+impl Estimator {
+    /// Load the robot and its weights and, when `config.iterations > 0`, open the GPU and
+    /// build the renderer (no adapter is an error here, not at the first image).
+    pub fn new(config: EstimatorConfig) -> Result<Self, Error> {
+        let robot = Robot::load(&config.urdf, config.keypoints.as_deref())?;
+        Self::with_robot(robot, config)
+    }
+
+    /// [`Self::new`] for an already loaded robot (`config.urdf` and `keypoints` unused).
+    pub fn with_robot(robot: Robot, config: EstimatorConfig) -> Result<Self, Error> {
+        let init = robot.initializer(
+            config.weights.as_deref(),
+            InitializerConfig {
+                keypoint_fit: config.keypoint_fit,
+                ..Default::default()
+            },
+        )?;
+        let data = KinematicsData::new(&robot.model);
+        let mut est = Self {
+            robot,
+            init,
+            refiner: None,
+            config,
+            data,
+        };
+        if est.config.iterations > 0 {
+            est.ensure_refiner()?;
+        }
+        Ok(est)
+    }
+
+    pub fn robot(&self) -> &Robot {
+        &self.robot
+    }
+
+    pub fn config(&self) -> &EstimatorConfig {
+        &self.config
+    }
+
+    /// The GPU adapter the refiner renders on, once built.
+    pub fn adapter(&self) -> Option<String> {
+        self.refiner.as_ref().map(Refiner::adapter)
+    }
+
+    /// The initializer's exact keypoint aliases of `joints` (the Panda's shoulder flip): the
+    /// configurations keypoints cannot tell from it.
+    pub fn aliases_of(&self, joints: &[f64]) -> Vec<Vec<f64>> {
+        self.init
+            .aliases()
+            .iter()
+            .map(|&a| self.init.apply_alias(joints, a))
+            .collect()
+    }
+
+    /// Joints the keypoints determine, with or without a calibrated camera.
+    pub fn keypoint_observed(&self, camera_known: bool) -> Vec<bool> {
+        self.init.observed_joints(camera_known)
+    }
+
+    fn ensure_refiner(&mut self) -> Result<&mut Refiner, Error> {
+        if self.refiner.is_none() {
+            self.refiner = Some(self.robot.refiner(&self.init, self.config.refine.clone())?);
+        }
+        Ok(self.refiner.as_mut().expect("just built"))
+    }
+
+    /// Estimate joints and camera pose with `config.iterations` refinement iterations.
+    pub fn estimate(&mut self, obs: &Observation) -> Result<Estimate, Error> {
+        let k = self.config.iterations;
+        Ok(self
+            .estimate_at(obs, &[k])?
+            .pop()
+            .expect("one result per count"))
+    }
+
+    /// One estimate per iteration count, all from the same start (evaluation's
+    /// iteration-count sweeps).
+    pub fn estimate_at(
+        &mut self,
+        obs: &Observation,
+        iterations: &[usize],
+    ) -> Result<Vec<Estimate>, Error> {
+        let start = self.start(obs)?;
+        let mut out = Vec::with_capacity(iterations.len());
+        for &k in iterations {
+            out.push(self.refine_from(obs, &start, k)?);
+        }
+        Ok(out)
+    }
+
+    fn refine_from(
+        &mut self,
+        obs: &Observation,
+        start: &Start,
+        iterations: usize,
+    ) -> Result<Estimate, Error> {
+        let mut est = Estimate {
+            joints: start.joints.clone(),
+            camera_from_base: start.camera_from_base,
+            observed: start.observed.clone(),
+            iterations,
+            objective: Vec::new(),
+            iou_initial: None,
+            iou_final: None,
+            refined_on: RefinedOn::Nothing,
+            reprojection_rms_px: start.rms_px,
+            hypotheses: start.hypotheses,
+            timing: Timing {
+                initializer_ms: start.ms,
+                refine_ms: 0.0,
+            },
+        };
+        if iterations == 0 {
+            return Ok(est);
+        }
+        let t = Instant::now();
+        let refiner = self.ensure_refiner()?;
+        let report = refiner.refine(
+            &edmpose_refine::Observation {
+                mask: obs.mask,
+                pixels: obs.pixels,
+                intrinsics: obs.intrinsics,
+                camera_known: obs.camera_from_base.is_some(),
+            },
+            &start.joints,
+            &start.camera_from_base,
+            iterations,
+        )?;
+        est.timing.refine_ms = t.elapsed().as_secs_f64() * 1e3;
+        est.joints = report.joints;
+        est.camera_from_base = report.camera_from_base;
+        est.objective = report.objective;
+        if report.used_mask {
+            // Every chain joint moves the silhouette.
+            est.observed = vec![true; est.joints.len()];
+            est.iou_initial = Some(report.iou_initial);
+            est.iou_final = Some(report.iou_final);
+            est.refined_on = RefinedOn::MaskAndKeypoints;
+        } else {
+            est.refined_on = RefinedOn::KeypointsOnly;
+        }
+        Ok(est)
+    }
+
+    /// The refinement's start, by `config.init`.
+    fn start(&mut self, obs: &Observation) -> Result<Start, Error> {
+        let t = Instant::now();
+        let camera_known = obs.camera_from_base.is_some();
+        let observed = self.init.observed_joints(camera_known);
+        let input = KeypointInput {
+            pixels: obs.pixels,
+            intrinsics: obs.intrinsics,
+            camera_from_base: obs.camera_from_base,
+        };
+        if self.config.init == InitMode::Regressor {
+            let e = self.init.estimate(&input)?;
+            return Ok(Start {
+                joints: e.joints,
+                camera_from_base: e.camera_from_base,
+                observed: e.observed,
+                rms_px: e.reprojection_rms_px,
+                hypotheses: e.hypotheses,
+                ms: t.elapsed().as_secs_f64() * 1e3,
+            });
+        }
+        let joints: Vec<f64> = match self.config.init {
+            InitMode::Random { seed } => {
+                let mut rng = SplitMix64(seed ^ hash_pixels(obs.pixels));
+                self.robot
+                    .model
+                    .joints()
+                    .iter()
+                    .map(|j| {
+                        let (lo, hi) = start_range(&j.limits);
+                        lo + (hi - lo) * rng.next_f64()
+                    })
+                    .collect()
+            }
+            _ => self
+                .robot
+                .model
+                .joints()
+                .iter()
+                .map(|j| {
+                    let (lo, hi) = start_range(&j.limits);
+                    0.5 * (lo + hi)
+                })
+                .collect(),
+        };
+        let camera_from_base = match obs.camera_from_base {
+            Some(p) => p,
+            None => self.pnp(&joints, obs)?,
+        };
+        Ok(Start {
+            joints,
+            camera_from_base,
+            observed,
+            rms_px: f64::NAN,
+            hypotheses: 1,
+            ms: t.elapsed().as_secs_f64() * 1e3,
+        })
+    }
+
+    /// The camera pose that best reprojects `joints`' keypoints onto the observed ones.
+    fn pnp(&mut self, joints: &[f64], obs: &Observation) -> Result<Isometry3<f64>, Error> {
+        forward_kinematics(&self.robot.model, &mut self.data, joints)?;
+        let (mut pts, mut px) = (Vec::new(), Vec::new());
+        for (p, &l) in obs.pixels.iter().zip(&self.robot.keypoint_links) {
+            if let Some(p) = p {
+                pts.push(self.data.link_origin(l));
+                px.push(*p);
+            }
+        }
+        Ok(solve_pnp(&pts, &px, obs.intrinsics)?.camera_from_base)
+    }
+}
+
+/// The range a start is drawn from: the limits, or one turn centred on zero when they are
+/// wider or absent.
+fn start_range(l: &edmpose_robot::JointLimits) -> (f64, f64) {
+    if l.is_bounded() && l.upper_rad - l.lower_rad <= std::f64::consts::TAU {
+        (l.lower_rad, l.upper_rad)
+    } else {
+        (-std::f64::consts::PI, std::f64::consts::PI)
+    }
+}
+
+/// FNV-1a over the keypoints' bits: ties a random start to its input.
+fn hash_pixels(pixels: &[Option<Vector2<f64>>]) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for p in pixels {
+        let bits = p.map_or([u64::MAX; 2], |p| [p.x.to_bits(), p.y.to_bits()]);
+        for b in bits {
+            for byte in b.to_le_bytes() {
+                h ^= byte as u64;
+                h = h.wrapping_mul(0x0100_0000_01b3);
+            }
+        }
+    }
+    h
+}
+
+/// A tiny seeded generator (SplitMix64) for random starts.
+struct SplitMix64(u64);
+
+impl SplitMix64 {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1).
+    fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn assert_send<T: Send>() {}
+
+    #[test]
+    fn estimator_is_send() {
+        assert_send::<Estimator>();
+    }
+
+    #[test]
+    fn random_starts_depend_on_the_input_only() {
+        let a = [Some(Vector2::new(1.0, 2.0)), None];
+        let b = [Some(Vector2::new(1.0, 2.5)), None];
+        assert_eq!(hash_pixels(&a), hash_pixels(&a));
+        assert_ne!(hash_pixels(&a), hash_pixels(&b));
+        let mut r = SplitMix64(7);
+        let v: Vec<f64> = (0..1000).map(|_| r.next_f64()).collect();
+        assert!(v.iter().all(|x| (0.0..1.0).contains(x)));
+        let mean = v.iter().sum::<f64>() / v.len() as f64;
+        assert!((mean - 0.5).abs() < 0.05, "mean {mean}");
+    }
+
+    #[test]
+    fn init_modes_parse() {
+        for m in ["regressor", "mid-range", "random"] {
+            assert_eq!(InitMode::parse(m).unwrap().as_str(), m);
+        }
+        assert!(InitMode::parse("zero").is_none());
+    }
+}

@@ -1,0 +1,75 @@
+//! The library entry point: an `Estimator` built once and called per image, as a controller
+//! would.
+
+use std::path::{Path, PathBuf};
+
+use edmpose::frame::{read_mask, LoadedFrame};
+use edmpose::robot::angle_difference;
+use edmpose::{default_robot_urdf, Estimator, EstimatorConfig, Observation, RefinedOn};
+
+fn fixture(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(rel)
+}
+
+#[test]
+fn an_estimator_is_built_once_and_reused_across_frames() {
+    let mut config = EstimatorConfig::new(default_robot_urdf());
+    config.iterations = 3;
+    let mut est = Estimator::new(config).unwrap();
+    let robot = est.robot().clone();
+    let mut first = Vec::new();
+    for name in ["000000", "000042", "000000"] {
+        let frame =
+            LoadedFrame::read(&robot, &fixture(&format!("realsense/{name}.json")), None).unwrap();
+        let mask = read_mask(&frame.frame.mask_path(), &frame.intrinsics, 1).unwrap();
+        let truth = frame.true_joints(&robot).unwrap();
+        let obs = Observation {
+            pixels: &frame.pixels,
+            intrinsics: &frame.intrinsics,
+            mask: Some(&mask),
+            camera_from_base: Some(frame.true_camera_from_base(&robot).unwrap()),
+        };
+        let e = est.estimate(&obs).unwrap();
+        assert_eq!(e.iterations, 3);
+        assert_eq!(e.objective.len(), 4);
+        assert_eq!(e.refined_on, RefinedOn::MaskAndKeypoints);
+        assert!(e.observed.iter().all(|&o| o));
+        assert!(e.iou_final.unwrap() > 0.9);
+        let worst = (0..6)
+            .map(|i| angle_difference(e.joints[i], truth[i]).abs().to_degrees())
+            .fold(0.0, f64::max);
+        assert!(worst < 3.0, "{name}: worst of joints 1-6 {worst}°");
+        if name == "000000" {
+            first.push(e.joints.clone());
+        }
+    }
+    // The reused buffers carry nothing over: frame 0 again gives the same answer, bit for bit.
+    assert_eq!(first[0], first[1]);
+}
+
+#[test]
+fn without_iterations_no_renderer_is_needed_and_keypoint_observability_is_reported() {
+    let mut config = EstimatorConfig::new(default_robot_urdf());
+    config.iterations = 0;
+    let mut est = Estimator::new(config).unwrap();
+    assert!(
+        est.adapter().is_none(),
+        "no GPU opened for the initializer alone"
+    );
+    let robot = est.robot().clone();
+    let frame = LoadedFrame::read(&robot, &fixture("realsense/000007.json"), None).unwrap();
+    let e = est
+        .estimate(&Observation {
+            pixels: &frame.pixels,
+            intrinsics: &frame.intrinsics,
+            mask: None,
+            camera_from_base: None,
+        })
+        .unwrap();
+    assert_eq!(e.refined_on, RefinedOn::Nothing);
+    assert!(e.objective.is_empty());
+    // Unknown camera: joint 1 is a gauge, joint 7 unseen by the keypoints.
+    assert_eq!(e.observed, vec![false, true, true, true, true, true, false]);
+}

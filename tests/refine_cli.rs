@@ -1,0 +1,297 @@
+//! Estimate-and-refine through the CLI on fixture frames: the default iteration count, both
+//! solvers, the three starts, `--background` masks, `--overlay`, and eval's plot and JSON.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use edmpose::dataset::read_frame;
+use edmpose::robot::angle_difference;
+
+fn fixture(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(rel)
+}
+
+fn edmpose(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_edmpose"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn run_json(args: &[&str]) -> serde_json::Value {
+    let out = edmpose(args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("stdout is exactly one JSON object")
+}
+
+fn temp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("edmpose-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Worst error over joints 1–6, degrees.
+fn worst_1_to_6(json: &serde_json::Value, frame: &Path) -> f64 {
+    worst(json, frame, 1..=6)
+}
+
+/// Worst error over `joints`, degrees.
+fn worst(json: &serde_json::Value, frame: &Path, joints: std::ops::RangeInclusive<usize>) -> f64 {
+    let truth = read_frame(frame).unwrap();
+    joints
+        .map(|k| {
+            let name = format!("panda_joint{k}");
+            let est = json["joints"][&name].as_f64().unwrap();
+            angle_difference(est, truth.joint(&name).unwrap())
+                .abs()
+                .to_degrees()
+        })
+        .fold(0.0, f64::max)
+}
+
+fn objective(json: &serde_json::Value) -> Vec<f64> {
+    json["objective"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect()
+}
+
+#[test]
+fn estimate_refines_three_iterations_by_default() {
+    let frame = fixture("realsense/000000.json");
+    let f = frame.to_str().unwrap();
+    let json = run_json(&[
+        "estimate",
+        "--frame",
+        f,
+        "--json",
+        "--camera-pose",
+        "truth",
+        "--mask-row-offset",
+        "1",
+    ]);
+    assert_eq!(json["iterations"], 3);
+    assert_eq!(json["solver"], "gn");
+    assert_eq!(json["init"], "regressor");
+    let obj = objective(&json);
+    assert_eq!(obj.len(), 4, "start + one value per iteration");
+    assert!(obj.windows(2).all(|w| w[1] <= w[0]), "{obj:?}");
+    for key in ["initializer", "refine", "total"] {
+        assert!(json["timing_ms"][key].as_f64().unwrap() >= 0.0, "{key}");
+    }
+    assert!(json["iou"]["final"].as_f64().unwrap() >= json["iou"]["initial"].as_f64().unwrap());
+    let err = worst_1_to_6(&json, &frame);
+    assert!(err < 3.0, "worst of joints 1-6: {err}°");
+}
+
+#[test]
+fn finite_difference_solver_runs_the_same_iterations() {
+    let frame = fixture("realsense/000042.json");
+    let f = frame.to_str().unwrap();
+    let common = [
+        "estimate",
+        "--frame",
+        f,
+        "--json",
+        "--camera-pose",
+        "truth",
+        "--mask-row-offset",
+        "1",
+        "--iterations",
+        "2",
+    ];
+    let mut args = common.to_vec();
+    args.extend_from_slice(&["--solver", "fd"]);
+    let fd = run_json(&args);
+    assert_eq!(fd["solver"], "fd");
+    let obj = objective(&fd);
+    assert_eq!(obj.len(), 3);
+    assert!(obj.windows(2).all(|w| w[1] <= w[0]), "{obj:?}");
+    let err = worst_1_to_6(&fd, &frame);
+    assert!(err < 4.0, "fd: worst of joints 1-6: {err}°");
+    let out = edmpose(&[common.as_slice(), &["--solver", "newton"]].concat());
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "an unknown solver is a usage error"
+    );
+}
+
+#[test]
+fn random_and_mid_range_starts_are_deterministic_and_worse_than_the_initializer() {
+    let frame = fixture("realsense/000007.json");
+    let f = frame.to_str().unwrap();
+    let args = |init: &'static str, iters: &'static str| {
+        vec![
+            "estimate",
+            "--frame",
+            f,
+            "--json",
+            "--camera-pose",
+            "truth",
+            "--mask-row-offset",
+            "1",
+            "--iterations",
+            iters,
+            "--init",
+            init,
+        ]
+    };
+    let a = run_json(&args("random", "0"));
+    let b = run_json(&args("random", "0"));
+    assert_eq!(a["joints"], b["joints"], "seeded: same input, same start");
+    let mid = run_json(&args("mid-range", "0"));
+    let reg = run_json(&args("regressor", "0"));
+    // Panda joint 4's range is [-3.0718, -0.0698]: its midpoint.
+    let j4 = mid["joints"]["panda_joint4"].as_f64().unwrap();
+    assert!((j4 - (-3.0718 - 0.0698) / 2.0).abs() < 1e-3, "{j4}");
+    // Joints 4–6 have no keypoint alias: the initializer gets them, a random start does not.
+    assert!(worst(&a, &frame, 4..=6) > worst(&reg, &frame, 4..=6) + 5.0);
+    // The random start refines through the same loop.
+    let refined = run_json(&args("random", "1"));
+    assert_eq!(refined["init"], "random");
+    assert_eq!(objective(&refined).len(), 2);
+    let out = edmpose(&args("zero", "0"));
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--init zero"));
+}
+
+#[test]
+fn background_differencing_gives_a_usable_mask() {
+    // The fixture frames were rendered on a white background: an empty-scene picture is a
+    // white image.
+    let dir = temp("background");
+    let white = dir.join("empty-scene.png");
+    image::RgbImage::from_pixel(640, 480, image::Rgb([255, 255, 255]))
+        .save(&white)
+        .unwrap();
+    let frame = fixture("realsense/000042.json");
+    let f = frame.to_str().unwrap();
+    let json = run_json(&[
+        "estimate",
+        "--frame",
+        f,
+        "--json",
+        "--camera-pose",
+        "truth",
+        "--mask-row-offset",
+        "1",
+        "--background",
+        white.to_str().unwrap(),
+    ]);
+    assert_eq!(json["refined_on"], "mask+keypoints");
+    assert!(
+        json["iou"]["final"].as_f64().unwrap() > 0.9,
+        "{}",
+        json["iou"]
+    );
+    assert!(worst_1_to_6(&json, &frame) < 3.0);
+    // A background of another size is an input error naming the file.
+    let small = dir.join("small.png");
+    image::RgbImage::new(320, 240).save(&small).unwrap();
+    let out = edmpose(&[
+        "estimate",
+        "--frame",
+        f,
+        "--background",
+        small.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("small.png") && err.contains("320×240"),
+        "{err}"
+    );
+    // --mask and --background exclude each other.
+    let out = edmpose(&[
+        "estimate",
+        "--frame",
+        f,
+        "--background",
+        white.to_str().unwrap(),
+        "--mask",
+        fixture("realsense/000042.mask.png").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn overlay_is_written_at_the_image_size() {
+    let dir = temp("overlay");
+    let png = dir.join("overlay.png");
+    let frame = fixture("realsense/000000.json");
+    let json = run_json(&[
+        "estimate",
+        "--frame",
+        frame.to_str().unwrap(),
+        "--json",
+        "--iterations",
+        "1",
+        "--overlay",
+        png.to_str().unwrap(),
+    ]);
+    assert!(json["timing_ms"]["overlay"].as_f64().unwrap() > 0.0);
+    let img = image::open(&png).unwrap().to_rgb8();
+    assert_eq!(img.dimensions(), (640, 480));
+    // The outline is drawn in green.
+    assert!(img.pixels().any(|p| p.0 == [0, 255, 0]));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn eval_sweeps_starts_and_plots() {
+    let dir = temp("eval-plot");
+    let (json, plot) = (dir.join("eval.json"), dir.join("plot.png"));
+    let out = edmpose(&[
+        "eval",
+        "--dataset",
+        fixture("realsense").to_str().unwrap(),
+        "--camera-pose",
+        "truth",
+        "--mask-row-offset",
+        "1",
+        "--iterations",
+        "0,1",
+        "--init",
+        "regressor,mid-range",
+        "--max-frames",
+        "2",
+        "--json",
+        json.to_str().unwrap(),
+        "--plot",
+        plot.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let sets = doc["datasets"].as_array().unwrap();
+    assert_eq!(sets.len(), 2);
+    assert_eq!(sets[0]["init"], "regressor");
+    assert_eq!(sets[1]["init"], "mid-range");
+    for s in sets {
+        assert_eq!(s["frames"], 2);
+        assert_eq!(s["results"].as_array().unwrap().len(), 2);
+    }
+    let reg1 = sets[0]["results"][1]["mae_deg_all"].as_f64().unwrap();
+    let mid0 = sets[1]["results"][0]["mae_deg_all"].as_f64().unwrap();
+    assert!(
+        reg1 < mid0,
+        "refined initializer {reg1}° vs mid-range start {mid0}°"
+    );
+    let img = image::open(&plot).unwrap();
+    assert_eq!((img.width(), img.height()), (960, 600));
+    std::fs::remove_dir_all(&dir).ok();
+}
