@@ -65,6 +65,13 @@ pub struct EstimatorConfig {
     pub keypoint_fit: bool,
     /// The refiner's settings (resolution, robust loss, solver).
     pub refine: RefineConfig,
+    /// Local iterations per frame of [`Estimator::track`].
+    pub track_iterations: usize,
+    /// [`Estimator::track`] calls the fit lost, and re-initializes from the keypoints, when
+    /// the final rendered-vs-observed IoU is below `lost_iou` or the keypoints reproject
+    /// worse than `lost_keypoint_px` (RMS).
+    pub lost_iou: f64,
+    pub lost_keypoint_px: f64,
 }
 
 impl EstimatorConfig {
@@ -78,6 +85,30 @@ impl EstimatorConfig {
             init: InitMode::Regressor,
             keypoint_fit: true,
             refine: RefineConfig::default(),
+            track_iterations: 1,
+            lost_iou: 0.75,
+            lost_keypoint_px: 15.0,
+        }
+    }
+}
+
+/// How an estimate was made.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Source {
+    /// From the start given by `config.init` ([`Estimator::estimate`]).
+    Initialized,
+    /// Warm-started from the previous frame's estimate ([`Estimator::track`]).
+    Tracked,
+    /// [`Estimator::track`] lost the fit and started again from the initializer.
+    Reinitialized,
+}
+
+impl Source {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Initialized => "initialized",
+            Self::Tracked => "tracked",
+            Self::Reinitialized => "reinitialized",
         }
     }
 }
@@ -141,6 +172,12 @@ pub struct Estimate {
     /// The initializer's keypoint reprojection RMS and how many hypotheses it tried.
     pub reprojection_rms_px: f64,
     pub hypotheses: usize,
+    /// The final estimate's keypoint reprojection RMS over the present keypoints, pixels.
+    pub keypoint_rms_px: f64,
+    pub source: Source,
+    /// Joint change since the previous frame (radians per frame) when tracked, else zeros:
+    /// [`Estimator::track`] predicts the next frame's start with it (constant velocity).
+    pub joint_velocity: Vec<f64>,
     pub timing: Timing,
 }
 
@@ -212,6 +249,12 @@ impl Estimator {
         &self.config
     }
 
+    /// Settings that take effect at the next call (iterations, tracking thresholds). The
+    /// refiner's settings are fixed when it is built.
+    pub fn config_mut(&mut self) -> &mut EstimatorConfig {
+        &mut self.config
+    }
+
     /// The GPU adapter the refiner renders on, once built.
     pub fn adapter(&self) -> Option<String> {
         self.refiner.as_ref().map(Refiner::adapter)
@@ -280,12 +323,16 @@ impl Estimator {
             refined_on: RefinedOn::Nothing,
             reprojection_rms_px: start.rms_px,
             hypotheses: start.hypotheses,
+            keypoint_rms_px: f64::NAN,
+            source: Source::Initialized,
+            joint_velocity: vec![0.0; start.joints.len()],
             timing: Timing {
                 initializer_ms: start.ms,
                 refine_ms: 0.0,
             },
         };
         if iterations == 0 {
+            est.keypoint_rms_px = self.keypoint_rms(obs, &est.joints, &est.camera_from_base)?;
             return Ok(est);
         }
         let t = Instant::now();
@@ -314,7 +361,109 @@ impl Estimator {
         } else {
             est.refined_on = RefinedOn::KeypointsOnly;
         }
+        est.keypoint_rms_px = self.keypoint_rms(obs, &est.joints, &est.camera_from_base)?;
         Ok(est)
+    }
+
+    /// Track: refine locally from `previous` (`config.track_iterations` iterations, no
+    /// initializer, no global search), so a video stream costs about one iteration per frame.
+    /// When the fit is lost (IoU below `config.lost_iou`, or keypoints off by more than
+    /// `config.lost_keypoint_px`), start again with [`Self::estimate`]; the result says which
+    /// ([`Estimate::source`]).
+    pub fn track(&mut self, obs: &Observation, previous: &Estimate) -> Result<Estimate, Error> {
+        let t = Instant::now();
+        let pose0 = obs.camera_from_base.unwrap_or(previous.camera_from_base);
+        let iterations = self.config.track_iterations.max(1);
+        // Constant-velocity prediction, inside the limits.
+        let predicted: Vec<f64> = self
+            .robot
+            .model
+            .joints()
+            .iter()
+            .zip(previous.joints.iter().zip(&previous.joint_velocity))
+            .map(|(j, (q, v))| j.limits.clamp(q + VELOCITY_GAIN * v))
+            .collect();
+        let refiner = self.ensure_refiner()?;
+        let report = refiner.refine_local(
+            &edmpose_refine::Observation {
+                mask: obs.mask,
+                pixels: obs.pixels,
+                intrinsics: obs.intrinsics,
+                camera_known: obs.camera_from_base.is_some(),
+            },
+            &predicted,
+            &pose0,
+            iterations,
+        )?;
+        let refine_ms = t.elapsed().as_secs_f64() * 1e3;
+        let keypoint_rms_px = self.keypoint_rms(obs, &report.joints, &report.camera_from_base)?;
+        let lost = keypoint_rms_px > self.config.lost_keypoint_px
+            || (report.used_mask && report.iou_final < self.config.lost_iou);
+        if lost {
+            let mut e = self.estimate(obs)?;
+            e.source = Source::Reinitialized;
+            e.timing.refine_ms += refine_ms;
+            return Ok(e);
+        }
+        let joint_velocity = report
+            .joints
+            .iter()
+            .zip(&previous.joints)
+            .map(|(a, b)| edmpose_robot::angle_difference(*a, *b))
+            .collect();
+        Ok(Estimate {
+            joint_velocity,
+            observed: if report.used_mask {
+                vec![true; report.joints.len()]
+            } else {
+                previous.observed.clone()
+            },
+            joints: report.joints,
+            camera_from_base: report.camera_from_base,
+            iterations,
+            objective: report.objective,
+            iou_initial: report.used_mask.then_some(report.iou_initial),
+            iou_final: report.used_mask.then_some(report.iou_final),
+            refined_on: if report.used_mask {
+                RefinedOn::MaskAndKeypoints
+            } else {
+                RefinedOn::KeypointsOnly
+            },
+            reprojection_rms_px: f64::NAN,
+            hypotheses: 0,
+            keypoint_rms_px,
+            source: Source::Tracked,
+            timing: Timing {
+                initializer_ms: 0.0,
+                refine_ms,
+            },
+        })
+    }
+
+    /// RMS reprojection error of `joints`' keypoints over the present ones, pixels (∞ when a
+    /// keypoint falls behind the camera).
+    fn keypoint_rms(
+        &mut self,
+        obs: &Observation,
+        joints: &[f64],
+        camera_from_base: &Isometry3<f64>,
+    ) -> Result<f64, Error> {
+        forward_kinematics(&self.robot.model, &mut self.data, joints)?;
+        let (mut sum, mut n) = (0.0, 0usize);
+        for (p, &l) in obs.pixels.iter().zip(&self.robot.keypoint_links) {
+            let Some(p) = p else { continue };
+            let c = camera_from_base * self.data.link_origin(l);
+            if c.z <= 1e-6 {
+                return Ok(f64::INFINITY);
+            }
+            sum += (obs.intrinsics.project(&c) - p).norm_squared();
+            n += 1;
+        }
+        Ok(if n == 0 {
+            f64::NAN
+        } else {
+            (sum / n as f64).sqrt()
+        })
     }
 
     /// The refinement's start, by `config.init`.
@@ -389,6 +538,10 @@ impl Estimator {
         Ok(solve_pnp(&pts, &px, obs.intrinsics)?.camera_from_base)
     }
 }
+
+/// Fraction of the last frame's joint change [`Estimator::track`] extrapolates (below 1: the
+/// change is itself an estimate, and overshooting costs more than lagging).
+const VELOCITY_GAIN: f64 = 0.8;
 
 /// The range a start is drawn from: the limits, or one turn centred on zero when they are
 /// wider or absent.

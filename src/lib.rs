@@ -13,9 +13,10 @@ pub mod eval;
 pub mod frame;
 pub mod overlay;
 pub mod plot;
+pub mod sequence;
 
 pub use estimator::{
-    Estimate, Estimator, EstimatorConfig, InitMode, Observation, RefinedOn, Timing,
+    Estimate, Estimator, EstimatorConfig, InitMode, Observation, RefinedOn, Source, Timing,
 };
 
 pub use edmpose_dataset as dataset;

@@ -99,6 +99,43 @@ enum Command {
         #[arg(long)]
         max_frames: Option<usize>,
     },
+    /// Track through a folder's frames in order: the first estimated, each next one refined
+    /// from the previous estimate (re-initialized when the fit is lost).
+    Track {
+        #[command(flatten)]
+        robot: RobotArgs,
+        #[command(flatten)]
+        init: InitArgs,
+        /// A DREAM-format folder of consecutive frames.
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Local iterations per tracked frame.
+        #[arg(long, default_value_t = 1)]
+        track_iterations: usize,
+        /// Write per-frame results and the summary as JSON to this file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Write a synthetic DREAM-format sequence (smooth joint motion, fixed camera; masks
+    /// rendered, keypoints projected) starting from a frame's joints and camera.
+    SynthSequence {
+        #[command(flatten)]
+        robot: RobotArgs,
+        /// The frame whose ground-truth joints, camera pose and camera settings to start from.
+        #[arg(long)]
+        like: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 30)]
+        frames: usize,
+        /// Swing of each joint about its start, degrees.
+        #[arg(long, default_value_t = 15.0)]
+        amplitude_deg: f64,
+        /// Period of the swing, frames.
+        #[arg(long, default_value_t = 60.0)]
+        period: f64,
+    },
     /// Render a silhouette mask: of a frame's ground truth (`--frame F --truth`), or of given
     /// joints, camera and pose (`--joints … --camera FILE --pose FILE`).
     Render {
@@ -393,6 +430,48 @@ fn run(cli: Cli) -> Result<()> {
                 max_frames,
             },
         ),
+        Command::Track {
+            robot,
+            init,
+            dataset,
+            track_iterations,
+            json,
+        } => track(
+            &robot.load()?,
+            &init,
+            &dataset,
+            track_iterations,
+            json.as_deref(),
+        ),
+        Command::SynthSequence {
+            robot,
+            like,
+            out,
+            frames,
+            amplitude_deg,
+            period,
+        } => {
+            let robot = robot.load()?;
+            let f = LoadedFrame::read(&robot, &like, None)?;
+            if frames == 0 || period.is_nan() || period <= 0.0 || !amplitude_deg.is_finite() {
+                return Err(edmpose::Error::Input(
+                    "--frames must be positive, --period positive, --amplitude-deg finite".into(),
+                )
+                .into());
+            }
+            let config = edmpose::sequence::SequenceConfig {
+                frames,
+                amplitude_rad: amplitude_deg.to_radians(),
+                period_frames: period,
+                intrinsics: f.intrinsics,
+                camera_from_base: f.true_camera_from_base(&robot)?,
+                start: f.true_joints(&robot)?,
+                camera_name: "synthetic".into(),
+            };
+            edmpose::sequence::write_sequence(&robot, &config, &out)?;
+            eprintln!("wrote {frames} frames to {}", out.display());
+            Ok(())
+        }
         Command::Render {
             robot,
             frame,
@@ -1024,6 +1103,131 @@ fn print_table(
         "(mean absolute error, degrees; * = not observed by the input; alias = observed error \
          up to the exact keypoint aliases)"
     );
+}
+
+/// Percentile `p` (0–100) of `v` (sorted in place; nearest rank).
+fn percentile(v: &mut [f64], p: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let rank = ((p / 100.0) * v.len() as f64).ceil() as usize;
+    v[rank.clamp(1, v.len()) - 1]
+}
+
+fn track(
+    robot: &Robot,
+    args: &InitArgs,
+    dir: &std::path::Path,
+    track_iterations: usize,
+    json_out: Option<&std::path::Path>,
+) -> Result<()> {
+    let iterations = args.iterations("3")?;
+    let inits = args.inits()?;
+    let [init] = inits[..] else {
+        return Err(edmpose::Error::Input("track takes one --init".into()).into());
+    };
+    let mut estimator = {
+        let mut e = args.estimator(robot, init, &iterations)?;
+        e.config_mut().track_iterations = track_iterations;
+        e
+    };
+    let frames = edmpose::dataset::list_frames(dir)?;
+    let mut previous: Option<edmpose::Estimate> = None;
+    let (mut rows, mut skipped, mut ms, mut errs) = (Vec::new(), 0usize, Vec::new(), Vec::new());
+    let mut reinit = 0usize;
+    println!(
+        "{:>8} {:>14} {:>9} {:>10} {:>7}",
+        "frame", "source", "ms", "error °", "IoU"
+    );
+    for path in &frames {
+        let result = (|| -> Result<(edmpose::Estimate, f64, Vec<f64>)> {
+            let frame = LoadedFrame::read(robot, path, None)?;
+            let camera_from_base = args.camera_pose(robot, &frame)?;
+            let mask = args.mask(&frame)?;
+            let obs = observation(&frame, mask.as_deref(), camera_from_base);
+            let t = std::time::Instant::now();
+            let est = match &previous {
+                Some(p) => estimator.track(&obs, p),
+                None => estimator.estimate(&obs),
+            }
+            .with_context(|| format!("estimating {}", path.display()))?;
+            let elapsed = t.elapsed().as_secs_f64() * 1e3;
+            let score = edmpose::eval::score_frame(
+                robot,
+                &frame,
+                &est.joints,
+                &estimator.aliases_of(&est.joints),
+                &est.camera_from_base,
+                &est.observed,
+                elapsed,
+            )?;
+            Ok((est, elapsed, score.joint_error_deg))
+        })();
+        match result {
+            Ok((est, elapsed, joint_err)) => {
+                let err = joint_err.iter().sum::<f64>() / joint_err.len().max(1) as f64;
+                let name = path
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().to_string())
+                    .unwrap_or_default();
+                println!(
+                    "{name:>8} {:>14} {elapsed:>9.1} {err:>10.2} {:>7.3}",
+                    est.source.as_str(),
+                    est.iou_final.unwrap_or(f64::NAN)
+                );
+                if est.source == edmpose::Source::Reinitialized {
+                    reinit += 1;
+                }
+                rows.push(serde_json::json!({
+                    "frame": name,
+                    "source": est.source.as_str(),
+                    "ms": elapsed,
+                    "mae_deg_all": err,
+                    "joint_error_deg": joint_err,
+                    "iou": est.iou_final,
+                }));
+                ms.push(elapsed);
+                errs.push(err);
+                previous = Some(est);
+            }
+            Err(e) => {
+                skipped += 1;
+                eprintln!("warning: skipping {}: {e:#}", path.display());
+            }
+        }
+    }
+    let tracked_ms: Vec<f64> = rows
+        .iter()
+        .filter(|r| r["source"] == "tracked")
+        .filter_map(|r| r["ms"].as_f64())
+        .collect();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let summary = serde_json::json!({
+        "frames": rows.len(),
+        "skipped": skipped,
+        "reinitialized": reinit,
+        "mae_deg_all": mean(&errs),
+        "ms_mean": mean(&ms),
+        "ms_p50": percentile(&mut ms.clone(), 50.0),
+        "ms_p99": percentile(&mut ms.clone(), 99.0),
+        "tracked_ms_mean": mean(&tracked_ms),
+    });
+    println!(
+        "{} frames ({skipped} skipped, {reinit} re-initialized): mean error {:.2}°, {:.1} ms per frame (p50 {:.1}, p99 {:.1}; tracked frames {:.1})",
+        rows.len(),
+        mean(&errs),
+        mean(&ms),
+        summary["ms_p50"].as_f64().unwrap_or(f64::NAN),
+        summary["ms_p99"].as_f64().unwrap_or(f64::NAN),
+        mean(&tracked_ms)
+    );
+    if let Some(path) = json_out {
+        let doc = serde_json::json!({"dataset": dir.display().to_string(), "summary": summary, "frames": rows});
+        std::fs::write(path, serde_json::to_string_pretty(&doc)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
 }
 
 struct RenderRequest<'a> {

@@ -351,13 +351,37 @@ impl Refiner {
         Ok(0.5 * r.norm_squared())
     }
 
-    /// Refine from `q0`, `pose0` for exactly `iterations` iterations.
+    /// Refine from `q0`, `pose0` for exactly `iterations` iterations, with the global
+    /// searches (aliases, unobserved joints, the joint-1 gauge) after the first.
     pub fn refine(
         &mut self,
         obs: &Observation,
         q0: &[f64],
         pose0: &Isometry3<f64>,
         iterations: usize,
+    ) -> Result<RefineReport, RefineError> {
+        self.refine_with(obs, q0, pose0, iterations, true)
+    }
+
+    /// Local refinement only (no global searches): for tracking, where the start is the
+    /// previous frame's estimate and already in the right basin.
+    pub fn refine_local(
+        &mut self,
+        obs: &Observation,
+        q0: &[f64],
+        pose0: &Isometry3<f64>,
+        iterations: usize,
+    ) -> Result<RefineReport, RefineError> {
+        self.refine_with(obs, q0, pose0, iterations, false)
+    }
+
+    fn refine_with(
+        &mut self,
+        obs: &Observation,
+        q0: &[f64],
+        pose0: &Isometry3<f64>,
+        iterations: usize,
+        global: bool,
     ) -> Result<RefineReport, RefineError> {
         self.model.check_joints(q0)?;
         let Some(mask) = obs.mask else {
@@ -392,7 +416,11 @@ impl Refiner {
         let cols = n + if free_pose { 6 } else { 0 };
         // After a first alignment, the multi-start: unobserved joints over their range and the
         // exact aliases, scored in one batch.
-        let restart_at = usize::from(iterations >= 2);
+        let restart_at = if global {
+            usize::from(iterations >= 2)
+        } else {
+            usize::MAX
+        };
         for it in 0..iterations {
             if it == restart_at && !obs.camera_known && self.gauge.iter().any(|&g| g) {
                 if let Some((f, qq, pp)) =
