@@ -154,6 +154,10 @@ pub struct Refiner {
     /// The observed mask and its signed distances in the zoomed view of the tip.
     zoom_mask: Vec<bool>,
     zoom_sdt: Vec<f64>,
+    zoom_contour: Vec<usize>,
+    /// Scratch: a rendered mask and its signed distances.
+    render_mask: Vec<bool>,
+    render_sdt: Vec<f64>,
     outputs: Vec<RenderOutput>,
     jac: Vec<Vector3<f64>>,
 }
@@ -206,6 +210,9 @@ impl Refiner {
             sdt: vec![0.0; n],
             zoom_mask: vec![false; n],
             zoom_sdt: vec![0.0; n],
+            zoom_contour: Vec::new(),
+            render_mask: Vec::with_capacity(n),
+            render_sdt: vec![0.0; n],
             outputs: (0..BATCH)
                 .map(|_| RenderOutput::new(config.width, config.height))
                 .collect(),
@@ -284,6 +291,31 @@ impl Refiner {
     /// Mean silhouette cost over the rendered contour of output `k`, and the contour count.
     fn silhouette_cost(&self, k: usize) -> (f64, usize) {
         self.silhouette_cost_on(k, &self.sdt)
+    }
+
+    /// Both directions of contour alignment for output `k`: the mean robust observed signed
+    /// distance over the rendered contour (model→image) plus the mean robust rendered signed
+    /// distance over the observed contour pixels `observed_contour` (image→model: features
+    /// the observation has and the render lacks, such as the side of a nearly symmetric hand).
+    fn symmetric_cost(&mut self, k: usize, sdt: &[f64], observed_contour: &[usize]) -> f64 {
+        let (m2i, _) = self.silhouette_cost_on(k, sdt);
+        if observed_contour.is_empty() {
+            return m2i;
+        }
+        let (w, h) = (self.outputs[k].width as usize, self.outputs[k].height as usize);
+        self.render_mask.clear();
+        self.render_mask
+            .extend(self.outputs[k].link.iter().map(|&l| l != 0));
+        let mut rsdt = std::mem::take(&mut self.render_sdt);
+        rsdt.resize(w * h, 0.0);
+        signed_distance(&self.render_mask, w, h, &mut self.ws, &mut rsdt);
+        let i2m = observed_contour
+            .iter()
+            .map(|&i| self.huber(rsdt[i]))
+            .sum::<f64>()
+            / observed_contour.len() as f64;
+        self.render_sdt = rsdt;
+        m2i + i2m
     }
 
     /// [`Self::silhouette_cost`] against the signed distances `sdt`.
@@ -757,6 +789,22 @@ impl Refiner {
         }
         let mut zsdt = std::mem::take(&mut self.zoom_sdt);
         signed_distance(&self.zoom_mask, w, h, &mut self.ws, &mut zsdt);
+        // The observed contour in the zoomed view, for the image→model half of the score.
+        let mut zcontour = std::mem::take(&mut self.zoom_contour);
+        zcontour.clear();
+        for y in 1..h - 1 {
+            for x in 1..w - 1 {
+                let i = y * w + x;
+                if self.zoom_mask[i]
+                    && (!self.zoom_mask[i - 1]
+                        || !self.zoom_mask[i + 1]
+                        || !self.zoom_mask[i - w]
+                        || !self.zoom_mask[i + w])
+                {
+                    zcontour.push(i);
+                }
+            }
+        }
         // A 1D sweep per unobserved joint, in chain order (joints nearer the tip see the
         // previous one's choice): the current value and `BATCH − 1` bin centres of a turn,
         // in one batch.
@@ -780,7 +828,7 @@ impl Refiner {
             )?;
             let mut best = (f64::INFINITY, 0usize);
             for c in 0..hyps.len() {
-                let (cost, _) = self.silhouette_cost_on(c, &zsdt);
+                let cost = self.symmetric_cost(c, &zsdt, &zcontour);
                 if cost < best.0 {
                     best = (cost, c);
                 }
@@ -821,7 +869,7 @@ impl Refiner {
             )?;
             let mut best = (f64::INFINITY, 0usize);
             for c in 0..hyps.len() {
-                let (cost, _) = self.silhouette_cost_on(c, &zsdt);
+                let cost = self.symmetric_cost(c, &zsdt, &zcontour);
                 if cost < best.0 {
                     best = (cost, c);
                 }
@@ -829,6 +877,7 @@ impl Refiner {
             chosen = fine.swap_remove(best.1);
         }
         self.zoom_sdt = zsdt;
+        self.zoom_contour = zcontour;
         // Back to the full view: slot 0 must show the kept joints (the zoomed renders used it).
         let cam = intr.scaled(self.config.width, self.config.height);
         if chosen.as_slice() == q {
