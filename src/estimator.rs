@@ -204,6 +204,9 @@ impl std::fmt::Debug for Estimator {
 struct Start {
     joints: Vec<f64>,
     camera_from_base: Isometry3<f64>,
+    /// The initializer's other hypotheses (the refinement starts from the best of all by
+    /// its objective).
+    alternatives: Vec<(Vec<f64>, Isometry3<f64>)>,
     observed: Vec<bool>,
     rms_px: f64,
     hypotheses: usize,
@@ -337,17 +340,30 @@ impl Estimator {
         }
         let t = Instant::now();
         let refiner = self.ensure_refiner()?;
-        let report = refiner.refine(
-            &edmpose_refine::Observation {
-                mask: obs.mask,
-                pixels: obs.pixels,
-                intrinsics: obs.intrinsics,
-                camera_known: obs.camera_from_base.is_some(),
-            },
-            &start.joints,
-            &start.camera_from_base,
-            iterations,
-        )?;
+        let robs = edmpose_refine::Observation {
+            mask: obs.mask,
+            pixels: obs.pixels,
+            intrinsics: obs.intrinsics,
+            camera_known: obs.camera_from_base.is_some(),
+        };
+        // With a mask, the silhouette chooses among the initializer's hypotheses.
+        let (mut q0, mut pose0) = (&start.joints, &start.camera_from_base);
+        if obs.mask.is_some() && !start.alternatives.is_empty() {
+            let mut all = Vec::with_capacity(1 + start.alternatives.len());
+            all.push((start.joints.clone(), start.camera_from_base));
+            all.extend(start.alternatives.iter().cloned());
+            let scores = refiner.score_starts(&robs, &all)?;
+            let best = (0..scores.len())
+                .min_by(|&a, &b| scores[a].total_cmp(&scores[b]))
+                .unwrap_or(0);
+            if best > 0 {
+                (q0, pose0) = (
+                    &start.alternatives[best - 1].0,
+                    &start.alternatives[best - 1].1,
+                );
+            }
+        }
+        let report = refiner.refine(&robs, q0, pose0, iterations)?;
         est.timing.refine_ms = t.elapsed().as_secs_f64() * 1e3;
         est.joints = report.joints;
         est.camera_from_base = report.camera_from_base;
@@ -479,6 +495,11 @@ impl Estimator {
         if self.config.init == InitMode::Regressor {
             let e = self.init.estimate(&input)?;
             return Ok(Start {
+                alternatives: e
+                    .alternatives
+                    .into_iter()
+                    .map(|a| (a.joints, a.camera_from_base))
+                    .collect(),
                 joints: e.joints,
                 camera_from_base: e.camera_from_base,
                 observed: e.observed,
@@ -516,6 +537,7 @@ impl Estimator {
             None => self.pnp(&joints, obs)?,
         };
         Ok(Start {
+            alternatives: Vec::new(),
             joints,
             camera_from_base,
             observed,

@@ -65,6 +65,10 @@ impl Solver {
     }
 }
 
+/// Two joint axes count as coincident (a singular configuration) within these.
+const SINGULAR_AXIS_SIN: f64 = 0.2;
+const SINGULAR_OFFSET_M: f64 = 0.02;
+
 /// Spacing of the tip search's fine candidates around the coarse winner and its half turn.
 const FINE_STEP_RAD: f64 = 0.14;
 
@@ -302,7 +306,10 @@ impl Refiner {
         if observed_contour.is_empty() {
             return m2i;
         }
-        let (w, h) = (self.outputs[k].width as usize, self.outputs[k].height as usize);
+        let (w, h) = (
+            self.outputs[k].width as usize,
+            self.outputs[k].height as usize,
+        );
         self.render_mask.clear();
         self.render_mask
             .extend(self.outputs[k].link.iter().map(|&l| l != 0));
@@ -395,6 +402,58 @@ impl Refiner {
         self.refine_with(obs, q0, pose0, iterations, true)
     }
 
+    /// The refinement objective of each of `starts` (joints, camera pose) against the
+    /// observation, rendered in batches, with the weights the refinement of the first would
+    /// use: to choose where to refine from among the initializer's hypotheses. Without a
+    /// mask, the keypoint term alone.
+    pub fn score_starts(
+        &mut self,
+        obs: &Observation,
+        starts: &[(Vec<f64>, Isometry3<f64>)],
+    ) -> Result<Vec<f64>, RefineError> {
+        let Some(mask) = obs.mask else {
+            return starts
+                .iter()
+                .map(|(q, p)| self.keypoint_cost(obs, q, p))
+                .collect();
+        };
+        self.set_mask(mask, obs.intrinsics)?;
+        let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
+        let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
+        let mut out = Vec::with_capacity(starts.len());
+        let mut weights: Option<(f64, f64)> = None;
+        for group in starts.chunks(BATCH as usize) {
+            for (q, _) in group {
+                self.model.check_joints(q)?;
+            }
+            let hyps: Vec<Hypothesis> = group
+                .iter()
+                .map(|(q, p)| Hypothesis {
+                    joints: q,
+                    camera_from_base: *p,
+                })
+                .collect();
+            self.renderer.render(
+                &cam,
+                &hyps,
+                &mut self.outputs[..hyps.len()],
+                Readback::Silhouette,
+            )?;
+            for (k, (q, p)) in group.iter().enumerate() {
+                let (s, n_c) = self.silhouette_cost(k);
+                let (n_ref, kp_weight) = *weights.get_or_insert_with(|| {
+                    let n_ref = n_c.max(50) as f64;
+                    (
+                        n_ref,
+                        self.config.keypoint_balance * n_ref / (2.0 * n_kp as f64),
+                    )
+                });
+                out.push(n_ref * s + kp_weight * self.keypoint_cost(obs, q, p)?);
+            }
+        }
+        Ok(out)
+    }
+
     /// Local refinement only (no global searches): for tracking, where the start is the
     /// previous frame's estimate and already in the right basin.
     pub fn refine_local(
@@ -464,6 +523,12 @@ impl Refiner {
                 }
             }
             if it == restart_at {
+                if let Some((f, qq)) =
+                    self.singular_sweep(obs, &cam, &q, &pose, n_ref, kp_weight, current.objective)?
+                {
+                    current = Eval { objective: f };
+                    q = qq;
+                }
                 if let Some((f, qq, pp)) =
                     self.multi_start(obs, &cam, &q, &pose, n_ref, kp_weight, current.objective)?
                 {
@@ -953,6 +1018,55 @@ impl Refiner {
             }
         }
         self.best_of(obs, cam, &candidates, n_ref, kp_weight, current)
+    }
+
+    /// At a singular configuration two joints' axes coincide (the Panda's joints 1 and 3 when
+    /// joint 2 is near zero): only the sum of their turns moves the keypoints, and the
+    /// split is free. Sweep it over a full turn in 22.5° steps (one joint turned by δ, the
+    /// other back by δ) and let the silhouette of the links between them decide.
+    #[allow(clippy::too_many_arguments)]
+    fn singular_sweep(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        n_ref: f64,
+        kp_weight: f64,
+        current: f64,
+    ) -> Result<Option<(f64, Vec<f64>)>, RefineError> {
+        forward_kinematics(&self.model, &mut self.data, q)?;
+        let joints = self.model.joints().to_vec();
+        let n = q.len();
+        let mut candidates: Vec<(Vec<f64>, Isometry3<f64>)> = Vec::new();
+        for i in 0..n {
+            for k in i + 2..n {
+                let (a, b) = (self.data.base_from_joint[i], self.data.base_from_joint[k]);
+                let (za, zb) = (a.rotation * Vector3::z(), b.rotation * Vector3::z());
+                let offset = b.translation.vector - a.translation.vector;
+                let off_axis = (offset - za * za.dot(&offset)).norm();
+                if za.cross(&zb).norm() > SINGULAR_AXIS_SIN || off_axis > SINGULAR_OFFSET_M {
+                    continue;
+                }
+                let sign = za.dot(&zb).signum();
+                for v in 1..16 {
+                    let delta = v as f64 * std::f64::consts::PI / 8.0;
+                    let mut t = q.to_vec();
+                    t[i] = wrap_into_limits(q[i] + delta, &joints[i].limits);
+                    t[k] = wrap_into_limits(q[k] - sign * delta, &joints[k].limits);
+                    if !joints[i].limits.contains(t[i]) || !joints[k].limits.contains(t[k]) {
+                        continue;
+                    }
+                    candidates.push((t, *pose));
+                }
+            }
+        }
+        if candidates.is_empty() {
+            return Ok(None);
+        }
+        Ok(self
+            .best_of(obs, cam, &candidates, n_ref, kp_weight, current)?
+            .map(|(f, qq, _)| (f, qq)))
     }
 
     /// Score `candidates` by their silhouettes in batches (slots 1..=7); if the best beats

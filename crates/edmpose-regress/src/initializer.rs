@@ -30,6 +30,11 @@ pub struct InitializerConfig {
     /// basin or the keypoints are noisy: try `rescue_starts` spread-out starts too.
     pub rescue_rms_px: f64,
     pub rescue_starts: usize,
+    /// How many [`InitialEstimate::alternatives`] to keep, and how close to the best fit
+    /// they must be.
+    pub max_alternatives: usize,
+    pub alternative_rms_ratio: f64,
+    pub alternative_margin_px: f64,
 }
 
 impl Default for InitializerConfig {
@@ -42,6 +47,9 @@ impl Default for InitializerConfig {
             hop_rounds: 3,
             rescue_rms_px: 1.0,
             rescue_starts: 96,
+            max_alternatives: 4,
+            alternative_rms_ratio: 1.5,
+            alternative_margin_px: 1.0,
         }
     }
 }
@@ -88,6 +96,18 @@ pub struct InitialEstimate {
     pub reprojection_rms_px: f64,
     /// Number of hypotheses the keypoint fit tried.
     pub hypotheses: usize,
+    /// Other fits nearly as good (RMS within `alternative_rms_ratio` of the best, or
+    /// `alternative_margin_px`) in different basins, best first: with noisy keypoints the
+    /// best fit is not always the truth, and the silhouette can choose among these.
+    pub alternatives: Vec<Alternative>,
+}
+
+/// A distinct keypoint fit the initializer also found.
+#[derive(Debug, Clone)]
+pub struct Alternative {
+    pub joints: Vec<f64>,
+    pub camera_from_base: Isometry3<f64>,
+    pub rms_px: f64,
 }
 
 /// The keypoint initializer, built once per robot and model; reuses its buffers.
@@ -451,6 +471,45 @@ impl Initializer {
         Ok(solve_pnp(&pts, &px, input.intrinsics)?.camera_from_base)
     }
 
+    /// From all fits tried, up to `max_alternatives` nearly as good as the best and in other
+    /// basins: a free joint differs by more than 10° from the best and from each kept one,
+    /// exact aliases counted as the same basin (the refiner tries those anyway).
+    fn distinct_alternatives(
+        &self,
+        mut pool: Vec<(Vec<f64>, Isometry3<f64>, f64)>,
+        best: &[f64],
+        best_rms: f64,
+        free: &[bool],
+    ) -> Vec<Alternative> {
+        let limit = (best_rms * self.config.alternative_rms_ratio)
+            .max(best_rms + self.config.alternative_margin_px);
+        pool.retain(|f| f.2.is_finite() && f.2 <= limit);
+        pool.sort_by(|a, b| a.2.total_cmp(&b.2));
+        let same_basin = |a: &[f64], b: &[f64]| -> bool {
+            let close = |x: &[f64]| {
+                (0..x.len())
+                    .filter(|&i| free[i])
+                    .all(|i| angle_difference(x[i], b[i]).abs() < 10f64.to_radians())
+            };
+            close(a) || self.aliases.iter().any(|&k| close(&self.apply_alias(a, k)))
+        };
+        let mut kept: Vec<Alternative> = Vec::new();
+        for (q, pose, rms) in pool {
+            if kept.len() >= self.config.max_alternatives {
+                break;
+            }
+            if same_basin(&q, best) || kept.iter().any(|k| same_basin(&q, &k.joints)) {
+                continue;
+            }
+            kept.push(Alternative {
+                joints: q,
+                camera_from_base: pose,
+                rms_px: rms,
+            });
+        }
+        kept
+    }
+
     /// Estimate joints and camera pose from keypoints.
     ///
     /// # Errors
@@ -464,7 +523,7 @@ impl Initializer {
             pixels: input.pixels,
             intrinsics: input.intrinsics,
         };
-        let (q, pose, rms, hypotheses) = if !self.config.keypoint_fit {
+        let (q, pose, rms, hypotheses, alternatives) = if !self.config.keypoint_fit {
             let pose = self.pose_for(&q_reg, input)?;
             let fit = fit_keypoints(
                 &self.model,
@@ -478,7 +537,7 @@ impl Initializer {
                     iterations: 0,
                 },
             )?;
-            (q_reg.clone(), pose, fit.rms_px, 1)
+            (q_reg.clone(), pose, fit.rms_px, 1, Vec::new())
         } else {
             // Gauge joints (unknown camera) are held at their range midpoint: the camera pose
             // absorbs the rotation, and the pair stays consistent.
@@ -547,9 +606,11 @@ impl Initializer {
                 iterations: self.config.fit_iterations,
             };
             let mut fits: Vec<(Vec<f64>, Isometry3<f64>, f64)> = Vec::new();
+            let mut pool: Vec<(Vec<f64>, Isometry3<f64>, f64)> = Vec::new();
             for (s, pose) in &all_starts {
                 let fit = fit_keypoints(&self.model, &mut self.data, &obs, s, pose, &options)?;
                 tried += 1;
+                pool.push((fit.joints.clone(), fit.camera_from_base, fit.rms_px));
                 fits.push((fit.joints, fit.camera_from_base, fit.rms_px));
             }
             // Fits as good as the best (aliases are exactly as good) are told apart by the
@@ -605,6 +666,7 @@ impl Initializer {
                         let fit =
                             fit_keypoints(&self.model, &mut self.data, &obs, &c, &pose, &options)?;
                         tried += 1;
+                        pool.push((fit.joints.clone(), fit.camera_from_base, fit.rms_px));
                         if fit.rms_px < br * 0.999 - 1e-9 {
                             (bq, bp, br) = (fit.joints, fit.camera_from_base, fit.rms_px);
                             improved = true;
@@ -641,6 +703,7 @@ impl Initializer {
                     let fit =
                         fit_keypoints(&self.model, &mut self.data, &obs, &c, &pose, &options)?;
                     tried += 1;
+                    pool.push((fit.joints.clone(), fit.camera_from_base, fit.rms_px));
                     if fit.rms_px < br * 0.8 {
                         (bq, bp, br) = (fit.joints, fit.camera_from_base, fit.rms_px);
                     }
@@ -657,7 +720,15 @@ impl Initializer {
                     ..options
                 },
             )?;
-            (fit.joints, fit.camera_from_base, fit.rms_px, tried)
+            let alternatives =
+                self.distinct_alternatives(pool, &fit.joints, fit.rms_px, &free_joints);
+            (
+                fit.joints,
+                fit.camera_from_base,
+                fit.rms_px,
+                tried,
+                alternatives,
+            )
         };
         let base_from_f0 = *self.point_set.base_from_f0();
         let points_in_base = self
@@ -674,6 +745,7 @@ impl Initializer {
             points_in_base,
             reprojection_rms_px: rms,
             hypotheses,
+            alternatives,
         })
     }
 }

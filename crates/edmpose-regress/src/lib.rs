@@ -18,5 +18,7 @@ pub mod synth;
 pub mod train;
 
 pub use features::{FeatureError, FeatureKind};
-pub use initializer::{InitError, InitialEstimate, Initializer, InitializerConfig, KeypointInput};
+pub use initializer::{
+    Alternative, InitError, InitialEstimate, Initializer, InitializerConfig, KeypointInput,
+};
 pub use mlp::{Mlp, MlpError, MlpScratch, ModelInfo};

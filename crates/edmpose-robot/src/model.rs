@@ -29,6 +29,11 @@ impl JointLimits {
         }
     }
 
+    /// Whether a value lies within the range (limits included).
+    pub fn contains(&self, value_rad: f64) -> bool {
+        (self.lower_rad..=self.upper_rad).contains(&value_rad)
+    }
+
     /// Clamp a value into the range.
     pub fn clamp(&self, value_rad: f64) -> f64 {
         value_rad.clamp(self.lower_rad, self.upper_rad)
