@@ -83,6 +83,8 @@ fn estimate_json_has_the_documented_shape_and_is_accurate() {
                 "camera_from_base",
                 "observed_joints",
                 "iterations",
+                "init",
+                "solver",
                 "timing_ms"
             ]
         );

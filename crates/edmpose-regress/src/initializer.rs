@@ -240,10 +240,18 @@ impl Initializer {
     }
 
     /// Which joints an input determines: observable from the point set, minus the gauge
-    /// joints when the camera is unknown.
+    /// joints when the camera is unknown. With a calibrated camera a gauge joint is observed
+    /// even where the point set (whose distances no rotation about that axis changes) cannot
+    /// see it: the keypoints' positions in the image show it.
     pub fn observed_joints(&self, camera_known: bool) -> Vec<bool> {
         (0..self.model.dof())
-            .map(|i| self.point_set.observable()[i] && (camera_known || !self.gauge[i]))
+            .map(|i| {
+                if self.gauge[i] {
+                    camera_known
+                } else {
+                    self.point_set.observable()[i]
+                }
+            })
             .collect()
     }
 
@@ -541,9 +549,7 @@ impl Initializer {
         } else {
             // Gauge joints (unknown camera) are held at their range midpoint: the camera pose
             // absorbs the rotation, and the pair stays consistent.
-            let free_joints: Vec<bool> = (0..self.model.dof())
-                .map(|i| self.point_set.observable()[i] && (camera_known || !self.gauge[i]))
-                .collect();
+            let free_joints = self.observed_joints(camera_known);
             let mut q_start = q_reg.clone();
             for (i, v) in q_start.iter_mut().enumerate() {
                 if !camera_known && self.gauge[i] {

@@ -250,11 +250,13 @@ fn augmented_features(
 ) {
     let sigma = rng.gen_range(0.0..cfg.pixel_noise_max_px.max(1e-9));
     let noise = Normal::new(0.0, sigma).expect("finite sigma");
-    let drop = if rng.gen_bool(cfg.keypoint_dropout) {
-        Some(rng.gen_range(0..s.pixels.len()))
-    } else {
-        None
-    };
+    // Drop a keypoint only where enough remain (a 4-keypoint robot has none to spare).
+    let drop =
+        if s.pixels.len() > crate::features::MIN_KEYPOINTS && rng.gen_bool(cfg.keypoint_dropout) {
+            Some(rng.gen_range(0..s.pixels.len()))
+        } else {
+            None
+        };
     let pixels: Vec<Option<Vector2<f64>>> = s
         .pixels
         .iter()
