@@ -301,6 +301,7 @@ impl Estimator {
         obs: &Observation,
         iterations: &[usize],
     ) -> Result<Vec<Estimate>, Error> {
+        self.validate(obs)?;
         let start = self.start(obs)?;
         let mut out = Vec::with_capacity(iterations.len());
         for &k in iterations {
@@ -387,6 +388,8 @@ impl Estimator {
     /// `config.lost_keypoint_px`), start again with [`Self::estimate`]; the result says which
     /// ([`Estimate::source`]).
     pub fn track(&mut self, obs: &Observation, previous: &Estimate) -> Result<Estimate, Error> {
+        self.validate(obs)?;
+        self.robot.model.check_joints(&previous.joints)?;
         let t = Instant::now();
         let pose0 = obs.camera_from_base.unwrap_or(previous.camera_from_base);
         let iterations = self.config.track_iterations.max(1);
@@ -454,6 +457,31 @@ impl Estimator {
                 refine_ms,
             },
         })
+    }
+
+    /// Reject what no stage can use: a keypoint list of the wrong length, non-finite pixels.
+    /// (Keypoints outside the image are allowed: a detector may extrapolate.)
+    fn validate(&self, obs: &Observation) -> Result<(), Error> {
+        let names = &self.robot.keypoints.keypoints;
+        if obs.pixels.len() != names.len() {
+            return Err(Error::KeypointCount {
+                got: obs.pixels.len(),
+                expected: names.len(),
+                robot: self.robot.model.name().to_string(),
+            });
+        }
+        for (p, k) in obs.pixels.iter().zip(names) {
+            if let Some(p) = p {
+                if !p.x.is_finite() || !p.y.is_finite() {
+                    return Err(Error::NonFiniteKeypoint {
+                        name: k.name.clone(),
+                        u: p.x,
+                        v: p.y,
+                    });
+                }
+            }
+        }
+        Ok(())
     }
 
     /// RMS reprojection error of `joints`' keypoints over the present ones, pixels (∞ when a

@@ -57,6 +57,17 @@ pub fn read_mask(
         });
     }
     let mask: Vec<bool> = img.pixels().map(|p| p.0[0] != 0).collect();
+    let robot = mask.iter().filter(|&&m| m).count();
+    if robot == 0 || robot == mask.len() {
+        return Err(Error::DegenerateMask {
+            path: path.to_path_buf(),
+            problem: if robot == 0 {
+                "is empty (no robot pixel)"
+            } else {
+                "is all robot (no background pixel)"
+            },
+        });
+    }
     Ok(shift_rows(&mask, w as usize, h as usize, row_offset))
 }
 
@@ -101,10 +112,22 @@ pub struct LoadedFrame {
 }
 
 impl LoadedFrame {
-    /// Read a frame and its camera file (default `_camera_settings.json` beside it).
-    /// Keypoints the robot's map does not name are ignored.
+    /// Read a frame and its camera file (default `_camera_settings.json` beside it). A
+    /// keypoint the robot's map does not name is an error (a frame of another robot, or a
+    /// renamed keypoint, would otherwise pass as missing keypoints).
     pub fn read(robot: &Robot, path: &Path, camera: Option<&Path>) -> Result<Self, Error> {
         let frame = read_frame(path)?;
+        for kp in &frame.keypoints {
+            let known = robot.keypoints.keypoints.iter().any(|k| k.name == kp.name);
+            if !known {
+                return Err(Error::UnknownKeypoint {
+                    path: path.to_path_buf(),
+                    name: kp.name.clone(),
+                    robot: robot.model.name().to_string(),
+                    known: robot.keypoint_names().join(", "),
+                });
+            }
+        }
         let camera_path: PathBuf = camera
             .map(Path::to_path_buf)
             .unwrap_or_else(|| frame.camera_settings_path());

@@ -52,6 +52,30 @@ pub enum Error {
     Refine(#[from] edmpose_refine::RefineError),
     #[error("{path}: {message}")]
     Image { path: PathBuf, message: String },
+    /// A mask with no robot pixel, or no background pixel.
+    #[error("{path}: mask {problem}")]
+    DegenerateMask {
+        path: PathBuf,
+        problem: &'static str,
+    },
+    /// A keypoint pixel that is NaN or infinite.
+    #[error("keypoint `{name}` has a non-finite pixel ({u}, {v})")]
+    NonFiniteKeypoint { name: String, u: f64, v: f64 },
+    /// An observation's keypoint list does not match the robot's keypoint map.
+    #[error("{got} keypoints given, {robot}'s keypoint map has {expected}")]
+    KeypointCount {
+        got: usize,
+        expected: usize,
+        robot: String,
+    },
+    /// A frame names a keypoint the robot's keypoint map does not have.
+    #[error("{path}: keypoint `{name}` is not in {robot}'s keypoint map (it has {known})")]
+    UnknownKeypoint {
+        path: PathBuf,
+        name: String,
+        robot: String,
+        known: String,
+    },
     #[error("{0}")]
     Input(String),
 }
@@ -71,6 +95,13 @@ impl Robot {
     /// Load a robot from its URDF; the keypoint map defaults to `<stem>.keypoints.json` beside
     /// it.
     pub fn load(urdf: &Path, keypoints: Option<&Path>) -> Result<Self, Error> {
+        if !urdf.is_file() {
+            return Err(RobotError::UrdfRead {
+                path: urdf.to_path_buf(),
+                message: "no such file".into(),
+            }
+            .into());
+        }
         let map_path = keypoints
             .map(Path::to_path_buf)
             .unwrap_or_else(|| KeypointMap::default_path_for(urdf));
