@@ -185,6 +185,21 @@ impl RobotModel {
         Ok(model)
     }
 
+    /// Build a model from URDF text (`name` is used in messages); relative mesh paths are
+    /// resolved against `mesh_dir`.
+    pub fn from_urdf_str(
+        name: &Path,
+        text: &str,
+        mesh_dir: &Path,
+        spec: &ChainSpec,
+    ) -> Result<Self, RobotError> {
+        let urdf = urdf_rs::read_from_string(text).map_err(|e| RobotError::UrdfRead {
+            path: name.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        Self::from_urdf(&urdf, mesh_dir, spec)
+    }
+
     /// Build a model from a parsed URDF; relative mesh paths are resolved against `mesh_dir`.
     pub fn from_urdf(
         urdf: &urdf_rs::Robot,
