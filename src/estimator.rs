@@ -357,7 +357,10 @@ impl Estimator {
             let best = (0..scores.len())
                 .min_by(|&a, &b| scores[a].total_cmp(&scores[b]))
                 .unwrap_or(0);
-            if best > 0 {
+            // The initializer's best fit stands unless another is clearly better (where two
+            // fits differ only by a near-invisible split, e.g. at a singularity, the raw
+            // silhouette scores are a coin flip).
+            if best > 0 && scores[best] < ALTERNATIVE_MARGIN * scores[0] {
                 (q0, pose0) = (
                     &start.alternatives[best - 1].0,
                     &start.alternatives[best - 1].1,
@@ -588,6 +591,10 @@ impl Estimator {
         Ok(solve_pnp(&pts, &px, obs.intrinsics)?.camera_from_base)
     }
 }
+
+/// An initializer alternative replaces its best fit as the refinement's start only when its
+/// objective is lower by this factor.
+const ALTERNATIVE_MARGIN: f64 = 0.9;
 
 /// Fraction of the last frame's joint change [`Estimator::track`] extrapolates (below 1: the
 /// change is itself an estimate, and overshooting costs more than lagging).

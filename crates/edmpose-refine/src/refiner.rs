@@ -68,6 +68,8 @@ impl Solver {
 /// Two joint axes count as coincident (a singular configuration) within these.
 const SINGULAR_AXIS_SIN: f64 = 0.2;
 const SINGULAR_OFFSET_M: f64 = 0.02;
+/// A split along a singular pair must lower the objective by 5 % to be taken.
+const SINGULAR_MARGIN: f64 = 0.95;
 
 /// Spacing of the tip search's fine candidates around the coarse winner and its half turn.
 const FINE_STEP_RAD: f64 = 0.14;
@@ -1064,8 +1066,16 @@ impl Refiner {
         if candidates.is_empty() {
             return Ok(None);
         }
+        // Only the links between the two joints tell the split: demand a clear win.
         Ok(self
-            .best_of(obs, cam, &candidates, n_ref, kp_weight, current)?
+            .best_of(
+                obs,
+                cam,
+                &candidates,
+                n_ref,
+                kp_weight,
+                current * SINGULAR_MARGIN,
+            )?
             .map(|(f, qq, _)| (f, qq)))
     }
 
