@@ -456,6 +456,39 @@ impl Refiner {
         Ok(out)
     }
 
+    /// The gradient of the refinement objective at (`q`, `pose`) as `solver` sees it:
+    /// analytic (Gauss–Newton's `Jᵀ W r`) or by central differences; joints first, then the
+    /// camera twist `(ω, v)` when the camera is unknown. For checks and diagnostics: the two
+    /// agree where the analytic silhouette Jacobian is right.
+    pub fn objective_gradient(
+        &mut self,
+        obs: &Observation,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        solver: Solver,
+    ) -> Result<Vec<f64>, RefineError> {
+        self.model.check_joints(q)?;
+        let mask = obs.mask.ok_or(RefineError::EmptyMask)?;
+        self.set_mask(mask, obs.intrinsics)?;
+        let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
+        let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
+        let hyp = [Hypothesis {
+            joints: q,
+            camera_from_base: *pose,
+        }];
+        self.renderer
+            .render(&cam, &hyp, &mut self.outputs[..1], Readback::All)?;
+        let (s0, n_c) = self.silhouette_cost(0);
+        let n_ref = n_c.max(50) as f64;
+        let kp_weight = self.config.keypoint_balance * n_ref / (2.0 * n_kp as f64);
+        let f0 = n_ref * s0 + kp_weight * self.keypoint_cost(obs, q, pose)?;
+        let (_, g) = match solver {
+            Solver::GaussNewton => self.gn_system(obs, &cam, q, pose, n_ref, kp_weight)?,
+            Solver::FiniteDifference => self.fd_system(obs, &cam, q, pose, n_ref, kp_weight, f0)?,
+        };
+        Ok(g.iter().copied().collect())
+    }
+
     /// Local refinement only (no global searches): for tracking, where the start is the
     /// previous frame's estimate and already in the right basin.
     pub fn refine_local(

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use edmpose_dataset::{read_camera_settings, read_frame};
 use edmpose_geometry::pose::twist_exp;
 use edmpose_geometry::PinholeIntrinsics;
-use edmpose_refine::{Observation, RefineConfig, Refiner};
+use edmpose_refine::{Observation, RefineConfig, Refiner, Solver};
 use edmpose_render::{simplify_meshes, GpuContext};
 use edmpose_robot::{angle_difference, load_visual_meshes, KeypointMap, RobotModel};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector2, Vector6};
@@ -231,4 +231,53 @@ fn bad_masks_and_no_mask() {
     let report = s.refiner.refine(&obs, &perturbed(&q), &pose, 3).unwrap();
     assert!(!report.used_mask);
     assert_eq!(report.objective.len(), 4);
+}
+
+/// The analytic silhouette + keypoint gradient against central differences of the objective
+/// (each probe rendered): the hand-derived Jacobian chain (distance-transform gradient ×
+/// projection × kinematic point Jacobian, and the camera twist) points the same way.
+#[test]
+fn analytic_gradient_matches_finite_differences() {
+    let mut s = setup();
+    let frame = read_frame(&root().join("tests/fixtures/realsense/000000.json")).unwrap();
+    let (q, pose) = truth(&frame, &s.model);
+    let m = mask(&frame.mask_path());
+    let px = pixels(&frame);
+    // Off the optimum by a few degrees and centimetres, inside the capture range.
+    let q0: Vec<f64> = q
+        .iter()
+        .enumerate()
+        .map(|(i, v)| v + 3f64.to_radians() * if i % 2 == 0 { 1.0 } else { -1.0 })
+        .collect();
+    let pose0 = twist_exp(&Vector6::new(0.02, -0.01, 0.015, 0.01, 0.02, -0.01)) * pose;
+    for camera_known in [true, false] {
+        let obs = Observation {
+            mask: Some(&m),
+            pixels: &px,
+            intrinsics: &s.intr,
+            camera_known,
+        };
+        let gn = s
+            .refiner
+            .objective_gradient(&obs, &q0, &pose0, Solver::GaussNewton)
+            .unwrap();
+        let fd = s
+            .refiner
+            .objective_gradient(&obs, &q0, &pose0, Solver::FiniteDifference)
+            .unwrap();
+        assert_eq!(gn.len(), if camera_known { 7 } else { 13 });
+        let dot: f64 = gn.iter().zip(&fd).map(|(a, b)| a * b).sum();
+        let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let cosine = dot / (norm(&gn) * norm(&fd));
+        eprintln!("camera known {camera_known}: cosine {cosine:.3}\n gn {gn:.1?}\n fd {fd:.1?}");
+        assert!(
+            cosine > 0.9,
+            "analytic and finite-difference gradients disagree: {cosine}"
+        );
+        let ratio = norm(&gn) / norm(&fd);
+        assert!(
+            (0.5..2.0).contains(&ratio),
+            "magnitudes differ: ratio {ratio}"
+        );
+    }
 }
