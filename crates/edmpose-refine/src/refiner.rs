@@ -540,12 +540,14 @@ impl Refiner {
         let free_pose = !obs.camera_known;
         let n = q.len();
         let cols = n + if free_pose { 6 } else { 0 };
-        // After a first alignment, the multi-start: unobserved joints over their range and the
-        // exact aliases, scored in one batch.
-        let restart_at = if global {
-            usize::from(iterations >= 2)
+        // The global searches over what keypoints cannot tell (gauge, singular splits, aliases,
+        // unobserved joints) run first, before an alignment biases the comparison towards the
+        // start; the tip search after one alignment (its zoomed view is centred on the
+        // current tip, which must be in place), or first too when there is one iteration.
+        let (restart_at, tip_at) = if global {
+            (0, usize::from(iterations >= 2))
         } else {
-            usize::MAX
+            (usize::MAX, usize::MAX)
         };
         for it in 0..iterations {
             if it == restart_at && !obs.camera_known && self.gauge.iter().any(|&g| g) {
@@ -571,6 +573,8 @@ impl Refiner {
                     q = qq;
                     pose = pp;
                 }
+            }
+            if it == tip_at {
                 if let Some((f, qq)) =
                     self.tip_search(obs, mask, &q, &pose, n_ref, kp_weight, current.objective)?
                 {
