@@ -65,6 +65,10 @@ impl Solver {
     }
 }
 
+/// The global searches run before the first alignment when the start's keypoints reproject
+/// within this (RMS, pixels), after it otherwise.
+const SEARCH_START_RMS_PX: f64 = 5.0;
+
 /// Two joint axes count as coincident (a singular configuration) within these.
 const SINGULAR_AXIS_SIN: f64 = 0.2;
 const SINGULAR_OFFSET_M: f64 = 0.02;
@@ -544,8 +548,13 @@ impl Refiner {
         // unobserved joints) run first, before an alignment biases the comparison towards the
         // start; the tip search after one alignment (its zoomed view is centred on the
         // current tip, which must be in place), or first too when there is one iteration.
+        // A start whose keypoints are off (a perturbed or random start, not the initializer's
+        // fit) is aligned once before any search: raw candidates compare fairly only once the
+        // keypoints are in place.
+        let start_rms_px = (self.keypoint_cost(obs, q0, pose0)? / n_kp as f64).sqrt();
+        let first = usize::from(start_rms_px > SEARCH_START_RMS_PX && iterations >= 2);
         let (restart_at, tip_at) = if global {
-            (0, usize::from(iterations >= 2))
+            (first, first.max(usize::from(iterations >= 2)))
         } else {
             (usize::MAX, usize::MAX)
         };
