@@ -75,6 +75,9 @@ const SINGULAR_OFFSET_M: f64 = 0.02;
 /// A split along a singular pair must lower the objective by 5 % to be taken.
 const SINGULAR_MARGIN: f64 = 0.95;
 
+/// Gauss–Newton iterations on the unobserved joints in the zoomed view of the tip.
+const ZOOM_GN_ITERATIONS: usize = 2;
+
 /// Spacing of the tip search's fine candidates around the coarse winner and its half turn.
 const FINE_STEP_RAD: f64 = 0.14;
 
@@ -679,6 +682,25 @@ impl Refiner {
         n_ref: f64,
         kp_weight: f64,
     ) -> Result<(DMatrix<f64>, DVector<f64>), RefineError> {
+        let sdt = std::mem::take(&mut self.sdt);
+        let out = self.gn_system_on(obs, cam, &sdt, q, pose, n_ref, kp_weight);
+        self.sdt = sdt;
+        out
+    }
+
+    /// [`Self::gn_system`] against the signed distances `sdt` seen through `cam` (the full
+    /// view or the zoomed view of the tip); `kp_weight = 0` leaves the keypoints out.
+    #[allow(clippy::too_many_arguments)]
+    fn gn_system_on(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        sdt: &[f64],
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        n_ref: f64,
+        kp_weight: f64,
+    ) -> Result<(DMatrix<f64>, DVector<f64>), RefineError> {
         let free_pose = !obs.camera_known;
         let n = q.len();
         let cols = n + if free_pose { 6 } else { 0 };
@@ -688,7 +710,7 @@ impl Refiner {
         );
         forward_kinematics(&self.model, &mut self.data, q)?;
         let (w, hh) = (self.config.width as usize, self.config.height as usize);
-        let (_, n_c) = self.silhouette_cost(0);
+        let (_, n_c) = self.silhouette_cost_on(0, sdt);
         let scale = n_ref / n_c.max(1) as f64;
         let rot = pose.rotation.to_rotation_matrix();
         let mut row = DVector::<f64>::zeros(cols);
@@ -698,13 +720,13 @@ impl Refiner {
                     continue;
                 }
                 let i = y * w + x;
-                let s = self.sdt[i].clamp(-self.config.clip_px, self.config.clip_px);
+                let s = sdt[i].clamp(-self.config.clip_px, self.config.clip_px);
                 if s.abs() >= self.config.clip_px {
                     continue;
                 }
                 let grad = Vector2::new(
-                    0.5 * (self.sdt[i + 1] - self.sdt[i - 1]),
-                    0.5 * (self.sdt[i + w] - self.sdt[i - w]),
+                    0.5 * (sdt[i + 1] - sdt[i - 1]),
+                    0.5 * (sdt[i + w] - sdt[i - w]),
                 );
                 let link = self.outputs[0].link[i] as usize - 1;
                 let pl = self.outputs[0].point_in_link[i];
@@ -735,6 +757,9 @@ impl Refiner {
                 h.ger(weight, &row, &row, 1.0);
                 g.axpy(weight * s, &row, 1.0);
             }
+        }
+        if kp_weight == 0.0 {
+            return Ok((h, g));
         }
         // Keypoints.
         let kobs = KeypointObservation {
@@ -988,6 +1013,75 @@ impl Refiner {
                 }
             }
             chosen = fine.swap_remove(best.1);
+        }
+        // Polish the unobserved joints by Gauss–Newton in the zoomed view, where a degree of
+        // the hand is a few pixels (the search's grid is 8°).
+        let unobserved: Vec<usize> = (0..q.len()).filter(|&i| !self.observed[i]).collect();
+        let local = Observation {
+            camera_known: true,
+            ..*obs
+        };
+        for _ in 0..ZOOM_GN_ITERATIONS {
+            let hyp = [Hypothesis {
+                joints: &chosen,
+                camera_from_base: *pose,
+            }];
+            self.renderer
+                .render(&zoom, &hyp, &mut self.outputs[..1], Readback::All)?;
+            let (c0, n_c) = self.silhouette_cost_on(0, &zsdt);
+            if n_c == 0 {
+                break;
+            }
+            let (h, g) = self.gn_system_on(&local, &zoom, &zsdt, &chosen, pose, n_c as f64, 0.0)?;
+            let m = unobserved.len();
+            let mut trials: Vec<Vec<f64>> = Vec::with_capacity(3);
+            for mu in [1e-3, 1e-2, 1e-1] {
+                let mut hs = DMatrix::<f64>::zeros(m, m);
+                let mut gs = DVector::<f64>::zeros(m);
+                for (a, &i) in unobserved.iter().enumerate() {
+                    gs[a] = g[i];
+                    for (b, &k) in unobserved.iter().enumerate() {
+                        hs[(a, b)] = h[(i, k)];
+                    }
+                    hs[(a, a)] += mu * (h[(i, i)] + 1e-6);
+                }
+                let Some(step) = hs.cholesky().map(|c| c.solve(&(-&gs))) else {
+                    continue;
+                };
+                let mut t = chosen.clone();
+                for (a, &i) in unobserved.iter().enumerate() {
+                    let l = self.model.joints()[i].limits;
+                    t[i] = l.clamp(chosen[i] + step[a].clamp(-0.2, 0.2));
+                }
+                trials.push(t);
+            }
+            if trials.is_empty() {
+                break;
+            }
+            let hyps: Vec<Hypothesis> = trials
+                .iter()
+                .map(|t| Hypothesis {
+                    joints: t,
+                    camera_from_base: *pose,
+                })
+                .collect();
+            self.renderer.render(
+                &zoom,
+                &hyps,
+                &mut self.outputs[1..1 + hyps.len()],
+                Readback::Silhouette,
+            )?;
+            let mut best = (c0, None);
+            for k in 0..hyps.len() {
+                let (c, _) = self.silhouette_cost_on(1 + k, &zsdt);
+                if c < best.0 {
+                    best = (c, Some(k));
+                }
+            }
+            match best.1 {
+                Some(k) => chosen = trials.swap_remove(k),
+                None => break,
+            }
         }
         self.zoom_sdt = zsdt;
         self.zoom_contour = zcontour;
