@@ -557,7 +557,7 @@ impl Refiner {
         let start_rms_px = (self.keypoint_cost(obs, q0, pose0)? / n_kp as f64).sqrt();
         let first = usize::from(start_rms_px > SEARCH_START_RMS_PX && iterations >= 2);
         let (restart_at, tip_at) = if global {
-            (first, first.max(usize::from(iterations >= 2)))
+            (first, (first + 1).min(iterations.saturating_sub(1)))
         } else {
             (usize::MAX, usize::MAX)
         };
