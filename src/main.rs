@@ -842,37 +842,9 @@ fn draw_estimate_overlay(
         ))
     })?;
     let mut img = edmpose::overlay::load_rgb(&rgb_path)?;
-    let meshes = load_visual_meshes(&robot.model)?;
-    let ctx = edmpose::render::GpuContext::new()?;
-    let mut renderer = edmpose::render::SilhouetteRenderer::new(
-        ctx,
-        &robot.model,
-        &meshes,
-        intrinsics.width,
-        intrinsics.height,
-        1,
-    )?;
-    let mut out = vec![edmpose::render::RenderOutput::new(
-        intrinsics.width,
-        intrinsics.height,
-    )];
-    renderer.render(
-        &intrinsics,
-        &[edmpose::render::Hypothesis {
-            joints: q,
-            camera_from_base: *camera_from_base,
-        }],
-        &mut out,
-        edmpose::render::Readback::Silhouette,
-    )?;
-    let mut data = KinematicsData::new(&robot.model);
-    forward_kinematics(&robot.model, &mut data, q)?;
-    let model_px: Vec<_> = robot
-        .keypoint_links
-        .iter()
-        .map(|&l| intrinsics.project(&(camera_from_base * data.link_origin(l))))
-        .collect();
-    edmpose::overlay::draw_overlay(&mut img, &out[0], &frame.pixels, &model_px);
+    let (out, _) = edmpose::overlay::render_silhouette(robot, &intrinsics, q, camera_from_base)?;
+    let model_px = edmpose::overlay::model_keypoints(robot, &intrinsics, q, camera_from_base)?;
+    edmpose::overlay::draw_overlay(&mut img, &out, &frame.pixels, &model_px);
     edmpose::overlay::save_png(&image::DynamicImage::ImageRgb8(img), path)?;
     Ok(())
 }
@@ -1278,38 +1250,17 @@ fn render(robot: &Robot, req: RenderRequest) -> Result<()> {
             (joints.to_vec(), isometry_from_matrix(&m), intrinsics, None)
         }
     };
-    let meshes = load_visual_meshes(&robot.model)?;
-    let ctx = edmpose::render::GpuContext::new()?;
-    let mut renderer = edmpose::render::SilhouetteRenderer::new(
-        ctx,
-        &robot.model,
-        &meshes,
-        intrinsics.width,
-        intrinsics.height,
-        1,
-    )?;
-    let mut out = vec![edmpose::render::RenderOutput::new(
-        intrinsics.width,
-        intrinsics.height,
-    )];
-    renderer.render(
-        &intrinsics,
-        &[edmpose::render::Hypothesis {
-            joints: &q,
-            camera_from_base,
-        }],
-        &mut out,
-        edmpose::render::Readback::Silhouette,
-    )?;
+    let (out, adapter) =
+        edmpose::overlay::render_silhouette(robot, &intrinsics, &q, &camera_from_base)?;
     edmpose::overlay::save_png(
-        &image::DynamicImage::ImageLuma8(edmpose::overlay::mask_image(&out[0])),
+        &image::DynamicImage::ImageLuma8(edmpose::overlay::mask_image(&out)),
         req.out,
     )?;
     eprintln!(
         "wrote {} ({} robot pixels, {})",
         req.out.display(),
-        out[0].area(),
-        renderer.adapter()
+        out.area(),
+        adapter
     );
     if let Some(path) = req.overlay {
         let frame = frame.as_ref().ok_or_else(|| {
@@ -1322,14 +1273,9 @@ fn render(robot: &Robot, req: RenderRequest) -> Result<()> {
             ))
         })?;
         let mut img = edmpose::overlay::load_rgb(&rgb_path)?;
-        let mut data = KinematicsData::new(&robot.model);
-        forward_kinematics(&robot.model, &mut data, &q)?;
-        let model_px: Vec<_> = robot
-            .keypoint_links
-            .iter()
-            .map(|&l| intrinsics.project(&(camera_from_base * data.link_origin(l))))
-            .collect();
-        edmpose::overlay::draw_overlay(&mut img, &out[0], &frame.pixels, &model_px);
+        let model_px =
+            edmpose::overlay::model_keypoints(robot, &intrinsics, &q, &camera_from_base)?;
+        edmpose::overlay::draw_overlay(&mut img, &out, &frame.pixels, &model_px);
         edmpose::overlay::save_png(&image::DynamicImage::ImageRgb8(img), path)?;
         eprintln!("wrote {}", path.display());
     }

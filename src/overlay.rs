@@ -84,3 +84,49 @@ pub fn draw_overlay(
         }
     }
 }
+
+/// Render one configuration's silhouette at the camera's full resolution with the full
+/// meshes (for masks and overlays; builds a renderer, so not for loops).
+pub fn render_silhouette(
+    robot: &crate::Robot,
+    intrinsics: &edmpose_geometry::PinholeIntrinsics,
+    q: &[f64],
+    camera_from_base: &nalgebra::Isometry3<f64>,
+) -> Result<(RenderOutput, String), Error> {
+    let meshes = edmpose_robot::load_visual_meshes(&robot.model)?;
+    let mut renderer = edmpose_render::SilhouetteRenderer::new(
+        edmpose_render::GpuContext::new()?,
+        &robot.model,
+        &meshes,
+        intrinsics.width,
+        intrinsics.height,
+        1,
+    )?;
+    let mut out = vec![RenderOutput::new(intrinsics.width, intrinsics.height)];
+    renderer.render(
+        intrinsics,
+        &[edmpose_render::Hypothesis {
+            joints: q,
+            camera_from_base: *camera_from_base,
+        }],
+        &mut out,
+        edmpose_render::Readback::Silhouette,
+    )?;
+    Ok((out.pop().expect("one output"), renderer.adapter()))
+}
+
+/// The keypoints of configuration `q` projected into the image.
+pub fn model_keypoints(
+    robot: &crate::Robot,
+    intrinsics: &edmpose_geometry::PinholeIntrinsics,
+    q: &[f64],
+    camera_from_base: &nalgebra::Isometry3<f64>,
+) -> Result<Vec<Vector2<f64>>, Error> {
+    let mut data = edmpose_robot::KinematicsData::new(&robot.model);
+    edmpose_robot::forward_kinematics(&robot.model, &mut data, q)?;
+    Ok(robot
+        .keypoint_links
+        .iter()
+        .map(|&l| intrinsics.project(&(camera_from_base * data.link_origin(l))))
+        .collect())
+}

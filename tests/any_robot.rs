@@ -2,38 +2,17 @@
 //! boxes for meshes) is trained and estimated end to end, and the Panda and the UR5 run the
 //! same commands with only `--robot` changed.
 
+mod common;
+use common::{edmpose, fixture, ok_json};
+
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use edmpose::robot::angle_difference;
-
-fn fixture(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
-        .join(rel)
-}
 
 fn asset(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("assets")
         .join(rel)
-}
-
-fn edmpose(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_edmpose"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn ok_json(args: &[&str]) -> serde_json::Value {
-    let out = edmpose(args);
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("one JSON object")
 }
 
 /// Copy a folder's files (not recursive).

@@ -1,6 +1,9 @@
 //! Every class of bad input gets a clear error naming the input: through the CLI (exit code 2
 //! and the message) and through the library (the error variant). Nothing panics.
 
+mod common;
+use common::{edmpose, fixture};
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -9,19 +12,6 @@ use edmpose::frame::{read_mask, LoadedFrame};
 use edmpose::regress::InitError;
 use edmpose::robot::RobotError;
 use edmpose::{default_robot_urdf, Error, Estimator, EstimatorConfig, Observation, Robot};
-
-fn fixture(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
-        .join(rel)
-}
-
-fn edmpose(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_edmpose"))
-        .args(args)
-        .output()
-        .unwrap()
-}
 
 /// Run the CLI, expect exit code 2 and `needle` in the message; no panic.
 fn expect_input_error(args: &[&str], needle: &str) {

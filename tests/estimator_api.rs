@@ -1,17 +1,12 @@
 //! The library entry point: an `Estimator` built once and called per image, as a controller
 //! would.
 
-use std::path::{Path, PathBuf};
+mod common;
+use common::fixture;
 
 use edmpose::frame::{read_mask, LoadedFrame};
 use edmpose::robot::angle_difference;
 use edmpose::{default_robot_urdf, Estimator, EstimatorConfig, Observation, RefinedOn};
-
-fn fixture(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
-        .join(rel)
-}
 
 #[test]
 fn an_estimator_is_built_once_and_reused_across_frames() {

@@ -1,23 +1,12 @@
 //! The initializer end to end through the CLI with the shipped weights, on fixture frames.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
+use common::{edmpose, fixture};
+
+use std::path::Path;
 
 use edmpose::dataset::read_frame;
 use edmpose::robot::angle_difference;
-
-fn fixture(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
-        .join(rel)
-}
-
-fn edmpose(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_edmpose"))
-        .args(args)
-        .output()
-        .unwrap()
-}
 
 /// `estimate --json` on a frame; the initializer alone (`--iterations 0`) unless `extra`
 /// asks for iterations.

@@ -1,34 +1,13 @@
 //! Estimate-and-refine through the CLI on fixture frames: the default iteration count, both
 //! solvers, the three starts, `--background` masks, `--overlay`, and eval's plot and JSON.
 
+mod common;
+use common::{edmpose, fixture, ok_json};
+
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use edmpose::dataset::read_frame;
 use edmpose::robot::angle_difference;
-
-fn fixture(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
-        .join(rel)
-}
-
-fn edmpose(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_edmpose"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn run_json(args: &[&str]) -> serde_json::Value {
-    let out = edmpose(args);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("stdout is exactly one JSON object")
-}
 
 fn temp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("edmpose-{name}-{}", std::process::id()));
@@ -68,7 +47,7 @@ fn objective(json: &serde_json::Value) -> Vec<f64> {
 fn estimate_refines_three_iterations_by_default() {
     let frame = fixture("realsense/000000.json");
     let f = frame.to_str().unwrap();
-    let json = run_json(&[
+    let json = ok_json(&[
         "estimate",
         "--frame",
         f,
@@ -110,7 +89,7 @@ fn finite_difference_solver_runs_the_same_iterations() {
     ];
     let mut args = common.to_vec();
     args.extend_from_slice(&["--solver", "fd"]);
-    let fd = run_json(&args);
+    let fd = ok_json(&args);
     assert_eq!(fd["solver"], "fd");
     let obj = objective(&fd);
     assert_eq!(obj.len(), 3);
@@ -145,18 +124,18 @@ fn random_and_mid_range_starts_are_deterministic_and_worse_than_the_initializer(
             init,
         ]
     };
-    let a = run_json(&args("random", "0"));
-    let b = run_json(&args("random", "0"));
+    let a = ok_json(&args("random", "0"));
+    let b = ok_json(&args("random", "0"));
     assert_eq!(a["joints"], b["joints"], "seeded: same input, same start");
-    let mid = run_json(&args("mid-range", "0"));
-    let reg = run_json(&args("regressor", "0"));
+    let mid = ok_json(&args("mid-range", "0"));
+    let reg = ok_json(&args("regressor", "0"));
     // Panda joint 4's range is [-3.0718, -0.0698]: its midpoint.
     let j4 = mid["joints"]["panda_joint4"].as_f64().unwrap();
     assert!((j4 - (-3.0718 - 0.0698) / 2.0).abs() < 1e-3, "{j4}");
     // Joints 4–6 have no keypoint alias: the initializer gets them, a random start does not.
     assert!(worst(&a, &frame, 4..=6) > worst(&reg, &frame, 4..=6) + 5.0);
     // The random start refines through the same loop.
-    let refined = run_json(&args("random", "1"));
+    let refined = ok_json(&args("random", "1"));
     assert_eq!(refined["init"], "random");
     assert_eq!(objective(&refined).len(), 2);
     let out = edmpose(&args("zero", "0"));
@@ -175,7 +154,7 @@ fn background_differencing_gives_a_usable_mask() {
         .unwrap();
     let frame = fixture("realsense/000042.json");
     let f = frame.to_str().unwrap();
-    let json = run_json(&[
+    let json = ok_json(&[
         "estimate",
         "--frame",
         f,
@@ -229,7 +208,7 @@ fn overlay_is_written_at_the_image_size() {
     let dir = temp("overlay");
     let png = dir.join("overlay.png");
     let frame = fixture("realsense/000000.json");
-    let json = run_json(&[
+    let json = ok_json(&[
         "estimate",
         "--frame",
         frame.to_str().unwrap(),

@@ -1,20 +1,10 @@
 //! `edmpose render` end to end on fixture frames.
 
-use std::path::{Path, PathBuf};
+mod common;
+use common::{edmpose, fixture};
+
+use std::path::PathBuf;
 use std::process::Command;
-
-fn fixture(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
-        .join(rel)
-}
-
-fn edmpose(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_edmpose"))
-        .args(args)
-        .output()
-        .unwrap()
-}
 
 fn tmp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("edmpose-render-cli-{}", std::process::id()));

@@ -1,21 +1,8 @@
 //! Tracking over a generated sequence: `synth-sequence` writes consecutive frames, `track`
 //! follows them with one local iteration per frame and skips a bad frame.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
-
-fn edmpose(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_edmpose"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn fixture(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
-        .join(rel)
-}
+mod common;
+use common::{edmpose, fixture};
 
 #[test]
 fn track_follows_a_generated_sequence_and_skips_a_bad_frame() {

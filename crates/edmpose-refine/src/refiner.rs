@@ -306,6 +306,40 @@ impl Refiner {
         self.silhouette_cost_on(k, &self.sdt)
     }
 
+    /// Render up to [`BATCH`] `candidates` (joints at `pose`) through `cam` and return the
+    /// index of the one with the lowest [`Self::symmetric_cost`] against `sdt` and
+    /// `observed_contour`.
+    fn best_in_view(
+        &mut self,
+        cam: &PinholeIntrinsics,
+        pose: &Isometry3<f64>,
+        candidates: &[Vec<f64>],
+        sdt: &[f64],
+        observed_contour: &[usize],
+    ) -> Result<usize, RefineError> {
+        let hyps: Vec<Hypothesis> = candidates
+            .iter()
+            .map(|c| Hypothesis {
+                joints: c,
+                camera_from_base: *pose,
+            })
+            .collect();
+        self.renderer.render(
+            cam,
+            &hyps,
+            &mut self.outputs[..hyps.len()],
+            Readback::Silhouette,
+        )?;
+        let mut best = (f64::INFINITY, 0usize);
+        for c in 0..hyps.len() {
+            let cost = self.symmetric_cost(c, sdt, observed_contour);
+            if cost < best.0 {
+                best = (cost, c);
+            }
+        }
+        Ok(best.1)
+    }
+
     /// Both directions of contour alignment for output `k`: the mean robust observed signed
     /// distance over the rendered contour (model→image) plus the mean robust rendered signed
     /// distance over the observed contour pixels `observed_contour` (image→model: features
@@ -833,26 +867,7 @@ impl Refiner {
                 ));
             }
         }
-        let mut values = Vec::with_capacity(states.len());
-        for group in states.chunks(BATCH as usize - 1) {
-            let hyps: Vec<Hypothesis> = group
-                .iter()
-                .map(|(qq, pp)| Hypothesis {
-                    joints: qq,
-                    camera_from_base: *pp,
-                })
-                .collect();
-            self.renderer.render(
-                cam,
-                &hyps,
-                &mut self.outputs[1..1 + hyps.len()],
-                Readback::Silhouette,
-            )?;
-            for (k, (qq, pp)) in group.iter().enumerate() {
-                let (s, _) = self.silhouette_cost(1 + k);
-                values.push(n_ref * s + kp_weight * self.keypoint_cost(obs, qq, pp)?);
-            }
-        }
+        let values = self.objectives_of(obs, cam, &states, n_ref, kp_weight)?;
         let mut h = DMatrix::zeros(cols, cols);
         let mut g = DVector::zeros(cols);
         for c in 0..cols {
@@ -951,27 +966,8 @@ impl Refiner {
         for i in unobserved {
             let mut candidates = vec![chosen.clone()];
             candidates.extend((0..k).map(|v| self.sweep_joint(&chosen, i, v, k)));
-            let hyps: Vec<Hypothesis> = candidates
-                .iter()
-                .map(|c| Hypothesis {
-                    joints: c,
-                    camera_from_base: *pose,
-                })
-                .collect();
-            self.renderer.render(
-                &zoom,
-                &hyps,
-                &mut self.outputs[..hyps.len()],
-                Readback::Silhouette,
-            )?;
-            let mut best = (f64::INFINITY, 0usize);
-            for c in 0..hyps.len() {
-                let cost = self.symmetric_cost(c, &zsdt, &zcontour);
-                if cost < best.0 {
-                    best = (cost, c);
-                }
-            }
-            chosen = candidates.swap_remove(best.1);
+            let best = self.best_in_view(&zoom, pose, &candidates, &zsdt, &zcontour)?;
+            chosen = candidates.swap_remove(best);
             // Finer: around the winner and around its half turn (the hand's near-symmetry:
             // the two must be compared at the same resolution, not one on the coarse grid).
             let b = chosen[i];
@@ -992,27 +988,8 @@ impl Refiner {
                 c[i] = l.clamp(wrap_into_limits(v, &l));
                 fine.push(c);
             }
-            let hyps: Vec<Hypothesis> = fine
-                .iter()
-                .map(|c| Hypothesis {
-                    joints: c,
-                    camera_from_base: *pose,
-                })
-                .collect();
-            self.renderer.render(
-                &zoom,
-                &hyps,
-                &mut self.outputs[..hyps.len()],
-                Readback::Silhouette,
-            )?;
-            let mut best = (f64::INFINITY, 0usize);
-            for c in 0..hyps.len() {
-                let cost = self.symmetric_cost(c, &zsdt, &zcontour);
-                if cost < best.0 {
-                    best = (cost, c);
-                }
-            }
-            chosen = fine.swap_remove(best.1);
+            let best = self.best_in_view(&zoom, pose, &fine, &zsdt, &zcontour)?;
+            chosen = fine.swap_remove(best);
         }
         // Polish the unobserved joints by Gauss–Newton in the zoomed view, where a degree of
         // the hand is a few pixels (the search's grid is 8°).
@@ -1219,20 +1196,18 @@ impl Refiner {
             .map(|(f, qq, _)| (f, qq)))
     }
 
-    /// Score `candidates` by their silhouettes in batches (slots 1..=7); if the best beats
-    /// `current`, render it fully into slot 0 and return it.
-    fn best_of(
+    /// The objective of each of `states`, rendered in batches into slots 1..=7 (slot 0, the
+    /// current state's full render, is left alone).
+    fn objectives_of(
         &mut self,
         obs: &Observation,
         cam: &PinholeIntrinsics,
-        candidates: &[(Vec<f64>, Isometry3<f64>)],
+        states: &[(Vec<f64>, Isometry3<f64>)],
         n_ref: f64,
         kp_weight: f64,
-        current: f64,
-    ) -> Result<Option<Candidate>, RefineError> {
-        let chunk = BATCH as usize - 1;
-        let mut best: Option<(f64, usize)> = None;
-        for (c, group) in candidates.chunks(chunk).enumerate() {
+    ) -> Result<Vec<f64>, RefineError> {
+        let mut values = Vec::with_capacity(states.len());
+        for group in states.chunks(BATCH as usize - 1) {
             let hyps: Vec<Hypothesis> = group
                 .iter()
                 .map(|(q, p)| Hypothesis {
@@ -1246,14 +1221,32 @@ impl Refiner {
                 &mut self.outputs[1..1 + hyps.len()],
                 Readback::Silhouette,
             )?;
-            for (h, (qq, pp)) in group.iter().enumerate() {
-                let (s, _) = self.silhouette_cost(1 + h);
-                let f = n_ref * s + kp_weight * self.keypoint_cost(obs, qq, pp)?;
-                if best.is_none_or(|(b, _)| f < b) {
-                    best = Some((f, c * chunk + h));
-                }
+            for (k, (q, p)) in group.iter().enumerate() {
+                let (s, _) = self.silhouette_cost(1 + k);
+                values.push(n_ref * s + kp_weight * self.keypoint_cost(obs, q, p)?);
             }
         }
+        Ok(values)
+    }
+
+    /// Score `candidates` by their silhouettes in batches (slots 1..=7); if the best beats
+    /// `current`, render it fully into slot 0 and return it.
+    fn best_of(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        candidates: &[(Vec<f64>, Isometry3<f64>)],
+        n_ref: f64,
+        kp_weight: f64,
+        current: f64,
+    ) -> Result<Option<Candidate>, RefineError> {
+        let values = self.objectives_of(obs, cam, candidates, n_ref, kp_weight)?;
+        let best = values
+            .iter()
+            .copied()
+            .enumerate()
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(i, f)| (f, i));
         let Some((f, idx)) = best else {
             return Ok(None);
         };
