@@ -63,6 +63,38 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         mask: Some(&mask),
         camera_from_base: None,
     };
+    // One batched render + readback on its own (what every refinement iteration does).
+    {
+        let meshes = edmpose::render::simplify_meshes(
+            &edmpose::robot::load_visual_meshes(&robot.model)?,
+            0.15,
+        );
+        let mut renderer = edmpose::render::SilhouetteRenderer::new(
+            edmpose::render::GpuContext::new()?,
+            &robot.model,
+            &meshes,
+            320,
+            240,
+            4,
+        )?;
+        let cam = frame.intrinsics.scaled(320, 240);
+        let q = frame.true_joints(&robot)?;
+        let pose = frame.true_camera_from_base(&robot)?;
+        let hyps: Vec<_> = (0..4)
+            .map(|_| edmpose::render::Hypothesis {
+                joints: &q,
+                camera_from_base: pose,
+            })
+            .collect();
+        let mut outs: Vec<_> = (0..4)
+            .map(|_| edmpose::render::RenderOutput::new(320, 240))
+            .collect();
+        let readback = edmpose::render::Readback::Silhouette;
+        renderer.render(&cam, &hyps, &mut outs, readback)?; // warm-up
+        let (r, n, bytes) = count(|| renderer.render(&cam, &hyps, &mut outs, readback));
+        r?;
+        println!("render, batch of 4 at 320x240 (wgpu + readback): {n} allocations, {bytes} bytes per call");
+    }
     for iterations in [0usize, 3] {
         let mut config = EstimatorConfig::new(default_robot_urdf());
         config.iterations = iterations;
