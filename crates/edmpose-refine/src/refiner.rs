@@ -604,6 +604,13 @@ impl Refiner {
                     q = qq;
                     pose = pp;
                 }
+                if let Some((f, qq, pp)) =
+                    self.gauge_fine(obs, mask, &q, &pose, n_ref, kp_weight, current.objective)?
+                {
+                    current = Eval { objective: f };
+                    q = qq;
+                    pose = pp;
+                }
             }
             if it == restart_at {
                 if let Some((f, qq)) =
@@ -890,32 +897,21 @@ impl Refiner {
         Ok((h, g))
     }
 
-    /// Choose the unobserved joints (the Panda's joint 7) in a magnified view of the tip link:
-    /// at the refinement's resolution a turn of the hand moves it by less than a pixel. The
-    /// candidates over each joint's range are scored on their silhouettes in the zoomed view;
-    /// the best is kept if the full objective does not rise.
-    #[allow(clippy::too_many_arguments)]
-    fn tip_search(
+    /// Set up the magnified view (`config.tip_zoom`) centred on the camera-frame point
+    /// `centre`: its pinhole, the observed mask resampled into it (`zoom_mask`), the mask's
+    /// signed distances (`zoom_sdt`) and its contour pixels (`zoom_contour`). `None` when
+    /// the point is behind the camera or the view shows no robot / only robot.
+    fn zoom_on(
         &mut self,
         obs: &Observation,
         mask: &[bool],
-        q: &[f64],
-        pose: &Isometry3<f64>,
-        n_ref: f64,
-        kp_weight: f64,
-        current: f64,
-    ) -> Result<Option<(f64, Vec<f64>)>, RefineError> {
-        let unobserved: Vec<usize> = (0..q.len()).filter(|&i| !self.observed[i]).collect();
-        if unobserved.is_empty() || self.config.tip_zoom <= 1.0 {
-            return Ok(None);
-        }
+        centre: &Point3<f64>,
+    ) -> Option<PinholeIntrinsics> {
         let intr = obs.intrinsics;
-        forward_kinematics(&self.model, &mut self.data, q)?;
-        let tip = pose * self.data.link_origin(self.model.tip_link());
-        if tip.z <= 1e-3 {
-            return Ok(None);
+        if centre.z <= 1e-3 {
+            return None;
         }
-        let centre = intr.project(&tip);
+        let centre = intr.project(centre);
         let (w, h) = (self.config.width as usize, self.config.height as usize);
         // Zoomed camera: render pixel = s·(image pixel − centre) + half the render size, with
         // s the zoom over the image-to-render scale.
@@ -938,13 +934,10 @@ impl Refiner {
             }
         }
         if !self.zoom_mask.iter().any(|&m| m) || self.zoom_mask.iter().all(|&m| m) {
-            return Ok(None);
+            return None;
         }
-        let mut zsdt = std::mem::take(&mut self.zoom_sdt);
-        signed_distance(&self.zoom_mask, w, h, &mut self.ws, &mut zsdt);
-        // The observed contour in the zoomed view, for the image→model half of the score.
-        let mut zcontour = std::mem::take(&mut self.zoom_contour);
-        zcontour.clear();
+        signed_distance(&self.zoom_mask, w, h, &mut self.ws, &mut self.zoom_sdt);
+        self.zoom_contour.clear();
         for y in 1..h - 1 {
             for x in 1..w - 1 {
                 let i = y * w + x;
@@ -954,10 +947,40 @@ impl Refiner {
                         || !self.zoom_mask[i - w]
                         || !self.zoom_mask[i + w])
                 {
-                    zcontour.push(i);
+                    self.zoom_contour.push(i);
                 }
             }
         }
+        Some(zoom)
+    }
+
+    /// Choose the unobserved joints (the Panda's joint 7) in a magnified view of the tip link:
+    /// at the refinement's resolution a turn of the hand moves it by less than a pixel. The
+    /// candidates over each joint's range are scored on their silhouettes in the zoomed view;
+    /// the best is kept if the full objective does not rise.
+    #[allow(clippy::too_many_arguments)]
+    fn tip_search(
+        &mut self,
+        obs: &Observation,
+        mask: &[bool],
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        n_ref: f64,
+        kp_weight: f64,
+        current: f64,
+    ) -> Result<Option<(f64, Vec<f64>)>, RefineError> {
+        let unobserved: Vec<usize> = (0..q.len()).filter(|&i| !self.observed[i]).collect();
+        if unobserved.is_empty() || self.config.tip_zoom <= 1.0 {
+            return Ok(None);
+        }
+        let intr = obs.intrinsics;
+        forward_kinematics(&self.model, &mut self.data, q)?;
+        let tip = pose * self.data.link_origin(self.model.tip_link());
+        let Some(zoom) = self.zoom_on(obs, mask, &tip) else {
+            return Ok(None);
+        };
+        let zsdt = std::mem::take(&mut self.zoom_sdt);
+        let zcontour = std::mem::take(&mut self.zoom_contour);
         // A 1D sweep per unobserved joint, in chain order (joints nearer the tip see the
         // previous one's choice): the current value and `BATCH − 1` bin centres of a turn,
         // in one batch.
@@ -1085,6 +1108,100 @@ impl Refiner {
             return Ok(Some((f, chosen)));
         }
         // Not kept: restore the current render.
+        let back = [Hypothesis {
+            joints: q,
+            camera_from_base: *pose,
+        }];
+        self.renderer
+            .render(&cam, &back, &mut self.outputs[..1], Readback::All)?;
+        Ok(None)
+    }
+
+    /// The gauge, finer: only the base link's shape (which the gauge turn rotates in the
+    /// image, while everything after the gauge joint stays put) decides it, and at the
+    /// refinement's resolution the base is a few dozen pixels. So in a magnified view of the
+    /// base (centred between its origin and the first joint), try the current turn and
+    /// ±2.8°, ±5.6°, ±11.25° (camera turned back), scored on both directions of contour
+    /// alignment; the winner is kept if the full objective does not rise.
+    #[allow(clippy::too_many_arguments)]
+    fn gauge_fine(
+        &mut self,
+        obs: &Observation,
+        mask: &[bool],
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        n_ref: f64,
+        kp_weight: f64,
+        current: f64,
+    ) -> Result<Option<Candidate>, RefineError> {
+        if self.config.tip_zoom <= 1.0 {
+            return Ok(None);
+        }
+        let j = self.model.joints().to_vec();
+        forward_kinematics(&self.model, &mut self.data, q)?;
+        let first = self.data.base_from_joint[0].translation.vector;
+        let centre = pose * Point3::from(0.5 * first);
+        let Some(zoom) = self.zoom_on(obs, mask, &centre) else {
+            return Ok(None);
+        };
+        let zsdt = std::mem::take(&mut self.zoom_sdt);
+        let zcontour = std::mem::take(&mut self.zoom_contour);
+        let mut best: (Vec<f64>, Isometry3<f64>) = (q.to_vec(), *pose);
+        let gauges: Vec<usize> = (0..q.len()).filter(|&g| self.gauge[g]).collect();
+        for g in gauges {
+            let axis_frame = self.data.base_from_joint[g];
+            let mut candidates: Vec<(Vec<f64>, Isometry3<f64>)> = vec![best.clone()];
+            for deg in [-11.25f64, -5.625, -2.8125, 2.8125, 5.625, 11.25] {
+                let mut t = best.0.clone();
+                let turned = j[g].limits.clamp(best.0[g] + deg.to_radians());
+                let applied = turned - best.0[g];
+                t[g] = turned;
+                let about_axis =
+                    axis_frame * edmpose_geometry::point_set::rz(applied) * axis_frame.inverse();
+                candidates.push((t, best.1 * about_axis.inverse()));
+            }
+            let hyps: Vec<Hypothesis> = candidates
+                .iter()
+                .map(|(c, p)| Hypothesis {
+                    joints: c,
+                    camera_from_base: *p,
+                })
+                .collect();
+            self.renderer.render(
+                &zoom,
+                &hyps,
+                &mut self.outputs[..hyps.len()],
+                Readback::Silhouette,
+            )?;
+            let mut win = (f64::INFINITY, 0usize);
+            for c in 0..hyps.len() {
+                let cost = self.symmetric_cost(c, &zsdt, &zcontour);
+                if cost < win.0 {
+                    win = (cost, c);
+                }
+            }
+            best = candidates.swap_remove(win.1);
+        }
+        self.zoom_sdt = zsdt;
+        self.zoom_contour = zcontour;
+        // Slot 0 must show the kept state in the full view again.
+        let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
+        let keep = best.0.as_slice() != q;
+        let (qq, pp) = if keep { best } else { (q.to_vec(), *pose) };
+        let hyp = [Hypothesis {
+            joints: &qq,
+            camera_from_base: pp,
+        }];
+        self.renderer
+            .render(&cam, &hyp, &mut self.outputs[..1], Readback::All)?;
+        if !keep {
+            return Ok(None);
+        }
+        let (sc, _) = self.silhouette_cost(0);
+        let f = n_ref * sc + kp_weight * self.keypoint_cost(obs, &qq, &pp)?;
+        if f <= current {
+            return Ok(Some((f, qq, pp)));
+        }
         let back = [Hypothesis {
             joints: q,
             camera_from_base: *pose,
