@@ -168,6 +168,9 @@ pub struct Refiner {
     zoom_mask: Vec<bool>,
     zoom_sdt: Vec<f64>,
     zoom_contour: Vec<usize>,
+    /// The image-resolution mask `observed_mask`/`sdt` were computed from.
+    last_mask: Vec<bool>,
+    last_mask_size: (u32, u32),
     /// Scratch: a rendered mask and its signed distances.
     render_mask: Vec<bool>,
     render_sdt: Vec<f64>,
@@ -224,6 +227,8 @@ impl Refiner {
             zoom_mask: vec![false; n],
             zoom_sdt: vec![0.0; n],
             zoom_contour: Vec::new(),
+            last_mask: Vec::new(),
+            last_mask_size: (0, 0),
             render_mask: Vec::with_capacity(n),
             render_sdt: vec![0.0; n],
             outputs: (0..BATCH)
@@ -256,6 +261,13 @@ impl Refiner {
         if robot == mask.len() {
             return Err(RefineError::FullMask);
         }
+        // The same mask again (scoring starts, then refining): its distances are in place.
+        if self.last_mask.as_slice() == mask && self.last_mask_size == (intr.width, intr.height) {
+            return Ok(());
+        }
+        self.last_mask.clear();
+        self.last_mask.extend_from_slice(mask);
+        self.last_mask_size = (intr.width, intr.height);
         let (w, h) = (self.config.width as usize, self.config.height as usize);
         for y in 0..h {
             let (y0, y1) = (y * ih / h, ((y + 1) * ih / h).max(y * ih / h + 1));
