@@ -51,16 +51,56 @@ pub fn keypoint_residuals(
     residuals: &mut DVector<f64>,
     jacobian: Option<&mut DMatrix<f64>>,
 ) -> Result<(), edmpose_robot::RobotError> {
+    let mut index = IndexBuffers::default();
+    residuals_with(
+        model,
+        data,
+        obs,
+        q,
+        camera_from_base,
+        options,
+        &mut index,
+        residuals,
+        jacobian,
+    )
+}
+
+/// Index and Jacobian scratch of [`residuals_with`].
+#[derive(Debug, Clone, Default)]
+struct IndexBuffers {
+    present: Vec<usize>,
+    free: Vec<usize>,
+    jac_point: Vec<Vector3<f64>>,
+}
+
+/// [`keypoint_residuals`] with caller-owned scratch (no allocation once sized).
+#[allow(clippy::too_many_arguments)]
+fn residuals_with(
+    model: &RobotModel,
+    data: &mut KinematicsData,
+    obs: &KeypointObservation,
+    q: &[f64],
+    camera_from_base: &Isometry3<f64>,
+    options: &FitOptions,
+    index: &mut IndexBuffers,
+    residuals: &mut DVector<f64>,
+    jacobian: Option<&mut DMatrix<f64>>,
+) -> Result<(), edmpose_robot::RobotError> {
     forward_kinematics(model, data, q)?;
-    let present: Vec<usize> = (0..obs.pixels.len())
-        .filter(|&k| obs.pixels[k].is_some())
-        .collect();
-    let free: Vec<usize> = (0..q.len()).filter(|&i| options.free_joints[i]).collect();
+    let IndexBuffers {
+        present,
+        free,
+        jac_point,
+    } = index;
+    present.clear();
+    present.extend((0..obs.pixels.len()).filter(|&k| obs.pixels[k].is_some()));
+    free.clear();
+    free.extend((0..q.len()).filter(|&i| options.free_joints[i]));
     let cols = free.len() + if options.free_pose { 6 } else { 0 };
     if residuals.len() != 2 * present.len() {
         *residuals = DVector::zeros(2 * present.len());
     }
-    let mut jac_point = vec![Vector3::zeros(); q.len()];
+    jac_point.resize(q.len(), Vector3::zeros());
     let mut jacobian = jacobian;
     if let Some(j) = jacobian.as_deref_mut() {
         if j.shape() != (2 * present.len(), cols) {
@@ -89,7 +129,7 @@ pub fn keypoint_residuals(
         residuals[2 * row] = r.x;
         residuals[2 * row + 1] = r.y;
         if let Some(j) = jacobian.as_deref_mut() {
-            point_jacobian(model, data, link, &Point3::origin(), &mut jac_point)?;
+            point_jacobian(model, data, link, &Point3::origin(), jac_point)?;
             for axis in 0..2 {
                 let a = Vector3::new(jp[axis][0], jp[axis][1], jp[axis][2]);
                 for (c, &i) in free.iter().enumerate() {
@@ -108,6 +148,54 @@ pub fn keypoint_residuals(
     Ok(())
 }
 
+/// Reusable buffers of [`fit_keypoints_in`]: after the first fit of a given size, a fit
+/// allocates nothing.
+#[derive(Debug, Clone, Default)]
+pub struct FitWorkspace {
+    index: IndexBuffers,
+    free: Vec<usize>,
+    r: DVector<f64>,
+    r_try: DVector<f64>,
+    j: DMatrix<f64>,
+    h: DMatrix<f64>,
+    g: DVector<f64>,
+    damped: DMatrix<f64>,
+    step: DVector<f64>,
+    q: Vec<f64>,
+    q_try: Vec<f64>,
+}
+
+impl FitWorkspace {
+    /// The joints of the last [`fit_keypoints_in`].
+    pub fn joints(&self) -> &[f64] {
+        &self.q
+    }
+
+    /// [`keypoint_residuals`] (no Jacobian) into this workspace's buffers.
+    pub fn residuals(
+        &mut self,
+        model: &RobotModel,
+        data: &mut KinematicsData,
+        obs: &KeypointObservation,
+        q: &[f64],
+        camera_from_base: &Isometry3<f64>,
+        options: &FitOptions,
+    ) -> Result<&DVector<f64>, edmpose_robot::RobotError> {
+        residuals_with(
+            model,
+            data,
+            obs,
+            q,
+            camera_from_base,
+            options,
+            &mut self.index,
+            &mut self.r_try,
+            None,
+        )?;
+        Ok(&self.r_try)
+    }
+}
+
 /// Levenberg–Marquardt from `q0`, `camera_from_base0`: exactly `options.iterations` steps
 /// (a step that does not lower the cost raises the damping instead), joints clamped into
 /// their limits.
@@ -119,51 +207,120 @@ pub fn fit_keypoints(
     camera_from_base0: &Isometry3<f64>,
     options: &FitOptions,
 ) -> Result<KeypointFit, edmpose_robot::RobotError> {
-    let mut q = q0.to_vec();
+    let mut ws = FitWorkspace::default();
+    let (camera_from_base, rms_px) =
+        fit_keypoints_in(&mut ws, model, data, obs, q0, camera_from_base0, options)?;
+    Ok(KeypointFit {
+        joints: ws.q,
+        camera_from_base,
+        rms_px,
+    })
+}
+
+/// [`fit_keypoints`] in a reusable workspace: returns the camera pose and the RMS
+/// reprojection error; the joints are in [`FitWorkspace::joints`].
+pub fn fit_keypoints_in(
+    ws: &mut FitWorkspace,
+    model: &RobotModel,
+    data: &mut KinematicsData,
+    obs: &KeypointObservation,
+    q0: &[f64],
+    camera_from_base0: &Isometry3<f64>,
+    options: &FitOptions,
+) -> Result<(Isometry3<f64>, f64), edmpose_robot::RobotError> {
+    ws.q.clear();
+    ws.q.extend_from_slice(q0);
+    ws.q_try.clear();
+    ws.q_try.extend_from_slice(q0);
+    ws.free.clear();
+    ws.free
+        .extend((0..q0.len()).filter(|&i| options.free_joints[i]));
     let mut pose = *camera_from_base0;
-    let free: Vec<usize> = (0..q.len()).filter(|&i| options.free_joints[i]).collect();
-    let mut r = DVector::zeros(0);
-    let mut j = DMatrix::zeros(0, 0);
-    keypoint_residuals(model, data, obs, &q, &pose, options, &mut r, Some(&mut j))?;
-    let mut cost = r.norm_squared();
+    residuals_with(
+        model,
+        data,
+        obs,
+        &ws.q,
+        &pose,
+        options,
+        &mut ws.index,
+        &mut ws.r,
+        Some(&mut ws.j),
+    )?;
+    let cols = ws.j.ncols();
+    if ws.h.shape() != (cols, cols) {
+        ws.h = DMatrix::zeros(cols, cols);
+    }
+    if ws.g.len() != cols {
+        ws.g = DVector::zeros(cols);
+        ws.step = DVector::zeros(cols);
+    }
+    let mut cost = ws.r.norm_squared();
     let mut lambda = 1e-3;
-    let mut q_try = q.clone();
-    let mut r_try = DVector::zeros(0);
     for _ in 0..options.iterations {
-        let jt = j.transpose();
-        let h = &jt * &j;
-        let g = &jt * &r;
-        let mut damped = h.clone();
-        for k in 0..h.nrows() {
-            damped[(k, k)] += lambda * (h[(k, k)] + 1e-6);
+        ws.h.gemm_tr(1.0, &ws.j, &ws.j, 0.0);
+        ws.g.gemv_tr(1.0, &ws.j, &ws.r, 0.0);
+        // The damped system, factored in place (the buffer is handed to the factorisation
+        // and taken back).
+        let mut damped = std::mem::replace(&mut ws.damped, DMatrix::zeros(0, 0));
+        if damped.shape() != (cols, cols) {
+            damped = DMatrix::zeros(cols, cols);
         }
-        let Some(step) = damped.cholesky().map(|c| c.solve(&(-&g))) else {
+        damped.copy_from(&ws.h);
+        for k in 0..cols {
+            damped[(k, k)] += lambda * (ws.h[(k, k)] + 1e-6);
+        }
+        let Some(chol) = damped.cholesky() else {
             lambda *= 10.0;
             continue;
         };
-        let (stepped, pose_try) = apply_step(model, &q, &pose, &free, options.free_pose, &step);
-        q_try.copy_from_slice(&stepped);
-        keypoint_residuals(
-            model, data, obs, &q_try, &pose_try, options, &mut r_try, None,
+        ws.step.copy_from(&ws.g);
+        ws.step.scale_mut(-1.0);
+        chol.solve_mut(&mut ws.step);
+        ws.damped = chol.unpack();
+        let pose_try = apply_step_into(
+            model,
+            &ws.q,
+            &pose,
+            &ws.free,
+            options.free_pose,
+            &ws.step,
+            &mut ws.q_try,
+        );
+        residuals_with(
+            model,
+            data,
+            obs,
+            &ws.q_try,
+            &pose_try,
+            options,
+            &mut ws.index,
+            &mut ws.r_try,
+            None,
         )?;
-        let c = r_try.norm_squared();
+        let c = ws.r_try.norm_squared();
         if c < cost {
-            q.copy_from_slice(&q_try);
+            ws.q.copy_from_slice(&ws.q_try);
             pose = pose_try;
             cost = c;
             lambda = (lambda * 0.3).max(1e-9);
-            keypoint_residuals(model, data, obs, &q, &pose, options, &mut r, Some(&mut j))?;
+            residuals_with(
+                model,
+                data,
+                obs,
+                &ws.q,
+                &pose,
+                options,
+                &mut ws.index,
+                &mut ws.r,
+                Some(&mut ws.j),
+            )?;
         } else {
             lambda = (lambda * 10.0).min(1e9);
-            q_try.copy_from_slice(&q);
         }
     }
     let present = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
-    Ok(KeypointFit {
-        joints: q,
-        camera_from_base: pose,
-        rms_px: (cost / present as f64).sqrt(),
-    })
+    Ok((pose, (cost / present as f64).sqrt()))
 }
 
 /// Apply a Gauss–Newton/LM step: `step[c]` moves joint `free[c]` (clamped into its limits);
@@ -178,10 +335,25 @@ pub fn apply_step(
     step: &DVector<f64>,
 ) -> (Vec<f64>, Isometry3<f64>) {
     let mut out = q.to_vec();
+    let pose = apply_step_into(model, q, camera_from_base, free, free_pose, step, &mut out);
+    (out, pose)
+}
+
+/// [`apply_step`] writing the joints into `out` (`q.len()` long); returns the pose.
+pub fn apply_step_into(
+    model: &RobotModel,
+    q: &[f64],
+    camera_from_base: &Isometry3<f64>,
+    free: &[usize],
+    free_pose: bool,
+    step: &DVector<f64>,
+    out: &mut [f64],
+) -> Isometry3<f64> {
+    out.copy_from_slice(q);
     for (c, &i) in free.iter().enumerate() {
         out[i] = model.joints()[i].limits.clamp(q[i] + step[c]);
     }
-    let pose = if free_pose {
+    if free_pose {
         let n = free.len();
         let xi = Vector6::new(
             step[n],
@@ -194,8 +366,7 @@ pub fn apply_step(
         twist_exp(&xi) * camera_from_base
     } else {
         *camera_from_base
-    };
-    (out, pose)
+    }
 }
 
 /// Camera-frame keypoints behind the camera make a pose useless: count them.

@@ -53,6 +53,9 @@ pub struct DtWorkspace {
     v: Vec<usize>,
     z: Vec<f64>,
     grid: Vec<f64>,
+    /// [`signed_distance`]'s inside distances and complement mask.
+    inside: Vec<f64>,
+    background: Vec<bool>,
 }
 
 /// Euclidean distance (pixels) from every pixel to the nearest pixel where `seed` is true
@@ -102,13 +105,18 @@ pub fn signed_distance(
     ws: &mut DtWorkspace,
     out: &mut [f64],
 ) {
-    let mut inside = vec![0.0; mask.len()];
-    let background: Vec<bool> = mask.iter().map(|m| !m).collect();
+    let mut inside = std::mem::take(&mut ws.inside);
+    let mut background = std::mem::take(&mut ws.background);
+    inside.resize(mask.len(), 0.0);
+    background.clear();
+    background.extend(mask.iter().map(|m| !m));
     distance_to(mask, width, height, ws, out);
     distance_to(&background, width, height, ws, &mut inside);
     for (o, i) in out.iter_mut().zip(&inside) {
         *o -= i;
     }
+    ws.inside = inside;
+    ws.background = background;
 }
 
 #[cfg(test)]

@@ -1,7 +1,7 @@
 //! The refiner.
 
 use edmpose_geometry::keypoint_fit::{
-    apply_step, fit_keypoints, keypoint_residuals, FitOptions, KeypointObservation,
+    apply_step, fit_keypoints, keypoint_residuals, FitOptions, FitWorkspace, KeypointObservation,
 };
 use edmpose_geometry::{wrap_into_limits, PinholeIntrinsics};
 use edmpose_render::{
@@ -168,6 +168,9 @@ pub struct Refiner {
     zoom_mask: Vec<bool>,
     zoom_sdt: Vec<f64>,
     zoom_contour: Vec<usize>,
+    /// Keypoint residual buffers and the all-fixed options of [`Self::keypoint_cost`].
+    kp_ws: FitWorkspace,
+    kp_fixed: FitOptions,
     /// The image-resolution mask `observed_mask`/`sdt` were computed from.
     last_mask: Vec<bool>,
     last_mask_size: (u32, u32),
@@ -227,6 +230,12 @@ impl Refiner {
             zoom_mask: vec![false; n],
             zoom_sdt: vec![0.0; n],
             zoom_contour: Vec::new(),
+            kp_ws: FitWorkspace::default(),
+            kp_fixed: FitOptions {
+                free_joints: vec![false; model.dof()],
+                free_pose: false,
+                iterations: 0,
+            },
             last_mask: Vec::new(),
             last_mask_size: (0, 0),
             render_mask: Vec::with_capacity(n),
@@ -426,22 +435,9 @@ impl Refiner {
             pixels: obs.pixels,
             intrinsics: obs.intrinsics,
         };
-        let options = FitOptions {
-            free_joints: vec![false; q.len()],
-            free_pose: false,
-            iterations: 0,
-        };
-        let mut r = DVector::zeros(0);
-        keypoint_residuals(
-            &self.model,
-            &mut self.data,
-            &kobs,
-            q,
-            pose,
-            &options,
-            &mut r,
-            None,
-        )?;
+        let r =
+            self.kp_ws
+                .residuals(&self.model, &mut self.data, &kobs, q, pose, &self.kp_fixed)?;
         Ok(0.5 * r.norm_squared())
     }
 

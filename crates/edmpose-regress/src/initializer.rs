@@ -2,7 +2,9 @@
 //! fit (Levenberg–Marquardt on the reprojection of the FK keypoints) and PnP.
 
 use edmpose_geometry::edm::unpack_upper;
-use edmpose_geometry::keypoint_fit::{fit_keypoints, FitOptions, KeypointObservation};
+use edmpose_geometry::keypoint_fit::{
+    fit_keypoints, fit_keypoints_in, FitOptions, FitWorkspace, KeypointObservation,
+};
 use edmpose_geometry::{
     classical_mds, ik_layer, solve_pnp, wrap_into_limits, PinholeIntrinsics, PointSetModel,
     PoseError,
@@ -121,6 +123,8 @@ pub struct Initializer {
     features: Vec<f32>,
     output: Vec<f32>,
     data: KinematicsData,
+    /// The keypoint LM's buffers, reused by every hypothesis.
+    fit_ws: FitWorkspace,
     /// Joints that are a gauge freedom of the camera pose (every keypoint they do not move
     /// lies on their axis): unobservable without a calibrated camera.
     gauge: Vec<bool>,
@@ -198,6 +202,7 @@ impl Initializer {
             features: vec![0.0; info.input_len()],
             output: vec![0.0; info.output_len()],
             data,
+            fit_ws: FitWorkspace::default(),
             gauge,
             model,
             keypoint_links,
@@ -614,10 +619,19 @@ impl Initializer {
             let mut fits: Vec<(Vec<f64>, Isometry3<f64>, f64)> = Vec::new();
             let mut pool: Vec<(Vec<f64>, Isometry3<f64>, f64)> = Vec::new();
             for (s, pose) in &all_starts {
-                let fit = fit_keypoints(&self.model, &mut self.data, &obs, s, pose, &options)?;
+                let (fp, rms) = fit_keypoints_in(
+                    &mut self.fit_ws,
+                    &self.model,
+                    &mut self.data,
+                    &obs,
+                    s,
+                    pose,
+                    &options,
+                )?;
                 tried += 1;
-                pool.push((fit.joints.clone(), fit.camera_from_base, fit.rms_px));
-                fits.push((fit.joints, fit.camera_from_base, fit.rms_px));
+                let fq = self.fit_ws.joints().to_vec();
+                pool.push((fq.clone(), fp, rms));
+                fits.push((fq, fp, rms));
             }
             // Fits as good as the best (aliases are exactly as good) are told apart by the
             // regressor's estimate, the learned prior.
@@ -669,14 +683,22 @@ impl Initializer {
                 for c in candidates {
                     let starts_for_c = [Some(bp), self.pose_for(&c, input).ok()];
                     for pose in starts_for_c.into_iter().flatten() {
-                        let fit =
-                            fit_keypoints(&self.model, &mut self.data, &obs, &c, &pose, &options)?;
+                        let (fp, rms) = fit_keypoints_in(
+                            &mut self.fit_ws,
+                            &self.model,
+                            &mut self.data,
+                            &obs,
+                            &c,
+                            &pose,
+                            &options,
+                        )?;
                         tried += 1;
-                        pool.push((fit.joints.clone(), fit.camera_from_base, fit.rms_px));
-                        if fit.rms_px < br * 0.999 - 1e-9 {
-                            (bq, bp, br) = (fit.joints, fit.camera_from_base, fit.rms_px);
+                        let fq = self.fit_ws.joints().to_vec();
+                        if rms < br * 0.999 - 1e-9 {
+                            (bq, bp, br) = (fq.clone(), fp, rms);
                             improved = true;
                         }
+                        pool.push((fq, fp, rms));
                     }
                 }
                 if !improved {
@@ -706,13 +728,21 @@ impl Initializer {
                     let Ok(pose) = self.pose_for(&c, input) else {
                         continue;
                     };
-                    let fit =
-                        fit_keypoints(&self.model, &mut self.data, &obs, &c, &pose, &options)?;
+                    let (fp, rms) = fit_keypoints_in(
+                        &mut self.fit_ws,
+                        &self.model,
+                        &mut self.data,
+                        &obs,
+                        &c,
+                        &pose,
+                        &options,
+                    )?;
                     tried += 1;
-                    pool.push((fit.joints.clone(), fit.camera_from_base, fit.rms_px));
-                    if fit.rms_px < br * 0.8 {
-                        (bq, bp, br) = (fit.joints, fit.camera_from_base, fit.rms_px);
+                    let fq = self.fit_ws.joints().to_vec();
+                    if rms < br * 0.8 {
+                        (bq, bp, br) = (fq.clone(), fp, rms);
                     }
+                    pool.push((fq, fp, rms));
                 }
             }
             let fit = fit_keypoints(
