@@ -198,6 +198,14 @@ struct Eval {
     objective: f64,
 }
 
+/// A refinement's start: the render camera, the weights and the objective there.
+struct Start {
+    cam: PinholeIntrinsics,
+    n_ref: f64,
+    kp_weight: f64,
+    objective: f64,
+}
+
 impl Refiner {
     /// Build a refiner over `meshes` (use simplified ones), for a robot whose keypoints are
     /// `keypoint_links`, with the initializer's `aliases`, `observed` and `gauge` joints.
@@ -518,6 +526,29 @@ impl Refiner {
     ) -> Result<Vec<f64>, RefineError> {
         self.model.check_joints(q)?;
         let mask = obs.mask.ok_or(RefineError::EmptyMask)?;
+        let Start {
+            cam,
+            n_ref,
+            kp_weight,
+            objective: f0,
+        } = self.begin(obs, mask, q, pose)?;
+        let (_, g) = match solver {
+            Solver::GaussNewton => self.gn_system(obs, &cam, q, pose, n_ref, kp_weight)?,
+            Solver::FiniteDifference => self.fd_system(obs, &cam, q, pose, n_ref, kp_weight, f0)?,
+        };
+        Ok(g.iter().copied().collect())
+    }
+
+    /// Take the mask, render the start fully into slot 0 and fix the weights: keypoints
+    /// (full-resolution pixels) against the silhouette's mean cost, scaled by the start's
+    /// contour size.
+    fn begin(
+        &mut self,
+        obs: &Observation,
+        mask: &[bool],
+        q: &[f64],
+        pose: &Isometry3<f64>,
+    ) -> Result<Start, RefineError> {
         self.set_mask(mask, obs.intrinsics)?;
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
@@ -530,12 +561,13 @@ impl Refiner {
         let (s0, n_c) = self.silhouette_cost(0);
         let n_ref = n_c.max(50) as f64;
         let kp_weight = self.config.keypoint_balance * n_ref / (2.0 * n_kp as f64);
-        let f0 = n_ref * s0 + kp_weight * self.keypoint_cost(obs, q, pose)?;
-        let (_, g) = match solver {
-            Solver::GaussNewton => self.gn_system(obs, &cam, q, pose, n_ref, kp_weight)?,
-            Solver::FiniteDifference => self.fd_system(obs, &cam, q, pose, n_ref, kp_weight, f0)?,
-        };
-        Ok(g.iter().copied().collect())
+        let objective = n_ref * s0 + kp_weight * self.keypoint_cost(obs, q, pose)?;
+        Ok(Start {
+            cam,
+            n_ref,
+            kp_weight,
+            objective,
+        })
     }
 
     /// Local refinement only (no global searches): for tracking, where the start is the
@@ -562,28 +594,17 @@ impl Refiner {
         let Some(mask) = obs.mask else {
             return self.keypoints_only(obs, q0, pose0, iterations);
         };
-        self.set_mask(mask, obs.intrinsics)?;
-        let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
-        // Weights: keypoints (full-resolution pixels) against the silhouette's mean cost,
-        // scaled by the contour size at the start.
+        let Start {
+            cam,
+            n_ref,
+            kp_weight,
+            objective: f0,
+        } = self.begin(obs, mask, q0, pose0)?;
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
-
-        // Render the start.
-        let start = [Hypothesis {
-            joints: q0,
-            camera_from_base: *pose0,
-        }];
-        self.renderer
-            .render(&cam, &start, &mut self.outputs[..1], Readback::All)?;
-        let (s0, n_ref) = self.silhouette_cost(0);
-        let n_ref = n_ref.max(50) as f64;
-        let kp_weight = self.config.keypoint_balance * n_ref / (2.0 * n_kp as f64);
         let iou_initial = self.iou(0);
         let mut q = q0.to_vec();
         let mut pose = *pose0;
-        let mut current = Eval {
-            objective: n_ref * s0 + kp_weight * self.keypoint_cost(obs, q0, pose0)?,
-        };
+        let mut current = Eval { objective: f0 };
         let mut objective = vec![current.objective];
         let mut mu = 1e-2;
         let free_pose = !obs.camera_known;
