@@ -1002,7 +1002,6 @@ impl Refiner {
         if unobserved.is_empty() || self.config.tip_zoom <= 1.0 {
             return Ok(None);
         }
-        let intr = obs.intrinsics;
         forward_kinematics(&self.model, &mut self.data, q)?;
         let tip = pose * self.data.link_origin(self.model.tip_link());
         let Some(zoom) = self.zoom_on(obs, mask, &tip) else {
@@ -1114,36 +1113,10 @@ impl Refiner {
         }
         self.zoom_sdt = zsdt;
         self.zoom_contour = zcontour;
-        // Back to the full view: slot 0 must show the kept joints (the zoomed renders used it).
-        let cam = intr.scaled(self.config.width, self.config.height);
-        if chosen.as_slice() == q {
-            let back = [Hypothesis {
-                joints: q,
-                camera_from_base: *pose,
-            }];
-            self.renderer
-                .render(&cam, &back, &mut self.outputs[..1], Readback::All)?;
-            return Ok(None);
-        }
-        let full = [Hypothesis {
-            joints: &chosen,
-            camera_from_base: *pose,
-        }];
-        self.renderer
-            .render(&cam, &full, &mut self.outputs[..1], Readback::All)?;
-        let (sc, _) = self.silhouette_cost(0);
-        let f = n_ref * sc + kp_weight * self.keypoint_cost(obs, &chosen, pose)?;
-        if f <= current {
-            return Ok(Some((f, chosen)));
-        }
-        // Not kept: restore the current render.
-        let back = [Hypothesis {
-            joints: q,
-            camera_from_base: *pose,
-        }];
-        self.renderer
-            .render(&cam, &back, &mut self.outputs[..1], Readback::All)?;
-        Ok(None)
+        // Back to the full view (the zoomed renders used slot 0).
+        let found =
+            self.keep_if_better(obs, (q, pose), (&chosen, pose), n_ref, kp_weight, current)?;
+        Ok(found.map(|f| (f, chosen)))
     }
 
     /// The gauge, finer: only the base link's shape (which the gauge turn rotates in the
@@ -1213,30 +1186,50 @@ impl Refiner {
         }
         self.zoom_sdt = zsdt;
         self.zoom_contour = zcontour;
-        // Slot 0 must show the kept state in the full view again.
+        // Back to the full view (the zoomed renders used slot 0).
+        let found = self.keep_if_better(
+            obs,
+            (q, pose),
+            (&best.0, &best.1),
+            n_ref,
+            kp_weight,
+            current,
+        )?;
+        Ok(found.map(|f| (f, best.0, best.1)))
+    }
+
+    /// After a search in a zoomed view: render `candidate` in the full view into slot 0 and
+    /// return its objective if it is no worse than `current`; otherwise (or when it is the
+    /// current state) leave slot 0 showing `current_state` and return `None`.
+    fn keep_if_better(
+        &mut self,
+        obs: &Observation,
+        current_state: (&[f64], &Isometry3<f64>),
+        candidate: (&[f64], &Isometry3<f64>),
+        n_ref: f64,
+        kp_weight: f64,
+        current: f64,
+    ) -> Result<Option<f64>, RefineError> {
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
-        let keep = best.0.as_slice() != q;
-        let (qq, pp) = if keep { best } else { (q.to_vec(), *pose) };
-        let hyp = [Hypothesis {
-            joints: &qq,
-            camera_from_base: pp,
-        }];
-        self.renderer
-            .render(&cam, &hyp, &mut self.outputs[..1], Readback::All)?;
-        if !keep {
+        let render = |this: &mut Self, (q, p): (&[f64], &Isometry3<f64>)| {
+            let hyp = [Hypothesis {
+                joints: q,
+                camera_from_base: *p,
+            }];
+            this.renderer
+                .render(&cam, &hyp, &mut this.outputs[..1], Readback::All)
+        };
+        if candidate.0 == current_state.0 && candidate.1 == current_state.1 {
+            render(self, current_state)?;
             return Ok(None);
         }
+        render(self, candidate)?;
         let (sc, _) = self.silhouette_cost(0);
-        let f = n_ref * sc + kp_weight * self.keypoint_cost(obs, &qq, &pp)?;
+        let f = n_ref * sc + kp_weight * self.keypoint_cost(obs, candidate.0, candidate.1)?;
         if f <= current {
-            return Ok(Some((f, qq, pp)));
+            return Ok(Some(f));
         }
-        let back = [Hypothesis {
-            joints: q,
-            camera_from_base: *pose,
-        }];
-        self.renderer
-            .render(&cam, &back, &mut self.outputs[..1], Readback::All)?;
+        render(self, current_state)?;
         Ok(None)
     }
 
