@@ -547,7 +547,7 @@ impl Estimator {
                     .joints()
                     .iter()
                     .map(|j| {
-                        let (lo, hi) = start_range(&j.limits);
+                        let (lo, hi) = j.limits.search_range();
                         lo + (hi - lo) * rng.next_f64()
                     })
                     .collect()
@@ -558,7 +558,7 @@ impl Estimator {
                 .joints()
                 .iter()
                 .map(|j| {
-                    let (lo, hi) = start_range(&j.limits);
+                    let (lo, hi) = j.limits.search_range();
                     0.5 * (lo + hi)
                 })
                 .collect(),
@@ -599,16 +599,6 @@ const ALTERNATIVE_MARGIN: f64 = 0.9;
 /// Fraction of the last frame's joint change [`Estimator::track`] extrapolates (below 1: the
 /// change is itself an estimate, and overshooting costs more than lagging).
 const VELOCITY_GAIN: f64 = 0.8;
-
-/// The range a start is drawn from: the limits, or one turn centred on zero when they are
-/// wider or absent.
-fn start_range(l: &edmpose_robot::JointLimits) -> (f64, f64) {
-    if l.is_bounded() && l.upper_rad - l.lower_rad <= std::f64::consts::TAU {
-        (l.lower_rad, l.upper_rad)
-    } else {
-        (-std::f64::consts::PI, std::f64::consts::PI)
-    }
-}
 
 /// FNV-1a over the keypoints' bits: ties a random start to its input.
 fn hash_pixels(pixels: &[Option<Vector2<f64>>]) -> u64 {

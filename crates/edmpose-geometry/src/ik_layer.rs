@@ -118,3 +118,13 @@ pub fn wrap_into_limits(angle_rad: f64, limits: &JointLimits) -> f64 {
     }
     best
 }
+
+/// `(q_a + π, −q_{a+1}, q_{a+2} + π)`, wrapped into the limits: the keypoint alias of the joint
+/// triple starting at `a` (the Panda's shoulder flip moves no link origin).
+pub fn apply_alias(joints: &[edmpose_robot::ChainJoint], q: &[f64], a: usize) -> Vec<f64> {
+    let mut s = q.to_vec();
+    s[a] = wrap_into_limits(q[a] + std::f64::consts::PI, &joints[a].limits);
+    s[a + 1] = wrap_into_limits(-q[a + 1], &joints[a + 1].limits);
+    s[a + 2] = wrap_into_limits(q[a + 2] + std::f64::consts::PI, &joints[a + 2].limits);
+    s
+}

@@ -19,7 +19,7 @@ pub mod point_set;
 pub mod pose;
 
 pub use camera::PinholeIntrinsics;
-pub use ik_layer::{ik_layer, ik_layer_exact, wrap_into_limits};
+pub use ik_layer::{apply_alias, ik_layer, ik_layer_exact, wrap_into_limits};
 pub use mds::classical_mds;
 pub use point_set::PointSetModel;
 pub use pose::{rigid_fit, solve_pnp, PoseError};

@@ -3,7 +3,7 @@
 use edmpose_geometry::keypoint_fit::{
     apply_step, fit_keypoints, keypoint_residuals, FitOptions, FitWorkspace, KeypointObservation,
 };
-use edmpose_geometry::{wrap_into_limits, PinholeIntrinsics};
+use edmpose_geometry::{apply_alias, wrap_into_limits, PinholeIntrinsics};
 use edmpose_render::{
     GpuContext, Hypothesis, Readback, RenderError, RenderOutput, SilhouetteRenderer,
 };
@@ -198,11 +198,35 @@ struct Eval {
     objective: f64,
 }
 
+/// The objective's weights: the silhouette term's scale (the start's contour size) and the
+/// keypoint term's.
+#[derive(Debug, Clone, Copy)]
+struct Weights {
+    n_ref: f64,
+    kp_weight: f64,
+}
+
+impl Weights {
+    /// For a start whose render has `contour` contour pixels and `n_kp` present keypoints:
+    /// the keypoint term gets `balance` times the silhouette term's total weight.
+    fn new(contour: usize, balance: f64, n_kp: usize) -> Self {
+        let n_ref = contour.max(50) as f64;
+        Self {
+            n_ref,
+            kp_weight: balance * n_ref / (2.0 * n_kp as f64),
+        }
+    }
+
+    /// The objective from a mean silhouette cost and a keypoint cost.
+    fn objective(&self, silhouette_mean: f64, keypoint_cost: f64) -> f64 {
+        self.n_ref * silhouette_mean + self.kp_weight * keypoint_cost
+    }
+}
+
 /// A refinement's start: the render camera, the weights and the objective there.
 struct Start {
     cam: PinholeIntrinsics,
-    n_ref: f64,
-    kp_weight: f64,
+    w: Weights,
     objective: f64,
 }
 
@@ -480,7 +504,7 @@ impl Refiner {
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
         let mut out = Vec::with_capacity(starts.len());
-        let mut weights: Option<(f64, f64)> = None;
+        let mut weights: Option<Weights> = None;
         for group in starts.chunks(BATCH as usize) {
             for (q, _) in group {
                 self.model.check_joints(q)?;
@@ -500,14 +524,9 @@ impl Refiner {
             )?;
             for (k, (q, p)) in group.iter().enumerate() {
                 let (s, n_c) = self.silhouette_cost(k);
-                let (n_ref, kp_weight) = *weights.get_or_insert_with(|| {
-                    let n_ref = n_c.max(50) as f64;
-                    (
-                        n_ref,
-                        self.config.keypoint_balance * n_ref / (2.0 * n_kp as f64),
-                    )
-                });
-                out.push(n_ref * s + kp_weight * self.keypoint_cost(obs, q, p)?);
+                let balance = self.config.keypoint_balance;
+                let w = *weights.get_or_insert_with(|| Weights::new(n_c, balance, n_kp));
+                out.push(w.objective(s, self.keypoint_cost(obs, q, p)?));
             }
         }
         Ok(out)
@@ -528,13 +547,12 @@ impl Refiner {
         let mask = obs.mask.ok_or(RefineError::EmptyMask)?;
         let Start {
             cam,
-            n_ref,
-            kp_weight,
+            w,
             objective: f0,
         } = self.begin(obs, mask, q, pose)?;
         let (_, g) = match solver {
-            Solver::GaussNewton => self.gn_system(obs, &cam, q, pose, n_ref, kp_weight)?,
-            Solver::FiniteDifference => self.fd_system(obs, &cam, q, pose, n_ref, kp_weight, f0)?,
+            Solver::GaussNewton => self.gn_system(obs, &cam, q, pose, w)?,
+            Solver::FiniteDifference => self.fd_system(obs, &cam, q, pose, w, f0)?,
         };
         Ok(g.iter().copied().collect())
     }
@@ -559,15 +577,9 @@ impl Refiner {
         self.renderer
             .render(&cam, &hyp, &mut self.outputs[..1], Readback::All)?;
         let (s0, n_c) = self.silhouette_cost(0);
-        let n_ref = n_c.max(50) as f64;
-        let kp_weight = self.config.keypoint_balance * n_ref / (2.0 * n_kp as f64);
-        let objective = n_ref * s0 + kp_weight * self.keypoint_cost(obs, q, pose)?;
-        Ok(Start {
-            cam,
-            n_ref,
-            kp_weight,
-            objective,
-        })
+        let w = Weights::new(n_c, self.config.keypoint_balance, n_kp);
+        let objective = w.objective(s0, self.keypoint_cost(obs, q, pose)?);
+        Ok(Start { cam, w, objective })
     }
 
     /// Local refinement only (no global searches): for tracking, where the start is the
@@ -596,8 +608,7 @@ impl Refiner {
         };
         let Start {
             cam,
-            n_ref,
-            kp_weight,
+            w,
             objective: f0,
         } = self.begin(obs, mask, q0, pose0)?;
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
@@ -627,14 +638,14 @@ impl Refiner {
         for it in 0..iterations {
             if it == restart_at && !obs.camera_known && self.gauge.iter().any(|&g| g) {
                 if let Some((f, qq, pp)) =
-                    self.gauge_sweep(obs, &cam, &q, &pose, n_ref, kp_weight, current.objective)?
+                    self.gauge_sweep(obs, &cam, &q, &pose, w, current.objective)?
                 {
                     current = Eval { objective: f };
                     q = qq;
                     pose = pp;
                 }
                 if let Some((f, qq, pp)) =
-                    self.gauge_fine(obs, mask, &q, &pose, n_ref, kp_weight, current.objective)?
+                    self.gauge_fine(obs, mask, &q, &pose, w, current.objective)?
                 {
                     current = Eval { objective: f };
                     q = qq;
@@ -643,13 +654,13 @@ impl Refiner {
             }
             if it == restart_at {
                 if let Some((f, qq)) =
-                    self.singular_sweep(obs, &cam, &q, &pose, n_ref, kp_weight, current.objective)?
+                    self.singular_sweep(obs, &cam, &q, &pose, w, current.objective)?
                 {
                     current = Eval { objective: f };
                     q = qq;
                 }
                 if let Some((f, qq, pp)) =
-                    self.multi_start(obs, &cam, &q, &pose, n_ref, kp_weight, current.objective)?
+                    self.multi_start(obs, &cam, &q, &pose, w, current.objective)?
                 {
                     current = Eval { objective: f };
                     q = qq;
@@ -658,7 +669,7 @@ impl Refiner {
             }
             if it == tip_at {
                 if let Some((f, qq)) =
-                    self.tip_search(obs, mask, &q, &pose, n_ref, kp_weight, current.objective)?
+                    self.tip_search(obs, mask, &q, &pose, w, current.objective)?
                 {
                     current = Eval { objective: f };
                     q = qq;
@@ -666,9 +677,9 @@ impl Refiner {
             }
             // Linearise at the current render (slot 0).
             let (h, g) = match self.config.solver {
-                Solver::GaussNewton => self.gn_system(obs, &cam, &q, &pose, n_ref, kp_weight)?,
+                Solver::GaussNewton => self.gn_system(obs, &cam, &q, &pose, w)?,
                 Solver::FiniteDifference => {
-                    self.fd_system(obs, &cam, &q, &pose, n_ref, kp_weight, current.objective)?
+                    self.fd_system(obs, &cam, &q, &pose, w, current.objective)?
                 }
             };
             // Three damped steps, rendered in one batch.
@@ -705,7 +716,7 @@ impl Refiner {
             let mut best: Option<(f64, usize)> = None;
             for (t, (qt, pt)) in trials.iter().enumerate() {
                 let (s, _) = self.silhouette_cost(1 + t);
-                let f = n_ref * s + kp_weight * self.keypoint_cost(obs, qt, pt)?;
+                let f = w.objective(s, self.keypoint_cost(obs, qt, pt)?);
                 if f < current.objective && best.is_none_or(|(b, _)| f < b) {
                     best = Some((f, t));
                 }
@@ -742,25 +753,22 @@ impl Refiner {
     /// Jacobians of the signed distance at every rendered contour pixel (kinematic Jacobian of
     /// the rendered surface point, projection, distance-transform gradient; Huber weights),
     /// plus the weighted keypoint reprojection residuals.
-    #[allow(clippy::too_many_arguments)]
     fn gn_system(
         &mut self,
         obs: &Observation,
         cam: &PinholeIntrinsics,
         q: &[f64],
         pose: &Isometry3<f64>,
-        n_ref: f64,
-        kp_weight: f64,
+        w: Weights,
     ) -> Result<(DMatrix<f64>, DVector<f64>), RefineError> {
         let sdt = std::mem::take(&mut self.sdt);
-        let out = self.gn_system_on(obs, cam, &sdt, q, pose, n_ref, kp_weight);
+        let out = self.gn_system_on(obs, cam, &sdt, q, pose, w);
         self.sdt = sdt;
         out
     }
 
     /// [`Self::gn_system`] against the signed distances `sdt` seen through `cam` (the full
     /// view or the zoomed view of the tip); `kp_weight = 0` leaves the keypoints out.
-    #[allow(clippy::too_many_arguments)]
     fn gn_system_on(
         &mut self,
         obs: &Observation,
@@ -768,9 +776,9 @@ impl Refiner {
         sdt: &[f64],
         q: &[f64],
         pose: &Isometry3<f64>,
-        n_ref: f64,
-        kp_weight: f64,
+        w: Weights,
     ) -> Result<(DMatrix<f64>, DVector<f64>), RefineError> {
+        let Weights { n_ref, kp_weight } = w;
         let free_pose = !obs.camera_known;
         let n = q.len();
         let cols = n + if free_pose { 6 } else { 0 };
@@ -864,15 +872,13 @@ impl Refiner {
     /// give the gradient and the diagonal curvature; the system is that diagonal Newton
     /// model, with the curvature floored at `|g|/(4h)` where the pixel-quantised objective
     /// shows none (a step of at most four probe widths).
-    #[allow(clippy::too_many_arguments)]
     fn fd_system(
         &mut self,
         obs: &Observation,
         cam: &PinholeIntrinsics,
         q: &[f64],
         pose: &Isometry3<f64>,
-        n_ref: f64,
-        kp_weight: f64,
+        w: Weights,
         f0: f64,
     ) -> Result<(DMatrix<f64>, DVector<f64>), RefineError> {
         let free_pose = !obs.camera_known;
@@ -903,7 +909,7 @@ impl Refiner {
                 ));
             }
         }
-        let values = self.objectives_of(obs, cam, &states, n_ref, kp_weight)?;
+        let values = self.objectives_of(obs, cam, &states, w)?;
         let mut h = DMatrix::zeros(cols, cols);
         let mut g = DVector::zeros(cols);
         for c in 0..cols {
@@ -987,15 +993,13 @@ impl Refiner {
     /// at the refinement's resolution a turn of the hand moves it by less than a pixel. The
     /// candidates over each joint's range are scored on their silhouettes in the zoomed view;
     /// the best is kept if the full objective does not rise.
-    #[allow(clippy::too_many_arguments)]
     fn tip_search(
         &mut self,
         obs: &Observation,
         mask: &[bool],
         q: &[f64],
         pose: &Isometry3<f64>,
-        n_ref: f64,
-        kp_weight: f64,
+        w: Weights,
         current: f64,
     ) -> Result<Option<(f64, Vec<f64>)>, RefineError> {
         let unobserved: Vec<usize> = (0..q.len()).filter(|&i| !self.observed[i]).collect();
@@ -1060,7 +1064,17 @@ impl Refiner {
             if n_c == 0 {
                 break;
             }
-            let (h, g) = self.gn_system_on(&local, &zoom, &zsdt, &chosen, pose, n_c as f64, 0.0)?;
+            let (h, g) = self.gn_system_on(
+                &local,
+                &zoom,
+                &zsdt,
+                &chosen,
+                pose,
+                Weights {
+                    n_ref: n_c as f64,
+                    kp_weight: 0.0,
+                },
+            )?;
             let m = unobserved.len();
             let mut trials: Vec<Vec<f64>> = Vec::with_capacity(3);
             for mu in [1e-3, 1e-2, 1e-1] {
@@ -1114,8 +1128,7 @@ impl Refiner {
         self.zoom_sdt = zsdt;
         self.zoom_contour = zcontour;
         // Back to the full view (the zoomed renders used slot 0).
-        let found =
-            self.keep_if_better(obs, (q, pose), (&chosen, pose), n_ref, kp_weight, current)?;
+        let found = self.keep_if_better(obs, (q, pose), (&chosen, pose), w, current)?;
         Ok(found.map(|f| (f, chosen)))
     }
 
@@ -1125,15 +1138,13 @@ impl Refiner {
     /// base (centred between its origin and the first joint), try the current turn and
     /// ±2.8°, ±5.6°, ±11.25° (camera turned back), scored on both directions of contour
     /// alignment; the winner is kept if the full objective does not rise.
-    #[allow(clippy::too_many_arguments)]
     fn gauge_fine(
         &mut self,
         obs: &Observation,
         mask: &[bool],
         q: &[f64],
         pose: &Isometry3<f64>,
-        n_ref: f64,
-        kp_weight: f64,
+        w: Weights,
         current: f64,
     ) -> Result<Option<Candidate>, RefineError> {
         if self.config.tip_zoom <= 1.0 {
@@ -1187,14 +1198,7 @@ impl Refiner {
         self.zoom_sdt = zsdt;
         self.zoom_contour = zcontour;
         // Back to the full view (the zoomed renders used slot 0).
-        let found = self.keep_if_better(
-            obs,
-            (q, pose),
-            (&best.0, &best.1),
-            n_ref,
-            kp_weight,
-            current,
-        )?;
+        let found = self.keep_if_better(obs, (q, pose), (&best.0, &best.1), w, current)?;
         Ok(found.map(|f| (f, best.0, best.1)))
     }
 
@@ -1206,8 +1210,7 @@ impl Refiner {
         obs: &Observation,
         current_state: (&[f64], &Isometry3<f64>),
         candidate: (&[f64], &Isometry3<f64>),
-        n_ref: f64,
-        kp_weight: f64,
+        w: Weights,
         current: f64,
     ) -> Result<Option<f64>, RefineError> {
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
@@ -1225,7 +1228,7 @@ impl Refiner {
         }
         render(self, candidate)?;
         let (sc, _) = self.silhouette_cost(0);
-        let f = n_ref * sc + kp_weight * self.keypoint_cost(obs, candidate.0, candidate.1)?;
+        let f = w.objective(sc, self.keypoint_cost(obs, candidate.0, candidate.1)?);
         if f <= current {
             return Ok(Some(f));
         }
@@ -1237,15 +1240,13 @@ impl Refiner {
     /// about its axis: sweep it over the full turn in 22.5° steps (for the estimate and each
     /// of its exact aliases), the camera turned back so the keypoints stay put, and keep the
     /// turn whose silhouette fits best (a global 1D search; only the base's shape decides).
-    #[allow(clippy::too_many_arguments)]
     fn gauge_sweep(
         &mut self,
         obs: &Observation,
         cam: &PinholeIntrinsics,
         q: &[f64],
         pose: &Isometry3<f64>,
-        n_ref: f64,
-        kp_weight: f64,
+        w: Weights,
         current: f64,
     ) -> Result<Option<Candidate>, RefineError> {
         let j = self.model.joints().to_vec();
@@ -1275,22 +1276,20 @@ impl Refiner {
                 }
             }
         }
-        self.best_of(obs, cam, &candidates, n_ref, kp_weight, current)
+        self.best_of(obs, cam, &candidates, w, current)
     }
 
     /// At a singular configuration two joints' axes coincide (the Panda's joints 1 and 3 when
     /// joint 2 is near zero): only the sum of their turns moves the keypoints, and the
     /// split is free. Sweep it over a full turn in 22.5° steps (one joint turned by δ, the
     /// other back by δ) and let the silhouette of the links between them decide.
-    #[allow(clippy::too_many_arguments)]
     fn singular_sweep(
         &mut self,
         obs: &Observation,
         cam: &PinholeIntrinsics,
         q: &[f64],
         pose: &Isometry3<f64>,
-        n_ref: f64,
-        kp_weight: f64,
+        w: Weights,
         current: f64,
     ) -> Result<Option<(f64, Vec<f64>)>, RefineError> {
         forward_kinematics(&self.model, &mut self.data, q)?;
@@ -1324,14 +1323,7 @@ impl Refiner {
         }
         // Only the links between the two joints tell the split: demand a clear win.
         Ok(self
-            .best_of(
-                obs,
-                cam,
-                &candidates,
-                n_ref,
-                kp_weight,
-                current * SINGULAR_MARGIN,
-            )?
+            .best_of(obs, cam, &candidates, w, current * SINGULAR_MARGIN)?
             .map(|(f, qq, _)| (f, qq)))
     }
 
@@ -1342,8 +1334,7 @@ impl Refiner {
         obs: &Observation,
         cam: &PinholeIntrinsics,
         states: &[(Vec<f64>, Isometry3<f64>)],
-        n_ref: f64,
-        kp_weight: f64,
+        w: Weights,
     ) -> Result<Vec<f64>, RefineError> {
         let mut values = Vec::with_capacity(states.len());
         for group in states.chunks(BATCH as usize - 1) {
@@ -1362,7 +1353,7 @@ impl Refiner {
             )?;
             for (k, (q, p)) in group.iter().enumerate() {
                 let (s, _) = self.silhouette_cost(1 + k);
-                values.push(n_ref * s + kp_weight * self.keypoint_cost(obs, q, p)?);
+                values.push(w.objective(s, self.keypoint_cost(obs, q, p)?));
             }
         }
         Ok(values)
@@ -1375,11 +1366,10 @@ impl Refiner {
         obs: &Observation,
         cam: &PinholeIntrinsics,
         candidates: &[(Vec<f64>, Isometry3<f64>)],
-        n_ref: f64,
-        kp_weight: f64,
+        w: Weights,
         current: f64,
     ) -> Result<Option<Candidate>, RefineError> {
-        let values = self.objectives_of(obs, cam, candidates, n_ref, kp_weight)?;
+        let values = self.objectives_of(obs, cam, candidates, w)?;
         let best = values
             .iter()
             .copied()
@@ -1405,15 +1395,13 @@ impl Refiner {
     /// Render the variants of `q` in batches: the exact aliases and the unobserved joints
     /// across their range. If the best beats `current`, its objective, joints and pose, fully
     /// rendered into slot 0 (otherwise `None` and slot 0 untouched).
-    #[allow(clippy::too_many_arguments)]
     fn multi_start(
         &mut self,
         obs: &Observation,
         cam: &PinholeIntrinsics,
         q: &[f64],
         pose: &Isometry3<f64>,
-        n_ref: f64,
-        kp_weight: f64,
+        w: Weights,
         current: f64,
     ) -> Result<Option<Candidate>, RefineError> {
         let mut candidates: Vec<(Vec<f64>, Isometry3<f64>)> = Vec::new();
@@ -1428,7 +1416,7 @@ impl Refiner {
                 candidates.push((self.spread_unobserved(&b, v, k), *pose));
             }
         }
-        self.best_of(obs, cam, &candidates, n_ref, kp_weight, current)
+        self.best_of(obs, cam, &candidates, w, current)
     }
 
     /// `q` followed by each of its exact aliases.
@@ -1452,7 +1440,7 @@ impl Refiner {
                 continue;
             }
             let l = joint.limits;
-            let (lo, hi) = sweep_range(&l);
+            let (lo, hi) = l.search_range();
             let idx = rest % per;
             rest /= per;
             t[i] = wrap_into_limits(lo + (hi - lo) * (idx as f64 + 0.5) / per as f64, &l);
@@ -1465,7 +1453,7 @@ impl Refiner {
     fn sweep_joint(&self, base: &[f64], i: usize, v: usize, k: usize) -> Vec<f64> {
         let mut t = base.to_vec();
         let l = self.model.joints()[i].limits;
-        let (lo, hi) = sweep_range(&l);
+        let (lo, hi) = l.search_range();
         t[i] = wrap_into_limits(lo + (hi - lo) * (v as f64 + 0.5) / k as f64, &l);
         t
     }
@@ -1529,23 +1517,4 @@ impl Refiner {
             used_mask: false,
         })
     }
-}
-
-/// The interval a search over a joint spans: its limits, or one turn centred on zero when they
-/// are wider (the UR5's ±2π) or absent.
-fn sweep_range(l: &edmpose_robot::JointLimits) -> (f64, f64) {
-    if l.is_bounded() && l.upper_rad - l.lower_rad < std::f64::consts::TAU {
-        (l.lower_rad, l.upper_rad)
-    } else {
-        (-std::f64::consts::PI, std::f64::consts::PI)
-    }
-}
-
-/// `(q_a + π, −q_{a+1}, q_{a+2} + π)`, wrapped into the limits: an exact keypoint alias.
-fn apply_alias(joints: &[edmpose_robot::ChainJoint], q: &[f64], a: usize) -> Vec<f64> {
-    let mut s = q.to_vec();
-    s[a] = wrap_into_limits(s[a] + std::f64::consts::PI, &joints[a].limits);
-    s[a + 1] = wrap_into_limits(-s[a + 1], &joints[a + 1].limits);
-    s[a + 2] = wrap_into_limits(s[a + 2] + std::f64::consts::PI, &joints[a + 2].limits);
-    s
 }

@@ -236,12 +236,7 @@ impl Initializer {
 
     /// Apply alias `i`: `(q_i + π, −q_{i+1}, q_{i+2} + π)`, wrapped into the limits.
     pub fn apply_alias(&self, q: &[f64], i: usize) -> Vec<f64> {
-        let j = self.model.joints();
-        let mut out = q.to_vec();
-        out[i] = wrap_into_limits(q[i] + std::f64::consts::PI, &j[i].limits);
-        out[i + 1] = wrap_into_limits(-q[i + 1], &j[i + 1].limits);
-        out[i + 2] = wrap_into_limits(q[i + 2] + std::f64::consts::PI, &j[i + 2].limits);
-        out
+        edmpose_geometry::apply_alias(self.model.joints(), q, i)
     }
 
     /// Which joints an input determines: observable from the point set, minus the gauge
@@ -484,12 +479,36 @@ impl Initializer {
         Ok(solve_pnp(&pts, &px, input.intrinsics)?.camera_from_base)
     }
 
+    /// Fit the keypoints from one start (in the reusable workspace), record the fit in `pool`
+    /// (the alternatives are chosen from it) and return it.
+    fn fit_start(
+        &mut self,
+        obs: &KeypointObservation,
+        start: &[f64],
+        pose: &Isometry3<f64>,
+        options: &FitOptions,
+        pool: &mut Vec<Fit>,
+    ) -> Result<Fit, InitError> {
+        let (fp, rms) = fit_keypoints_in(
+            &mut self.fit_ws,
+            &self.model,
+            &mut self.data,
+            obs,
+            start,
+            pose,
+            options,
+        )?;
+        let fit = (self.fit_ws.joints().to_vec(), fp, rms);
+        pool.push(fit.clone());
+        Ok(fit)
+    }
+
     /// From all fits tried, up to `max_alternatives` nearly as good as the best and in other
     /// basins: a free joint differs by more than 10° from the best and from each kept one,
     /// exact aliases counted as the same basin (the refiner tries those anyway).
     fn distinct_alternatives(
         &self,
-        mut pool: Vec<(Vec<f64>, Isometry3<f64>, f64)>,
+        mut pool: Vec<Fit>,
         best: &[f64],
         best_rms: f64,
         free: &[bool],
@@ -616,22 +635,11 @@ impl Initializer {
                 free_pose: !camera_known,
                 iterations: self.config.fit_iterations,
             };
-            let mut fits: Vec<(Vec<f64>, Isometry3<f64>, f64)> = Vec::new();
-            let mut pool: Vec<(Vec<f64>, Isometry3<f64>, f64)> = Vec::new();
+            let mut fits: Vec<Fit> = Vec::new();
+            let mut pool: Vec<Fit> = Vec::new();
             for (s, pose) in &all_starts {
-                let (fp, rms) = fit_keypoints_in(
-                    &mut self.fit_ws,
-                    &self.model,
-                    &mut self.data,
-                    &obs,
-                    s,
-                    pose,
-                    &options,
-                )?;
                 tried += 1;
-                let fq = self.fit_ws.joints().to_vec();
-                pool.push((fq.clone(), fp, rms));
-                fits.push((fq, fp, rms));
+                fits.push(self.fit_start(&obs, s, pose, &options, &mut pool)?);
             }
             // Fits as good as the best (aliases are exactly as good) are told apart by the
             // regressor's estimate, the learned prior.
@@ -683,22 +691,12 @@ impl Initializer {
                 for c in candidates {
                     let starts_for_c = [Some(bp), self.pose_for(&c, input).ok()];
                     for pose in starts_for_c.into_iter().flatten() {
-                        let (fp, rms) = fit_keypoints_in(
-                            &mut self.fit_ws,
-                            &self.model,
-                            &mut self.data,
-                            &obs,
-                            &c,
-                            &pose,
-                            &options,
-                        )?;
                         tried += 1;
-                        let fq = self.fit_ws.joints().to_vec();
+                        let (fq, fp, rms) = self.fit_start(&obs, &c, &pose, &options, &mut pool)?;
                         if rms < br * 0.999 - 1e-9 {
-                            (bq, bp, br) = (fq.clone(), fp, rms);
+                            (bq, bp, br) = (fq, fp, rms);
                             improved = true;
                         }
-                        pool.push((fq, fp, rms));
                     }
                 }
                 if !improved {
@@ -714,35 +712,18 @@ impl Initializer {
                     let mut c = bq.clone();
                     for (i, &free) in free_joints.iter().enumerate() {
                         if free {
-                            let (lo, hi) = if j[i].limits.is_bounded()
-                                && j[i].limits.upper_rad - j[i].limits.lower_rad
-                                    <= std::f64::consts::TAU
-                            {
-                                (j[i].limits.lower_rad, j[i].limits.upper_rad)
-                            } else {
-                                (-std::f64::consts::PI, std::f64::consts::PI)
-                            };
+                            let (lo, hi) = j[i].limits.search_range();
                             c[i] = lo + (hi - lo) * halton(r + 1, PRIMES[i % PRIMES.len()]);
                         }
                     }
                     let Ok(pose) = self.pose_for(&c, input) else {
                         continue;
                     };
-                    let (fp, rms) = fit_keypoints_in(
-                        &mut self.fit_ws,
-                        &self.model,
-                        &mut self.data,
-                        &obs,
-                        &c,
-                        &pose,
-                        &options,
-                    )?;
                     tried += 1;
-                    let fq = self.fit_ws.joints().to_vec();
+                    let (fq, fp, rms) = self.fit_start(&obs, &c, &pose, &options, &mut pool)?;
                     if rms < br * 0.8 {
-                        (bq, bp, br) = (fq.clone(), fp, rms);
+                        (bq, bp, br) = (fq, fp, rms);
                     }
-                    pool.push((fq, fp, rms));
                 }
             }
             let fit = fit_keypoints(
@@ -785,6 +766,9 @@ impl Initializer {
         })
     }
 }
+
+/// A keypoint fit: joints, camera pose, RMS reprojection error (pixels).
+type Fit = (Vec<f64>, Isometry3<f64>, f64);
 
 const PRIMES: [usize; 8] = [2, 3, 5, 7, 11, 13, 17, 19];
 

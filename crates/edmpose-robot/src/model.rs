@@ -29,6 +29,17 @@ impl JointLimits {
         }
     }
 
+    /// The interval a search over this joint spans: its limits when they are at most one turn
+    /// wide, else one turn centred on zero (continuous joints, the UR5's ±2π), where wider
+    /// intervals would only revisit the same angles.
+    pub fn search_range(&self) -> (f64, f64) {
+        if self.is_bounded() && self.upper_rad - self.lower_rad <= std::f64::consts::TAU {
+            (self.lower_rad, self.upper_rad)
+        } else {
+            (-std::f64::consts::PI, std::f64::consts::PI)
+        }
+    }
+
     /// Whether a value lies within the range (limits included).
     pub fn contains(&self, value_rad: f64) -> bool {
         (self.lower_rad..=self.upper_rad).contains(&value_rad)
