@@ -1,10 +1,12 @@
 //! Render + readback on whatever adapter `GpuContext::new` finds (lavapipe without a GPU):
-//! single silhouettes at 640×480 and 320×240 (full and simplified meshes) and a batch of 16.
+//! single silhouettes at 640×480 and 320×240 (full and simplified meshes) and a batch of 16;
+//! then the CPU rasterizer on the refinement's cases.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use edmpose::frame::LoadedFrame;
 use edmpose::render::{
-    simplify_meshes, GpuContext, Hypothesis, Readback, RenderOutput, SilhouetteRenderer,
+    simplify_meshes, BackendKind, Hypothesis, Readback, RenderBackend, RenderOutput,
+    SilhouetteRenderer,
 };
 use edmpose::robot::load_visual_meshes;
 use edmpose::{assets_dir, default_robot_urdf, Robot};
@@ -19,13 +21,43 @@ fn bench(c: &mut Criterion) {
     let lod = simplify_meshes(&full, 0.15);
     let mut group = c.benchmark_group("render");
     group.sample_size(20);
-    for (name, meshes, w, h, batch, readback) in [
-        ("full 640x480", &full, 640, 480, 1, Readback::All),
-        ("lod 640x480", &lod, 640, 480, 1, Readback::All),
-        ("lod 320x240", &lod, 320, 240, 1, Readback::All),
-        ("lod 320x240 batch 16", &lod, 320, 240, 16, Readback::All),
+    use BackendKind::{Cpu, Gpu};
+    for (name, kind, meshes, w, h, batch, readback) in [
+        ("full 640x480", Gpu, &full, 640, 480, 1, Readback::All),
+        ("lod 640x480", Gpu, &lod, 640, 480, 1, Readback::All),
+        ("lod 320x240", Gpu, &lod, 320, 240, 1, Readback::All),
+        (
+            "lod 320x240 batch 16",
+            Gpu,
+            &lod,
+            320,
+            240,
+            16,
+            Readback::All,
+        ),
         (
             "lod 320x240 batch 16 silhouette only",
+            Gpu,
+            &lod,
+            320,
+            240,
+            16,
+            Readback::Silhouette,
+        ),
+        ("cpu full 640x480", Cpu, &full, 640, 480, 1, Readback::All),
+        ("cpu lod 320x240", Cpu, &lod, 320, 240, 1, Readback::All),
+        (
+            "cpu lod 320x240 batch 16",
+            Cpu,
+            &lod,
+            320,
+            240,
+            16,
+            Readback::All,
+        ),
+        (
+            "cpu lod 320x240 batch 16 silhouette only",
+            Cpu,
             &lod,
             320,
             240,
@@ -33,9 +65,10 @@ fn bench(c: &mut Criterion) {
             Readback::Silhouette,
         ),
     ] {
-        let ctx = GpuContext::new().unwrap();
-        eprintln!("adapter: {}", ctx.describe());
-        let mut r = SilhouetteRenderer::new(ctx, &robot.model, meshes, w, h, batch).unwrap();
+        let backend = RenderBackend::open(kind).unwrap();
+        let mut r =
+            SilhouetteRenderer::with_backend(backend, &robot.model, meshes, w, h, batch).unwrap();
+        eprintln!("adapter: {}", r.adapter());
         let cam = frame.intrinsics.scaled(w, h);
         let hyps: Vec<Hypothesis> = (0..batch)
             .map(|_| Hypothesis {

@@ -161,9 +161,9 @@ impl Robot {
     ) -> Result<edmpose_refine::Refiner, Error> {
         let meshes =
             edmpose_render::simplify_meshes(&edmpose_robot::load_visual_meshes(&self.model)?, 0.15);
-        let ctx = edmpose_render::GpuContext::new()?;
+        let backend = edmpose_render::RenderBackend::open(config.renderer)?;
         Ok(edmpose_refine::Refiner::new(
-            ctx,
+            backend,
             &self.model,
             &meshes,
             self.keypoint_links.clone(),

@@ -163,6 +163,9 @@ enum Command {
         /// Also draw the silhouette outline and keypoints over the frame's RGB image.
         #[arg(long)]
         overlay: Option<PathBuf>,
+        /// `gpu` (wgpu) or `cpu` (edmpose's rasterizer).
+        #[arg(long, default_value = "gpu", value_parser = ["gpu", "cpu"])]
+        renderer: String,
     },
     /// Train the EDM regressor on synthetic data generated from the URDF.
     Train {
@@ -210,6 +213,10 @@ struct InitArgs {
     /// `gn`: Gauss–Newton with analytic Jacobians; `fd`: finite differences (the baseline).
     #[arg(long, default_value = "gn", value_parser = ["gn", "fd"])]
     solver: String,
+    /// Where the refinement rasterizes: `gpu` (wgpu: a GPU, or Mesa's software Vulkan) or
+    /// `cpu` (edmpose's own rasterizer: no driver, no allocation per render).
+    #[arg(long, default_value = "gpu", value_parser = ["gpu", "cpu"])]
+    renderer: String,
     /// Observed robot mask (PNG, nonzero = robot; default `NNNNNN.mask.png` beside the frame
     /// when it exists; without one the refinement fits the keypoints alone).
     #[arg(long, conflicts_with = "background")]
@@ -279,7 +286,12 @@ impl InitArgs {
         config.init = init;
         config.iterations = iterations.iter().copied().max().unwrap_or(0);
         config.refine.solver = edmpose::refine::Solver::parse(&self.solver).expect("clap checked");
+        config.refine.renderer = self.backend();
         Ok(edmpose::Estimator::with_robot(robot.clone(), config)?)
+    }
+
+    fn backend(&self) -> edmpose::render::BackendKind {
+        self.renderer.parse().expect("clap checked")
     }
 
     /// The frame's mask: `--mask`, `--background` differencing, else the one beside the frame
@@ -481,9 +493,11 @@ fn run(cli: Cli) -> Result<()> {
             pose,
             out,
             overlay,
+            renderer,
         } => render(
             &robot.load()?,
             RenderRequest {
+                renderer: renderer.parse().expect("clap checked"),
                 frame: frame.as_deref(),
                 truth,
                 joints: joints.as_deref(),
@@ -724,7 +738,14 @@ fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<()> 
     let mut overlay_ms = 0.0;
     if let Some(path) = req.overlay {
         let t = std::time::Instant::now();
-        draw_estimate_overlay(robot, &frame, &est.joints, &est.camera_from_base, path)?;
+        draw_estimate_overlay(
+            robot,
+            &frame,
+            &est.joints,
+            &est.camera_from_base,
+            path,
+            args.backend(),
+        )?;
         overlay_ms = t.elapsed().as_secs_f64() * 1e3;
     }
     let total_ms = started.elapsed().as_secs_f64() * 1e3;
@@ -747,6 +768,7 @@ fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<()> 
             "iterations": n_iter,
             "init": init.as_str(),
             "solver": args.solver,
+            "renderer": estimator.adapter(),
             "timing_ms": {
                 "initializer": est.timing.initializer_ms,
                 "refine": est.timing.refine_ms,
@@ -833,6 +855,7 @@ fn draw_estimate_overlay(
     q: &[f64],
     camera_from_base: &nalgebra::Isometry3<f64>,
     path: &std::path::Path,
+    renderer: edmpose::render::BackendKind,
 ) -> Result<()> {
     let intrinsics = frame.intrinsics;
     let rgb_path = frame.frame.rgb_path().ok_or_else(|| {
@@ -842,7 +865,8 @@ fn draw_estimate_overlay(
         ))
     })?;
     let mut img = edmpose::overlay::load_rgb(&rgb_path)?;
-    let (out, _) = edmpose::overlay::render_silhouette(robot, &intrinsics, q, camera_from_base)?;
+    let (out, _) =
+        edmpose::overlay::render_silhouette(robot, &intrinsics, q, camera_from_base, renderer)?;
     let model_px = edmpose::overlay::model_keypoints(robot, &intrinsics, q, camera_from_base)?;
     edmpose::overlay::draw_overlay(&mut img, &out, &frame.pixels, &model_px);
     edmpose::overlay::save_png(&image::DynamicImage::ImageRgb8(img), path)?;
@@ -1210,6 +1234,7 @@ struct RenderRequest<'a> {
     pose: Option<&'a std::path::Path>,
     out: &'a std::path::Path,
     overlay: Option<&'a std::path::Path>,
+    renderer: edmpose::render::BackendKind,
 }
 
 fn render(robot: &Robot, req: RenderRequest) -> Result<()> {
@@ -1250,8 +1275,13 @@ fn render(robot: &Robot, req: RenderRequest) -> Result<()> {
             (joints.to_vec(), isometry_from_matrix(&m), intrinsics, None)
         }
     };
-    let (out, adapter) =
-        edmpose::overlay::render_silhouette(robot, &intrinsics, &q, &camera_from_base)?;
+    let (out, adapter) = edmpose::overlay::render_silhouette(
+        robot,
+        &intrinsics,
+        &q,
+        &camera_from_base,
+        req.renderer,
+    )?;
     edmpose::overlay::save_png(
         &image::DynamicImage::ImageLuma8(edmpose::overlay::mask_image(&out)),
         req.out,

@@ -86,16 +86,17 @@ pub fn draw_overlay(
 }
 
 /// Render one configuration's silhouette at the camera's full resolution with the full
-/// meshes (for masks and overlays; builds a renderer, so not for loops).
+/// meshes on `renderer` (for masks and overlays; builds a renderer, so not for loops).
 pub fn render_silhouette(
     robot: &crate::Robot,
     intrinsics: &edmpose_geometry::PinholeIntrinsics,
     q: &[f64],
     camera_from_base: &nalgebra::Isometry3<f64>,
+    renderer: edmpose_render::BackendKind,
 ) -> Result<(RenderOutput, String), Error> {
     let meshes = edmpose_robot::load_visual_meshes(&robot.model)?;
-    let mut renderer = edmpose_render::SilhouetteRenderer::new(
-        edmpose_render::GpuContext::new()?,
+    let mut renderer = edmpose_render::SilhouetteRenderer::with_backend(
+        edmpose_render::RenderBackend::open(renderer)?,
         &robot.model,
         &meshes,
         intrinsics.width,

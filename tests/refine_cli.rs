@@ -104,6 +104,55 @@ fn finite_difference_solver_runs_the_same_iterations() {
     );
 }
 
+/// The CPU rasterizer refines like the wgpu renderer: the same objective trace to a fraction
+/// of a percent (the silhouettes agree to the pixel, float rounding differs), the same joints.
+#[test]
+fn the_cpu_renderer_refines_like_the_gpu_renderer() {
+    let frame = fixture("realsense/000007.json");
+    let f = frame.to_str().unwrap();
+    let run = |renderer: &str| {
+        ok_json(&[
+            "estimate",
+            "--frame",
+            f,
+            "--json",
+            "--camera-pose",
+            "truth",
+            "--mask-row-offset",
+            "1",
+            "--renderer",
+            renderer,
+        ])
+    };
+    let (gpu, cpu) = (run("gpu"), run("cpu"));
+    assert!(
+        cpu["renderer"].as_str().unwrap().contains("CPU"),
+        "{}",
+        cpu["renderer"]
+    );
+    assert!(
+        !gpu["renderer"].as_str().unwrap().contains("CPU"),
+        "{}",
+        gpu["renderer"]
+    );
+    let (a, b) = (objective(&gpu), objective(&cpu));
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        assert!(
+            (x - y).abs() <= 0.01 * x.abs() + 1e-6,
+            "gpu {a:?} cpu {b:?}"
+        );
+    }
+    let err = worst(&cpu, &frame, 1..=6);
+    assert!(err < 3.0, "cpu: worst of joints 1-6: {err}°");
+    let out = edmpose(&["estimate", "--frame", f, "--renderer", "vulkan"]);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "an unknown renderer is a usage error"
+    );
+}
+
 #[test]
 fn random_and_mid_range_starts_are_deterministic_and_worse_than_the_initializer() {
     let frame = fixture("realsense/000007.json");

@@ -5,7 +5,7 @@ use edmpose_geometry::keypoint_fit::{
 };
 use edmpose_geometry::{apply_alias, wrap_into_limits, PinholeIntrinsics};
 use edmpose_render::{
-    GpuContext, Hypothesis, Readback, RenderError, RenderOutput, SilhouetteRenderer,
+    BackendKind, Hypothesis, Readback, RenderBackend, RenderError, RenderOutput, SilhouetteRenderer,
 };
 use edmpose_robot::{
     forward_kinematics, point_jacobian, KinematicsData, LinkMesh, RobotError, RobotModel,
@@ -33,6 +33,9 @@ pub struct RefineConfig {
     pub tip_zoom: f64,
     /// How each iteration linearises the objective.
     pub solver: Solver,
+    /// Where the silhouettes are rasterized: wgpu (default) or the CPU rasterizer (no
+    /// driver, no allocation per call). Read by whoever opens the [`RenderBackend`].
+    pub renderer: BackendKind,
 }
 
 /// The refiner's linearisation of the objective; both run the same iterations, multi-starts
@@ -97,6 +100,7 @@ impl Default for RefineConfig {
             unobserved_starts: 4,
             tip_zoom: 4.5,
             solver: Solver::GaussNewton,
+            renderer: BackendKind::Gpu,
         }
     }
 }
@@ -235,7 +239,7 @@ impl Refiner {
     /// `keypoint_links`, with the initializer's `aliases`, `observed` and `gauge` joints.
     #[allow(clippy::too_many_arguments)]
     pub fn new(
-        ctx: GpuContext,
+        backend: RenderBackend,
         model: &RobotModel,
         meshes: &[LinkMesh],
         keypoint_links: Vec<usize>,
@@ -244,8 +248,14 @@ impl Refiner {
         gauge: Vec<bool>,
         config: RefineConfig,
     ) -> Result<Self, RefineError> {
-        let renderer =
-            SilhouetteRenderer::new(ctx, model, meshes, config.width, config.height, BATCH)?;
+        let renderer = SilhouetteRenderer::with_backend(
+            backend,
+            model,
+            meshes,
+            config.width,
+            config.height,
+            BATCH,
+        )?;
         let n = (config.width * config.height) as usize;
         Ok(Self {
             renderer,

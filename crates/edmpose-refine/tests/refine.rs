@@ -6,7 +6,7 @@ use edmpose_dataset::{read_camera_settings, read_frame};
 use edmpose_geometry::pose::twist_exp;
 use edmpose_geometry::PinholeIntrinsics;
 use edmpose_refine::{Observation, RefineConfig, Refiner, Solver};
-use edmpose_render::{simplify_meshes, GpuContext};
+use edmpose_render::{simplify_meshes, RenderBackend};
 use edmpose_robot::{angle_difference, load_visual_meshes, KeypointMap, RobotModel};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector2, Vector6};
 
@@ -31,7 +31,7 @@ fn setup() -> Setup {
     let mut gauge = vec![false; 7];
     gauge[0] = true;
     let refiner = Refiner::new(
-        GpuContext::new().unwrap(),
+        RenderBackend::open(RefineConfig::default().renderer).unwrap(),
         &model,
         &meshes,
         links,

@@ -6,18 +6,24 @@
 //! [`SilhouetteRenderer`] built once over a robot's meshes that renders, for a batch of
 //! hypotheses (joints + `camera_from_base`) in one submission, each pixel's link index
 //! (0 = background), camera-frame depth and surface point in its link's frame, read back into
-//! preallocated [`RenderOutput`]s. Projection is DREAM's exact pinhole (pixel centres at
-//! integer coordinates, y down). It also builds simplified meshes for the refinement
+//! preallocated [`RenderOutput`]s. The same renderer runs on the CPU instead
+//! ([`RenderBackend::Cpu`], [`CpuRasterizer`]: the same projection and depth rule, no driver,
+//! no per-call allocation) where a controller needs that or there is no adapter. Projection
+//! is DREAM's exact pinhole (pixel centres at integer coordinates, y down). It also builds simplified meshes for the refinement
 //! ([`simplify_meshes`], meshoptimizer). The shader lives in `shaders/silhouette.wgsl`.
 
 mod context;
+mod cpu;
 mod lod;
 pub mod metrics;
 mod renderer;
 
 pub use context::{GpuContext, RenderError};
+pub use cpu::CpuRasterizer;
 pub use lod::simplify_meshes;
-pub use renderer::{Hypothesis, Readback, RenderOutput, SilhouetteRenderer};
+pub use renderer::{
+    BackendKind, GpuRenderer, Hypothesis, Readback, RenderBackend, RenderOutput, SilhouetteRenderer,
+};
 
 /// The WGSL source of the silhouette shader (`MAX_LINKS` not yet substituted).
 pub const SILHOUETTE_WGSL: &str = include_str!("../../../shaders/silhouette.wgsl");

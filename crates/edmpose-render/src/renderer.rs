@@ -1,10 +1,13 @@
 //! The batched silhouette renderer: meshes and pipelines built once, per call only uniforms
-//! written, passes recorded, one submission, readback into preallocated outputs.
+//! written, passes recorded, one submission, readback into preallocated outputs. The
+//! [`SilhouetteRenderer`] front renders on wgpu ([`GpuRenderer`]) or on the CPU
+//! ([`CpuRasterizer`]) behind one call.
 
 use edmpose_geometry::PinholeIntrinsics;
 use edmpose_robot::{forward_kinematics, KinematicsData, LinkMesh, RobotModel};
 use nalgebra::Isometry3;
 
+use crate::cpu::CpuRasterizer;
 use crate::{GpuContext, RenderError};
 
 /// One pose to render.
@@ -70,8 +73,8 @@ struct Vertex {
 }
 
 const HEADER_BYTES: u64 = 32;
-const NEAR_M: f32 = 0.05;
-const FAR_M: f32 = 50.0;
+pub(crate) const NEAR_M: f32 = 0.05;
+pub(crate) const FAR_M: f32 = 50.0;
 const COLOR_FORMATS: [wgpu::TextureFormat; 3] = [
     wgpu::TextureFormat::R32Uint,
     wgpu::TextureFormat::R32Float,
@@ -93,8 +96,195 @@ struct Targets {
     padded_row: [u32; 3],
 }
 
-/// Renders a robot's silhouettes; built once per robot, resolution and batch capacity.
+/// Where a [`SilhouetteRenderer`] rasterizes.
+#[derive(Debug)]
+pub enum RenderBackend {
+    /// wgpu on the given device (a GPU, or Mesa's software Vulkan / GL).
+    Gpu(Box<GpuContext>),
+    /// [`CpuRasterizer`]: no driver, no per-call allocation, one thread.
+    Cpu,
+}
+
+impl RenderBackend {
+    /// `gpu` opens the best adapter ([`GpuContext::new`]); `cpu` needs nothing.
+    ///
+    /// # Errors
+    /// [`RenderError::NoAdapter`] for `gpu` on a machine without one.
+    pub fn open(kind: BackendKind) -> Result<Self, RenderError> {
+        Ok(match kind {
+            BackendKind::Gpu => Self::Gpu(Box::new(GpuContext::new()?)),
+            BackendKind::Cpu => Self::Cpu,
+        })
+    }
+}
+
+/// Which backend to open, as a setting.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BackendKind {
+    #[default]
+    Gpu,
+    Cpu,
+}
+
+impl std::str::FromStr for BackendKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "gpu" => Ok(Self::Gpu),
+            "cpu" => Ok(Self::Cpu),
+            other => Err(format!("unknown renderer `{other}` (expected gpu or cpu)")),
+        }
+    }
+}
+
+/// Renders a robot's silhouettes on either backend; built once per robot, resolution and
+/// batch capacity.
+#[derive(Debug)]
 pub struct SilhouetteRenderer {
+    backend: Backend,
+}
+
+#[derive(Debug)]
+enum Backend {
+    Gpu(Box<GpuRenderer>),
+    Cpu(Box<CpuRasterizer>),
+}
+
+impl SilhouetteRenderer {
+    /// The wgpu renderer on `ctx` (see [`GpuRenderer::new`]).
+    pub fn new(
+        ctx: GpuContext,
+        model: &RobotModel,
+        meshes: &[LinkMesh],
+        width: u32,
+        height: u32,
+        max_batch: u32,
+    ) -> Result<Self, RenderError> {
+        Self::with_backend(
+            RenderBackend::Gpu(Box::new(ctx)),
+            model,
+            meshes,
+            width,
+            height,
+            max_batch,
+        )
+    }
+
+    /// A renderer on `backend` for `meshes` (one per link of `model`, link frame),
+    /// `width × height` images, up to `max_batch` hypotheses per call.
+    pub fn with_backend(
+        backend: RenderBackend,
+        model: &RobotModel,
+        meshes: &[LinkMesh],
+        width: u32,
+        height: u32,
+        max_batch: u32,
+    ) -> Result<Self, RenderError> {
+        let backend = match backend {
+            RenderBackend::Gpu(ctx) => Backend::Gpu(Box::new(GpuRenderer::new(
+                *ctx, model, meshes, width, height, max_batch,
+            )?)),
+            RenderBackend::Cpu => Backend::Cpu(Box::new(CpuRasterizer::new(
+                model, meshes, width, height, max_batch,
+            )?)),
+        };
+        Ok(Self { backend })
+    }
+
+    /// The adapter (or "CPU rasterizer"), for reports.
+    pub fn adapter(&self) -> String {
+        match &self.backend {
+            Backend::Gpu(r) => r.adapter(),
+            Backend::Cpu(_) => "CPU rasterizer (edmpose, one thread)".to_string(),
+        }
+    }
+
+    pub fn size(&self) -> (u32, u32) {
+        match &self.backend {
+            Backend::Gpu(r) => r.size(),
+            Backend::Cpu(r) => r.size(),
+        }
+    }
+
+    pub fn max_batch(&self) -> u32 {
+        match &self.backend {
+            Backend::Gpu(r) => r.max_batch(),
+            Backend::Cpu(r) => r.max_batch(),
+        }
+    }
+
+    pub fn triangle_count(&self) -> usize {
+        match &self.backend {
+            Backend::Gpu(r) => r.triangle_count(),
+            Backend::Cpu(r) => r.triangle_count(),
+        }
+    }
+
+    /// Whether this renderer is the CPU rasterizer.
+    pub fn is_cpu(&self) -> bool {
+        matches!(self.backend, Backend::Cpu(_))
+    }
+
+    /// Render `hypotheses` (at most [`Self::max_batch`]) under `intrinsics` (whose size must be
+    /// the renderer's: scale it with [`PinholeIntrinsics::scaled`]), into `outputs` (one per
+    /// hypothesis, sized like the renderer); `readback` says which targets are filled (the
+    /// others keep their previous contents).
+    pub fn render(
+        &mut self,
+        intrinsics: &PinholeIntrinsics,
+        hypotheses: &[Hypothesis],
+        outputs: &mut [RenderOutput],
+        readback: Readback,
+    ) -> Result<(), RenderError> {
+        match &mut self.backend {
+            Backend::Gpu(r) => r.render(intrinsics, hypotheses, outputs, readback),
+            Backend::Cpu(r) => r.render(intrinsics, hypotheses, outputs, readback),
+        }
+    }
+}
+
+/// The checks every render call makes, on either backend.
+pub(crate) fn check_call(
+    intrinsics: &PinholeIntrinsics,
+    (w, h): (u32, u32),
+    max_batch: u32,
+    hypotheses: &[Hypothesis],
+    outputs: &[RenderOutput],
+) -> Result<(), RenderError> {
+    if intrinsics.width != w || intrinsics.height != h {
+        return Err(RenderError::SizeMismatch {
+            width: intrinsics.width,
+            height: intrinsics.height,
+            expected_width: w,
+            expected_height: h,
+        });
+    }
+    if hypotheses.len() > max_batch as usize {
+        return Err(RenderError::BatchTooLarge {
+            got: hypotheses.len(),
+            max: max_batch as usize,
+        });
+    }
+    if outputs.len() != hypotheses.len() {
+        return Err(RenderError::OutputCount {
+            got: outputs.len(),
+            expected: hypotheses.len(),
+        });
+    }
+    if let Some(o) = outputs.iter().find(|o| o.width != w || o.height != h) {
+        return Err(RenderError::SizeMismatch {
+            width: o.width,
+            height: o.height,
+            expected_width: w,
+            expected_height: h,
+        });
+    }
+    Ok(())
+}
+
+/// Renders a robot's silhouettes with wgpu; built once per robot, resolution and batch
+/// capacity.
+pub struct GpuRenderer {
     ctx: GpuContext,
     model: RobotModel,
     data: KinematicsData,
@@ -113,9 +303,9 @@ pub struct SilhouetteRenderer {
     staging: Vec<u8>,
 }
 
-impl std::fmt::Debug for SilhouetteRenderer {
+impl std::fmt::Debug for GpuRenderer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("SilhouetteRenderer")
+        f.debug_struct("GpuRenderer")
             .field("adapter", &self.ctx.describe())
             .field("size", &(self.targets.width, self.targets.height))
             .field("batch", &self.targets.layers)
@@ -124,7 +314,7 @@ impl std::fmt::Debug for SilhouetteRenderer {
     }
 }
 
-impl SilhouetteRenderer {
+impl GpuRenderer {
     /// Upload `meshes` (one per link of `model`, link frame) and build pipelines and targets
     /// for `width × height` images, up to `max_batch` hypotheses per call.
     pub fn new(
@@ -282,26 +472,7 @@ impl SilhouetteRenderer {
     ) -> Result<(), RenderError> {
         let link_only = readback == Readback::Silhouette;
         let (w, h) = (self.targets.width, self.targets.height);
-        if intrinsics.width != w || intrinsics.height != h {
-            return Err(RenderError::SizeMismatch {
-                width: intrinsics.width,
-                height: intrinsics.height,
-                expected_width: w,
-                expected_height: h,
-            });
-        }
-        if hypotheses.len() > self.targets.layers as usize {
-            return Err(RenderError::BatchTooLarge {
-                got: hypotheses.len(),
-                max: self.targets.layers as usize,
-            });
-        }
-        if outputs.len() != hypotheses.len() {
-            return Err(RenderError::OutputCount {
-                got: outputs.len(),
-                expected: hypotheses.len(),
-            });
-        }
+        check_call(intrinsics, (w, h), self.targets.layers, hypotheses, outputs)?;
         // Uniforms: intrinsics, clip range, camera_from_link per link.
         for (b, hyp) in hypotheses.iter().enumerate() {
             forward_kinematics(&self.model, &mut self.data, hyp.joints)?;
@@ -340,23 +511,20 @@ impl SilhouetteRenderer {
                 label: Some("render"),
             });
         for b in 0..hypotheses.len() {
-            let attachments: Vec<Option<wgpu::RenderPassColorAttachment>> =
-                (0..if link_only { 1 } else { 3 })
-                    .map(|k| {
-                        Some(wgpu::RenderPassColorAttachment {
-                            view: &self.targets.color_views[k][b],
-                            depth_slice: None,
-                            resolve_target: None,
-                            ops: wgpu::Operations {
-                                load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
-                                store: wgpu::StoreOp::Store,
-                            },
-                        })
-                    })
-                    .collect();
+            let attachments: [Option<wgpu::RenderPassColorAttachment>; 3] = [0, 1, 2].map(|k| {
+                Some(wgpu::RenderPassColorAttachment {
+                    view: &self.targets.color_views[k][b],
+                    depth_slice: None,
+                    resolve_target: None,
+                    ops: wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
+                        store: wgpu::StoreOp::Store,
+                    },
+                })
+            });
             let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
                 label: Some("silhouette"),
-                color_attachments: &attachments,
+                color_attachments: &attachments[..if link_only { 1 } else { 3 }],
                 depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                     view: &self.targets.depth_views[b],
                     depth_ops: Some(wgpu::Operations {

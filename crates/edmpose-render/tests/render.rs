@@ -291,3 +291,89 @@ fn simplified_meshes_stay_within_a_pixel_of_the_full_meshes() {
         );
     }
 }
+
+/// The CPU rasterizer against the wgpu pipeline at the refinement's resolution: the same
+/// silhouette (all but pixel centres on an outline), the same link per pixel, depth and surface
+/// point to float precision, also with the camera inside the arm (near-plane clipping).
+#[test]
+fn the_cpu_rasterizer_draws_what_the_gpu_draws() {
+    use edmpose_render::RenderBackend;
+    let (model, _) = panda();
+    let meshes = edmpose_render::simplify_meshes(&load_visual_meshes(&model).unwrap(), 0.15);
+    let cam = intrinsics().scaled(320, 240);
+    let mut gpu = SilhouetteRenderer::new(context(), &model, &meshes, 320, 240, 4).unwrap();
+    let mut cpu =
+        SilhouetteRenderer::with_backend(RenderBackend::Cpu, &model, &meshes, 320, 240, 4).unwrap();
+    assert!(cpu.is_cpu() && !gpu.is_cpu());
+    assert_eq!(cpu.triangle_count(), gpu.triangle_count());
+    let mut poses: Vec<(Vec<f64>, Isometry3<f64>)> = fixture_frames()
+        .iter()
+        .map(|p| truth(&read_frame(p).unwrap(), &model))
+        .collect();
+    // The camera 0.3 m from the base, looking at it: the arm crosses the near plane.
+    let (q, _) = poses[0].clone();
+    let close = Isometry3::look_at_rh(
+        &nalgebra::Point3::new(0.3, 0.0, 0.4),
+        &nalgebra::Point3::new(0.0, 0.0, 0.4),
+        &nalgebra::Vector3::z(),
+    );
+    // look_at_rh looks down −z; the pinhole looks down +z.
+    let flip = Isometry3::rotation(nalgebra::Vector3::new(0.0, std::f64::consts::PI, 0.0));
+    poses.push((q, flip * close));
+    let hyps: Vec<Hypothesis> = poses
+        .iter()
+        .map(|(q, p)| Hypothesis {
+            joints: q,
+            camera_from_base: *p,
+        })
+        .collect();
+    let mut a: Vec<RenderOutput> = (0..4).map(|_| RenderOutput::new(320, 240)).collect();
+    let mut b: Vec<RenderOutput> = (0..4).map(|_| RenderOutput::new(320, 240)).collect();
+    gpu.render(&cam, &hyps, &mut a, Readback::All).unwrap();
+    cpu.render(&cam, &hyps, &mut b, Readback::All).unwrap();
+    for (k, (g, c)) in a.iter().zip(&b).enumerate() {
+        let n = g.link.len();
+        let differ = (0..n).filter(|&i| g.link[i] != c.link[i]).count();
+        let area = g.area().max(1);
+        assert!(g.area() > 500, "hypothesis {k}: GPU area {}", g.area());
+        assert!(
+            (differ as f64) < 0.01 * area as f64 + 3.0,
+            "hypothesis {k}: {differ} of {area} robot pixels differ"
+        );
+        // Depth and surface point agree to float precision except at pixel centres on an
+        // edge inside the silhouette (a crease, where a rule-dependent triangle wins).
+        let (mut depth_off, mut point_off) = (0usize, 0usize);
+        for i in (0..n).filter(|&i| g.link[i] != 0 && g.link[i] == c.link[i]) {
+            if (g.depth_m[i] - c.depth_m[i]).abs() > 1e-3 {
+                depth_off += 1;
+                continue;
+            }
+            let d = (0..3)
+                .map(|j| (g.point_in_link[i][j] - c.point_in_link[i][j]).powi(2))
+                .sum::<f32>()
+                .sqrt();
+            if d > 2e-3 {
+                point_off += 1;
+            }
+        }
+        eprintln!("hypothesis {k}: {differ} link, {depth_off} depth, {point_off} point of {area}");
+        assert!(
+            (depth_off as f64) < 0.005 * area as f64 + 3.0,
+            "hypothesis {k}: depth differs at {depth_off} of {area} pixels"
+        );
+        assert!(
+            (point_off as f64) < 0.005 * area as f64 + 3.0,
+            "hypothesis {k}: surface point differs at {point_off} of {area} pixels"
+        );
+    }
+    // The link-only readback draws the same silhouette and leaves depth untouched.
+    let mut s: Vec<RenderOutput> = (0..1).map(|_| RenderOutput::new(320, 240)).collect();
+    cpu.render(&cam, &hyps[..1], &mut s, Readback::Silhouette)
+        .unwrap();
+    assert_eq!(s[0].link, b[0].link);
+    assert!(s[0].depth_m.iter().all(|&d| d == 0.0));
+    // The size and batch checks are the GPU path's.
+    assert!(cpu
+        .render(&intrinsics(), &hyps[..1], &mut s, Readback::All)
+        .is_err());
+}

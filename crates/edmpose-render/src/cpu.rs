@@ -1,0 +1,305 @@
+//! The CPU rasterizer: the same projection, depth test and outputs as the wgpu pipeline, on one
+//! thread, into buffers sized once. It allocates nothing per call, needs no GPU driver, and is
+//! deterministic bit for bit on one machine.
+//!
+//! Rules it shares with `shaders/silhouette.wgsl`: pixel `(x, y)` samples the projected
+//! location `(u, v) = (x, y)` (DREAM's pinhole, pixel centres at integers); triangles are
+//! clipped at the near plane, fragments beyond the far plane dropped; the nearest fragment wins
+//! (strictly nearer replaces, so among equal depths the first drawn stays, as with
+//! `CompareFunction::Less`); depth and surface point are interpolated perspective-correctly.
+//! Coverage on a shared edge is inclusive (no top-left rule): a pixel centre exactly on an
+//! edge is covered by both triangles, and the depth test picks one; silhouettes differ from the
+//! GPU's only where a centre lies exactly on the silhouette's outline.
+
+use edmpose_geometry::PinholeIntrinsics;
+use edmpose_robot::{forward_kinematics, KinematicsData, LinkMesh, RobotModel};
+
+use crate::renderer::{check_call, Hypothesis, Readback, RenderOutput, FAR_M, NEAR_M};
+use crate::RenderError;
+
+/// A camera-frame vertex and its position in its link's frame.
+#[derive(Debug, Clone, Copy, Default)]
+struct ClipVertex {
+    camera: [f32; 3],
+    link: [f32; 3],
+}
+
+/// The robot's triangles rasterized on the CPU; built once per robot, resolution and batch
+/// capacity.
+#[derive(Debug)]
+pub struct CpuRasterizer {
+    model: RobotModel,
+    data: KinematicsData,
+    num_links: usize,
+    /// Per vertex: position in its link's frame and the link.
+    positions: Vec<[f32; 3]>,
+    vertex_link: Vec<u32>,
+    indices: Vec<u32>,
+    width: u32,
+    height: u32,
+    max_batch: u32,
+    /// Per call: `camera_from_link` per link (row-major 3×4), the camera-frame vertices, and
+    /// the depth buffer (1/z; larger is nearer).
+    camera_from_link: Vec<[f32; 12]>,
+    camera: Vec<[f32; 3]>,
+    inv_depth: Vec<f32>,
+}
+
+impl CpuRasterizer {
+    /// Meshes (one per link of `model`, link frame) for `width × height` images, up to
+    /// `max_batch` hypotheses per call.
+    pub fn new(
+        model: &RobotModel,
+        meshes: &[LinkMesh],
+        width: u32,
+        height: u32,
+        max_batch: u32,
+    ) -> Result<Self, RenderError> {
+        let mut positions = Vec::new();
+        let mut vertex_link = Vec::new();
+        let mut indices = Vec::new();
+        for m in meshes {
+            let base = positions.len() as u32;
+            positions.extend_from_slice(&m.positions);
+            vertex_link.extend(std::iter::repeat_n(m.link as u32, m.positions.len()));
+            indices.extend(m.indices.iter().map(|i| base + i));
+        }
+        if indices.is_empty() {
+            return Err(RenderError::NoGeometry);
+        }
+        let num_links = model.links().len();
+        Ok(Self {
+            data: KinematicsData::new(model),
+            model: model.clone(),
+            num_links,
+            camera: vec![[0.0; 3]; positions.len()],
+            positions,
+            vertex_link,
+            indices,
+            width,
+            height,
+            max_batch,
+            camera_from_link: vec![[0.0; 12]; num_links],
+            inv_depth: vec![0.0; (width * height) as usize],
+        })
+    }
+
+    pub fn size(&self) -> (u32, u32) {
+        (self.width, self.height)
+    }
+
+    pub fn max_batch(&self) -> u32 {
+        self.max_batch
+    }
+
+    pub fn triangle_count(&self) -> usize {
+        self.indices.len() / 3
+    }
+
+    /// Render `hypotheses` into `outputs`; the contract of [`crate::SilhouetteRenderer::render`].
+    pub fn render(
+        &mut self,
+        intrinsics: &PinholeIntrinsics,
+        hypotheses: &[Hypothesis],
+        outputs: &mut [RenderOutput],
+        readback: Readback,
+    ) -> Result<(), RenderError> {
+        check_call(
+            intrinsics,
+            (self.width, self.height),
+            self.max_batch,
+            hypotheses,
+            outputs,
+        )?;
+        for (hyp, out) in hypotheses.iter().zip(outputs.iter_mut()) {
+            self.render_one(intrinsics, hyp, out, readback)?;
+        }
+        Ok(())
+    }
+
+    fn render_one(
+        &mut self,
+        intrinsics: &PinholeIntrinsics,
+        hyp: &Hypothesis,
+        out: &mut RenderOutput,
+        readback: Readback,
+    ) -> Result<(), RenderError> {
+        forward_kinematics(&self.model, &mut self.data, hyp.joints)?;
+        // The same f64 → f32 boundary as the GPU path: camera_from_link in f32.
+        for l in 0..self.num_links {
+            let m = (hyp.camera_from_base * self.data.base_from_link[l]).to_homogeneous();
+            let t = &mut self.camera_from_link[l];
+            for r in 0..3 {
+                for c in 0..4 {
+                    t[r * 4 + c] = m[(r, c)] as f32;
+                }
+            }
+        }
+        for ((cam, p), &l) in self
+            .camera
+            .iter_mut()
+            .zip(&self.positions)
+            .zip(&self.vertex_link)
+        {
+            let t = &self.camera_from_link[l as usize];
+            for (r, c) in cam.iter_mut().enumerate() {
+                *c = t[r * 4] * p[0] + t[r * 4 + 1] * p[1] + t[r * 4 + 2] * p[2] + t[r * 4 + 3];
+            }
+        }
+        self.inv_depth.fill(1.0 / FAR_M);
+        out.link.fill(0);
+        if readback != Readback::Silhouette {
+            out.depth_m.fill(0.0);
+        }
+        if readback == Readback::All {
+            out.point_in_link.fill([0.0; 3]);
+        }
+        let target = Target {
+            width: self.width as i64,
+            height: self.height as i64,
+            fx: intrinsics.fx as f32,
+            fy: intrinsics.fy as f32,
+            cx: intrinsics.cx as f32,
+            cy: intrinsics.cy as f32,
+            readback,
+        };
+        for tri in self.indices.chunks_exact(3) {
+            let v = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
+            let link = self.vertex_link[v[0]] + 1;
+            let verts = v.map(|i| ClipVertex {
+                camera: self.camera[i],
+                link: self.positions[i],
+            });
+            let behind = verts.iter().filter(|p| p.camera[2] < NEAR_M).count();
+            match behind {
+                0 => raster(&target, &verts, link, &mut self.inv_depth, out),
+                3 => {}
+                _ => {
+                    // Sutherland–Hodgman against z = near: a triangle or a quad.
+                    let mut poly = [ClipVertex::default(); 4];
+                    let mut n = 0;
+                    for k in 0..3 {
+                        let (a, b) = (verts[k], verts[(k + 1) % 3]);
+                        let (ina, inb) = (a.camera[2] >= NEAR_M, b.camera[2] >= NEAR_M);
+                        if ina {
+                            poly[n] = a;
+                            n += 1;
+                        }
+                        if ina != inb {
+                            let s = (NEAR_M - a.camera[2]) / (b.camera[2] - a.camera[2]);
+                            poly[n] = lerp_vertex(&a, &b, s);
+                            n += 1;
+                        }
+                    }
+                    for k in 1..n.saturating_sub(1) {
+                        raster(
+                            &target,
+                            &[poly[0], poly[k], poly[k + 1]],
+                            link,
+                            &mut self.inv_depth,
+                            out,
+                        );
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+fn lerp_vertex(a: &ClipVertex, b: &ClipVertex, s: f32) -> ClipVertex {
+    let l = |x: &[f32; 3], y: &[f32; 3]| [0, 1, 2].map(|k| x[k] + s * (y[k] - x[k]));
+    ClipVertex {
+        camera: l(&a.camera, &b.camera),
+        link: l(&a.link, &b.link),
+    }
+}
+
+struct Target {
+    width: i64,
+    height: i64,
+    fx: f32,
+    fy: f32,
+    cx: f32,
+    cy: f32,
+    readback: Readback,
+}
+
+/// Rasterize one triangle in front of the near plane: pixel centres inside or on its edges,
+/// nearer than what is there and not beyond the far plane.
+fn raster(
+    t: &Target,
+    verts: &[ClipVertex; 3],
+    link: u32,
+    inv_depth: &mut [f32],
+    out: &mut RenderOutput,
+) {
+    // Screen positions (u, v) with pixel centres at integers, and 1/z.
+    let s = verts.map(|p| {
+        let iz = 1.0 / p.camera[2];
+        [
+            t.fx * p.camera[0] * iz + t.cx,
+            t.fy * p.camera[1] * iz + t.cy,
+            iz,
+        ]
+    });
+    let area =
+        (s[1][0] - s[0][0]) * (s[2][1] - s[0][1]) - (s[1][1] - s[0][1]) * (s[2][0] - s[0][0]);
+    if area.abs() < 1e-12 || !area.is_finite() {
+        return;
+    }
+    let lo_x = s.iter().map(|p| p[0]).fold(f32::INFINITY, f32::min).ceil();
+    let hi_x = s
+        .iter()
+        .map(|p| p[0])
+        .fold(f32::NEG_INFINITY, f32::max)
+        .floor();
+    let lo_y = s.iter().map(|p| p[1]).fold(f32::INFINITY, f32::min).ceil();
+    let hi_y = s
+        .iter()
+        .map(|p| p[1])
+        .fold(f32::NEG_INFINITY, f32::max)
+        .floor();
+    let x0 = (lo_x as i64).max(0);
+    let x1 = (hi_x as i64).min(t.width - 1);
+    let y0 = (lo_y as i64).max(0);
+    let y1 = (hi_y as i64).min(t.height - 1);
+    if x0 > x1 || y0 > y1 {
+        return;
+    }
+    // Edge k is opposite vertex k; e_k(p) / area is vertex k's barycentric weight.
+    let inv_area = 1.0 / area;
+    let edge = |a: usize, b: usize, x: f32, y: f32| -> f32 {
+        (s[b][0] - s[a][0]) * (y - s[a][1]) - (s[b][1] - s[a][1]) * (x - s[a][0])
+    };
+    let w = t.width as usize;
+    for y in y0..=y1 {
+        let yf = y as f32;
+        for x in x0..=x1 {
+            let xf = x as f32;
+            let b0 = edge(1, 2, xf, yf) * inv_area;
+            let b1 = edge(2, 0, xf, yf) * inv_area;
+            let b2 = edge(0, 1, xf, yf) * inv_area;
+            if b0 < 0.0 || b1 < 0.0 || b2 < 0.0 {
+                continue;
+            }
+            let iz = b0 * s[0][2] + b1 * s[1][2] + b2 * s[2][2];
+            let px = y as usize * w + x as usize;
+            if iz <= inv_depth[px] {
+                continue;
+            }
+            inv_depth[px] = iz;
+            out.link[px] = link;
+            if t.readback != Readback::Silhouette {
+                let z = 1.0 / iz;
+                out.depth_m[px] = z;
+                if t.readback == Readback::All {
+                    let (p0, p1, p2) = (b0 * s[0][2] * z, b1 * s[1][2] * z, b2 * s[2][2] * z);
+                    out.point_in_link[px] = [0, 1, 2].map(|k| {
+                        p0 * verts[0].link[k] + p1 * verts[1].link[k] + p2 * verts[2].link[k]
+                    });
+                }
+            }
+        }
+    }
+}
