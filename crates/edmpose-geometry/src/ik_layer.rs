@@ -123,8 +123,19 @@ pub fn wrap_into_limits(angle_rad: f64, limits: &JointLimits) -> f64 {
 /// triple starting at `a` (the Panda's shoulder flip moves no link origin).
 pub fn apply_alias(joints: &[edmpose_robot::ChainJoint], q: &[f64], a: usize) -> Vec<f64> {
     let mut s = q.to_vec();
-    s[a] = wrap_into_limits(q[a] + std::f64::consts::PI, &joints[a].limits);
-    s[a + 1] = wrap_into_limits(-q[a + 1], &joints[a + 1].limits);
-    s[a + 2] = wrap_into_limits(q[a + 2] + std::f64::consts::PI, &joints[a + 2].limits);
+    apply_alias_into(joints, q, a, &mut s);
     s
+}
+
+/// [`apply_alias`] into `out` (`q.len()` long; may hold anything).
+pub fn apply_alias_into(
+    joints: &[edmpose_robot::ChainJoint],
+    q: &[f64],
+    a: usize,
+    out: &mut [f64],
+) {
+    out.copy_from_slice(q);
+    out[a] = wrap_into_limits(q[a] + std::f64::consts::PI, &joints[a].limits);
+    out[a + 1] = wrap_into_limits(-q[a + 1], &joints[a + 1].limits);
+    out[a + 2] = wrap_into_limits(q[a + 2] + std::f64::consts::PI, &joints[a + 2].limits);
 }

@@ -194,6 +194,66 @@ impl FitWorkspace {
         )?;
         Ok(&self.r_try)
     }
+
+    /// [`keypoint_residuals`] with the Jacobian, into this workspace's buffers: the residuals
+    /// and the Jacobian (columns as in [`keypoint_residuals`]).
+    pub fn residuals_and_jacobian(
+        &mut self,
+        model: &RobotModel,
+        data: &mut KinematicsData,
+        obs: &KeypointObservation,
+        q: &[f64],
+        camera_from_base: &Isometry3<f64>,
+        options: &FitOptions,
+    ) -> Result<(&DVector<f64>, &DMatrix<f64>), edmpose_robot::RobotError> {
+        residuals_with(
+            model,
+            data,
+            obs,
+            q,
+            camera_from_base,
+            options,
+            &mut self.index,
+            &mut self.r,
+            Some(&mut self.j),
+        )?;
+        Ok((&self.r, &self.j))
+    }
+}
+
+/// The damped Gauss–Newton / Levenberg–Marquardt step: `step = −(H + λ·(diag H + floor))⁻¹ g`
+/// by Cholesky, factoring in `buffer` (kept between calls: no allocation once it has `H`'s
+/// size). `false` (and `step` unspecified) when the damped matrix is not positive definite.
+pub fn damped_step(
+    buffer: &mut DMatrix<f64>,
+    h: &DMatrix<f64>,
+    g: &DVector<f64>,
+    lambda: f64,
+    floor: f64,
+    step: &mut DVector<f64>,
+) -> bool {
+    let n = h.nrows();
+    let mut damped = std::mem::replace(buffer, DMatrix::zeros(0, 0));
+    if damped.shape() != (n, n) {
+        damped = DMatrix::zeros(n, n);
+    }
+    damped.copy_from(h);
+    for k in 0..n {
+        damped[(k, k)] += lambda * (h[(k, k)] + floor);
+    }
+    if step.len() != n {
+        *step = DVector::zeros(n);
+    }
+    // The factorisation takes the buffer and gives it back; a failed one drops it (the next
+    // call sizes a new one).
+    let Some(chol) = damped.cholesky() else {
+        return false;
+    };
+    step.copy_from(g);
+    step.scale_mut(-1.0);
+    chol.solve_mut(step);
+    *buffer = chol.unpack();
+    true
 }
 
 /// Levenberg–Marquardt from `q0`, `camera_from_base0`: exactly `options.iterations` steps
@@ -260,24 +320,10 @@ pub fn fit_keypoints_in(
     for _ in 0..options.iterations {
         ws.h.gemm_tr(1.0, &ws.j, &ws.j, 0.0);
         ws.g.gemv_tr(1.0, &ws.j, &ws.r, 0.0);
-        // The damped system, factored in place (the buffer is handed to the factorisation
-        // and taken back).
-        let mut damped = std::mem::replace(&mut ws.damped, DMatrix::zeros(0, 0));
-        if damped.shape() != (cols, cols) {
-            damped = DMatrix::zeros(cols, cols);
-        }
-        damped.copy_from(&ws.h);
-        for k in 0..cols {
-            damped[(k, k)] += lambda * (ws.h[(k, k)] + 1e-6);
-        }
-        let Some(chol) = damped.cholesky() else {
+        if !damped_step(&mut ws.damped, &ws.h, &ws.g, lambda, 1e-6, &mut ws.step) {
             lambda *= 10.0;
             continue;
-        };
-        ws.step.copy_from(&ws.g);
-        ws.step.scale_mut(-1.0);
-        chol.solve_mut(&mut ws.step);
-        ws.damped = chol.unpack();
+        }
         let pose_try = apply_step_into(
             model,
             &ws.q,

@@ -6,8 +6,9 @@
 //! packing ([`edm`]), classical multidimensional scaling ([`mds`]), the exact IK layer that
 //! turns a point set back into joint angles whatever its rotation, reflection and translation
 //! ([`ik_layer`]), the pinhole camera ([`PinholeIntrinsics`]), and pose recovery: PnP from 3D
-//! points and their pixels, and the rigid (Kabsch) fit of two point sets ([`pose`]). All f64;
-//! it depends only on the robot model.
+//! points and their pixels, and the rigid (Kabsch) fit of two point sets ([`pose`]); and the
+//! flat lists of configurations the searches above it fill ([`StateList`]). All f64, no
+//! allocation per call once its workspaces are warm; it depends only on the robot model.
 
 pub mod backward;
 pub mod camera;
@@ -17,9 +18,11 @@ pub mod keypoint_fit;
 pub mod mds;
 pub mod point_set;
 pub mod pose;
+pub mod states;
 
 pub use camera::PinholeIntrinsics;
-pub use ik_layer::{apply_alias, ik_layer, ik_layer_exact, wrap_into_limits};
+pub use ik_layer::{apply_alias, apply_alias_into, ik_layer, ik_layer_exact, wrap_into_limits};
 pub use mds::classical_mds;
 pub use point_set::PointSetModel;
 pub use pose::{rigid_fit, solve_pnp, PoseError};
+pub use states::StateList;

@@ -2,8 +2,8 @@
 //! point sets (Kabsch, no reflection).
 
 use nalgebra::{
-    DMatrix, Isometry3, Matrix3, Matrix6, Point3, Rotation3, Translation3, UnitQuaternion, Vector2,
-    Vector3, Vector6,
+    Isometry3, Matrix3, Matrix6, Point3, Rotation3, SMatrix, SVector, Translation3, UnitQuaternion,
+    Vector2, Vector3, Vector6,
 };
 
 use crate::PinholeIntrinsics;
@@ -64,22 +64,19 @@ pub fn solve_pnp(
     intrinsics: &PinholeIntrinsics,
 ) -> Result<PnpSolution, PoseError> {
     check_inputs(points_in_base, pixels)?;
-    let normalized: Vec<Vector2<f64>> = pixels.iter().map(|p| intrinsics.normalize(p)).collect();
+    // Normalised image coordinates, computed where used (no buffer: PnP allocates nothing).
+    let normalized = Normalized { pixels, intrinsics };
     let (centroid, axes, spread) = principal_axes(points_in_base);
     if spread[1] < 1e-9 * spread[0].max(1e-300) || spread[0] < 1e-18 {
         return Err(PoseError::Degenerate);
     }
-    let mut starts: Vec<Isometry3<f64>> = Vec::new();
+    let mut starts: [Option<Isometry3<f64>>; 2] = [None, None];
     let planar = spread[2] < 1e-4 * spread[0];
     if !planar && points_in_base.len() >= 6 {
-        if let Some(p) = dlt_pose(points_in_base, &normalized) {
-            starts.push(p);
-        }
+        starts[0] = dlt_pose(points_in_base, &normalized);
     }
-    if planar || starts.is_empty() {
-        if let Some(p) = homography_pose(points_in_base, &normalized, &centroid, &axes) {
-            starts.push(p);
-        }
+    if planar || starts[0].is_none() {
+        starts[1] = homography_pose(points_in_base, &normalized, &centroid, &axes);
     }
     let mut best: Option<PnpSolution> = None;
     let consider = |best: &mut Option<PnpSolution>, start: Isometry3<f64>, iterations: usize| {
@@ -88,7 +85,7 @@ pub fn solve_pnp(
             *best = Some(s);
         }
     };
-    for s in &starts {
+    for s in starts.iter().flatten() {
         consider(&mut best, *s, 60);
     }
     // Multi-start fallback: when no closed form applied, it fitted badly, or there are too
@@ -224,8 +221,21 @@ fn rotation_from_scaled(m: &Matrix3<f64>) -> Option<(Rotation3<f64>, f64)> {
     ))
 }
 
-/// Normalised direct linear transform (≥ 6 non-coplanar points).
-fn dlt_pose(points: &[Point3<f64>], normalized: &[Vector2<f64>]) -> Option<Isometry3<f64>> {
+/// The pixels' normalised image coordinates, one at a time.
+struct Normalized<'a> {
+    pixels: &'a [Vector2<f64>],
+    intrinsics: &'a PinholeIntrinsics,
+}
+
+impl Normalized<'_> {
+    fn iter(&self) -> impl Iterator<Item = Vector2<f64>> + '_ {
+        self.pixels.iter().map(|p| self.intrinsics.normalize(p))
+    }
+}
+
+/// Normalised direct linear transform (≥ 6 non-coplanar points): the null vector of `AᵀA`
+/// (12 × 12, accumulated row by row on the stack).
+fn dlt_pose(points: &[Point3<f64>], normalized: &Normalized) -> Option<Isometry3<f64>> {
     let n = points.len();
     let c = points.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n as f64;
     let sigma = (points
@@ -235,18 +245,19 @@ fn dlt_pose(points: &[Point3<f64>], normalized: &[Vector2<f64>]) -> Option<Isome
         / n as f64)
         .sqrt()
         .max(1e-12);
-    let mut a = DMatrix::<f64>::zeros(2 * n, 12);
-    for (k, (p, x)) in points.iter().zip(normalized).enumerate() {
+    let mut ata = SMatrix::<f64, 12, 12>::zeros();
+    for (p, x) in points.iter().zip(normalized.iter()) {
         let q = (p.coords - c) / sigma;
         let xh = [q.x, q.y, q.z, 1.0];
+        let (mut r0, mut r1) = (SVector::<f64, 12>::zeros(), SVector::<f64, 12>::zeros());
         for j in 0..4 {
-            a[(2 * k, j)] = xh[j];
-            a[(2 * k, 8 + j)] = -x.x * xh[j];
-            a[(2 * k + 1, 4 + j)] = xh[j];
-            a[(2 * k + 1, 8 + j)] = -x.y * xh[j];
+            r0[j] = xh[j];
+            r0[8 + j] = -x.x * xh[j];
+            r1[4 + j] = xh[j];
+            r1[8 + j] = -x.y * xh[j];
         }
+        ata += r0 * r0.transpose() + r1 * r1.transpose();
     }
-    let ata = a.transpose() * &a;
     let eig = ata.symmetric_eigen();
     let k = eig.eigenvalues.imin();
     let v = eig.eigenvectors.column(k);
@@ -271,28 +282,29 @@ fn dlt_pose(points: &[Point3<f64>], normalized: &[Vector2<f64>]) -> Option<Isome
     (in_front * 2 > n).then_some(pose)
 }
 
-/// Plane homography (≥ 4 points near a plane).
+/// Plane homography (≥ 4 points near a plane): the null vector of `AᵀA` (9 × 9, on the
+/// stack).
 fn homography_pose(
     points: &[Point3<f64>],
-    normalized: &[Vector2<f64>],
+    normalized: &Normalized,
     centroid: &Point3<f64>,
     axes: &Matrix3<f64>,
 ) -> Option<Isometry3<f64>> {
-    let n = points.len();
     let e1: Vector3<f64> = axes.column(0).into();
     let e2: Vector3<f64> = axes.column(1).into();
-    let mut a = DMatrix::<f64>::zeros(2 * n, 9);
-    for (k, (p, x)) in points.iter().zip(normalized).enumerate() {
+    let mut ata = SMatrix::<f64, 9, 9>::zeros();
+    for (p, x) in points.iter().zip(normalized.iter()) {
         let d = p - centroid;
         let h = [d.dot(&e1), d.dot(&e2), 1.0];
+        let (mut r0, mut r1) = (SVector::<f64, 9>::zeros(), SVector::<f64, 9>::zeros());
         for j in 0..3 {
-            a[(2 * k, j)] = h[j];
-            a[(2 * k, 6 + j)] = -x.x * h[j];
-            a[(2 * k + 1, 3 + j)] = h[j];
-            a[(2 * k + 1, 6 + j)] = -x.y * h[j];
+            r0[j] = h[j];
+            r0[6 + j] = -x.x * h[j];
+            r1[3 + j] = h[j];
+            r1[6 + j] = -x.y * h[j];
         }
+        ata += r0 * r0.transpose() + r1 * r1.transpose();
     }
-    let ata = a.transpose() * &a;
     let eig = ata.symmetric_eigen();
     let v = eig.eigenvectors.column(eig.eigenvalues.imin());
     let h1 = Vector3::new(v[0], v[3], v[6]);
@@ -321,9 +333,9 @@ fn homography_pose(
 /// ray of the mean pixel at the depth the image spread suggests.
 fn rotation_starts(
     points: &[Point3<f64>],
-    normalized: &[Vector2<f64>],
+    normalized: &Normalized,
     centroid: &Point3<f64>,
-) -> Vec<Isometry3<f64>> {
+) -> [Isometry3<f64>; 24] {
     let n = points.len() as f64;
     let mean_px = normalized.iter().fold(Vector2::zeros(), |a, p| a + p) / n;
     let img_spread = (normalized
@@ -341,7 +353,7 @@ fn rotation_starts(
         .sqrt();
     let depth = (obj_spread / img_spread).max(1e-3);
     let target = Vector3::new(mean_px.x * depth, mean_px.y * depth, depth);
-    let mut starts = Vec::with_capacity(24);
+    let mut starts = [Isometry3::identity(); 24];
     let dirs = [
         Vector3::x(),
         -Vector3::x(),
@@ -350,7 +362,7 @@ fn rotation_starts(
         Vector3::z(),
         -Vector3::z(),
     ];
-    for up in dirs {
+    for (u, up) in dirs.into_iter().enumerate() {
         for k in 0..4 {
             let base = UnitQuaternion::rotation_between(&Vector3::z(), &up).unwrap_or_else(|| {
                 UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
@@ -361,7 +373,7 @@ fn rotation_starts(
             );
             let rot = base * spin;
             let t = target - rot * centroid.coords;
-            starts.push(Isometry3::from_parts(Translation3::from(t), rot));
+            starts[4 * u + k] = Isometry3::from_parts(Translation3::from(t), rot);
         }
     }
     starts
