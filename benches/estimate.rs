@@ -1,12 +1,14 @@
-//! Per-image latency of the library call a controller makes: `Estimator::estimate` with the
-//! initializer only and with 1 and 3 refinement iterations (the example frame, unknown camera,
-//! its mask), and `Estimator::track` per frame of a generated sequence. Criterion reports the
-//! mean; the p50/p99 lines after it come from a separate run of `LATENCY_RUNS` calls each.
+//! Per-image latency of the library call a controller makes: `Estimator::estimate_into` with
+//! the initializer only and with 1 and 3 refinement iterations (the example frame, unknown
+//! camera, its mask), and `Estimator::track_into` per frame of a generated sequence; the
+//! refinement on each renderer (wgpu, the CPU rasterizer). Criterion reports the mean; the
+//! p50/p99 lines after it come from a separate run of `LATENCY_RUNS` calls each.
 
 use std::time::Instant;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use edmpose::frame::{read_mask, LoadedFrame};
+use edmpose::render::BackendKind;
 use edmpose::sequence::{write_sequence, SequenceConfig};
 use edmpose::{assets_dir, default_robot_urdf, Estimate, Estimator, EstimatorConfig, Observation};
 
@@ -18,9 +20,10 @@ fn percentiles(mut v: Vec<f64>) -> (f64, f64) {
     (at(50.0), at(99.0))
 }
 
-fn estimator(iterations: usize) -> Estimator {
+fn estimator(iterations: usize, renderer: BackendKind) -> Estimator {
     let mut config = EstimatorConfig::new(default_robot_urdf());
     config.iterations = iterations;
+    config.refine.renderer = renderer;
     Estimator::new(config).unwrap()
 }
 
@@ -38,23 +41,35 @@ fn bench(c: &mut Criterion) {
     let mut report = Vec::new();
     let mut group = c.benchmark_group("estimate");
     group.sample_size(10);
-    for iterations in [0usize, 1, 3] {
-        let mut est = estimator(iterations);
-        est.estimate(&obs).unwrap(); // warm-up: pipelines, buffers
-        group.bench_function(format!("{iterations} iterations"), |b| {
-            b.iter(|| est.estimate(std::hint::black_box(&obs)).unwrap())
+    let mut out = Estimate::default();
+    for (iterations, renderer) in [
+        (0usize, BackendKind::Gpu),
+        (1, BackendKind::Gpu),
+        (3, BackendKind::Gpu),
+        (1, BackendKind::Cpu),
+        (3, BackendKind::Cpu),
+    ] {
+        let mut est = estimator(iterations, renderer);
+        est.estimate_into(&obs, &mut out).unwrap(); // warm-up: pipelines, buffers
+        let name = if iterations == 0 {
+            "initializer only".to_string()
+        } else {
+            format!("{iterations} iterations, {renderer:?} renderer")
+        };
+        group.bench_function(&name, |b| {
+            b.iter(|| {
+                est.estimate_into(std::hint::black_box(&obs), &mut out)
+                    .unwrap()
+            })
         });
         let ms: Vec<f64> = (0..LATENCY_RUNS)
             .map(|_| {
                 let t = Instant::now();
-                est.estimate(&obs).unwrap();
+                est.estimate_into(&obs, &mut out).unwrap();
                 t.elapsed().as_secs_f64() * 1e3
             })
             .collect();
-        report.push((
-            format!("estimate, {iterations} iterations"),
-            percentiles(ms),
-        ));
+        report.push((format!("estimate, {name}"), percentiles(ms)));
     }
 
     // Tracking over a generated sequence, back and forth so every step is a small motion.
@@ -88,26 +103,30 @@ fn bench(c: &mut Criterion) {
         mask: Some(&seq[k].1),
         camera_from_base: None,
     };
-    let mut est = estimator(3);
-    let mut previous: Estimate = est.estimate(&obs_of(0)).unwrap();
-    let mut step = 0usize;
-    group.bench_function("track, per frame", |b| {
-        b.iter(|| {
-            step += 1;
-            let k = order[step % order.len()];
-            previous = est.track(&obs_of(k), &previous).unwrap();
-        })
-    });
-    let ms: Vec<f64> = (0..LATENCY_RUNS)
-        .map(|_| {
-            step += 1;
-            let k = order[step % order.len()];
-            let t = Instant::now();
-            previous = est.track(&obs_of(k), &previous).unwrap();
-            t.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    report.push(("track, per frame".into(), percentiles(ms)));
+    for renderer in [BackendKind::Gpu, BackendKind::Cpu] {
+        let mut est = estimator(3, renderer);
+        let mut state = Estimate::default();
+        est.estimate_into(&obs_of(0), &mut state).unwrap();
+        let mut step = 0usize;
+        let name = format!("track, per frame, {renderer:?} renderer");
+        group.bench_function(&name, |b| {
+            b.iter(|| {
+                step += 1;
+                let k = order[step % order.len()];
+                est.track_into(&obs_of(k), &mut state).unwrap();
+            })
+        });
+        let ms: Vec<f64> = (0..LATENCY_RUNS)
+            .map(|_| {
+                step += 1;
+                let k = order[step % order.len()];
+                let t = Instant::now();
+                est.track_into(&obs_of(k), &mut state).unwrap();
+                t.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        report.push((name, percentiles(ms)));
+    }
     group.finish();
     std::fs::remove_dir_all(&dir).ok();
     for (name, (p50, p99)) in report {

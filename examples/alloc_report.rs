@@ -1,6 +1,7 @@
-//! Heap allocations per call after warm-up, counted by a wrapping global allocator: the
-//! initializer alone, estimate with 3 iterations, and track, on the example frame (mask, unknown
-//! camera). Prints one line per path.
+//! Heap allocations per call after warm-up, counted by a wrapping global allocator: one
+//! batched render on each backend, and `estimate_into` (initializer only, and with 3
+//! iterations) and `track_into` with each renderer, on the example frame (mask, unknown
+//! camera). Prints one line per path. `tests/allocations.rs` asserts the zeros.
 //!
 //! ```sh
 //! cargo run --release --example alloc_report
@@ -10,7 +11,8 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use edmpose::frame::{read_mask, LoadedFrame};
-use edmpose::{assets_dir, default_robot_urdf, Estimator, EstimatorConfig, Observation};
+use edmpose::render::{BackendKind, RenderBackend};
+use edmpose::{assets_dir, default_robot_urdf, Estimate, Estimator, EstimatorConfig, Observation};
 
 struct Counting;
 
@@ -63,29 +65,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         mask: Some(&mask),
         camera_from_base: None,
     };
-    // One batched render + readback on its own (what every refinement iteration does).
-    {
-        let meshes = edmpose::render::simplify_meshes(
-            &edmpose::robot::load_visual_meshes(&robot.model)?,
-            0.15,
-        );
-        let mut renderer = edmpose::render::SilhouetteRenderer::new(
-            edmpose::render::GpuContext::new()?,
+    let meshes =
+        edmpose::render::simplify_meshes(&edmpose::robot::load_visual_meshes(&robot.model)?, 0.15);
+    let cam = frame.intrinsics.scaled(320, 240);
+    let q = frame.true_joints(&robot)?;
+    let pose = frame.true_camera_from_base(&robot)?;
+    let hyps: Vec<_> = (0..4)
+        .map(|_| edmpose::render::Hypothesis {
+            joints: &q,
+            camera_from_base: pose,
+        })
+        .collect();
+    for kind in [BackendKind::Gpu, BackendKind::Cpu] {
+        // One batched render + readback on its own (what every refinement iteration does).
+        let mut renderer = edmpose::render::SilhouetteRenderer::with_backend(
+            RenderBackend::open(kind)?,
             &robot.model,
             &meshes,
             320,
             240,
             4,
         )?;
-        let cam = frame.intrinsics.scaled(320, 240);
-        let q = frame.true_joints(&robot)?;
-        let pose = frame.true_camera_from_base(&robot)?;
-        let hyps: Vec<_> = (0..4)
-            .map(|_| edmpose::render::Hypothesis {
-                joints: &q,
-                camera_from_base: pose,
-            })
-            .collect();
         let mut outs: Vec<_> = (0..4)
             .map(|_| edmpose::render::RenderOutput::new(320, 240))
             .collect();
@@ -93,19 +93,33 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         renderer.render(&cam, &hyps, &mut outs, readback)?; // warm-up
         let (r, n, bytes) = count(|| renderer.render(&cam, &hyps, &mut outs, readback));
         r?;
-        println!("render, batch of 4 at 320x240 (wgpu + readback): {n} allocations, {bytes} bytes per call");
-    }
-    for iterations in [0usize, 3] {
-        let mut config = EstimatorConfig::new(default_robot_urdf());
-        config.iterations = iterations;
-        let mut est = Estimator::new(config)?;
-        let first = est.estimate(&obs)?; // warm-up
-        let (_, n, bytes) = count(|| est.estimate(&obs));
-        println!("estimate, {iterations} iterations: {n} allocations, {bytes} bytes per call");
-        if iterations > 0 {
-            est.track(&obs, &first)?; // warm-up
-            let (_, n, bytes) = count(|| est.track(&obs, &first));
-            println!("track, 1 iteration: {n} allocations, {bytes} bytes per call");
+        println!(
+            "{kind:?}: render, batch of 4 at 320x240 ({}): {n} allocations, {bytes} bytes per call",
+            renderer.adapter()
+        );
+        for iterations in [0usize, 3] {
+            let mut config = EstimatorConfig::new(default_robot_urdf());
+            config.iterations = iterations;
+            config.refine.renderer = kind;
+            let mut est = Estimator::new(config)?;
+            let mut out = Estimate::default();
+            est.estimate_into(&obs, &mut out)?; // warm-up
+            let (r, n, bytes) = count(|| est.estimate_into(&obs, &mut out));
+            r?;
+            println!(
+                "{kind:?}: estimate_into, {iterations} iterations: {n} allocations, {bytes} bytes per call"
+            );
+            if iterations > 0 {
+                let first = out.clone();
+                let mut state = first.clone();
+                est.track_into(&obs, &mut state)?; // warm-up
+                state.clone_from(&first);
+                let (r, n, bytes) = count(|| est.track_into(&obs, &mut state));
+                r?;
+                println!(
+                    "{kind:?}: track_into, 1 iteration: {n} allocations, {bytes} bytes per call"
+                );
+            }
         }
     }
     Ok(())

@@ -1,17 +1,18 @@
 //! A controller's loop: one `Estimator` built up front, then a frame every `1/rate` seconds —
-//! the first estimated, the rest tracked from the previous estimate — and latency percentiles
-//! at the end. Frames come from a DREAM-format folder (masks beside them; e.g. one written by
-//! `edmpose synth-sequence`).
+//! the first estimated, the rest tracked in place from the previous estimate
+//! (`estimate_into`/`track_into`: no allocation per frame with the CPU renderer) — and
+//! latency percentiles at the end. Frames come from a DREAM-format folder (masks beside them;
+//! e.g. one written by `edmpose synth-sequence`).
 //!
 //! ```sh
 //! cargo run --release -- synth-sequence --like assets/examples/000000.json --out /tmp/seq
-//! cargo run --release --example controller_loop -- /tmp/seq 10
+//! cargo run --release --example controller_loop -- /tmp/seq 10 [gpu|cpu]
 //! ```
 
 use std::time::{Duration, Instant};
 
 use edmpose::frame::{read_mask, LoadedFrame};
-use edmpose::{default_robot_urdf, Estimator, EstimatorConfig, Observation, Source};
+use edmpose::{default_robot_urdf, Estimate, Estimator, EstimatorConfig, Observation, Source};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -19,12 +20,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .next()
         .ok_or("usage: controller_loop DIR [RATE_HZ] (DIR: DREAM frames with masks)")?;
     let rate_hz: f64 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(10.0);
+    let renderer: edmpose::render::BackendKind = args.next().as_deref().unwrap_or("gpu").parse()?;
     let period = Duration::from_secs_f64(1.0 / rate_hz);
 
-    let mut estimator = Estimator::new(EstimatorConfig::new(default_robot_urdf()))?;
+    let mut config = EstimatorConfig::new(default_robot_urdf());
+    config.refine.renderer = renderer;
+    let mut estimator = Estimator::new(config)?;
     let robot = estimator.robot().clone();
     let frames = edmpose::dataset::list_frames(std::path::Path::new(&dir))?;
-    let mut previous = None;
+    // The estimate, updated in place each frame (its buffers reused).
+    let mut state = Estimate::default();
+    let mut started = false;
     let (mut latency_ms, mut overruns, mut lost) = (Vec::new(), 0, 0);
     let mut next_tick = Instant::now();
     for path in &frames {
@@ -39,18 +45,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             camera_from_base: None,
         };
         let t = Instant::now();
-        let estimate = match &previous {
-            Some(p) => estimator.track(&obs, p),
-            None => estimator.estimate(&obs),
+        let result = if started {
+            estimator.track_into(&obs, &mut state)
+        } else {
+            estimator.estimate_into(&obs, &mut state)
         };
         let ms = t.elapsed().as_secs_f64() * 1e3;
-        match estimate {
-            Ok(e) => {
-                if e.source == Source::Reinitialized {
+        match result {
+            Ok(()) => {
+                if state.source == Source::Reinitialized {
                     lost += 1;
                 }
                 latency_ms.push(ms);
-                previous = Some(e);
+                started = true;
             }
             // A bad frame: keep the last estimate and go on, as a controller must.
             Err(err) => eprintln!("{}: {err}", path.display()),
@@ -82,7 +89,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         pct(99.0),
         pct(100.0)
     );
-    if let Some(e) = previous {
+    if started {
+        let e = &state;
         println!(
             "last estimate: joints {:?} (rad), IoU {:.3}",
             e.joints

@@ -7,10 +7,11 @@ use std::time::Instant;
 
 use edmpose_geometry::pose::solve_pnp;
 use edmpose_geometry::PinholeIntrinsics;
-use edmpose_refine::{RefineConfig, Refiner};
-use edmpose_regress::{Initializer, InitializerConfig, KeypointInput};
+use edmpose_refine::{RefineConfig, RefineReport, Refiner};
+use edmpose_regress::{InitialEstimate, Initializer, InitializerConfig, KeypointInput};
+use edmpose_render::Hypothesis;
 use edmpose_robot::{forward_kinematics, KinematicsData};
-use nalgebra::{Isometry3, Vector2};
+use nalgebra::{Isometry3, Point3, Vector2};
 
 use crate::{Error, Robot};
 
@@ -181,6 +182,28 @@ pub struct Estimate {
     pub timing: Timing,
 }
 
+impl Default for Estimate {
+    /// An empty estimate, for [`Estimator::estimate_into`] to fill.
+    fn default() -> Self {
+        Self {
+            joints: Vec::new(),
+            camera_from_base: Isometry3::identity(),
+            observed: Vec::new(),
+            iterations: 0,
+            objective: Vec::new(),
+            iou_initial: None,
+            iou_final: None,
+            refined_on: RefinedOn::Nothing,
+            reprojection_rms_px: f64::NAN,
+            hypotheses: 0,
+            keypoint_rms_px: f64::NAN,
+            source: Source::Initialized,
+            joint_velocity: Vec::new(),
+            timing: Timing::default(),
+        }
+    }
+}
+
 /// Joint estimation for one robot; build once, call per image. `Send`: keep one per thread.
 pub struct Estimator {
     robot: Robot,
@@ -188,6 +211,19 @@ pub struct Estimator {
     refiner: Option<Refiner>,
     config: EstimatorConfig,
     data: KinematicsData,
+    /// Per-call buffers, kept: a warm estimator allocates nothing in
+    /// [`Estimator::estimate_into`] and [`Estimator::track_into`] (with the CPU renderer; see
+    /// the README). The initializer's output, the refinement's report, the start scores,
+    /// the start's joints, the previous frame's joints, PnP's correspondences.
+    init_out: InitialEstimate,
+    report: RefineReport,
+    scores: Vec<f64>,
+    start_q: Vec<f64>,
+    prev_q: Vec<f64>,
+    pnp_points: Vec<Point3<f64>>,
+    pnp_pixels: Vec<Vector2<f64>>,
+    /// A re-initialization's estimate before it replaces the tracked state.
+    fresh: Estimate,
 }
 
 impl std::fmt::Debug for Estimator {
@@ -200,22 +236,20 @@ impl std::fmt::Debug for Estimator {
     }
 }
 
-/// The start of a refinement.
+/// The start of a refinement; its joints are in `Estimator::start_q`, and when it comes from
+/// the initializer its alternatives in `Estimator::init_out`.
+#[derive(Debug, Clone, Copy)]
 struct Start {
-    joints: Vec<f64>,
     camera_from_base: Isometry3<f64>,
-    /// The initializer's other hypotheses (the refinement starts from the best of all by
-    /// its objective).
-    alternatives: Vec<(Vec<f64>, Isometry3<f64>)>,
-    observed: Vec<bool>,
+    from_initializer: bool,
     rms_px: f64,
     hypotheses: usize,
     ms: f64,
 }
 
 impl Estimator {
-    /// Load the robot and its weights and, when `config.iterations > 0`, open the GPU and
-    /// build the renderer (no adapter is an error here, not at the first image).
+    /// Load the robot and its weights and, when `config.iterations > 0`, open the renderer
+    /// (with the GPU backend, no adapter is an error here, not at the first image).
     pub fn new(config: EstimatorConfig) -> Result<Self, Error> {
         let robot = Robot::load(&config.urdf, config.keypoints.as_deref())?;
         Self::with_robot(robot, config)
@@ -231,7 +265,17 @@ impl Estimator {
             },
         )?;
         let data = KinematicsData::new(&robot.model);
+        let dof = robot.model.dof();
+        let k = robot.keypoint_links.len();
         let mut est = Self {
+            init_out: init.empty_estimate(),
+            report: RefineReport::default(),
+            scores: Vec::with_capacity(8),
+            start_q: Vec::with_capacity(dof),
+            prev_q: Vec::with_capacity(dof),
+            pnp_points: Vec::with_capacity(k),
+            pnp_pixels: Vec::with_capacity(k),
+            fresh: Estimate::default(),
             robot,
             init,
             refiner: None,
@@ -258,7 +302,7 @@ impl Estimator {
         &mut self.config
     }
 
-    /// The GPU adapter the refiner renders on, once built.
+    /// The adapter (or CPU rasterizer) the refiner renders on, once built.
     pub fn adapter(&self) -> Option<String> {
         self.refiner.as_ref().map(Refiner::adapter)
     }
@@ -275,7 +319,7 @@ impl Estimator {
 
     /// Joints the keypoints determine, with or without a calibrated camera.
     pub fn keypoint_observed(&self, camera_known: bool) -> Vec<bool> {
-        self.init.observed_joints(camera_known)
+        self.init.observed_joints(camera_known).to_vec()
     }
 
     fn ensure_refiner(&mut self) -> Result<&mut Refiner, Error> {
@@ -287,11 +331,19 @@ impl Estimator {
 
     /// Estimate joints and camera pose with `config.iterations` refinement iterations.
     pub fn estimate(&mut self, obs: &Observation) -> Result<Estimate, Error> {
-        let k = self.config.iterations;
-        Ok(self
-            .estimate_at(obs, &[k])?
-            .pop()
-            .expect("one result per count"))
+        let mut out = Estimate::default();
+        self.estimate_into(obs, &mut out)?;
+        Ok(out)
+    }
+
+    /// [`Self::estimate`] into `out`, reusing its buffers: what a control loop calls. After a
+    /// first call (warm-up), the same kind of observation costs no heap allocation with the
+    /// CPU renderer (the wgpu backend allocates inside wgpu on every submission). On an error
+    /// `out`'s contents are unspecified.
+    pub fn estimate_into(&mut self, obs: &Observation, out: &mut Estimate) -> Result<(), Error> {
+        self.validate(obs)?;
+        let start = self.start(obs)?;
+        self.refine_from(obs, &start, self.config.iterations, out)
     }
 
     /// One estimate per iteration count, all from the same start (evaluation's
@@ -305,7 +357,9 @@ impl Estimator {
         let start = self.start(obs)?;
         let mut out = Vec::with_capacity(iterations.len());
         for &k in iterations {
-            out.push(self.refine_from(obs, &start, k)?);
+            let mut e = Estimate::default();
+            self.refine_from(obs, &start, k, &mut e)?;
+            out.push(e);
         }
         Ok(out)
     }
@@ -315,45 +369,73 @@ impl Estimator {
         obs: &Observation,
         start: &Start,
         iterations: usize,
-    ) -> Result<Estimate, Error> {
-        let mut est = Estimate {
-            joints: start.joints.clone(),
-            camera_from_base: start.camera_from_base,
-            observed: start.observed.clone(),
-            iterations,
-            objective: Vec::new(),
-            iou_initial: None,
-            iou_final: None,
-            refined_on: RefinedOn::Nothing,
-            reprojection_rms_px: start.rms_px,
-            hypotheses: start.hypotheses,
-            keypoint_rms_px: f64::NAN,
-            source: Source::Initialized,
-            joint_velocity: vec![0.0; start.joints.len()],
-            timing: Timing {
-                initializer_ms: start.ms,
-                refine_ms: 0.0,
-            },
+        est: &mut Estimate,
+    ) -> Result<(), Error> {
+        let camera_known = obs.camera_from_base.is_some();
+        est.joints.clear();
+        est.joints.extend_from_slice(&self.start_q);
+        est.camera_from_base = start.camera_from_base;
+        est.observed.clear();
+        est.observed
+            .extend_from_slice(self.init.observed_joints(camera_known));
+        est.iterations = iterations;
+        est.objective.clear();
+        est.iou_initial = None;
+        est.iou_final = None;
+        est.refined_on = RefinedOn::Nothing;
+        est.reprojection_rms_px = start.rms_px;
+        est.hypotheses = start.hypotheses;
+        est.keypoint_rms_px = f64::NAN;
+        est.source = Source::Initialized;
+        est.joint_velocity.clear();
+        est.joint_velocity.resize(self.start_q.len(), 0.0);
+        est.timing = Timing {
+            initializer_ms: start.ms,
+            refine_ms: 0.0,
         };
         if iterations == 0 {
-            est.keypoint_rms_px = self.keypoint_rms(obs, &est.joints, &est.camera_from_base)?;
-            return Ok(est);
+            est.keypoint_rms_px = keypoint_rms(
+                &self.robot,
+                &mut self.data,
+                obs,
+                &est.joints,
+                &est.camera_from_base,
+            )?;
+            return Ok(());
         }
         let t = Instant::now();
-        let refiner = self.ensure_refiner()?;
+        self.ensure_refiner()?;
+        let refiner = self.refiner.as_mut().expect("built");
         let robs = edmpose_refine::Observation {
             mask: obs.mask,
             pixels: obs.pixels,
             intrinsics: obs.intrinsics,
-            camera_known: obs.camera_from_base.is_some(),
+            camera_known,
         };
         // With a mask, the silhouette chooses among the initializer's hypotheses.
-        let (mut q0, mut pose0) = (&start.joints, &start.camera_from_base);
-        if obs.mask.is_some() && !start.alternatives.is_empty() {
-            let mut all = Vec::with_capacity(1 + start.alternatives.len());
-            all.push((start.joints.clone(), start.camera_from_base));
-            all.extend(start.alternatives.iter().cloned());
-            let scores = refiner.score_starts(&robs, &all)?;
+        let alternatives = if start.from_initializer {
+            self.init_out.alternatives.as_slice()
+        } else {
+            &[]
+        };
+        let q_start = self.start_q.as_slice();
+        let hypothesis = |k: usize| {
+            if k == 0 {
+                Hypothesis {
+                    joints: q_start,
+                    camera_from_base: start.camera_from_base,
+                }
+            } else {
+                Hypothesis {
+                    joints: &alternatives[k - 1].joints,
+                    camera_from_base: alternatives[k - 1].camera_from_base,
+                }
+            }
+        };
+        let mut chosen = 0;
+        if obs.mask.is_some() && !alternatives.is_empty() {
+            refiner.score_starts(&robs, 1 + alternatives.len(), hypothesis, &mut self.scores)?;
+            let scores = &self.scores;
             let best = (0..scores.len())
                 .min_by(|&a, &b| scores[a].total_cmp(&scores[b]))
                 .unwrap_or(0);
@@ -361,28 +443,40 @@ impl Estimator {
             // fits differ only by a near-invisible split, e.g. at a singularity, the raw
             // silhouette scores are a coin flip).
             if best > 0 && scores[best] < ALTERNATIVE_MARGIN * scores[0] {
-                (q0, pose0) = (
-                    &start.alternatives[best - 1].0,
-                    &start.alternatives[best - 1].1,
-                );
+                chosen = best;
             }
         }
-        let report = refiner.refine(&robs, q0, pose0, iterations)?;
+        let h0 = hypothesis(chosen);
+        refiner.refine_into(
+            &robs,
+            h0.joints,
+            &h0.camera_from_base,
+            iterations,
+            &mut self.report,
+        )?;
         est.timing.refine_ms = t.elapsed().as_secs_f64() * 1e3;
-        est.joints = report.joints;
+        let report = &self.report;
+        est.joints.clear();
+        est.joints.extend_from_slice(&report.joints);
         est.camera_from_base = report.camera_from_base;
-        est.objective = report.objective;
+        est.objective.extend_from_slice(&report.objective);
         if report.used_mask {
             // Every chain joint moves the silhouette.
-            est.observed = vec![true; est.joints.len()];
+            est.observed.fill(true);
             est.iou_initial = Some(report.iou_initial);
             est.iou_final = Some(report.iou_final);
             est.refined_on = RefinedOn::MaskAndKeypoints;
         } else {
             est.refined_on = RefinedOn::KeypointsOnly;
         }
-        est.keypoint_rms_px = self.keypoint_rms(obs, &est.joints, &est.camera_from_base)?;
-        Ok(est)
+        est.keypoint_rms_px = keypoint_rms(
+            &self.robot,
+            &mut self.data,
+            obs,
+            &est.joints,
+            &est.camera_from_base,
+        )?;
+        Ok(())
     }
 
     /// Track: refine locally from `previous` (`config.track_iterations` iterations, no
@@ -391,75 +485,100 @@ impl Estimator {
     /// `config.lost_keypoint_px`), start again with [`Self::estimate`]; the result says which
     /// ([`Estimate::source`]).
     pub fn track(&mut self, obs: &Observation, previous: &Estimate) -> Result<Estimate, Error> {
+        let mut state = previous.clone();
+        self.track_into(obs, &mut state)?;
+        Ok(state)
+    }
+
+    /// [`Self::track`] in place: `state` holds the previous frame's estimate and becomes this
+    /// frame's, reusing its buffers (no allocation once warm, with the CPU renderer). On an
+    /// error `state` is left as it was (a controller keeps its last estimate).
+    pub fn track_into(&mut self, obs: &Observation, state: &mut Estimate) -> Result<(), Error> {
         self.validate(obs)?;
-        self.robot.model.check_joints(&previous.joints)?;
+        self.robot.model.check_joints(&state.joints)?;
         let t = Instant::now();
-        let pose0 = obs.camera_from_base.unwrap_or(previous.camera_from_base);
+        let pose0 = obs.camera_from_base.unwrap_or(state.camera_from_base);
         let iterations = self.config.track_iterations.max(1);
-        // Constant-velocity prediction, inside the limits.
-        let predicted: Vec<f64> = self
-            .robot
-            .model
-            .joints()
-            .iter()
-            .zip(previous.joints.iter().zip(&previous.joint_velocity))
-            .map(|(j, (q, v))| j.limits.clamp(q + VELOCITY_GAIN * v))
-            .collect();
-        let refiner = self.ensure_refiner()?;
-        let report = refiner.refine_local(
+        self.prev_q.clear();
+        self.prev_q.extend_from_slice(&state.joints);
+        // Constant-velocity prediction, inside the limits (no velocity: none known).
+        self.start_q.clear();
+        for (i, j) in self.robot.model.joints().iter().enumerate() {
+            let v = state.joint_velocity.get(i).copied().unwrap_or(0.0);
+            self.start_q
+                .push(j.limits.clamp(state.joints[i] + VELOCITY_GAIN * v));
+        }
+        self.ensure_refiner()?;
+        let refiner = self.refiner.as_mut().expect("built");
+        refiner.refine_local_into(
             &edmpose_refine::Observation {
                 mask: obs.mask,
                 pixels: obs.pixels,
                 intrinsics: obs.intrinsics,
                 camera_known: obs.camera_from_base.is_some(),
             },
-            &predicted,
+            &self.start_q,
             &pose0,
             iterations,
+            &mut self.report,
         )?;
         let refine_ms = t.elapsed().as_secs_f64() * 1e3;
-        let keypoint_rms_px = self.keypoint_rms(obs, &report.joints, &report.camera_from_base)?;
+        let report = &self.report;
+        let keypoint_rms_px = keypoint_rms(
+            &self.robot,
+            &mut self.data,
+            obs,
+            &report.joints,
+            &report.camera_from_base,
+        )?;
         let lost = keypoint_rms_px > self.config.lost_keypoint_px
             || (report.used_mask && report.iou_final < self.config.lost_iou);
         if lost {
-            let mut e = self.estimate(obs)?;
-            e.source = Source::Reinitialized;
-            e.timing.refine_ms += refine_ms;
-            return Ok(e);
+            // Into a spare estimate, swapped in on success: a failure leaves `state` as it was.
+            let mut fresh = std::mem::take(&mut self.fresh);
+            let result = self.estimate_into(obs, &mut fresh);
+            if result.is_ok() {
+                std::mem::swap(state, &mut fresh);
+                state.source = Source::Reinitialized;
+                state.timing.refine_ms += refine_ms;
+            }
+            self.fresh = fresh;
+            return result;
         }
-        let joint_velocity = report
-            .joints
-            .iter()
-            .zip(&previous.joints)
-            .map(|(a, b)| edmpose_robot::angle_difference(*a, *b))
-            .collect();
-        Ok(Estimate {
-            joint_velocity,
-            observed: if report.used_mask {
-                vec![true; report.joints.len()]
-            } else {
-                previous.observed.clone()
-            },
-            joints: report.joints,
-            camera_from_base: report.camera_from_base,
-            iterations,
-            objective: report.objective,
-            iou_initial: report.used_mask.then_some(report.iou_initial),
-            iou_final: report.used_mask.then_some(report.iou_final),
-            refined_on: if report.used_mask {
-                RefinedOn::MaskAndKeypoints
-            } else {
-                RefinedOn::KeypointsOnly
-            },
-            reprojection_rms_px: f64::NAN,
-            hypotheses: 0,
-            keypoint_rms_px,
-            source: Source::Tracked,
-            timing: Timing {
-                initializer_ms: 0.0,
-                refine_ms,
-            },
-        })
+        state.joint_velocity.clear();
+        state.joint_velocity.extend(
+            report
+                .joints
+                .iter()
+                .zip(&self.prev_q)
+                .map(|(a, b)| edmpose_robot::angle_difference(*a, *b)),
+        );
+        if report.used_mask {
+            state.observed.clear();
+            state.observed.resize(report.joints.len(), true);
+        }
+        state.joints.clear();
+        state.joints.extend_from_slice(&report.joints);
+        state.camera_from_base = report.camera_from_base;
+        state.iterations = iterations;
+        state.objective.clear();
+        state.objective.extend_from_slice(&report.objective);
+        state.iou_initial = report.used_mask.then_some(report.iou_initial);
+        state.iou_final = report.used_mask.then_some(report.iou_final);
+        state.refined_on = if report.used_mask {
+            RefinedOn::MaskAndKeypoints
+        } else {
+            RefinedOn::KeypointsOnly
+        };
+        state.reprojection_rms_px = f64::NAN;
+        state.hypotheses = 0;
+        state.keypoint_rms_px = keypoint_rms_px;
+        state.source = Source::Tracked;
+        state.timing = Timing {
+            initializer_ms: 0.0,
+            refine_ms,
+        };
+        Ok(())
     }
 
     /// Reject what no stage can use: a keypoint list of the wrong length, non-finite pixels.
@@ -487,109 +606,97 @@ impl Estimator {
         Ok(())
     }
 
-    /// RMS reprojection error of `joints`' keypoints over the present ones, pixels (∞ when a
-    /// keypoint falls behind the camera).
-    fn keypoint_rms(
-        &mut self,
-        obs: &Observation,
-        joints: &[f64],
-        camera_from_base: &Isometry3<f64>,
-    ) -> Result<f64, Error> {
-        forward_kinematics(&self.robot.model, &mut self.data, joints)?;
-        let (mut sum, mut n) = (0.0, 0usize);
-        for (p, &l) in obs.pixels.iter().zip(&self.robot.keypoint_links) {
-            let Some(p) = p else { continue };
-            let c = camera_from_base * self.data.link_origin(l);
-            if c.z <= 1e-6 {
-                return Ok(f64::INFINITY);
-            }
-            sum += (obs.intrinsics.project(&c) - p).norm_squared();
-            n += 1;
-        }
-        Ok(if n == 0 {
-            f64::NAN
-        } else {
-            (sum / n as f64).sqrt()
-        })
-    }
-
-    /// The refinement's start, by `config.init`.
+    /// The refinement's start, by `config.init`: its joints into `start_q`.
     fn start(&mut self, obs: &Observation) -> Result<Start, Error> {
         let t = Instant::now();
-        let camera_known = obs.camera_from_base.is_some();
-        let observed = self.init.observed_joints(camera_known);
         let input = KeypointInput {
             pixels: obs.pixels,
             intrinsics: obs.intrinsics,
             camera_from_base: obs.camera_from_base,
         };
+        self.start_q.clear();
         if self.config.init == InitMode::Regressor {
-            let e = self.init.estimate(&input)?;
+            self.init.estimate_into(&input, &mut self.init_out)?;
+            let e = &self.init_out;
+            self.start_q.extend_from_slice(&e.joints);
             return Ok(Start {
-                alternatives: e
-                    .alternatives
-                    .into_iter()
-                    .map(|a| (a.joints, a.camera_from_base))
-                    .collect(),
-                joints: e.joints,
                 camera_from_base: e.camera_from_base,
-                observed: e.observed,
+                from_initializer: true,
                 rms_px: e.reprojection_rms_px,
                 hypotheses: e.hypotheses,
                 ms: t.elapsed().as_secs_f64() * 1e3,
             });
         }
-        let joints: Vec<f64> = match self.config.init {
+        match self.config.init {
             InitMode::Random { seed } => {
                 let mut rng = SplitMix64(seed ^ hash_pixels(obs.pixels));
-                self.robot
-                    .model
-                    .joints()
-                    .iter()
-                    .map(|j| {
+                self.start_q
+                    .extend(self.robot.model.joints().iter().map(|j| {
                         let (lo, hi) = j.limits.search_range();
                         lo + (hi - lo) * rng.next_f64()
-                    })
-                    .collect()
+                    }));
             }
             _ => self
-                .robot
-                .model
-                .joints()
-                .iter()
-                .map(|j| {
+                .start_q
+                .extend(self.robot.model.joints().iter().map(|j| {
                     let (lo, hi) = j.limits.search_range();
                     0.5 * (lo + hi)
-                })
-                .collect(),
-        };
+                })),
+        }
         let camera_from_base = match obs.camera_from_base {
             Some(p) => p,
-            None => self.pnp(&joints, obs)?,
+            None => self.pnp_of_start(obs)?,
         };
         Ok(Start {
-            alternatives: Vec::new(),
-            joints,
             camera_from_base,
-            observed,
+            from_initializer: false,
             rms_px: f64::NAN,
             hypotheses: 1,
             ms: t.elapsed().as_secs_f64() * 1e3,
         })
     }
 
-    /// The camera pose that best reprojects `joints`' keypoints onto the observed ones.
-    fn pnp(&mut self, joints: &[f64], obs: &Observation) -> Result<Isometry3<f64>, Error> {
-        forward_kinematics(&self.robot.model, &mut self.data, joints)?;
-        let (mut pts, mut px) = (Vec::new(), Vec::new());
+    /// The camera pose that best reprojects the start joints' keypoints onto the observed
+    /// ones.
+    fn pnp_of_start(&mut self, obs: &Observation) -> Result<Isometry3<f64>, Error> {
+        forward_kinematics(&self.robot.model, &mut self.data, &self.start_q)?;
+        self.pnp_points.clear();
+        self.pnp_pixels.clear();
         for (p, &l) in obs.pixels.iter().zip(&self.robot.keypoint_links) {
             if let Some(p) = p {
-                pts.push(self.data.link_origin(l));
-                px.push(*p);
+                self.pnp_points.push(self.data.link_origin(l));
+                self.pnp_pixels.push(*p);
             }
         }
-        Ok(solve_pnp(&pts, &px, obs.intrinsics)?.camera_from_base)
+        Ok(solve_pnp(&self.pnp_points, &self.pnp_pixels, obs.intrinsics)?.camera_from_base)
     }
+}
+
+/// RMS reprojection error of `joints`' keypoints over the present ones, pixels (∞ when a
+/// keypoint falls behind the camera).
+fn keypoint_rms(
+    robot: &Robot,
+    data: &mut KinematicsData,
+    obs: &Observation,
+    joints: &[f64],
+    camera_from_base: &Isometry3<f64>,
+) -> Result<f64, Error> {
+    forward_kinematics(&robot.model, data, joints)?;
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (p, &l) in obs.pixels.iter().zip(&robot.keypoint_links) {
+        let Some(p) = p else { continue };
+        let c = camera_from_base * data.link_origin(l);
+        if c.z <= 1e-6 {
+            return Ok(f64::INFINITY);
+        }
+        sum += (obs.intrinsics.project(&c) - p).norm_squared();
+        n += 1;
+    }
+    Ok(if n == 0 {
+        f64::NAN
+    } else {
+        (sum / n as f64).sqrt()
+    })
 }
 
 /// An initializer alternative replaces its best fit as the refinement's start only when its

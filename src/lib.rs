@@ -168,7 +168,7 @@ impl Robot {
             &meshes,
             self.keypoint_links.clone(),
             init.aliases().to_vec(),
-            init.observed_joints(true),
+            init.observed_joints(true).to_vec(),
             init.gauge_joints().to_vec(),
             config,
         )?)

@@ -768,7 +768,6 @@ fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<()> 
             "iterations": n_iter,
             "init": init.as_str(),
             "solver": args.solver,
-            "renderer": estimator.adapter(),
             "timing_ms": {
                 "initializer": est.timing.initializer_ms,
                 "refine": est.timing.refine_ms,
@@ -777,6 +776,7 @@ fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<()> 
             },
         });
         if n_iter > 0 {
+            out["renderer"] = serde_json::json!(estimator.adapter());
             out["objective"] = serde_json::json!(est.objective);
             out["refined_on"] = serde_json::json!(est.refined_on.as_str());
             if let (Some(a), Some(b)) = (est.iou_initial, est.iou_final) {

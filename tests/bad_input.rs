@@ -472,4 +472,25 @@ fn no_gpu_adapter_is_a_clear_error() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // Nor does the refinement on the CPU rasterizer.
+    let out = Command::new(env!("CARGO_BIN_EXE_edmpose"))
+        .args([
+            "estimate",
+            "--frame",
+            fixture("realsense/000000.json").to_str().unwrap(),
+            "--renderer",
+            "cpu",
+            "--iterations",
+            "1",
+            "--mask-row-offset",
+            "1",
+        ])
+        .env("WGPU_BACKEND", "metal")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

@@ -8,7 +8,9 @@
 //! Each iteration renders its trial steps in one batch and keeps the best, so the objective
 //! never increases. After the first alignment, the initializer's exact aliases, the unobserved
 //! joint (in a magnified view of the tip) and, with an unknown camera, the joint-1 gauge are
-//! searched by batched renders. It owns its renderer and buffers ([`Refiner`]).
+//! searched by batched renders. It owns its renderer and buffers ([`Refiner`]); with the CPU
+//! renderer, [`Refiner::refine_into`] and [`Refiner::refine_local_into`] allocate nothing once
+//! warm.
 
 pub mod dt;
 mod refiner;

@@ -1,9 +1,11 @@
 //! The refiner.
 
 use edmpose_geometry::keypoint_fit::{
-    apply_step, fit_keypoints, keypoint_residuals, FitOptions, FitWorkspace, KeypointObservation,
+    apply_step_into, damped_step, fit_keypoints_in, FitOptions, FitWorkspace, KeypointObservation,
 };
-use edmpose_geometry::{apply_alias, wrap_into_limits, PinholeIntrinsics};
+use edmpose_geometry::{
+    apply_alias_into, wrap_into_limits, PinholeIntrinsics, StateList as States,
+};
 use edmpose_render::{
     BackendKind, Hypothesis, Readback, RenderBackend, RenderError, RenderOutput, SilhouetteRenderer,
 };
@@ -151,6 +153,20 @@ pub struct RefineReport {
     pub used_mask: bool,
 }
 
+impl Default for RefineReport {
+    /// An empty report, for [`Refiner::refine_into`] to fill.
+    fn default() -> Self {
+        Self {
+            joints: Vec::new(),
+            camera_from_base: Isometry3::identity(),
+            objective: Vec::new(),
+            iou_initial: f64::NAN,
+            iou_final: f64::NAN,
+            used_mask: false,
+        }
+    }
+}
+
 /// Render-and-compare refinement; owns its renderer and buffers.
 pub struct Refiner {
     renderer: SilhouetteRenderer,
@@ -160,9 +176,6 @@ pub struct Refiner {
     aliases: Vec<usize>,
     /// Joints the keypoints observe (others get multi-starts).
     observed: Vec<bool>,
-    /// Joints that are a gauge of the camera pose for the keypoints (swept when the camera
-    /// is unknown).
-    gauge: Vec<bool>,
     config: RefineConfig,
     data: KinematicsData,
     ws: DtWorkspace,
@@ -173,7 +186,10 @@ pub struct Refiner {
     zoom_sdt: Vec<f64>,
     zoom_contour: Vec<usize>,
     /// Keypoint residual buffers and the all-fixed options of [`Self::keypoint_cost`].
-    kp_ws: FitWorkspace,
+    /// Per camera mode (index `usize::from(free pose)`), so alternating calibrated and
+    /// uncalibrated frames resizes nothing: the keypoint residual buffers, the keypoint fit's.
+    kp_ws: [FitWorkspace; 2],
+    kp_fit_ws: [FitWorkspace; 2],
     kp_fixed: FitOptions,
     /// The image-resolution mask `observed_mask`/`sdt` were computed from.
     last_mask: Vec<bool>,
@@ -183,12 +199,80 @@ pub struct Refiner {
     render_sdt: Vec<f64>,
     outputs: Vec<RenderOutput>,
     jac: Vec<Vector3<f64>>,
+    /// The unobserved joints, and the joints that are a gauge of the camera pose for the
+    /// keypoints (swept when the camera is unknown), by index.
+    unobserved: Vec<usize>,
+    gauges: Vec<usize>,
+    /// Scratch of a search: its candidates, the states they vary (the estimate and its
+    /// aliases), their objectives; a refinement's trial steps; the tip search's choice.
+    cands: States,
+    bases: States,
+    values: Vec<f64>,
+    trials: States,
+    chosen: Vec<f64>,
+    /// The linear system of an iteration, the damped solve's factor and step, one Jacobian
+    /// row per camera mode; the tip polish's reduced system.
+    /// (Per camera mode, as `kp_ws`.)
+    sys_h: [DMatrix<f64>; 2],
+    sys_g: [DVector<f64>; 2],
+    factor: [DMatrix<f64>; 2],
+    step: [DVector<f64>; 2],
+    rows: [DVector<f64>; 2],
+    tip_h: DMatrix<f64>,
+    tip_g: DVector<f64>,
+    sub_h: DMatrix<f64>,
+    sub_g: DVector<f64>,
+    sub_step: DVector<f64>,
+    sub_factor: DMatrix<f64>,
+    /// Keypoint-fit options: everything free (the GN system), the observed joints free
+    /// (refinement without a mask).
+    kp_all_free: FitOptions,
+    kp_observed: FitOptions,
+    all_joints: Vec<usize>,
 }
 
 const BATCH: u32 = 8;
 
-/// A scored start: objective, joints, camera pose.
-type Candidate = (f64, Vec<f64>, Isometry3<f64>);
+/// Entries `range` (at most [`BATCH`]) of `states` as render hypotheses.
+fn hypotheses(states: &States, range: std::ops::Range<usize>) -> Batch<'_> {
+    let mut b = Batch::default();
+    for k in range {
+        b.push(states.joints(k), states.pose(k));
+    }
+    b
+}
+
+/// Up to [`BATCH`] hypotheses on the stack.
+struct Batch<'a> {
+    hyps: [Hypothesis<'a>; BATCH as usize],
+    len: usize,
+}
+
+impl Default for Batch<'_> {
+    fn default() -> Self {
+        Self {
+            hyps: [Hypothesis {
+                joints: &[],
+                camera_from_base: Isometry3::identity(),
+            }; BATCH as usize],
+            len: 0,
+        }
+    }
+}
+
+impl<'a> Batch<'a> {
+    fn push(&mut self, joints: &'a [f64], camera_from_base: Isometry3<f64>) {
+        self.hyps[self.len] = Hypothesis {
+            joints,
+            camera_from_base,
+        };
+        self.len += 1;
+    }
+
+    fn as_slice(&self) -> &[Hypothesis<'a>] {
+        &self.hyps[..self.len]
+    }
+}
 
 impl std::fmt::Debug for Refiner {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -196,10 +280,6 @@ impl std::fmt::Debug for Refiner {
             .field("renderer", &self.renderer)
             .finish()
     }
-}
-
-struct Eval {
-    objective: f64,
 }
 
 /// The objective's weights: the silhouette term's scale (the start's contour size) and the
@@ -257,7 +337,38 @@ impl Refiner {
             BATCH,
         )?;
         let n = (config.width * config.height) as usize;
+        let dof = model.dof();
+        let cols = dof + 6;
         Ok(Self {
+            unobserved: (0..dof).filter(|&i| !observed[i]).collect(),
+            gauges: (0..dof).filter(|&i| gauge[i]).collect(),
+            cands: States::default(),
+            bases: States::default(),
+            values: Vec::new(),
+            trials: States::default(),
+            chosen: vec![0.0; dof],
+            sys_h: [DMatrix::zeros(dof, dof), DMatrix::zeros(cols, cols)],
+            sys_g: [DVector::zeros(dof), DVector::zeros(cols)],
+            factor: [DMatrix::zeros(dof, dof), DMatrix::zeros(cols, cols)],
+            step: [DVector::zeros(dof), DVector::zeros(cols)],
+            rows: [DVector::zeros(dof), DVector::zeros(cols)],
+            tip_h: DMatrix::zeros(0, 0),
+            tip_g: DVector::zeros(0),
+            sub_h: DMatrix::zeros(0, 0),
+            sub_g: DVector::zeros(0),
+            sub_step: DVector::zeros(0),
+            sub_factor: DMatrix::zeros(0, 0),
+            kp_all_free: FitOptions {
+                free_joints: vec![true; dof],
+                free_pose: false,
+                iterations: 0,
+            },
+            kp_observed: FitOptions {
+                free_joints: observed.clone(),
+                free_pose: false,
+                iterations: 1,
+            },
+            all_joints: (0..dof).collect(),
             renderer,
             data: KinematicsData::new(model),
             jac: vec![Vector3::zeros(); model.dof()],
@@ -265,14 +376,14 @@ impl Refiner {
             keypoint_links,
             aliases,
             observed,
-            gauge,
             ws: DtWorkspace::default(),
             observed_mask: vec![false; n],
             sdt: vec![0.0; n],
             zoom_mask: vec![false; n],
             zoom_sdt: vec![0.0; n],
             zoom_contour: Vec::new(),
-            kp_ws: FitWorkspace::default(),
+            kp_ws: Default::default(),
+            kp_fit_ws: Default::default(),
             kp_fixed: FitOptions {
                 free_joints: vec![false; model.dof()],
                 free_pose: false,
@@ -369,32 +480,25 @@ impl Refiner {
         self.silhouette_cost_on(k, &self.sdt)
     }
 
-    /// Render up to [`BATCH`] `candidates` (joints at `pose`) through `cam` and return the
-    /// index of the one with the lowest [`Self::symmetric_cost`] against `sdt` and
-    /// `observed_contour`.
+    /// Render up to [`BATCH`] `candidates` through `cam` and return the index of the one with
+    /// the lowest [`Self::symmetric_cost`] against `sdt` and `observed_contour`.
     fn best_in_view(
         &mut self,
         cam: &PinholeIntrinsics,
-        pose: &Isometry3<f64>,
-        candidates: &[Vec<f64>],
+        candidates: &States,
         sdt: &[f64],
         observed_contour: &[usize],
     ) -> Result<usize, RefineError> {
-        let hyps: Vec<Hypothesis> = candidates
-            .iter()
-            .map(|c| Hypothesis {
-                joints: c,
-                camera_from_base: *pose,
-            })
-            .collect();
+        let n = candidates.len();
+        let hyps = hypotheses(candidates, 0..n);
         self.renderer.render(
             cam,
-            &hyps,
-            &mut self.outputs[..hyps.len()],
+            hyps.as_slice(),
+            &mut self.outputs[..n],
             Readback::Silhouette,
         )?;
         let mut best = (f64::INFINITY, 0usize);
-        for c in 0..hyps.len() {
+        for c in 0..n {
             let cost = self.symmetric_cost(c, sdt, observed_contour);
             if cost < best.0 {
                 best = (cost, c);
@@ -477,9 +581,14 @@ impl Refiner {
             pixels: obs.pixels,
             intrinsics: obs.intrinsics,
         };
-        let r =
-            self.kp_ws
-                .residuals(&self.model, &mut self.data, &kobs, q, pose, &self.kp_fixed)?;
+        let r = self.kp_ws[usize::from(!obs.camera_known)].residuals(
+            &self.model,
+            &mut self.data,
+            &kobs,
+            q,
+            pose,
+            &self.kp_fixed,
+        )?;
         Ok(0.5 * r.norm_squared())
     }
 
@@ -492,54 +601,69 @@ impl Refiner {
         pose0: &Isometry3<f64>,
         iterations: usize,
     ) -> Result<RefineReport, RefineError> {
-        self.refine_with(obs, q0, pose0, iterations, true)
+        let mut report = RefineReport::default();
+        self.refine_with(obs, q0, pose0, iterations, true, &mut report)?;
+        Ok(report)
     }
 
-    /// The refinement objective of each of `starts` (joints, camera pose) against the
-    /// observation, rendered in batches, with the weights the refinement of the first would
-    /// use: to choose where to refine from among the initializer's hypotheses. Without a
-    /// mask, the keypoint term alone.
-    pub fn score_starts(
+    /// [`Self::refine`] into `report`, reusing its buffers: after the first call with a given
+    /// robot, image and camera mode, a refinement allocates nothing.
+    pub fn refine_into(
         &mut self,
         obs: &Observation,
-        starts: &[(Vec<f64>, Isometry3<f64>)],
-    ) -> Result<Vec<f64>, RefineError> {
+        q0: &[f64],
+        pose0: &Isometry3<f64>,
+        iterations: usize,
+        report: &mut RefineReport,
+    ) -> Result<(), RefineError> {
+        self.refine_with(obs, q0, pose0, iterations, true, report)
+    }
+
+    /// The refinement objective of each of the `count` starts `start(0..count)` against the
+    /// observation, rendered in batches, with the weights the refinement of the first would
+    /// use, into `out` (one per start): to choose where to refine from among the
+    /// initializer's hypotheses. Without a mask, the keypoint term alone.
+    pub fn score_starts<'a>(
+        &mut self,
+        obs: &Observation,
+        count: usize,
+        start: impl Fn(usize) -> Hypothesis<'a>,
+        out: &mut Vec<f64>,
+    ) -> Result<(), RefineError> {
+        out.clear();
         let Some(mask) = obs.mask else {
-            return starts
-                .iter()
-                .map(|(q, p)| self.keypoint_cost(obs, q, p))
-                .collect();
+            for k in 0..count {
+                let h = start(k);
+                out.push(self.keypoint_cost(obs, h.joints, &h.camera_from_base)?);
+            }
+            return Ok(());
         };
         self.set_mask(mask, obs.intrinsics)?;
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
-        let mut out = Vec::with_capacity(starts.len());
         let mut weights: Option<Weights> = None;
-        for group in starts.chunks(BATCH as usize) {
-            for (q, _) in group {
-                self.model.check_joints(q)?;
+        for first in (0..count).step_by(BATCH as usize) {
+            let end = (first + BATCH as usize).min(count);
+            let mut batch = Batch::default();
+            for k in first..end {
+                let h = start(k);
+                self.model.check_joints(h.joints)?;
+                batch.push(h.joints, h.camera_from_base);
             }
-            let hyps: Vec<Hypothesis> = group
-                .iter()
-                .map(|(q, p)| Hypothesis {
-                    joints: q,
-                    camera_from_base: *p,
-                })
-                .collect();
             self.renderer.render(
                 &cam,
-                &hyps,
-                &mut self.outputs[..hyps.len()],
+                batch.as_slice(),
+                &mut self.outputs[..end - first],
                 Readback::Silhouette,
             )?;
-            for (k, (q, p)) in group.iter().enumerate() {
+            for (k, h) in batch.as_slice().iter().enumerate() {
                 let (s, n_c) = self.silhouette_cost(k);
                 let balance = self.config.keypoint_balance;
                 let w = *weights.get_or_insert_with(|| Weights::new(n_c, balance, n_kp));
-                out.push(w.objective(s, self.keypoint_cost(obs, q, p)?));
+                out.push(w.objective(s, self.keypoint_cost(obs, h.joints, &h.camera_from_base)?));
             }
         }
-        Ok(out)
+        Ok(())
     }
 
     /// The gradient of the refinement objective at (`q`, `pose`) as `solver` sees it:
@@ -560,11 +684,14 @@ impl Refiner {
             w,
             objective: f0,
         } = self.begin(obs, mask, q, pose)?;
-        let (_, g) = match solver {
+        match solver {
             Solver::GaussNewton => self.gn_system(obs, &cam, q, pose, w)?,
             Solver::FiniteDifference => self.fd_system(obs, &cam, q, pose, w, f0)?,
         };
-        Ok(g.iter().copied().collect())
+        Ok(self.sys_g[usize::from(!obs.camera_known)]
+            .iter()
+            .copied()
+            .collect())
     }
 
     /// Take the mask, render the start fully into slot 0 and fix the weights: keypoints
@@ -601,7 +728,21 @@ impl Refiner {
         pose0: &Isometry3<f64>,
         iterations: usize,
     ) -> Result<RefineReport, RefineError> {
-        self.refine_with(obs, q0, pose0, iterations, false)
+        let mut report = RefineReport::default();
+        self.refine_with(obs, q0, pose0, iterations, false, &mut report)?;
+        Ok(report)
+    }
+
+    /// [`Self::refine_local`] into `report`, reusing its buffers (no allocation once warm).
+    pub fn refine_local_into(
+        &mut self,
+        obs: &Observation,
+        q0: &[f64],
+        pose0: &Isometry3<f64>,
+        iterations: usize,
+        report: &mut RefineReport,
+    ) -> Result<(), RefineError> {
+        self.refine_with(obs, q0, pose0, iterations, false, report)
     }
 
     fn refine_with(
@@ -611,10 +752,11 @@ impl Refiner {
         pose0: &Isometry3<f64>,
         iterations: usize,
         global: bool,
-    ) -> Result<RefineReport, RefineError> {
+        report: &mut RefineReport,
+    ) -> Result<(), RefineError> {
         self.model.check_joints(q0)?;
         let Some(mask) = obs.mask else {
-            return self.keypoints_only(obs, q0, pose0, iterations);
+            return self.keypoints_only(obs, q0, pose0, iterations, report);
         };
         let Start {
             cam,
@@ -623,14 +765,20 @@ impl Refiner {
         } = self.begin(obs, mask, q0, pose0)?;
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
         let iou_initial = self.iou(0);
-        let mut q = q0.to_vec();
+        let RefineReport {
+            joints: q,
+            objective,
+            ..
+        } = report;
+        q.clear();
+        q.extend_from_slice(q0);
         let mut pose = *pose0;
-        let mut current = Eval { objective: f0 };
-        let mut objective = vec![current.objective];
+        let mut current = f0;
+        objective.clear();
+        objective.push(current);
         let mut mu = 1e-2;
         let free_pose = !obs.camera_known;
         let n = q.len();
-        let cols = n + if free_pose { 6 } else { 0 };
         // The global searches over what keypoints cannot tell (gauge, singular splits, aliases,
         // unobserved joints) run first, before an alignment biases the comparison towards the
         // start; the tip search after one alignment (its zoomed view is centred on the
@@ -646,99 +794,76 @@ impl Refiner {
             (usize::MAX, usize::MAX)
         };
         for it in 0..iterations {
-            if it == restart_at && !obs.camera_known && self.gauge.iter().any(|&g| g) {
-                if let Some((f, qq, pp)) =
-                    self.gauge_sweep(obs, &cam, &q, &pose, w, current.objective)?
-                {
-                    current = Eval { objective: f };
-                    q = qq;
-                    pose = pp;
-                }
-                if let Some((f, qq, pp)) =
-                    self.gauge_fine(obs, mask, &q, &pose, w, current.objective)?
-                {
-                    current = Eval { objective: f };
-                    q = qq;
-                    pose = pp;
-                }
+            if it == restart_at && !obs.camera_known && !self.gauges.is_empty() {
+                self.gauge_sweep(obs, &cam, q, &mut pose, w, &mut current)?;
+                self.gauge_fine(obs, mask, q, &mut pose, w, &mut current)?;
             }
             if it == restart_at {
-                if let Some((f, qq)) =
-                    self.singular_sweep(obs, &cam, &q, &pose, w, current.objective)?
-                {
-                    current = Eval { objective: f };
-                    q = qq;
-                }
-                if let Some((f, qq, pp)) =
-                    self.multi_start(obs, &cam, &q, &pose, w, current.objective)?
-                {
-                    current = Eval { objective: f };
-                    q = qq;
-                    pose = pp;
-                }
+                self.singular_sweep(obs, &cam, q, &pose, w, &mut current)?;
+                self.multi_start(obs, &cam, q, &mut pose, w, &mut current)?;
             }
             if it == tip_at {
-                if let Some((f, qq)) =
-                    self.tip_search(obs, mask, &q, &pose, w, current.objective)?
-                {
-                    current = Eval { objective: f };
-                    q = qq;
-                }
+                self.tip_search(obs, mask, q, &pose, w, &mut current)?;
             }
             // Linearise at the current render (slot 0).
-            let (h, g) = match self.config.solver {
-                Solver::GaussNewton => self.gn_system(obs, &cam, &q, &pose, w)?,
-                Solver::FiniteDifference => {
-                    self.fd_system(obs, &cam, &q, &pose, w, current.objective)?
-                }
-            };
+            match self.config.solver {
+                Solver::GaussNewton => self.gn_system(obs, &cam, q, &pose, w)?,
+                Solver::FiniteDifference => self.fd_system(obs, &cam, q, &pose, w, current)?,
+            }
             // Three damped steps, rendered in one batch.
             let mus = [mu * 0.1, mu, mu * 10.0];
-            let all_joints: Vec<usize> = (0..n).collect();
-            let mut trials: Vec<(Vec<f64>, Isometry3<f64>)> = Vec::with_capacity(3);
+            let mut trials = std::mem::take(&mut self.trials);
+            trials.reset(n);
             for m in mus {
-                let mut d = h.clone();
-                for c in 0..cols {
-                    d[(c, c)] += m * (h[(c, c)] + 1e-6);
+                let slot = usize::from(free_pose);
+                if !damped_step(
+                    &mut self.factor[slot],
+                    &self.sys_h[slot],
+                    &self.sys_g[slot],
+                    m,
+                    1e-6,
+                    &mut self.step[slot],
+                ) {
+                    self.step[slot].fill(0.0);
                 }
-                let step = d
-                    .cholesky()
-                    .map(|c| c.solve(&(-&g)))
-                    .unwrap_or_else(|| DVector::zeros(cols));
-                trials.push(apply_step(
+                let t = trials.push(q, pose);
+                let p = apply_step_into(
                     &self.model,
-                    &q,
+                    q,
                     &pose,
-                    &all_joints,
+                    &self.all_joints,
                     free_pose,
-                    &step,
-                ));
+                    &self.step[slot],
+                    t,
+                );
+                *trials.pose_mut(trials.len() - 1) = p;
             }
-            let hyps: Vec<Hypothesis> = trials
-                .iter()
-                .map(|(q, p)| Hypothesis {
-                    joints: q,
-                    camera_from_base: *p,
-                })
-                .collect();
-            self.renderer
-                .render(&cam, &hyps, &mut self.outputs[1..4], Readback::Silhouette)?;
+            let hyps = hypotheses(&trials, 0..3);
+            self.renderer.render(
+                &cam,
+                hyps.as_slice(),
+                &mut self.outputs[1..4],
+                Readback::Silhouette,
+            )?;
             let mut best: Option<(f64, usize)> = None;
-            for (t, (qt, pt)) in trials.iter().enumerate() {
+            for t in 0..3 {
                 let (s, _) = self.silhouette_cost(1 + t);
-                let f = w.objective(s, self.keypoint_cost(obs, qt, pt)?);
-                if f < current.objective && best.is_none_or(|(b, _)| f < b) {
+                let f = w.objective(
+                    s,
+                    self.keypoint_cost(obs, trials.joints(t), &trials.pose(t))?,
+                );
+                if f < current && best.is_none_or(|(b, _)| f < b) {
                     best = Some((f, t));
                 }
             }
             match best {
                 Some((f, t)) => {
-                    q = trials[t].0.clone();
-                    pose = trials[t].1;
-                    current = Eval { objective: f };
+                    q.copy_from_slice(trials.joints(t));
+                    pose = trials.pose(t);
+                    current = f;
                     // The next linearisation needs the surface points: render the step fully.
                     let accepted = [Hypothesis {
-                        joints: &q,
+                        joints: q,
                         camera_from_base: pose,
                     }];
                     self.renderer
@@ -747,22 +872,21 @@ impl Refiner {
                 }
                 None => mu = (mu * 100.0).min(1e6),
             }
-            objective.push(current.objective);
+            self.trials = trials;
+            objective.push(current);
         }
-        Ok(RefineReport {
-            iou_final: self.iou(0),
-            joints: q,
-            camera_from_base: pose,
-            objective,
-            iou_initial,
-            used_mask: true,
-        })
+        report.iou_final = self.iou(0);
+        report.camera_from_base = pose;
+        report.iou_initial = iou_initial;
+        report.used_mask = true;
+        Ok(())
     }
 
-    /// The Gauss–Newton system `(JᵀWJ, JᵀWr)` at the current render (slot 0): analytic
-    /// Jacobians of the signed distance at every rendered contour pixel (kinematic Jacobian of
-    /// the rendered surface point, projection, distance-transform gradient; Huber weights),
-    /// plus the weighted keypoint reprojection residuals.
+    /// The Gauss–Newton system `(JᵀWJ, JᵀWr)` at the current render (slot 0), into
+    /// `sys_h`, `sys_g`: analytic Jacobians of the signed distance at every rendered contour
+    /// pixel (kinematic Jacobian of the rendered surface point, projection,
+    /// distance-transform gradient; Huber weights), plus the weighted keypoint reprojection
+    /// residuals.
     fn gn_system(
         &mut self,
         obs: &Observation,
@@ -770,15 +894,22 @@ impl Refiner {
         q: &[f64],
         pose: &Isometry3<f64>,
         w: Weights,
-    ) -> Result<(DMatrix<f64>, DVector<f64>), RefineError> {
+    ) -> Result<(), RefineError> {
         let sdt = std::mem::take(&mut self.sdt);
-        let out = self.gn_system_on(obs, cam, &sdt, q, pose, w);
+        let slot = usize::from(!obs.camera_known);
+        let mut h = std::mem::take(&mut self.sys_h[slot]);
+        let mut g = std::mem::take(&mut self.sys_g[slot]);
+        let out = self.gn_system_on(obs, cam, &sdt, q, pose, w, &mut h, &mut g);
         self.sdt = sdt;
+        self.sys_h[slot] = h;
+        self.sys_g[slot] = g;
         out
     }
 
-    /// [`Self::gn_system`] against the signed distances `sdt` seen through `cam` (the full
-    /// view or the zoomed view of the tip); `kp_weight = 0` leaves the keypoints out.
+    /// The Gauss–Newton system into `h`, `g` against the signed distances `sdt` seen through
+    /// `cam` (the full view or the zoomed view of the tip); `kp_weight = 0` leaves the
+    /// keypoints out.
+    #[allow(clippy::too_many_arguments)]
     fn gn_system_on(
         &mut self,
         obs: &Observation,
@@ -787,21 +918,33 @@ impl Refiner {
         q: &[f64],
         pose: &Isometry3<f64>,
         w: Weights,
-    ) -> Result<(DMatrix<f64>, DVector<f64>), RefineError> {
+        h: &mut DMatrix<f64>,
+        g: &mut DVector<f64>,
+    ) -> Result<(), RefineError> {
         let Weights { n_ref, kp_weight } = w;
         let free_pose = !obs.camera_known;
         let n = q.len();
         let cols = n + if free_pose { 6 } else { 0 };
-        let (mut h, mut g) = (
-            DMatrix::<f64>::zeros(cols, cols),
-            DVector::<f64>::zeros(cols),
-        );
+        if h.shape() != (cols, cols) {
+            *h = DMatrix::zeros(cols, cols);
+        }
+        if g.len() != cols {
+            *g = DVector::zeros(cols);
+        }
+        h.fill(0.0);
+        g.fill(0.0);
         forward_kinematics(&self.model, &mut self.data, q)?;
         let (w, hh) = (self.config.width as usize, self.config.height as usize);
         let (_, n_c) = self.silhouette_cost_on(0, sdt);
         let scale = n_ref / n_c.max(1) as f64;
         let rot = pose.rotation.to_rotation_matrix();
-        let mut row = DVector::<f64>::zeros(cols);
+        // One row buffer per camera mode (the tip polish holds the camera, the main loop may
+        // not): neither is resized once warm.
+        let slot = usize::from(free_pose);
+        let mut row = std::mem::take(&mut self.rows[slot]);
+        if row.len() != cols {
+            row = DVector::zeros(cols);
+        }
         for y in 1..hh - 1 {
             for x in 1..w - 1 {
                 if !Self::contour(&self.outputs[0], x, y) {
@@ -846,8 +989,9 @@ impl Refiner {
                 g.axpy(weight * s, &row, 1.0);
             }
         }
+        self.rows[slot] = row;
         if kp_weight == 0.0 {
-            return Ok((h, g));
+            return Ok(());
         }
         // Keypoints.
         let kobs = KeypointObservation {
@@ -855,33 +999,25 @@ impl Refiner {
             pixels: obs.pixels,
             intrinsics: obs.intrinsics,
         };
-        let options = FitOptions {
-            free_joints: vec![true; n],
-            free_pose,
-            iterations: 0,
-        };
-        let mut r = DVector::zeros(0);
-        let mut jk = DMatrix::zeros(0, 0);
-        keypoint_residuals(
+        self.kp_all_free.free_pose = free_pose;
+        let (r, jk) = self.kp_ws[slot].residuals_and_jacobian(
             &self.model,
             &mut self.data,
             &kobs,
             q,
             pose,
-            &options,
-            &mut r,
-            Some(&mut jk),
+            &self.kp_all_free,
         )?;
-        h += jk.transpose() * &jk * kp_weight;
-        g += jk.transpose() * &r * kp_weight;
-        Ok((h, g))
+        h.gemm_tr(kp_weight, jk, jk, 1.0);
+        g.gemv_tr(kp_weight, jk, r, 1.0);
+        Ok(())
     }
 
-    /// The finite-difference baseline on the same objective: central differences of the
-    /// objective along each parameter (all `2·cols` perturbed states rendered in batches)
-    /// give the gradient and the diagonal curvature; the system is that diagonal Newton
-    /// model, with the curvature floored at `|g|/(4h)` where the pixel-quantised objective
-    /// shows none (a step of at most four probe widths).
+    /// The finite-difference baseline on the same objective, into `sys_h`, `sys_g`: central
+    /// differences of the objective along each parameter (all `2·cols` perturbed states
+    /// rendered in batches) give the gradient and the diagonal curvature; the system is that
+    /// diagonal Newton model, with the curvature floored at `|g|/(4h)` where the
+    /// pixel-quantised objective shows none (a step of at most four probe widths).
     fn fd_system(
         &mut self,
         obs: &Observation,
@@ -890,7 +1026,7 @@ impl Refiner {
         pose: &Isometry3<f64>,
         w: Weights,
         f0: f64,
-    ) -> Result<(DMatrix<f64>, DVector<f64>), RefineError> {
+    ) -> Result<(), RefineError> {
         let free_pose = !obs.camera_known;
         let n = q.len();
         let cols = n + if free_pose { 6 } else { 0 };
@@ -903,30 +1039,48 @@ impl Refiner {
                 FD_TRANSLATION_M
             }
         };
-        let all_joints: Vec<usize> = (0..n).collect();
-        let mut states = Vec::with_capacity(2 * cols);
+        let mut states = std::mem::take(&mut self.cands);
+        states.reset(n);
+        let slot = usize::from(free_pose);
+        if self.step[slot].len() != cols {
+            self.step[slot] = DVector::zeros(cols);
+        }
         for c in 0..cols {
             for sign in [1.0, -1.0] {
-                let mut step = DVector::zeros(cols);
-                step[c] = sign * probe(c);
-                states.push(apply_step(
+                self.step[slot].fill(0.0);
+                self.step[slot][c] = sign * probe(c);
+                let t = states.push(q, *pose);
+                let p = apply_step_into(
                     &self.model,
                     q,
                     pose,
-                    &all_joints,
+                    &self.all_joints,
                     free_pose,
-                    &step,
-                ));
+                    &self.step[slot],
+                    t,
+                );
+                *states.pose_mut(states.len() - 1) = p;
             }
         }
-        let values = self.objectives_of(obs, cam, &states, w)?;
-        let mut h = DMatrix::zeros(cols, cols);
-        let mut g = DVector::zeros(cols);
+        let mut values = std::mem::take(&mut self.values);
+        self.objectives_of(obs, cam, &states, w, &mut values)?;
+        if self.sys_h[slot].shape() != (cols, cols) {
+            self.sys_h[slot] = DMatrix::zeros(cols, cols);
+        }
+        if self.sys_g[slot].len() != cols {
+            self.sys_g[slot] = DVector::zeros(cols);
+        }
+        let (h, g) = (&mut self.sys_h[slot], &mut self.sys_g[slot]);
+        h.fill(0.0);
+        g.fill(0.0);
         for c in 0..cols {
             let (fp, fm, d) = (values[2 * c], values[2 * c + 1], probe(c));
             // A probe clamped at a joint limit moved less: use the actual spacing.
             let (dp, dm) = if c < n {
-                (states[2 * c].0[c] - q[c], q[c] - states[2 * c + 1].0[c])
+                (
+                    states.joints(2 * c)[c] - q[c],
+                    q[c] - states.joints(2 * c + 1)[c],
+                )
             } else {
                 (d, d)
             };
@@ -939,7 +1093,9 @@ impl Refiner {
             let curvature = 2.0 * (fp * dm + fm * dp - f0 * span) / (dp * dm * span).max(1e-18);
             h[(c, c)] = curvature.max(g[c].abs() / (4.0 * d)).max(1e-9);
         }
-        Ok((h, g))
+        self.values = values;
+        self.cands = states;
+        Ok(())
     }
 
     /// Set up the magnified view (`config.tip_zoom`) centred on the camera-frame point
@@ -1002,44 +1158,95 @@ impl Refiner {
     /// Choose the unobserved joints (the Panda's joint 7) in a magnified view of the tip link:
     /// at the refinement's resolution a turn of the hand moves it by less than a pixel. The
     /// candidates over each joint's range are scored on their silhouettes in the zoomed view;
-    /// the best is kept if the full objective does not rise.
+    /// the best is kept (written into `q`, `current`) if the full objective does not rise.
     fn tip_search(
         &mut self,
         obs: &Observation,
         mask: &[bool],
-        q: &[f64],
+        q: &mut [f64],
         pose: &Isometry3<f64>,
         w: Weights,
-        current: f64,
-    ) -> Result<Option<(f64, Vec<f64>)>, RefineError> {
-        let unobserved: Vec<usize> = (0..q.len()).filter(|&i| !self.observed[i]).collect();
-        if unobserved.is_empty() || self.config.tip_zoom <= 1.0 {
-            return Ok(None);
+        current: &mut f64,
+    ) -> Result<(), RefineError> {
+        if self.unobserved.is_empty() || self.config.tip_zoom <= 1.0 {
+            return Ok(());
         }
         forward_kinematics(&self.model, &mut self.data, q)?;
         let tip = pose * self.data.link_origin(self.model.tip_link());
         let Some(zoom) = self.zoom_on(obs, mask, &tip) else {
-            return Ok(None);
+            return Ok(());
         };
         let zsdt = std::mem::take(&mut self.zoom_sdt);
         let zcontour = std::mem::take(&mut self.zoom_contour);
+        let mut cands = std::mem::take(&mut self.cands);
+        let mut chosen = std::mem::take(&mut self.chosen);
+        let unobserved = std::mem::take(&mut self.unobserved);
+        let result = self.tip_choose(
+            &zoom,
+            q,
+            pose,
+            &zsdt,
+            &zcontour,
+            &unobserved,
+            &mut cands,
+            &mut chosen,
+        );
+        self.zoom_sdt = zsdt;
+        self.zoom_contour = zcontour;
+        self.cands = cands;
+        self.unobserved = unobserved;
+        if let Err(e) = result {
+            self.chosen = chosen;
+            return Err(e);
+        }
+        // Back to the full view (the zoomed renders used slot 0).
+        let found = self.keep_if_better(obs, (q, pose), (&chosen, pose), w, *current);
+        if let Ok(Some(f)) = found {
+            *current = f;
+            q.copy_from_slice(&chosen);
+        }
+        self.chosen = chosen;
+        found.map(|_| ())
+    }
+
+    /// The tip search in the zoomed view `zoom` (signed distances `zsdt`, contour
+    /// `zcontour`), from `q`: the choice into `chosen`.
+    #[allow(clippy::too_many_arguments)]
+    fn tip_choose(
+        &mut self,
+        zoom: &PinholeIntrinsics,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        zsdt: &[f64],
+        zcontour: &[usize],
+        unobserved: &[usize],
+        cands: &mut States,
+        chosen: &mut Vec<f64>,
+    ) -> Result<(), RefineError> {
         // A 1D sweep per unobserved joint, in chain order (joints nearer the tip see the
         // previous one's choice): the current value and `BATCH − 1` bin centres of a turn,
         // in one batch.
         let k = BATCH as usize - 1;
-        let mut chosen = q.to_vec();
-        for i in unobserved {
-            let mut candidates = vec![chosen.clone()];
-            candidates.extend((0..k).map(|v| self.sweep_joint(&chosen, i, v, k)));
-            let best = self.best_in_view(&zoom, pose, &candidates, &zsdt, &zcontour)?;
-            chosen = candidates.swap_remove(best);
+        let n = q.len();
+        chosen.clear();
+        chosen.extend_from_slice(q);
+        for &i in unobserved {
+            cands.reset(n);
+            cands.push(chosen, *pose);
+            for v in 0..k {
+                let t = cands.push(chosen, *pose);
+                self.sweep_joint(t, i, v, k);
+            }
+            let best = self.best_in_view(zoom, cands, zsdt, zcontour)?;
+            chosen.copy_from_slice(cands.joints(best));
             // Finer: around the winner and around its half turn (the hand's near-symmetry:
             // the two must be compared at the same resolution, not one on the coarse grid).
             let b = chosen[i];
             let l = self.model.joints()[i].limits;
             let d = FINE_STEP_RAD;
             let flip = b + std::f64::consts::PI;
-            let mut fine = vec![chosen.clone()];
+            cands.reset(n);
+            cands.push(chosen, *pose);
             for v in [
                 b - 2.0 * d,
                 b - d,
@@ -1049,97 +1256,104 @@ impl Refiner {
                 flip,
                 flip + d,
             ] {
-                let mut c = chosen.clone();
+                let c = cands.push(chosen, *pose);
                 c[i] = l.clamp(wrap_into_limits(v, &l));
-                fine.push(c);
             }
-            let best = self.best_in_view(&zoom, pose, &fine, &zsdt, &zcontour)?;
-            chosen = fine.swap_remove(best);
+            let best = self.best_in_view(zoom, cands, zsdt, zcontour)?;
+            chosen.copy_from_slice(cands.joints(best));
         }
         // Polish the unobserved joints by Gauss–Newton in the zoomed view, where a degree of
         // the hand is a few pixels (the search's grid is 8°).
-        let unobserved: Vec<usize> = (0..q.len()).filter(|&i| !self.observed[i]).collect();
+        let local_pixels: &[Option<Vector2<f64>>] = &[];
+        let local_intrinsics = *zoom;
         let local = Observation {
+            mask: None,
+            pixels: local_pixels,
+            intrinsics: &local_intrinsics,
             camera_known: true,
-            ..*obs
         };
+        let m = unobserved.len();
+        let mut h = std::mem::take(&mut self.tip_h);
+        let mut g = std::mem::take(&mut self.tip_g);
         for _ in 0..ZOOM_GN_ITERATIONS {
             let hyp = [Hypothesis {
-                joints: &chosen,
+                joints: chosen,
                 camera_from_base: *pose,
             }];
             self.renderer
-                .render(&zoom, &hyp, &mut self.outputs[..1], Readback::All)?;
-            let (c0, n_c) = self.silhouette_cost_on(0, &zsdt);
+                .render(zoom, &hyp, &mut self.outputs[..1], Readback::All)?;
+            let (c0, n_c) = self.silhouette_cost_on(0, zsdt);
             if n_c == 0 {
                 break;
             }
-            let (h, g) = self.gn_system_on(
+            self.gn_system_on(
                 &local,
-                &zoom,
-                &zsdt,
-                &chosen,
+                zoom,
+                zsdt,
+                chosen,
                 pose,
                 Weights {
                     n_ref: n_c as f64,
                     kp_weight: 0.0,
                 },
+                &mut h,
+                &mut g,
             )?;
-            let m = unobserved.len();
-            let mut trials: Vec<Vec<f64>> = Vec::with_capacity(3);
-            for mu in [1e-3, 1e-2, 1e-1] {
-                let mut hs = DMatrix::<f64>::zeros(m, m);
-                let mut gs = DVector::<f64>::zeros(m);
-                for (a, &i) in unobserved.iter().enumerate() {
-                    gs[a] = g[i];
-                    for (b, &k) in unobserved.iter().enumerate() {
-                        hs[(a, b)] = h[(i, k)];
-                    }
-                    hs[(a, a)] += mu * (h[(i, i)] + 1e-6);
+            if self.sub_h.shape() != (m, m) {
+                self.sub_h = DMatrix::zeros(m, m);
+            }
+            if self.sub_g.len() != m {
+                self.sub_g = DVector::zeros(m);
+            }
+            for (a, &i) in unobserved.iter().enumerate() {
+                self.sub_g[a] = g[i];
+                for (b, &k) in unobserved.iter().enumerate() {
+                    self.sub_h[(a, b)] = h[(i, k)];
                 }
-                let Some(step) = hs.cholesky().map(|c| c.solve(&(-&gs))) else {
+            }
+            cands.reset(n);
+            for mu in [1e-3, 1e-2, 1e-1] {
+                if !damped_step(
+                    &mut self.sub_factor,
+                    &self.sub_h,
+                    &self.sub_g,
+                    mu,
+                    1e-6,
+                    &mut self.sub_step,
+                ) {
                     continue;
-                };
-                let mut t = chosen.clone();
+                }
+                let t = cands.push(chosen, *pose);
                 for (a, &i) in unobserved.iter().enumerate() {
                     let l = self.model.joints()[i].limits;
-                    t[i] = l.clamp(chosen[i] + step[a].clamp(-0.2, 0.2));
+                    t[i] = l.clamp(chosen[i] + self.sub_step[a].clamp(-0.2, 0.2));
                 }
-                trials.push(t);
             }
-            if trials.is_empty() {
+            if cands.is_empty() {
                 break;
             }
-            let hyps: Vec<Hypothesis> = trials
-                .iter()
-                .map(|t| Hypothesis {
-                    joints: t,
-                    camera_from_base: *pose,
-                })
-                .collect();
+            let hyps = hypotheses(cands, 0..cands.len());
             self.renderer.render(
-                &zoom,
-                &hyps,
-                &mut self.outputs[1..1 + hyps.len()],
+                zoom,
+                hyps.as_slice(),
+                &mut self.outputs[1..1 + cands.len()],
                 Readback::Silhouette,
             )?;
             let mut best = (c0, None);
-            for k in 0..hyps.len() {
-                let (c, _) = self.silhouette_cost_on(1 + k, &zsdt);
+            for k in 0..cands.len() {
+                let (c, _) = self.silhouette_cost_on(1 + k, zsdt);
                 if c < best.0 {
                     best = (c, Some(k));
                 }
             }
             match best.1 {
-                Some(k) => chosen = trials.swap_remove(k),
+                Some(k) => chosen.copy_from_slice(cands.joints(k)),
                 None => break,
             }
         }
-        self.zoom_sdt = zsdt;
-        self.zoom_contour = zcontour;
-        // Back to the full view (the zoomed renders used slot 0).
-        let found = self.keep_if_better(obs, (q, pose), (&chosen, pose), w, current)?;
-        Ok(found.map(|f| (f, chosen)))
+        self.tip_h = h;
+        self.tip_g = g;
+        Ok(())
     }
 
     /// The gauge, finer: only the base link's shape (which the gauge turn rotates in the
@@ -1147,69 +1361,86 @@ impl Refiner {
     /// refinement's resolution the base is a few dozen pixels. So in a magnified view of the
     /// base (centred between its origin and the first joint), try the current turn and
     /// ±2.8°, ±5.6°, ±11.25° (camera turned back), scored on both directions of contour
-    /// alignment; the winner is kept if the full objective does not rise.
+    /// alignment; the winner is kept (written into `q`, `pose`, `current`) if the full
+    /// objective does not rise.
     fn gauge_fine(
         &mut self,
         obs: &Observation,
         mask: &[bool],
-        q: &[f64],
-        pose: &Isometry3<f64>,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
         w: Weights,
-        current: f64,
-    ) -> Result<Option<Candidate>, RefineError> {
+        current: &mut f64,
+    ) -> Result<(), RefineError> {
         if self.config.tip_zoom <= 1.0 {
-            return Ok(None);
+            return Ok(());
         }
-        let j = self.model.joints().to_vec();
         forward_kinematics(&self.model, &mut self.data, q)?;
         let first = self.data.base_from_joint[0].translation.vector;
-        let centre = pose * Point3::from(0.5 * first);
+        let centre = *pose * Point3::from(0.5 * first);
         let Some(zoom) = self.zoom_on(obs, mask, &centre) else {
-            return Ok(None);
+            return Ok(());
         };
         let zsdt = std::mem::take(&mut self.zoom_sdt);
         let zcontour = std::mem::take(&mut self.zoom_contour);
-        let mut best: (Vec<f64>, Isometry3<f64>) = (q.to_vec(), *pose);
-        let gauges: Vec<usize> = (0..q.len()).filter(|&g| self.gauge[g]).collect();
-        for g in gauges {
+        let mut cands = std::mem::take(&mut self.cands);
+        let mut best = std::mem::take(&mut self.chosen);
+        best.clear();
+        best.extend_from_slice(q);
+        let mut best_pose = *pose;
+        let n = q.len();
+        let mut result = Ok(());
+        for gi in 0..self.gauges.len() {
+            let g = self.gauges[gi];
+            let limits = self.model.joints()[g].limits;
             let axis_frame = self.data.base_from_joint[g];
-            let mut candidates: Vec<(Vec<f64>, Isometry3<f64>)> = vec![best.clone()];
+            cands.reset(n);
+            cands.push(&best, best_pose);
             for deg in [-11.25f64, -5.625, -2.8125, 2.8125, 5.625, 11.25] {
-                let mut t = best.0.clone();
-                let turned = j[g].limits.clamp(best.0[g] + deg.to_radians());
-                let applied = turned - best.0[g];
-                t[g] = turned;
+                let turned = limits.clamp(best[g] + deg.to_radians());
+                let applied = turned - best[g];
                 let about_axis =
                     axis_frame * edmpose_geometry::point_set::rz(applied) * axis_frame.inverse();
-                candidates.push((t, best.1 * about_axis.inverse()));
+                let t = cands.push(&best, best_pose * about_axis.inverse());
+                t[g] = turned;
             }
-            let hyps: Vec<Hypothesis> = candidates
-                .iter()
-                .map(|(c, p)| Hypothesis {
-                    joints: c,
-                    camera_from_base: *p,
-                })
-                .collect();
-            self.renderer.render(
+            let hyps = hypotheses(&cands, 0..cands.len());
+            if let Err(e) = self.renderer.render(
                 &zoom,
-                &hyps,
-                &mut self.outputs[..hyps.len()],
+                hyps.as_slice(),
+                &mut self.outputs[..cands.len()],
                 Readback::Silhouette,
-            )?;
+            ) {
+                result = Err(e.into());
+                break;
+            }
             let mut win = (f64::INFINITY, 0usize);
-            for c in 0..hyps.len() {
+            for c in 0..cands.len() {
                 let cost = self.symmetric_cost(c, &zsdt, &zcontour);
                 if cost < win.0 {
                     win = (cost, c);
                 }
             }
-            best = candidates.swap_remove(win.1);
+            best.copy_from_slice(cands.joints(win.1));
+            best_pose = cands.pose(win.1);
         }
         self.zoom_sdt = zsdt;
         self.zoom_contour = zcontour;
-        // Back to the full view (the zoomed renders used slot 0).
-        let found = self.keep_if_better(obs, (q, pose), (&best.0, &best.1), w, current)?;
-        Ok(found.map(|f| (f, best.0, best.1)))
+        self.cands = cands;
+        if result.is_ok() {
+            // Back to the full view (the zoomed renders used slot 0).
+            match self.keep_if_better(obs, (q, pose), (&best, &best_pose), w, *current) {
+                Ok(Some(f)) => {
+                    *current = f;
+                    q.copy_from_slice(&best);
+                    *pose = best_pose;
+                }
+                Ok(None) => {}
+                Err(e) => result = Err(e),
+            }
+        }
+        self.chosen = best;
+        result
     }
 
     /// After a search in a zoomed view: render `candidate` in the full view into slot 0 and
@@ -1254,39 +1485,49 @@ impl Refiner {
         &mut self,
         obs: &Observation,
         cam: &PinholeIntrinsics,
-        q: &[f64],
-        pose: &Isometry3<f64>,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
         w: Weights,
-        current: f64,
-    ) -> Result<Option<Candidate>, RefineError> {
-        let j = self.model.joints().to_vec();
-        let bases = self.with_aliases(q);
-        let mut candidates: Vec<(Vec<f64>, Isometry3<f64>)> = Vec::new();
-        for b in &bases {
+        current: &mut f64,
+    ) -> Result<(), RefineError> {
+        let mut bases = std::mem::take(&mut self.bases);
+        let mut cands = std::mem::take(&mut self.cands);
+        self.with_aliases(q, &mut bases);
+        cands.reset(q.len());
+        for bi in 0..bases.len() {
+            let b = bases.joints(bi);
             forward_kinematics(&self.model, &mut self.data, b)?;
-            for g in (0..q.len()).filter(|&g| self.gauge[g]) {
+            for &g in &self.gauges {
+                let limits = self.model.joints()[g].limits;
                 let axis_frame = self.data.base_from_joint[g];
                 for v in 0..16 {
                     let delta = v as f64 * std::f64::consts::PI / 8.0;
-                    if v == 0 && b.as_slice() == q {
+                    if v == 0 && b == &*q {
                         continue;
                     }
-                    let turned = wrap_into_limits(b[g] + delta, &j[g].limits);
-                    if turned < j[g].limits.lower_rad || turned > j[g].limits.upper_rad {
+                    let turned = wrap_into_limits(b[g] + delta, &limits);
+                    if turned < limits.lower_rad || turned > limits.upper_rad {
                         continue;
                     }
                     // The actual turn after wrapping into the limits.
                     let applied = turned - b[g];
-                    let mut t = b.clone();
-                    t[g] = turned;
                     let about_axis = axis_frame
                         * edmpose_geometry::point_set::rz(applied)
                         * axis_frame.inverse();
-                    candidates.push((t, pose * about_axis.inverse()));
+                    let t = cands.push(b, *pose * about_axis.inverse());
+                    t[g] = turned;
                 }
             }
         }
-        self.best_of(obs, cam, &candidates, w, current)
+        let found = self.best_of(obs, cam, &cands, w, *current)?;
+        if let Some((f, k)) = found {
+            *current = f;
+            q.copy_from_slice(cands.joints(k));
+            *pose = cands.pose(k);
+        }
+        self.bases = bases;
+        self.cands = cands;
+        Ok(())
     }
 
     /// At a singular configuration two joints' axes coincide (the Panda's joints 1 and 3 when
@@ -1297,15 +1538,16 @@ impl Refiner {
         &mut self,
         obs: &Observation,
         cam: &PinholeIntrinsics,
-        q: &[f64],
+        q: &mut [f64],
         pose: &Isometry3<f64>,
         w: Weights,
-        current: f64,
-    ) -> Result<Option<(f64, Vec<f64>)>, RefineError> {
+        current: &mut f64,
+    ) -> Result<(), RefineError> {
         forward_kinematics(&self.model, &mut self.data, q)?;
-        let joints = self.model.joints().to_vec();
         let n = q.len();
-        let mut candidates: Vec<(Vec<f64>, Isometry3<f64>)> = Vec::new();
+        let mut cands = std::mem::take(&mut self.cands);
+        cands.reset(n);
+        let joints = self.model.joints();
         for i in 0..n {
             for k in i + 2..n {
                 let (a, b) = (self.data.base_from_joint[i], self.data.base_from_joint[k]);
@@ -1318,154 +1560,165 @@ impl Refiner {
                 let sign = za.dot(&zb).signum();
                 for v in 1..16 {
                     let delta = v as f64 * std::f64::consts::PI / 8.0;
-                    let mut t = q.to_vec();
+                    let t = cands.push(q, *pose);
                     t[i] = wrap_into_limits(q[i] + delta, &joints[i].limits);
                     t[k] = wrap_into_limits(q[k] - sign * delta, &joints[k].limits);
                     if !joints[i].limits.contains(t[i]) || !joints[k].limits.contains(t[k]) {
-                        continue;
+                        cands.pop();
                     }
-                    candidates.push((t, *pose));
                 }
             }
         }
-        if candidates.is_empty() {
-            return Ok(None);
-        }
         // Only the links between the two joints tell the split: demand a clear win.
-        Ok(self
-            .best_of(obs, cam, &candidates, w, current * SINGULAR_MARGIN)?
-            .map(|(f, qq, _)| (f, qq)))
+        if !cands.is_empty() {
+            if let Some((f, k)) = self.best_of(obs, cam, &cands, w, *current * SINGULAR_MARGIN)? {
+                *current = f;
+                q.copy_from_slice(cands.joints(k));
+            }
+        }
+        self.cands = cands;
+        Ok(())
     }
 
-    /// The objective of each of `states`, rendered in batches into slots 1..=7 (slot 0, the
-    /// current state's full render, is left alone).
+    /// The objective of each of `states` into `values`, rendered in batches into slots 1..=7
+    /// (slot 0, the current state's full render, is left alone).
     fn objectives_of(
         &mut self,
         obs: &Observation,
         cam: &PinholeIntrinsics,
-        states: &[(Vec<f64>, Isometry3<f64>)],
+        states: &States,
         w: Weights,
-    ) -> Result<Vec<f64>, RefineError> {
-        let mut values = Vec::with_capacity(states.len());
-        for group in states.chunks(BATCH as usize - 1) {
-            let hyps: Vec<Hypothesis> = group
-                .iter()
-                .map(|(q, p)| Hypothesis {
-                    joints: q,
-                    camera_from_base: *p,
-                })
-                .collect();
+        values: &mut Vec<f64>,
+    ) -> Result<(), RefineError> {
+        values.clear();
+        let per = BATCH as usize - 1;
+        for start in (0..states.len()).step_by(per) {
+            let end = (start + per).min(states.len());
+            let hyps = hypotheses(states, start..end);
             self.renderer.render(
                 cam,
-                &hyps,
-                &mut self.outputs[1..1 + hyps.len()],
+                hyps.as_slice(),
+                &mut self.outputs[1..1 + end - start],
                 Readback::Silhouette,
             )?;
-            for (k, (q, p)) in group.iter().enumerate() {
-                let (s, _) = self.silhouette_cost(1 + k);
-                values.push(w.objective(s, self.keypoint_cost(obs, q, p)?));
+            for k in start..end {
+                let (s, _) = self.silhouette_cost(1 + k - start);
+                values.push(w.objective(
+                    s,
+                    self.keypoint_cost(obs, states.joints(k), &states.pose(k))?,
+                ));
             }
         }
-        Ok(values)
+        Ok(())
     }
 
     /// Score `candidates` by their silhouettes in batches (slots 1..=7); if the best beats
-    /// `current`, render it fully into slot 0 and return it.
+    /// `current`, render it fully into slot 0 and return its objective and index.
     fn best_of(
         &mut self,
         obs: &Observation,
         cam: &PinholeIntrinsics,
-        candidates: &[(Vec<f64>, Isometry3<f64>)],
+        candidates: &States,
         w: Weights,
         current: f64,
-    ) -> Result<Option<Candidate>, RefineError> {
-        let values = self.objectives_of(obs, cam, candidates, w)?;
+    ) -> Result<Option<(f64, usize)>, RefineError> {
+        let mut values = std::mem::take(&mut self.values);
+        self.objectives_of(obs, cam, candidates, w, &mut values)?;
         let best = values
             .iter()
             .copied()
             .enumerate()
             .min_by(|a, b| a.1.total_cmp(&b.1))
             .map(|(i, f)| (f, i));
+        self.values = values;
         let Some((f, idx)) = best else {
             return Ok(None);
         };
         if f >= current {
             return Ok(None);
         }
-        let (qq, pp) = candidates[idx].clone();
         let winner = [Hypothesis {
-            joints: &qq,
-            camera_from_base: pp,
+            joints: candidates.joints(idx),
+            camera_from_base: candidates.pose(idx),
         }];
         self.renderer
             .render(cam, &winner, &mut self.outputs[..1], Readback::All)?;
-        Ok(Some((f, qq, pp)))
+        Ok(Some((f, idx)))
     }
 
     /// Render the variants of `q` in batches: the exact aliases and the unobserved joints
-    /// across their range. If the best beats `current`, its objective, joints and pose, fully
-    /// rendered into slot 0 (otherwise `None` and slot 0 untouched).
+    /// across their range. If the best beats `current`, it replaces `q`, `pose`, `current`,
+    /// fully rendered into slot 0 (otherwise slot 0 untouched).
     fn multi_start(
         &mut self,
         obs: &Observation,
         cam: &PinholeIntrinsics,
-        q: &[f64],
-        pose: &Isometry3<f64>,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
         w: Weights,
-        current: f64,
-    ) -> Result<Option<Candidate>, RefineError> {
-        let mut candidates: Vec<(Vec<f64>, Isometry3<f64>)> = Vec::new();
+        current: &mut f64,
+    ) -> Result<(), RefineError> {
+        let mut bases = std::mem::take(&mut self.bases);
+        let mut cands = std::mem::take(&mut self.cands);
+        self.with_aliases(q, &mut bases);
+        cands.reset(q.len());
         // `unobserved_starts` values per unobserved joint (a product grid).
-        let m = self.observed.iter().filter(|&&o| !o).count() as u32;
+        let m = self.unobserved.len() as u32;
         let k = self.config.unobserved_starts.pow(m);
-        for b in self.with_aliases(q) {
-            if b.as_slice() != q {
-                candidates.push((b.clone(), *pose));
+        for bi in 0..bases.len() {
+            let b = bases.joints(bi);
+            if b != &*q {
+                cands.push(b, *pose);
             }
             for v in 0..self.grid_len(k) {
-                candidates.push((self.spread_unobserved(&b, v, k), *pose));
+                let t = cands.push(b, *pose);
+                self.spread_unobserved(t, v, k);
             }
         }
-        self.best_of(obs, cam, &candidates, w, current)
+        let found = self.best_of(obs, cam, &cands, w, *current)?;
+        if let Some((f, idx)) = found {
+            *current = f;
+            q.copy_from_slice(cands.joints(idx));
+            *pose = cands.pose(idx);
+        }
+        self.bases = bases;
+        self.cands = cands;
+        Ok(())
     }
 
-    /// `q` followed by each of its exact aliases.
-    fn with_aliases(&self, q: &[f64]) -> Vec<Vec<f64>> {
+    /// `q` followed by each of its exact aliases, into `out`.
+    fn with_aliases(&self, q: &[f64], out: &mut States) {
         let j = self.model.joints();
-        std::iter::once(q.to_vec())
-            .chain(self.aliases.iter().map(|&a| apply_alias(j, q, a)))
-            .collect()
+        out.reset(q.len());
+        out.push(q, Isometry3::identity());
+        for &a in &self.aliases {
+            let t = out.push(q, Isometry3::identity());
+            apply_alias_into(j, q, a, t);
+        }
     }
 
-    /// `base` with the unobserved joints at the `v`-th point of a grid of about `k` points:
+    /// The unobserved joints of `t` at the `v`-th point of a grid of about `k` points:
     /// `k` values for one unobserved joint, `⌈k^(1/m)⌉` values each (a product grid) for `m`
     /// of them. Each joint's values are the bin centres of its range, or of one turn centred
     /// on zero when the range is wider than a turn (the UR5's ±2π).
-    fn spread_unobserved(&self, base: &[f64], v: usize, k: usize) -> Vec<f64> {
-        let mut t = base.to_vec();
+    fn spread_unobserved(&self, t: &mut [f64], v: usize, k: usize) {
         let per = self.grid_per_joint(k);
         let mut rest = v;
-        for (i, joint) in self.model.joints().iter().enumerate() {
-            if self.observed[i] {
-                continue;
-            }
-            let l = joint.limits;
+        for &i in &self.unobserved {
+            let l = self.model.joints()[i].limits;
             let (lo, hi) = l.search_range();
             let idx = rest % per;
             rest /= per;
             t[i] = wrap_into_limits(lo + (hi - lo) * (idx as f64 + 0.5) / per as f64, &l);
         }
-        t
     }
 
-    /// `base` with joint `i` at the `v`-th of `k` bin centres of its range (or of one turn
+    /// Joint `i` of `t` at the `v`-th of `k` bin centres of its range (or of one turn
     /// centred on zero when the range is wider).
-    fn sweep_joint(&self, base: &[f64], i: usize, v: usize, k: usize) -> Vec<f64> {
-        let mut t = base.to_vec();
+    fn sweep_joint(&self, t: &mut [f64], i: usize, v: usize, k: usize) {
         let l = self.model.joints()[i].limits;
         let (lo, hi) = l.search_range();
         t[i] = wrap_into_limits(lo + (hi - lo) * (v as f64 + 0.5) / k as f64, &l);
-        t
     }
 
     /// Values per unobserved joint in a grid of about `k` points.
@@ -1493,38 +1746,40 @@ impl Refiner {
         q0: &[f64],
         pose0: &Isometry3<f64>,
         iterations: usize,
-    ) -> Result<RefineReport, RefineError> {
-        let mut objective = vec![self.keypoint_cost(obs, q0, pose0)?];
-        let (mut q, mut pose) = (q0.to_vec(), *pose0);
-        let links = self.keypoint_links.clone();
-        let kobs = KeypointObservation {
-            keypoint_links: &links,
-            pixels: obs.pixels,
-            intrinsics: obs.intrinsics,
-        };
-        let options = FitOptions {
-            free_joints: self.observed.clone(),
-            free_pose: !obs.camera_known,
-            iterations: 1,
-        };
+        report: &mut RefineReport,
+    ) -> Result<(), RefineError> {
+        report.objective.clear();
+        report.objective.push(self.keypoint_cost(obs, q0, pose0)?);
+        report.joints.clear();
+        report.joints.extend_from_slice(q0);
+        let mut pose = *pose0;
+        self.kp_observed.free_pose = !obs.camera_known;
+        let slot = usize::from(!obs.camera_known);
         for _ in 0..iterations {
-            let fit = fit_keypoints(&self.model, &mut self.data, &kobs, &q, &pose, &options)?;
-            q = fit.joints;
-            pose = fit.camera_from_base;
-            objective.push(self.keypoint_cost(obs, &q, &pose)?);
+            let kobs = KeypointObservation {
+                keypoint_links: &self.keypoint_links,
+                pixels: obs.pixels,
+                intrinsics: obs.intrinsics,
+            };
+            let (p, _) = fit_keypoints_in(
+                &mut self.kp_fit_ws[slot],
+                &self.model,
+                &mut self.data,
+                &kobs,
+                &report.joints,
+                &pose,
+                &self.kp_observed,
+            )?;
+            report.joints.copy_from_slice(self.kp_fit_ws[slot].joints());
+            pose = p;
+            report
+                .objective
+                .push(self.keypoint_cost(obs, &report.joints, &pose)?);
         }
-        let fit = edmpose_geometry::keypoint_fit::KeypointFit {
-            joints: q,
-            camera_from_base: pose,
-            rms_px: 0.0,
-        };
-        Ok(RefineReport {
-            joints: fit.joints,
-            camera_from_base: fit.camera_from_base,
-            objective,
-            iou_initial: f64::NAN,
-            iou_final: f64::NAN,
-            used_mask: false,
-        })
+        report.camera_from_base = pose;
+        report.iou_initial = f64::NAN;
+        report.iou_final = f64::NAN;
+        report.used_mask = false;
+        Ok(())
     }
 }

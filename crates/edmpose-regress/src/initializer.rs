@@ -2,15 +2,19 @@
 //! fit (Levenberg–Marquardt on the reprojection of the FK keypoints) and PnP.
 
 use edmpose_geometry::edm::unpack_upper;
+use std::sync::Arc;
+
+use edmpose_geometry::ik_layer::ik_layer_into;
 use edmpose_geometry::keypoint_fit::{
-    fit_keypoints, fit_keypoints_in, FitOptions, FitWorkspace, KeypointObservation,
+    damped_step, fit_keypoints_in, FitOptions, FitWorkspace, KeypointObservation,
 };
+use edmpose_geometry::mds::MdsWorkspace;
 use edmpose_geometry::{
-    classical_mds, ik_layer, solve_pnp, wrap_into_limits, PinholeIntrinsics, PointSetModel,
-    PoseError,
+    apply_alias_into, solve_pnp, wrap_into_limits, PinholeIntrinsics, PointSetModel, PoseError,
+    StateList,
 };
 use edmpose_robot::{angle_difference, forward_kinematics, KinematicsData, RobotError, RobotModel};
-use nalgebra::{DMatrix, Isometry3, Point3, Vector2};
+use nalgebra::{DMatrix, DVector, Isometry3, Point3, Vector2, Vector3};
 
 use crate::features::compute_features;
 use crate::{FeatureError, Mlp, MlpScratch};
@@ -102,6 +106,8 @@ pub struct InitialEstimate {
     /// `alternative_margin_px`) in different basins, best first: with noisy keypoints the
     /// best fit is not always the truth, and the silhouette can choose among these.
     pub alternatives: Vec<Alternative>,
+    /// Alternatives' buffers not in use (so a reused estimate allocates none).
+    spare: Vec<Alternative>,
 }
 
 /// A distinct keypoint fit the initializer also found.
@@ -112,19 +118,22 @@ pub struct Alternative {
     pub rms_px: f64,
 }
 
-/// The keypoint initializer, built once per robot and model; reuses its buffers.
+/// The keypoint initializer, built once per robot and model; reuses its buffers: after a
+/// first estimate, [`Initializer::estimate_into`] allocates nothing.
 #[derive(Debug, Clone)]
 pub struct Initializer {
     model: RobotModel,
-    keypoint_links: Vec<usize>,
+    /// Shared (not copied) with the keypoint observations the fits borrow.
+    keypoint_links: Arc<[usize]>,
     point_set: PointSetModel,
     mlp: Mlp,
-    scratch: MlpScratch,
+    mlp_scratch: MlpScratch,
     features: Vec<f32>,
     output: Vec<f32>,
     data: KinematicsData,
-    /// The keypoint LM's buffers, reused by every hypothesis.
-    fit_ws: FitWorkspace,
+    /// The keypoint LM's buffers, reused by every hypothesis: one set per camera mode (the
+    /// calibrated camera first) and one for the fixed fit, so no call resizes them.
+    fit_ws: [FitWorkspace; 3],
     /// Joints that are a gauge freedom of the camera pose (every keypoint they do not move
     /// lies on their axis): unobservable without a calibrated camera.
     gauge: Vec<bool>,
@@ -133,6 +142,58 @@ pub struct Initializer {
     /// these apart; the fit tries both and breaks the tie with the regressor's estimate.
     aliases: Vec<usize>,
     config: InitializerConfig,
+    /// Which joints an input determines, with and without a calibrated camera.
+    observed_known: Vec<bool>,
+    observed_unknown: Vec<bool>,
+    /// Every joint at its range midpoint.
+    mid: Vec<f64>,
+    /// The chain links the mirror fits (moved by a joint), by index.
+    mirror_links: Vec<usize>,
+    /// Fit options: the observed joints free (per camera mode), or nothing free.
+    options_known: FitOptions,
+    options_unknown: FitOptions,
+    fixed_options: FitOptions,
+    buffers: Buffers,
+    scratch: Scratch,
+}
+
+/// Buffers of the regressor, the mirror and PnP.
+#[derive(Debug, Clone, Default)]
+struct Buffers {
+    packed: Vec<f64>,
+    edm: DMatrix<f64>,
+    mds: MdsWorkspace,
+    mds_points: Vec<Point3<f64>>,
+    angles: Vec<f64>,
+    q_reg: Vec<f64>,
+    mirror_targets: Vec<Point3<f64>>,
+    mirror_points: Vec<Point3<f64>>,
+    mirror_start: Vec<f64>,
+    lm_q: Vec<f64>,
+    lm_trial: Vec<f64>,
+    lm_jac: Vec<Vector3<f64>>,
+    lm_h: DMatrix<f64>,
+    lm_g: DVector<f64>,
+    lm_step: DVector<f64>,
+    lm_factor: DMatrix<f64>,
+    flip_q: Vec<f64>,
+    pnp_points: Vec<Point3<f64>>,
+    pnp_pixels: Vec<Vector2<f64>>,
+}
+
+/// The hypotheses of one estimate: starts, starts with their poses, every fit (the
+/// alternatives are chosen from them), the first fits, a hop's candidates; the best joints,
+/// one joint vector of scratch, the alternatives' order.
+#[derive(Debug, Clone, Default)]
+struct Scratch {
+    starts: StateList,
+    posed: StateList,
+    pool: StateList,
+    fits: StateList,
+    cands: StateList,
+    best_q: Vec<f64>,
+    tmp: Vec<f64>,
+    order: Vec<usize>,
 }
 
 impl Initializer {
@@ -183,7 +244,7 @@ impl Initializer {
             .collect();
         let mut data = KinematicsData::new(&model);
         forward_kinematics(&model, &mut data, &generic)?;
-        let gauge = (0..model.dof())
+        let gauge: Vec<bool> = (0..model.dof())
             .map(|i| {
                 let frame = data.base_from_joint[i];
                 keypoint_links
@@ -196,16 +257,60 @@ impl Initializer {
             })
             .collect();
         let aliases = find_aliases(&model, &keypoint_links, &mut data)?;
+        let dof = model.dof();
+        let observed_for = |known: bool| -> Vec<bool> {
+            (0..dof)
+                .map(|i| {
+                    if gauge[i] {
+                        known
+                    } else {
+                        point_set.observable()[i]
+                    }
+                })
+                .collect()
+        };
+        let (observed_known, observed_unknown) = (observed_for(true), observed_for(false));
+        let options = |free: &[bool], free_pose: bool| FitOptions {
+            free_joints: free.to_vec(),
+            free_pose,
+            iterations: config.fit_iterations,
+        };
+        let mirror_links = (0..model.links().len())
+            .filter(|&l| model.links()[l].moved_by > 0 && model.is_on_chain(l))
+            .collect();
+        let m = point_set.joints_in_set();
+        let buffers = Buffers {
+            mds_points: vec![Point3::origin(); point_set.num_points()],
+            angles: vec![0.0; m],
+            mirror_points: vec![Point3::origin(); point_set.num_points()],
+            lm_jac: vec![Vector3::zeros(); dof],
+            lm_h: DMatrix::zeros(m, m),
+            lm_g: DVector::zeros(m),
+            ..Default::default()
+        };
         Ok(Self {
+            options_known: options(&observed_known, false),
+            options_unknown: options(&observed_unknown, true),
+            fixed_options: FitOptions {
+                free_joints: vec![false; dof],
+                free_pose: false,
+                iterations: 0,
+            },
+            observed_known,
+            observed_unknown,
+            mid: model.mid_configuration(),
+            mirror_links,
+            buffers,
+            scratch: Scratch::default(),
             aliases,
-            scratch: MlpScratch::new(&mlp),
+            mlp_scratch: MlpScratch::new(&mlp),
             features: vec![0.0; info.input_len()],
             output: vec![0.0; info.output_len()],
             data,
-            fit_ws: FitWorkspace::default(),
+            fit_ws: Default::default(),
             gauge,
             model,
-            keypoint_links,
+            keypoint_links: keypoint_links.into(),
             point_set,
             mlp,
             config,
@@ -243,21 +348,46 @@ impl Initializer {
     /// joints when the camera is unknown. With a calibrated camera a gauge joint is observed
     /// even where the point set (whose distances no rotation about that axis changes) cannot
     /// see it: the keypoints' positions in the image show it.
-    pub fn observed_joints(&self, camera_known: bool) -> Vec<bool> {
-        (0..self.model.dof())
-            .map(|i| {
-                if self.gauge[i] {
-                    camera_known
-                } else {
-                    self.point_set.observable()[i]
-                }
-            })
-            .collect()
+    pub fn observed_joints(&self, camera_known: bool) -> &[bool] {
+        if camera_known {
+            &self.observed_known
+        } else {
+            &self.observed_unknown
+        }
+    }
+
+    /// An estimate to fill with [`Self::estimate_into`], its buffers sized for this robot.
+    pub fn empty_estimate(&self) -> InitialEstimate {
+        let (dof, max) = (self.model.dof(), self.config.max_alternatives);
+        InitialEstimate {
+            joints: Vec::with_capacity(dof),
+            regressor_joints: Vec::with_capacity(dof),
+            camera_from_base: Isometry3::identity(),
+            observed: Vec::with_capacity(dof),
+            points_in_base: Vec::with_capacity(self.point_set.num_points()),
+            reprojection_rms_px: f64::NAN,
+            hypotheses: 0,
+            alternatives: Vec::with_capacity(max),
+            spare: (0..max)
+                .map(|_| Alternative {
+                    joints: Vec::with_capacity(dof),
+                    camera_from_base: Isometry3::identity(),
+                    rms_px: f64::NAN,
+                })
+                .collect(),
+        }
     }
 
     /// The regressor alone: features → MLP → cMDS → IK layer, wrapped into the limits.
     /// Joints the point set does not reach take their range midpoint.
     pub fn regress(&mut self, input: &KeypointInput) -> Result<Vec<f64>, InitError> {
+        let mut q = vec![0.0; self.model.dof()];
+        self.regress_into(input, &mut q)?;
+        Ok(q)
+    }
+
+    /// [`Self::regress`] into `q` (one value per chain joint).
+    pub fn regress_into(&mut self, input: &KeypointInput, q: &mut [f64]) -> Result<(), InitError> {
         let k = self.keypoint_links.len();
         if input.pixels.len() != k {
             return Err(InitError::KeypointCount {
@@ -272,19 +402,20 @@ impl Initializer {
             &mut self.features,
         )?;
         self.mlp
-            .forward(&self.features, &mut self.scratch, &mut self.output);
-        let packed: Vec<f64> = self.output.iter().map(|&v| v as f64).collect();
-        let n = self.point_set.num_points();
-        let mut d = DMatrix::zeros(n, n);
-        unpack_upper(&packed, &mut d);
-        let angles = ik_layer(&self.point_set, &classical_mds(&d));
-        let mut q = self.model.mid_configuration();
-        for (i, a) in angles.iter().enumerate() {
+            .forward(&self.features, &mut self.mlp_scratch, &mut self.output);
+        let b = &mut self.buffers;
+        b.packed.clear();
+        b.packed.extend(self.output.iter().map(|&v| v as f64));
+        unpack_upper(&b.packed, &mut b.edm);
+        b.mds.embed(&b.edm, &mut b.mds_points);
+        ik_layer_into(&self.point_set, &b.mds_points, true, &mut b.angles);
+        q.copy_from_slice(&self.mid);
+        for (i, a) in b.angles.iter().enumerate() {
             if a.is_finite() {
                 q[i] = wrap_into_limits(*a, &self.model.joints()[i].limits);
             }
         }
-        Ok(q)
+        Ok(())
     }
 
     /// The mirror configuration: the configuration whose link origins are the reflection of
@@ -294,123 +425,133 @@ impl Initializer {
     /// mirror-symmetric arms (the Panda) this is `(−q1, q2, −q3, q4, −q5, q6, …)`; joints
     /// beyond the point set keep their value.
     pub fn mirror(&mut self, q: &[f64]) -> Vec<f64> {
+        let mut out = q.to_vec();
+        self.mirror_into(q, &mut out);
+        out
+    }
+
+    /// [`Self::mirror`] into `out` (`q.len()` long).
+    pub fn mirror_into(&mut self, q: &[f64], out: &mut [f64]) {
+        out.copy_from_slice(q);
         let f0 = *self.point_set.base_from_f0();
         let reflect = |p: Point3<f64>| {
             let l = f0.inverse() * p;
             f0 * Point3::new(l.x, -l.y, l.z)
         };
         if forward_kinematics(&self.model, &mut self.data, q).is_err() {
-            return q.to_vec();
+            return;
         }
-        let links: Vec<usize> = (0..self.model.links().len())
-            .filter(|&l| self.model.links()[l].moved_by > 0 && self.model.is_on_chain(l))
-            .collect();
-        let targets: Vec<Point3<f64>> = links
-            .iter()
-            .map(|&l| reflect(self.data.link_origin(l)))
-            .collect();
-        let mut best = (f64::INFINITY, q.to_vec());
+        let b = &mut self.buffers;
+        b.mirror_targets.clear();
+        b.mirror_targets.extend(
+            self.mirror_links
+                .iter()
+                .map(|&l| reflect(self.data.link_origin(l))),
+        );
+        let mut best = f64::INFINITY;
         for pseudo in [false, true] {
-            let mut pts = self.point_set.points_vec(q);
+            let b = &mut self.buffers;
+            self.point_set.points(q, &mut b.mirror_points);
             for i in 0..self.point_set.joints_in_set() {
-                let p = pts[4 + 2 * i].coords;
-                let axis = pts[5 + 2 * i].coords - p;
-                let sp = nalgebra::Vector3::new(p.x, -p.y, p.z);
-                let sa = nalgebra::Vector3::new(axis.x, -axis.y, axis.z);
-                pts[4 + 2 * i] = Point3::from(sp);
-                pts[5 + 2 * i] = Point3::from(if pseudo { sp - sa } else { sp + sa });
+                let p = b.mirror_points[4 + 2 * i].coords;
+                let axis = b.mirror_points[5 + 2 * i].coords - p;
+                let sp = Vector3::new(p.x, -p.y, p.z);
+                let sa = Vector3::new(axis.x, -axis.y, axis.z);
+                b.mirror_points[4 + 2 * i] = Point3::from(sp);
+                b.mirror_points[5 + 2 * i] = Point3::from(if pseudo { sp - sa } else { sp + sa });
             }
-            let mut start = q.to_vec();
-            for (i, a) in ik_layer(&self.point_set, &pts).iter().enumerate() {
-                start[i] = wrap_into_limits(*a, &self.model.joints()[i].limits);
+            ik_layer_into(&self.point_set, &b.mirror_points, true, &mut b.angles);
+            b.mirror_start.clear();
+            b.mirror_start.extend_from_slice(q);
+            for (i, a) in b.angles.iter().enumerate() {
+                b.mirror_start[i] = wrap_into_limits(*a, &self.model.joints()[i].limits);
             }
-            let (cost, fit) = self.fit_link_origins(&start, &links, &targets);
-            if cost < best.0 {
-                best = (cost, fit);
+            let cost = self.fit_link_origins();
+            if cost < best {
+                best = cost;
+                out.copy_from_slice(&self.buffers.lm_q);
             }
         }
-        best.1
     }
 
-    /// Least squares of `links`' origins onto `targets` (base frame) over the point set's
-    /// joints: Levenberg–Marquardt, 20 steps. Returns the final cost and joints.
-    fn fit_link_origins(
-        &mut self,
-        q0: &[f64],
-        links: &[usize],
-        targets: &[Point3<f64>],
-    ) -> (f64, Vec<f64>) {
+    /// Least squares of the mirror links' origins onto `mirror_targets` (base frame) over
+    /// the point set's joints, from `mirror_start`: Levenberg–Marquardt, 20 steps, into
+    /// `lm_q`. Returns the final cost.
+    fn fit_link_origins(&mut self) -> f64 {
         let m = self.point_set.joints_in_set();
-        let n = self.model.dof();
-        let mut q = q0.to_vec();
-        let mut jac = vec![nalgebra::Vector3::zeros(); n];
-        let cost_at = |s: &mut Self, q: &[f64]| -> f64 {
-            if forward_kinematics(&s.model, &mut s.data, q).is_err() {
+        let b = &mut self.buffers;
+        b.lm_q.clear();
+        b.lm_q.extend_from_slice(&b.mirror_start);
+        b.lm_trial.clear();
+        b.lm_trial.extend_from_slice(&b.mirror_start);
+        let (model, data, links) = (&self.model, &mut self.data, &self.mirror_links);
+        let cost_at = |data: &mut KinematicsData, q: &[f64], targets: &[Point3<f64>]| -> f64 {
+            if forward_kinematics(model, data, q).is_err() {
                 return f64::INFINITY;
             }
             links
                 .iter()
                 .zip(targets)
-                .map(|(&l, t)| (s.data.link_origin(l) - t).norm_squared())
+                .map(|(&l, t)| (data.link_origin(l) - t).norm_squared())
                 .sum()
         };
-        let mut cost = cost_at(self, &q);
+        let mut cost = cost_at(data, &b.lm_q, &b.mirror_targets);
         let mut lambda = 1e-3;
         for _ in 0..20 {
-            let mut h = DMatrix::<f64>::zeros(m, m);
-            let mut g = nalgebra::DVector::<f64>::zeros(m);
-            forward_kinematics(&self.model, &mut self.data, &q).ok();
-            for (&l, t) in links.iter().zip(targets) {
-                let r = self.data.link_origin(l) - t;
-                if edmpose_robot::point_jacobian(
-                    &self.model,
-                    &self.data,
-                    l,
-                    &Point3::origin(),
-                    &mut jac,
-                )
-                .is_err()
+            b.lm_h.fill(0.0);
+            b.lm_g.fill(0.0);
+            forward_kinematics(model, data, &b.lm_q).ok();
+            for (&l, t) in links.iter().zip(&b.mirror_targets) {
+                let r = data.link_origin(l) - t;
+                if edmpose_robot::point_jacobian(model, data, l, &Point3::origin(), &mut b.lm_jac)
+                    .is_err()
                 {
                     continue;
                 }
                 for a in 0..m {
-                    g[a] += jac[a].dot(&r);
-                    for b in 0..m {
-                        h[(a, b)] += jac[a].dot(&jac[b]);
+                    b.lm_g[a] += b.lm_jac[a].dot(&r);
+                    for c in 0..m {
+                        b.lm_h[(a, c)] += b.lm_jac[a].dot(&b.lm_jac[c]);
                     }
                 }
             }
-            for a in 0..m {
-                h[(a, a)] += lambda * (h[(a, a)] + 1e-9);
-            }
-            let Some(step) = h.cholesky().map(|c| c.solve(&(-&g))) else {
+            if !damped_step(
+                &mut b.lm_factor,
+                &b.lm_h,
+                &b.lm_g,
+                lambda,
+                1e-9,
+                &mut b.lm_step,
+            ) {
                 break;
-            };
-            let mut trial = q.clone();
-            for a in 0..m {
-                trial[a] = self.model.joints()[a].limits.clamp(q[a] + step[a]);
             }
-            let c = cost_at(self, &trial);
+            b.lm_trial.copy_from_slice(&b.lm_q);
+            for a in 0..m {
+                b.lm_trial[a] = model.joints()[a].limits.clamp(b.lm_q[a] + b.lm_step[a]);
+            }
+            let c = cost_at(data, &b.lm_trial, &b.mirror_targets);
             if c < cost {
-                q = trial;
+                b.lm_q.copy_from_slice(&b.lm_trial);
                 cost = c;
                 lambda = (lambda * 0.3).max(1e-12);
             } else {
                 lambda *= 10.0;
             }
         }
-        (cost, q)
+        cost
     }
 
     /// The other local minimum, over joint `i` alone, of the image error of the first
-    /// keypoint it moves off its axis (the depth flip of the arm beyond joint `i`).
+    /// keypoint it moves off its axis (the depth flip of the arm beyond joint `i`), written
+    /// into `out`; `false` when there is none.
     fn flip_joint(
         &mut self,
         q: &[f64],
         i: usize,
         camera_from_base: &Isometry3<f64>,
         input: &KeypointInput,
-    ) -> Option<Vec<f64>> {
+        out: &mut [f64],
+    ) -> bool {
         let limits = self.model.joints()[i].limits;
         let (lo, hi) = if limits.is_bounded() {
             (limits.lower_rad, limits.upper_rad)
@@ -418,22 +559,32 @@ impl Initializer {
             (-std::f64::consts::PI, std::f64::consts::PI)
         };
         // First keypoint moved by joint i and off its axis.
-        forward_kinematics(&self.model, &mut self.data, q).ok()?;
+        if forward_kinematics(&self.model, &mut self.data, q).is_err() {
+            return false;
+        }
         let frame = self.data.base_from_joint[i];
-        let k = (0..self.keypoint_links.len()).find(|&k| {
+        let Some(k) = (0..self.keypoint_links.len()).find(|&k| {
             let l = self.keypoint_links[k];
             let local = frame.inverse() * self.data.link_origin(l);
             self.model.links()[l].moved_by > i
                 && local.x.hypot(local.y) > 1e-6
                 && input.pixels[k].is_some()
-        })?;
-        let target = input.pixels[k]?;
+        }) else {
+            return false;
+        };
+        let Some(target) = input.pixels[k] else {
+            return false;
+        };
         const SAMPLES: usize = 72;
         let mut errs = [0.0f64; SAMPLES];
-        let mut qq = q.to_vec();
+        let qq = &mut self.buffers.flip_q;
+        qq.clear();
+        qq.extend_from_slice(q);
         for (s, e) in errs.iter_mut().enumerate() {
             qq[i] = lo + (hi - lo) * s as f64 / (SAMPLES - 1) as f64;
-            forward_kinematics(&self.model, &mut self.data, &qq).ok()?;
+            if forward_kinematics(&self.model, &mut self.data, qq).is_err() {
+                return false;
+            }
             let p = camera_from_base * self.data.link_origin(self.keypoint_links[k]);
             *e = if p.z > 1e-6 {
                 (input.intrinsics.project(&p) - target).norm_squared()
@@ -458,10 +609,12 @@ impl Initializer {
                 }
             }
         }
-        let (_, theta) = best?;
-        let mut out = q.to_vec();
+        let Some((_, theta)) = best else {
+            return false;
+        };
+        out.copy_from_slice(q);
         out[i] = theta;
-        Some(out)
+        true
     }
 
     fn pose_for(&mut self, q: &[f64], input: &KeypointInput) -> Result<Isometry3<f64>, InitError> {
@@ -469,28 +622,33 @@ impl Initializer {
             return Ok(p);
         }
         forward_kinematics(&self.model, &mut self.data, q)?;
-        let (mut pts, mut px) = (Vec::new(), Vec::new());
+        let b = &mut self.buffers;
+        b.pnp_points.clear();
+        b.pnp_pixels.clear();
         for (k, &l) in self.keypoint_links.iter().enumerate() {
             if let Some(p) = input.pixels[k] {
-                pts.push(self.data.link_origin(l));
-                px.push(p);
+                b.pnp_points.push(self.data.link_origin(l));
+                b.pnp_pixels.push(p);
             }
         }
-        Ok(solve_pnp(&pts, &px, input.intrinsics)?.camera_from_base)
+        Ok(solve_pnp(&b.pnp_points, &b.pnp_pixels, input.intrinsics)?.camera_from_base)
     }
 
-    /// Fit the keypoints from one start (in the reusable workspace), record the fit in `pool`
-    /// (the alternatives are chosen from it) and return it.
+    /// Fit the keypoints from one start (in the reusable workspace: the joints are in
+    /// `fit_ws[slot].joints()`), record the fit in `pool` (the alternatives are chosen from
+    /// it) and return its pose and RMS.
+    #[allow(clippy::too_many_arguments)]
     fn fit_start(
         &mut self,
+        slot: usize,
         obs: &KeypointObservation,
         start: &[f64],
         pose: &Isometry3<f64>,
         options: &FitOptions,
-        pool: &mut Vec<Fit>,
-    ) -> Result<Fit, InitError> {
+        pool: &mut StateList,
+    ) -> Result<(Isometry3<f64>, f64), InitError> {
         let (fp, rms) = fit_keypoints_in(
-            &mut self.fit_ws,
+            &mut self.fit_ws[slot],
             &self.model,
             &mut self.data,
             obs,
@@ -498,48 +656,76 @@ impl Initializer {
             pose,
             options,
         )?;
-        let fit = (self.fit_ws.joints().to_vec(), fp, rms);
-        pool.push(fit.clone());
-        Ok(fit)
+        pool.push_scored(self.fit_ws[slot].joints(), fp, rms);
+        Ok((fp, rms))
     }
 
-    /// From all fits tried, up to `max_alternatives` nearly as good as the best and in other
-    /// basins: a free joint differs by more than 10° from the best and from each kept one,
-    /// exact aliases counted as the same basin (the refiner tries those anyway).
+    /// From all fits tried (`pool`), up to `max_alternatives` nearly as good as the best and
+    /// in other basins, into `out.alternatives`: a free joint differs by more than 10° from
+    /// the best and from each kept one, exact aliases counted as the same basin (the refiner
+    /// tries those anyway).
     fn distinct_alternatives(
         &self,
-        mut pool: Vec<Fit>,
-        best: &[f64],
+        pool: &StateList,
         best_rms: f64,
         free: &[bool],
-    ) -> Vec<Alternative> {
+        tmp: &mut Vec<f64>,
+        order: &mut Vec<usize>,
+        out: &mut InitialEstimate,
+    ) {
         let limit = (best_rms * self.config.alternative_rms_ratio)
             .max(best_rms + self.config.alternative_margin_px);
-        pool.retain(|f| f.2.is_finite() && f.2 <= limit);
-        pool.sort_by(|a, b| a.2.total_cmp(&b.2));
-        let same_basin = |a: &[f64], b: &[f64]| -> bool {
+        order.clear();
+        order.extend(
+            (0..pool.len()).filter(|&k| pool.score(k).is_finite() && pool.score(k) <= limit),
+        );
+        // By RMS, ties in the order tried (a stable order without a sort buffer).
+        order.sort_unstable_by(|&a, &b| pool.score(a).total_cmp(&pool.score(b)).then(a.cmp(&b)));
+        let joints = self.model.joints();
+        let mut same_basin = |a: &[f64], b: &[f64]| -> bool {
             let close = |x: &[f64]| {
                 (0..x.len())
                     .filter(|&i| free[i])
                     .all(|i| angle_difference(x[i], b[i]).abs() < 10f64.to_radians())
             };
-            close(a) || self.aliases.iter().any(|&k| close(&self.apply_alias(a, k)))
+            if close(a) {
+                return true;
+            }
+            for &k in &self.aliases {
+                tmp.resize(a.len(), 0.0);
+                apply_alias_into(joints, a, k, tmp);
+                if close(tmp) {
+                    return true;
+                }
+            }
+            false
         };
-        let mut kept: Vec<Alternative> = Vec::new();
-        for (q, pose, rms) in pool {
-            if kept.len() >= self.config.max_alternatives {
+        let InitialEstimate {
+            joints: best,
+            alternatives,
+            spare,
+            ..
+        } = out;
+        spare.append(alternatives);
+        for &k in order.iter() {
+            if alternatives.len() >= self.config.max_alternatives {
                 break;
             }
-            if same_basin(&q, best) || kept.iter().any(|k| same_basin(&q, &k.joints)) {
+            let q = pool.joints(k);
+            if same_basin(q, best) || alternatives.iter().any(|a| same_basin(q, &a.joints)) {
                 continue;
             }
-            kept.push(Alternative {
-                joints: q,
-                camera_from_base: pose,
-                rms_px: rms,
+            let mut alt = spare.pop().unwrap_or_else(|| Alternative {
+                joints: Vec::with_capacity(q.len()),
+                camera_from_base: Isometry3::identity(),
+                rms_px: f64::NAN,
             });
+            alt.joints.clear();
+            alt.joints.extend_from_slice(q);
+            alt.camera_from_base = pool.pose(k);
+            alt.rms_px = pool.score(k);
+            alternatives.push(alt);
         }
-        kept
     }
 
     /// Estimate joints and camera pose from keypoints.
@@ -547,228 +733,304 @@ impl Initializer {
     /// # Errors
     /// Wrong keypoint count, fewer than 4 present keypoints, degenerate keypoints.
     pub fn estimate(&mut self, input: &KeypointInput) -> Result<InitialEstimate, InitError> {
-        let q_reg = self.regress(input)?;
+        let mut out = self.empty_estimate();
+        self.estimate_into(input, &mut out)?;
+        Ok(out)
+    }
+
+    /// [`Self::estimate`] into `out` (from [`Self::empty_estimate`] or a previous call),
+    /// reusing its buffers and the initializer's: no allocation once warm.
+    pub fn estimate_into(
+        &mut self,
+        input: &KeypointInput,
+        out: &mut InitialEstimate,
+    ) -> Result<(), InitError> {
+        let mut q_reg = std::mem::take(&mut self.buffers.q_reg);
+        q_reg.clear();
+        q_reg.resize(self.model.dof(), 0.0);
+        let mut sc = std::mem::take(&mut self.scratch);
+        let result = self
+            .regress_into(input, &mut q_reg)
+            .and_then(|()| self.estimate_from(&q_reg, input, &mut sc, out));
+        out.regressor_joints.clear();
+        out.regressor_joints.extend_from_slice(&q_reg);
+        self.buffers.q_reg = q_reg;
+        self.scratch = sc;
+        result
+    }
+
+    fn estimate_from(
+        &mut self,
+        q_reg: &[f64],
+        input: &KeypointInput,
+        sc: &mut Scratch,
+        out: &mut InitialEstimate,
+    ) -> Result<(), InitError> {
         let camera_known = input.camera_from_base.is_some();
-        let observed = self.observed_joints(camera_known);
+        let links = Arc::clone(&self.keypoint_links);
         let obs = KeypointObservation {
-            keypoint_links: &self.keypoint_links.clone(),
+            keypoint_links: &links,
             pixels: input.pixels,
             intrinsics: input.intrinsics,
         };
-        let (q, pose, rms, hypotheses, alternatives) = if !self.config.keypoint_fit {
-            let pose = self.pose_for(&q_reg, input)?;
-            let fit = fit_keypoints(
+        out.observed.clear();
+        out.observed
+            .extend_from_slice(self.observed_joints(camera_known));
+        if !self.config.keypoint_fit {
+            let pose = self.pose_for(q_reg, input)?;
+            let (_, rms) = fit_keypoints_in(
+                &mut self.fit_ws[2],
                 &self.model,
                 &mut self.data,
                 &obs,
-                &q_reg,
+                q_reg,
                 &pose,
-                &FitOptions {
-                    free_joints: vec![false; self.model.dof()],
-                    free_pose: false,
-                    iterations: 0,
-                },
+                &self.fixed_options,
             )?;
-            (q_reg.clone(), pose, fit.rms_px, 1, Vec::new())
+            out.joints.clear();
+            out.joints.extend_from_slice(q_reg);
+            out.camera_from_base = pose;
+            out.reprojection_rms_px = rms;
+            out.hypotheses = 1;
+            out.spare.append(&mut out.alternatives);
         } else {
-            // Gauge joints (unknown camera) are held at their range midpoint: the camera pose
-            // absorbs the rotation, and the pair stays consistent.
-            let free_joints = self.observed_joints(camera_known);
-            let mut q_start = q_reg.clone();
-            for (i, v) in q_start.iter_mut().enumerate() {
-                if !camera_known && self.gauge[i] {
-                    *v = self.model.joints()[i].limits.midpoint();
-                }
-            }
-            let mut starts = vec![q_start.clone()];
-            let mirrored = self.mirror(&q_start);
-            if mirrored
-                .iter()
-                .zip(&q_start)
-                .any(|(a, b)| angle_difference(*a, *b).abs() > 1e-3)
-            {
-                starts.push(mirrored);
-            }
-            let mut best: Option<(Vec<f64>, Isometry3<f64>, f64)> = None;
-            let mut tried = 0;
-            for a in self.aliases.clone() {
-                for s in starts.clone() {
-                    let mut t = self.apply_alias(&s, a);
-                    for (i, v) in t.iter_mut().enumerate() {
-                        if !camera_known && self.gauge[i] {
-                            *v = self.model.joints()[i].limits.midpoint();
-                        }
-                    }
-                    starts.push(t);
-                }
-            }
-            let base_starts = starts.clone();
-            let mut all_starts = Vec::new();
-            let mut last_err = None;
-            for s in &base_starts {
-                // A hypothesis whose keypoints admit no pose is dropped, not fatal.
-                let pose = match self.pose_for(s, input) {
-                    Ok(p) => p,
-                    Err(e) => {
-                        last_err = Some(e);
-                        continue;
-                    }
-                };
-                all_starts.push((s.clone(), pose));
-                if self.config.flip_hypotheses {
-                    for (i, &free) in free_joints.iter().enumerate() {
-                        if free {
-                            if let Some(f) = self.flip_joint(s, i, &pose, input) {
-                                if let Ok(fp) = self.pose_for(&f, input) {
-                                    all_starts.push((f, fp));
-                                }
-                            }
-                        }
-                    }
-                }
-            }
-            if all_starts.is_empty() {
-                return Err(last_err.expect("a start failed"));
-            }
-            let options = FitOptions {
-                free_joints: free_joints.clone(),
-                free_pose: !camera_known,
-                iterations: self.config.fit_iterations,
+            // The options are lent out of `self` for the fits (and given back).
+            let placeholder = FitOptions {
+                free_joints: Vec::new(),
+                free_pose: false,
+                iterations: 0,
             };
-            let mut fits: Vec<Fit> = Vec::new();
-            let mut pool: Vec<Fit> = Vec::new();
-            for (s, pose) in &all_starts {
-                tried += 1;
-                fits.push(self.fit_start(&obs, s, pose, &options, &mut pool)?);
-            }
-            // Fits as good as the best (aliases are exactly as good) are told apart by the
-            // regressor's estimate, the learned prior.
-            let best_rms = fits.iter().map(|f| f.2).fold(f64::INFINITY, f64::min);
-            let prior_distance = |q: &[f64]| -> f64 {
-                (0..q.len())
-                    .filter(|&i| free_joints[i])
-                    .map(|i| angle_difference(q[i], q_reg[i]).abs())
-                    .sum()
+            let slot = if camera_known {
+                &mut self.options_known
+            } else {
+                &mut self.options_unknown
             };
-            for f in fits {
-                if f.2 > best_rms * 1.05 + 0.05 {
+            let mut options = std::mem::replace(slot, placeholder);
+            let result = self.fit_hypotheses(&obs, q_reg, input, &mut options, sc, out);
+            *(if camera_known {
+                &mut self.options_known
+            } else {
+                &mut self.options_unknown
+            }) = options;
+            result?;
+        }
+        let base_from_f0 = *self.point_set.base_from_f0();
+        out.points_in_base.clear();
+        out.points_in_base
+            .resize(self.point_set.num_points(), Point3::origin());
+        self.point_set.points(&out.joints, &mut out.points_in_base);
+        for p in out.points_in_base.iter_mut() {
+            *p = base_from_f0 * *p;
+        }
+        Ok(())
+    }
+
+    /// The multi-hypothesis keypoint fit from the regressor's `q_reg`: starts (the estimate,
+    /// its mirror, their aliases, each joint's depth flip), basin hopping from the best fit,
+    /// rescue starts when it still misses, a polish; the best into `out`, with the
+    /// alternatives.
+    fn fit_hypotheses(
+        &mut self,
+        obs: &KeypointObservation,
+        q_reg: &[f64],
+        input: &KeypointInput,
+        options: &mut FitOptions,
+        sc: &mut Scratch,
+        out: &mut InitialEstimate,
+    ) -> Result<(), InitError> {
+        let camera_known = input.camera_from_base.is_some();
+        let n = self.model.dof();
+        let slot = usize::from(!camera_known);
+        let pi = std::f64::consts::PI;
+        options.iterations = self.config.fit_iterations;
+        let Scratch {
+            starts,
+            posed,
+            pool,
+            fits,
+            cands,
+            best_q,
+            tmp,
+            order,
+        } = sc;
+        for l in [
+            &mut *starts,
+            &mut *posed,
+            &mut *pool,
+            &mut *fits,
+            &mut *cands,
+        ] {
+            l.reset(n);
+        }
+        tmp.clear();
+        tmp.resize(n, 0.0);
+        // Gauge joints (unknown camera) are held at their range midpoint: the camera pose
+        // absorbs the rotation, and the pair stays consistent.
+        let gauge_mid = |t: &mut [f64], gauge: &[bool], mid: &[f64]| {
+            for (i, v) in t.iter_mut().enumerate() {
+                if !camera_known && gauge[i] {
+                    *v = mid[i];
+                }
+            }
+        };
+        let s0 = starts.push(q_reg, Isometry3::identity());
+        gauge_mid(s0, &self.gauge, &self.mid);
+        self.mirror_into(starts.joints(0), tmp);
+        if tmp
+            .iter()
+            .zip(starts.joints(0))
+            .any(|(a, b)| angle_difference(*a, *b).abs() > 1e-3)
+        {
+            starts.push(tmp, Isometry3::identity());
+        }
+        for ai in 0..self.aliases.len() {
+            let a = self.aliases[ai];
+            for k in 0..starts.len() {
+                tmp.copy_from_slice(starts.joints(k));
+                let t = starts.push(tmp, Isometry3::identity());
+                apply_alias_into(self.model.joints(), tmp, a, t);
+                gauge_mid(t, &self.gauge, &self.mid);
+            }
+        }
+        let free = &options.free_joints;
+        let mut last_err = None;
+        for k in 0..starts.len() {
+            // A hypothesis whose keypoints admit no pose is dropped, not fatal.
+            let pose = match self.pose_for(starts.joints(k), input) {
+                Ok(p) => p,
+                Err(e) => {
+                    last_err = Some(e);
                     continue;
                 }
-                if best
-                    .as_ref()
-                    .is_none_or(|b| prior_distance(&f.0) < prior_distance(&b.0))
-                {
-                    best = Some(f);
-                }
-            }
-            let (mut bq, mut bp, mut br) = best.expect("at least one hypothesis");
-            // Basin hopping: from the best fit, try the other side of each joint (and the
-            // mirror) and keep any that fits better, for a few rounds.
-            for _ in 0..self.config.hop_rounds {
-                let mut improved = false;
-                let mut candidates: Vec<Vec<f64>> = Vec::new();
-                if self.config.flip_hypotheses {
-                    for (i, &free) in free_joints.iter().enumerate() {
-                        if free {
-                            if let Some(f) = self.flip_joint(&bq, i, &bp, input) {
-                                candidates.push(f);
-                            }
+            };
+            posed.push(starts.joints(k), pose);
+            if self.config.flip_hypotheses {
+                for i in (0..n).filter(|&i| free[i]) {
+                    if self.flip_joint(starts.joints(k), i, &pose, input, tmp) {
+                        if let Ok(fp) = self.pose_for(tmp, input) {
+                            posed.push(tmp, fp);
                         }
                     }
                 }
-                candidates.push(self.mirror(&bq));
-                // Half-aliases: (q_i + π, −q_{i+1}) turns a segment over its neighbour; with
-                // the rest refitted this reaches basins a single-joint flip cannot.
-                for i in 0..free_joints.len().saturating_sub(1) {
-                    if free_joints[i] && free_joints[i + 1] {
-                        let j = self.model.joints();
-                        let mut c = bq.clone();
-                        c[i] = wrap_into_limits(bq[i] + std::f64::consts::PI, &j[i].limits);
-                        c[i + 1] = wrap_into_limits(-bq[i + 1], &j[i + 1].limits);
-                        candidates.push(c);
-                    }
-                }
-                for c in candidates {
-                    let starts_for_c = [Some(bp), self.pose_for(&c, input).ok()];
-                    for pose in starts_for_c.into_iter().flatten() {
-                        tried += 1;
-                        let (fq, fp, rms) = self.fit_start(&obs, &c, &pose, &options, &mut pool)?;
-                        if rms < br * 0.999 - 1e-9 {
-                            (bq, bp, br) = (fq, fp, rms);
-                            improved = true;
-                        }
-                    }
-                }
-                if !improved {
-                    break;
-                }
             }
-            // Rescue: a fit that still misses the keypoints sits in a wrong basin (or the
-            // keypoints are noisy); spread-out starts over the free joints' ranges (a fixed
-            // low-discrepancy sequence: deterministic), kept only if clearly better.
-            if br > self.config.rescue_rms_px {
-                let j = self.model.joints().to_vec();
-                for r in 0..self.config.rescue_starts {
-                    let mut c = bq.clone();
-                    for (i, &free) in free_joints.iter().enumerate() {
-                        if free {
-                            let (lo, hi) = j[i].limits.search_range();
-                            c[i] = lo + (hi - lo) * halton(r + 1, PRIMES[i % PRIMES.len()]);
-                        }
-                    }
-                    let Ok(pose) = self.pose_for(&c, input) else {
-                        continue;
-                    };
-                    tried += 1;
-                    let (fq, fp, rms) = self.fit_start(&obs, &c, &pose, &options, &mut pool)?;
-                    if rms < br * 0.8 {
-                        (bq, bp, br) = (fq, fp, rms);
-                    }
-                }
-            }
-            let fit = fit_keypoints(
-                &self.model,
-                &mut self.data,
-                &obs,
-                &bq,
-                &bp,
-                &FitOptions {
-                    iterations: self.config.polish_iterations,
-                    ..options
-                },
-            )?;
-            let alternatives =
-                self.distinct_alternatives(pool, &fit.joints, fit.rms_px, &free_joints);
-            (
-                fit.joints,
-                fit.camera_from_base,
-                fit.rms_px,
-                tried,
-                alternatives,
-            )
+        }
+        if posed.is_empty() {
+            return Err(last_err.expect("a start failed"));
+        }
+        let mut tried = 0;
+        for k in 0..posed.len() {
+            tried += 1;
+            let (fp, rms) =
+                self.fit_start(slot, obs, posed.joints(k), &posed.pose(k), options, pool)?;
+            fits.push_scored(self.fit_ws[slot].joints(), fp, rms);
+        }
+        // Fits as good as the best (aliases are exactly as good) are told apart by the
+        // regressor's estimate, the learned prior.
+        let best_rms = (0..fits.len())
+            .map(|k| fits.score(k))
+            .fold(f64::INFINITY, f64::min);
+        let prior_distance = |q: &[f64]| -> f64 {
+            (0..q.len())
+                .filter(|&i| free[i])
+                .map(|i| angle_difference(q[i], q_reg[i]).abs())
+                .sum()
         };
-        let base_from_f0 = *self.point_set.base_from_f0();
-        let points_in_base = self
-            .point_set
-            .points_vec(&q)
-            .into_iter()
-            .map(|p| base_from_f0 * p)
-            .collect();
-        Ok(InitialEstimate {
-            joints: q,
-            regressor_joints: q_reg,
-            camera_from_base: pose,
-            observed,
-            points_in_base,
-            reprojection_rms_px: rms,
-            hypotheses,
-            alternatives,
-        })
+        let mut best: Option<usize> = None;
+        for k in 0..fits.len() {
+            if fits.score(k) > best_rms * 1.05 + 0.05 {
+                continue;
+            }
+            if best.is_none_or(|b| prior_distance(fits.joints(k)) < prior_distance(fits.joints(b)))
+            {
+                best = Some(k);
+            }
+        }
+        let bk = best.expect("at least one hypothesis");
+        best_q.clear();
+        best_q.extend_from_slice(fits.joints(bk));
+        let (mut bp, mut br) = (fits.pose(bk), fits.score(bk));
+        // Basin hopping: from the best fit, try the other side of each joint (and the
+        // mirror) and keep any that fits better, for a few rounds.
+        for _ in 0..self.config.hop_rounds {
+            let mut improved = false;
+            cands.reset(n);
+            if self.config.flip_hypotheses {
+                for i in (0..n).filter(|&i| free[i]) {
+                    if self.flip_joint(best_q, i, &bp, input, tmp) {
+                        cands.push(tmp, Isometry3::identity());
+                    }
+                }
+            }
+            self.mirror_into(best_q, tmp);
+            cands.push(tmp, Isometry3::identity());
+            // Half-aliases: (q_i + π, −q_{i+1}) turns a segment over its neighbour; with
+            // the rest refitted this reaches basins a single-joint flip cannot.
+            for i in 0..n.saturating_sub(1) {
+                if free[i] && free[i + 1] {
+                    let j = self.model.joints();
+                    let c = cands.push(best_q, Isometry3::identity());
+                    c[i] = wrap_into_limits(best_q[i] + pi, &j[i].limits);
+                    c[i + 1] = wrap_into_limits(-best_q[i + 1], &j[i + 1].limits);
+                }
+            }
+            for c in 0..cands.len() {
+                let starts_for_c = [Some(bp), self.pose_for(cands.joints(c), input).ok()];
+                for pose in starts_for_c.into_iter().flatten() {
+                    tried += 1;
+                    let (fp, rms) =
+                        self.fit_start(slot, obs, cands.joints(c), &pose, options, pool)?;
+                    if rms < br * 0.999 - 1e-9 {
+                        best_q.copy_from_slice(self.fit_ws[slot].joints());
+                        (bp, br) = (fp, rms);
+                        improved = true;
+                    }
+                }
+            }
+            if !improved {
+                break;
+            }
+        }
+        // Rescue: a fit that still misses the keypoints sits in a wrong basin (or the
+        // keypoints are noisy); spread-out starts over the free joints' ranges (a fixed
+        // low-discrepancy sequence: deterministic), kept only if clearly better.
+        if br > self.config.rescue_rms_px {
+            for r in 0..self.config.rescue_starts {
+                tmp.copy_from_slice(best_q);
+                for i in (0..n).filter(|&i| free[i]) {
+                    let (lo, hi) = self.model.joints()[i].limits.search_range();
+                    tmp[i] = lo + (hi - lo) * halton(r + 1, PRIMES[i % PRIMES.len()]);
+                }
+                let Ok(pose) = self.pose_for(tmp, input) else {
+                    continue;
+                };
+                tried += 1;
+                let (fp, rms) = self.fit_start(slot, obs, tmp, &pose, options, pool)?;
+                if rms < br * 0.8 {
+                    best_q.copy_from_slice(self.fit_ws[slot].joints());
+                    (bp, br) = (fp, rms);
+                }
+            }
+        }
+        options.iterations = self.config.polish_iterations;
+        let (pose, rms) = fit_keypoints_in(
+            &mut self.fit_ws[slot],
+            &self.model,
+            &mut self.data,
+            obs,
+            best_q,
+            &bp,
+            options,
+        )?;
+        options.iterations = self.config.fit_iterations;
+        out.joints.clear();
+        out.joints.extend_from_slice(self.fit_ws[slot].joints());
+        out.camera_from_base = pose;
+        out.reprojection_rms_px = rms;
+        out.hypotheses = tried;
+        self.distinct_alternatives(pool, rms, &options.free_joints, tmp, order, out);
+        Ok(())
     }
 }
-
-/// A keypoint fit: joints, camera pose, RMS reprojection error (pixels).
-type Fit = (Vec<f64>, Isometry3<f64>, f64);
 
 const PRIMES: [usize; 8] = [2, 3, 5, 7, 11, 13, 17, 19];
 
