@@ -5,7 +5,7 @@
 //! joints the points observe), squared Euclidean distance matrices and their upper-triangle
 //! packing ([`edm`]), classical multidimensional scaling ([`mds`]), the exact IK layer that
 //! turns a point set back into joint angles whatever its rotation, reflection and translation
-//! ([`ik_layer`]), the pinhole camera ([`PinholeIntrinsics`]), and pose recovery: PnP from 3D
+//! ([`ik_layer()`]), the pinhole camera ([`PinholeIntrinsics`]), and pose recovery: PnP from 3D
 //! points and their pixels, and the rigid (Kabsch) fit of two point sets ([`pose`]); and the
 //! flat lists of configurations the searches above it fill ([`StateList`]). All f64, no
 //! allocation per call once its workspaces are warm; it depends only on the robot model.
