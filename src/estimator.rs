@@ -393,16 +393,29 @@ impl Estimator {
             initializer_ms: start.ms,
             refine_ms: 0.0,
         };
-        if iterations == 0 {
-            est.keypoint_rms_px = keypoint_rms(
-                &self.robot,
-                &mut self.data,
-                obs,
-                &est.joints,
-                &est.camera_from_base,
-            )?;
-            return Ok(());
+        if iterations > 0 {
+            self.refine_start(obs, start, iterations, est)?;
         }
+        est.keypoint_rms_px = keypoint_rms(
+            &self.robot,
+            &mut self.data,
+            obs,
+            &est.joints,
+            &est.camera_from_base,
+        )?;
+        Ok(())
+    }
+
+    /// The refinement part of [`Self::refine_from`]: choose among the initializer's
+    /// hypotheses by silhouette, refine, and write the result into `est`.
+    fn refine_start(
+        &mut self,
+        obs: &Observation,
+        start: &Start,
+        iterations: usize,
+        est: &mut Estimate,
+    ) -> Result<(), Error> {
+        let camera_known = obs.camera_from_base.is_some();
         let t = Instant::now();
         self.ensure_refiner()?;
         let refiner = self.refiner.as_mut().expect("built");
@@ -469,13 +482,6 @@ impl Estimator {
         } else {
             est.refined_on = RefinedOn::KeypointsOnly;
         }
-        est.keypoint_rms_px = keypoint_rms(
-            &self.robot,
-            &mut self.data,
-            obs,
-            &est.joints,
-            &est.camera_from_base,
-        )?;
         Ok(())
     }
 

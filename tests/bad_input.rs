@@ -439,15 +439,16 @@ fn weights_that_do_not_match_the_robot() {
 #[test]
 fn no_gpu_adapter_is_a_clear_error() {
     // Metal does not exist on Linux: the instance finds no adapter at all.
-    let out = Command::new(env!("CARGO_BIN_EXE_edmpose"))
-        .args([
-            "estimate",
-            "--frame",
-            fixture("realsense/000000.json").to_str().unwrap(),
-        ])
-        .env("WGPU_BACKEND", "metal")
-        .output()
-        .unwrap();
+    let frame = fixture("realsense/000000.json");
+    let without_gpu = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_edmpose"))
+            .args(["estimate", "--frame", frame.to_str().unwrap()])
+            .args(extra)
+            .env("WGPU_BACKEND", "metal")
+            .output()
+            .unwrap()
+    };
+    let out = without_gpu(&[]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("no GPU adapter found"), "{err}");
@@ -455,42 +456,23 @@ fn no_gpu_adapter_is_a_clear_error() {
         err.contains("scripts/setup.sh"),
         "says what to install: {err}"
     );
-    // The initializer alone needs no GPU.
-    let out = Command::new(env!("CARGO_BIN_EXE_edmpose"))
-        .args([
-            "estimate",
-            "--frame",
-            fixture("realsense/000000.json").to_str().unwrap(),
-            "--iterations",
-            "0",
-        ])
-        .env("WGPU_BACKEND", "metal")
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    // Nor does the refinement on the CPU rasterizer.
-    let out = Command::new(env!("CARGO_BIN_EXE_edmpose"))
-        .args([
-            "estimate",
-            "--frame",
-            fixture("realsense/000000.json").to_str().unwrap(),
+    // The initializer alone needs no GPU, nor does the refinement on the CPU rasterizer.
+    for extra in [
+        &["--iterations", "0"][..],
+        &[
             "--renderer",
             "cpu",
             "--iterations",
             "1",
             "--mask-row-offset",
             "1",
-        ])
-        .env("WGPU_BACKEND", "metal")
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+        ][..],
+    ] {
+        let out = without_gpu(extra);
+        assert!(
+            out.status.success(),
+            "{extra:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
 }

@@ -14,7 +14,7 @@
 use edmpose_geometry::PinholeIntrinsics;
 use edmpose_robot::{forward_kinematics, KinematicsData, LinkMesh, RobotModel};
 
-use crate::renderer::{check_call, Hypothesis, Readback, RenderOutput, FAR_M, NEAR_M};
+use crate::renderer::{check_call, Hypothesis, MergedMesh, Readback, RenderOutput, FAR_M, NEAR_M};
 use crate::RenderError;
 
 /// A camera-frame vertex and its position in its link's frame.
@@ -55,18 +55,11 @@ impl CpuRasterizer {
         height: u32,
         max_batch: u32,
     ) -> Result<Self, RenderError> {
-        let mut positions = Vec::new();
-        let mut vertex_link = Vec::new();
-        let mut indices = Vec::new();
-        for m in meshes {
-            let base = positions.len() as u32;
-            positions.extend_from_slice(&m.positions);
-            vertex_link.extend(std::iter::repeat_n(m.link as u32, m.positions.len()));
-            indices.extend(m.indices.iter().map(|i| base + i));
-        }
-        if indices.is_empty() {
-            return Err(RenderError::NoGeometry);
-        }
+        let MergedMesh {
+            positions,
+            links: vertex_link,
+            indices,
+        } = MergedMesh::new(meshes)?;
         let num_links = model.links().len();
         Ok(Self {
             data: KinematicsData::new(model),

@@ -243,6 +243,36 @@ impl SilhouetteRenderer {
     }
 }
 
+/// All links' meshes in one vertex list (link frame) with each vertex's link and the
+/// triangles' indices into it: what either backend draws.
+pub(crate) struct MergedMesh {
+    pub positions: Vec<[f32; 3]>,
+    pub links: Vec<u32>,
+    pub indices: Vec<u32>,
+}
+
+impl MergedMesh {
+    /// # Errors
+    /// [`RenderError::NoGeometry`] when there is no triangle.
+    pub fn new(meshes: &[LinkMesh]) -> Result<Self, RenderError> {
+        let (mut positions, mut links, mut indices) = (Vec::new(), Vec::new(), Vec::new());
+        for m in meshes {
+            let base = positions.len() as u32;
+            positions.extend_from_slice(&m.positions);
+            links.extend(std::iter::repeat_n(m.link as u32, m.positions.len()));
+            indices.extend(m.indices.iter().map(|i| base + i));
+        }
+        if indices.is_empty() {
+            return Err(RenderError::NoGeometry);
+        }
+        Ok(Self {
+            positions,
+            links,
+            indices,
+        })
+    }
+}
+
 /// The checks every render call makes, on either backend.
 pub(crate) fn check_call(
     intrinsics: &PinholeIntrinsics,
@@ -334,19 +364,14 @@ impl GpuRenderer {
                 max: max_links.min(1024),
             });
         }
-        let mut verts: Vec<Vertex> = Vec::new();
-        let mut idx: Vec<u32> = Vec::new();
-        for m in meshes {
-            let base = verts.len() as u32;
-            verts.extend(m.positions.iter().map(|p| Vertex {
-                position: *p,
-                link: m.link as u32,
-            }));
-            idx.extend(m.indices.iter().map(|i| base + i));
-        }
-        if idx.is_empty() {
-            return Err(RenderError::NoGeometry);
-        }
+        let merged = MergedMesh::new(meshes)?;
+        let verts: Vec<Vertex> = merged
+            .positions
+            .iter()
+            .zip(&merged.links)
+            .map(|(&position, &link)| Vertex { position, link })
+            .collect();
+        let idx = merged.indices;
         let device = &ctx.device;
         use wgpu::util::DeviceExt;
         let vertices = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
