@@ -31,7 +31,7 @@ fn bench(c: &mut Criterion) {
     let robot = edmpose::Robot::load(&default_robot_urdf(), None).unwrap();
     let frame =
         LoadedFrame::read(&robot, &assets_dir().join("examples/000000.json"), None).unwrap();
-    let mask = read_mask(&frame.frame.mask_path(), &frame.intrinsics, 1).unwrap();
+    let mask = read_mask(&frame.frame.mask_path(), &frame.intrinsics).unwrap();
     let obs = Observation {
         pixels: &frame.pixels,
         intrinsics: &frame.intrinsics,
@@ -84,6 +84,7 @@ fn bench(c: &mut Criterion) {
             intrinsics: frame.intrinsics,
             camera_from_base: frame.true_camera_from_base(&robot).unwrap(),
             start: truth,
+            held: Vec::new(),
             camera_name: "bench".into(),
         },
         &dir,
@@ -92,7 +93,7 @@ fn bench(c: &mut Criterion) {
     let seq: Vec<(LoadedFrame, Vec<bool>)> = (0..10)
         .map(|k| {
             let f = LoadedFrame::read(&robot, &dir.join(format!("{k:06}.json")), None).unwrap();
-            let m = read_mask(&f.frame.mask_path(), &f.intrinsics, 0).unwrap();
+            let m = read_mask(&f.frame.mask_path(), &f.intrinsics).unwrap();
             (f, m)
         })
         .collect();

@@ -73,6 +73,7 @@ fn bench(c: &mut Criterion) {
         let hyps: Vec<Hypothesis> = (0..batch)
             .map(|_| Hypothesis {
                 joints: &q,
+                held: &[],
                 camera_from_base: pose,
             })
             .collect();

@@ -58,7 +58,7 @@ fn count<T>(f: impl FnOnce() -> T) -> (T, usize, usize) {
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let robot = edmpose::Robot::load(&default_robot_urdf(), None)?;
     let frame = LoadedFrame::read(&robot, &assets_dir().join("examples/000000.json"), None)?;
-    let mask = read_mask(&frame.frame.mask_path(), &frame.intrinsics, 1)?;
+    let mask = read_mask(&frame.frame.mask_path(), &frame.intrinsics)?;
     let obs = Observation {
         pixels: &frame.pixels,
         intrinsics: &frame.intrinsics,
@@ -73,6 +73,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let hyps: Vec<_> = (0..4)
         .map(|_| edmpose::render::Hypothesis {
             joints: &q,
+            held: &[],
             camera_from_base: pose,
         })
         .collect();

@@ -37,7 +37,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // In a real controller the frame arrives from the camera; here it is read from disk,
         // outside the timed part.
         let frame = LoadedFrame::read(&robot, path, None)?;
-        let mask = read_mask(&frame.frame.mask_path(), &frame.intrinsics, 0).ok();
+        let mask = read_mask(&frame.frame.mask_path(), &frame.intrinsics).ok();
         let obs = Observation {
             pixels: &frame.pixels,
             intrinsics: &frame.intrinsics,

@@ -30,6 +30,7 @@ fn main() -> anyhow::Result<()> {
         let q = f.true_joints(&robot)?;
         let hyp = [Hypothesis {
             joints: &q,
+            held: &[],
             camera_from_base: f.true_camera_from_base(&robot)?,
         }];
         rf.render(&cam, &hyp, &mut a, Readback::Depth)?;

@@ -159,6 +159,12 @@ pub struct Timing {
 pub struct Estimate {
     /// Joint angles, radians, chain order.
     pub joints: Vec<f64>,
+    /// Held (off-chain) joints in [`RobotModel::held_joints`] order (the Panda's finger
+    /// opening, metres): estimated by a mask refinement unless given in
+    /// [`RefineConfig::known_held`]; otherwise the known value or the model's default.
+    ///
+    /// [`RobotModel::held_joints`]: edmpose_robot::RobotModel::held_joints
+    pub held: Vec<f64>,
     pub camera_from_base: Isometry3<f64>,
     /// Per joint: whether the evidence used determines it (the keypoints' observable joints,
     /// or every joint after refinement on a mask). Joints not observed keep a default.
@@ -187,6 +193,7 @@ impl Default for Estimate {
     fn default() -> Self {
         Self {
             joints: Vec::new(),
+            held: Vec::new(),
             camera_from_base: Isometry3::identity(),
             observed: Vec::new(),
             iterations: 0,
@@ -257,6 +264,21 @@ impl Estimator {
 
     /// [`Self::new`] for an already loaded robot (`config.urdf` and `keypoints` unused).
     pub fn with_robot(robot: Robot, config: EstimatorConfig) -> Result<Self, Error> {
+        for (name, value) in &config.refine.known_held {
+            let Some(k) = robot.model.held_index(name) else {
+                return Err(edmpose_robot::RobotError::UnknownHeldJoint {
+                    joint: name.clone(),
+                }
+                .into());
+            };
+            let limits = robot.model.held_joints()[k].limits;
+            if !value.is_finite() || !limits.contains(*value) {
+                return Err(Error::Input(format!(
+                    "held joint {name}={value}: outside its range [{}, {}]",
+                    limits.lower_rad, limits.upper_rad
+                )));
+            }
+        }
         let init = robot.initializer(
             config.weights.as_deref(),
             InitializerConfig {
@@ -374,6 +396,7 @@ impl Estimator {
         let camera_known = obs.camera_from_base.is_some();
         est.joints.clear();
         est.joints.extend_from_slice(&self.start_q);
+        self.known_or_default_held(&mut est.held);
         est.camera_from_base = start.camera_from_base;
         est.observed.clear();
         est.observed
@@ -436,11 +459,13 @@ impl Estimator {
             if k == 0 {
                 Hypothesis {
                     joints: q_start,
+                    held: &[],
                     camera_from_base: start.camera_from_base,
                 }
             } else {
                 Hypothesis {
                     joints: &alternatives[k - 1].joints,
+                    held: &[],
                     camera_from_base: alternatives[k - 1].camera_from_base,
                 }
             }
@@ -471,6 +496,8 @@ impl Estimator {
         let report = &self.report;
         est.joints.clear();
         est.joints.extend_from_slice(&report.joints);
+        est.held.clear();
+        est.held.extend_from_slice(&report.held);
         est.camera_from_base = report.camera_from_base;
         est.objective.extend_from_slice(&report.objective);
         if report.used_mask {
@@ -525,6 +552,7 @@ impl Estimator {
             },
             &self.start_q,
             &pose0,
+            &state.held,
             iterations,
             &mut self.report,
         )?;
@@ -565,6 +593,8 @@ impl Estimator {
         }
         state.joints.clear();
         state.joints.extend_from_slice(&report.joints);
+        state.held.clear();
+        state.held.extend_from_slice(&report.held);
         state.camera_from_base = report.camera_from_base;
         state.iterations = iterations;
         state.objective.clear();
@@ -585,6 +615,20 @@ impl Estimator {
             refine_ms,
         };
         Ok(())
+    }
+
+    /// The held joints as known ([`RefineConfig::known_held`]) or at the model's defaults,
+    /// into `out`.
+    fn known_or_default_held(&self, out: &mut Vec<f64>) {
+        out.clear();
+        out.extend(self.robot.model.held_joints().iter().map(|h| {
+            self.config
+                .refine
+                .known_held
+                .iter()
+                .find(|(n, _)| self.robot.model.held_index(n) == self.robot.model.held_index(&h.name))
+                .map_or(h.default, |(_, v)| *v)
+        }));
     }
 
     /// Reject what no stage can use: a keypoint list of the wrong length, non-finite pixels.

@@ -19,6 +19,9 @@ pub struct FrameScore {
     pub observed_mae_deg_up_to_alias: f64,
     /// Mean distance of the estimated keypoints (camera frame) from the true ones, mm.
     pub add_mm: f64,
+    /// Per held joint (model order): the absolute error, mm for prismatic and degrees for
+    /// revolute joints, where the frame lists the true value.
+    pub held_error: Vec<Option<f64>>,
     pub ms: f64,
 }
 
@@ -27,6 +30,7 @@ pub fn score_frame(
     robot: &Robot,
     frame: &LoadedFrame,
     joints: &[f64],
+    held: &[f64],
     aliases: &[Vec<f64>],
     camera_from_base: &Isometry3<f64>,
     observed: &[bool],
@@ -72,11 +76,26 @@ pub fn score_frame(
         .sum::<f64>()
         / true_pts.len() as f64
         * 1000.0;
+    let held_error = frame
+        .listed_held(robot)
+        .iter()
+        .zip(robot.model.held_joints())
+        .enumerate()
+        .map(|(k, (truth, h))| {
+            let (t, e) = ((*truth)?, *held.get(k)?);
+            Some(if h.prismatic {
+                (e - t).abs() * 1000.0
+            } else {
+                angle_difference(e, t).abs().to_degrees()
+            })
+        })
+        .collect();
     Ok(FrameScore {
         joint_error_deg,
         observed_mae_deg,
         observed_mae_deg_up_to_alias,
         add_mm,
+        held_error,
         ms,
     })
 }
@@ -92,6 +111,9 @@ pub struct ResultRow {
     /// Mean over frames of [`FrameScore::observed_mae_deg_up_to_alias`].
     pub alias_mae_deg_observed: f64,
     pub add_mm: f64,
+    /// Per held joint: mean absolute error over the frames that list its truth, mm
+    /// (prismatic) or degrees (revolute).
+    pub held_joint_mae: serde_json::Map<String, serde_json::Value>,
     pub ms_per_frame: f64,
 }
 
@@ -109,6 +131,17 @@ pub fn aggregate(robot: &Robot, iterations: usize, scores: &[FrameScore]) -> Res
     let mut per_frame: Vec<f64> = scores.iter().map(|s| s.observed_mae_deg).collect();
     per_frame.sort_by(f64::total_cmp);
     let half = per_frame.len().div_ceil(2).max(1);
+    let mut held_joint_mae = serde_json::Map::new();
+    for (k, h) in robot.model.held_joints().iter().enumerate() {
+        let e: Vec<f64> = scores
+            .iter()
+            .filter_map(|s| s.held_error.get(k).copied().flatten())
+            .collect();
+        if !e.is_empty() {
+            let mean = e.iter().sum::<f64>() / e.len() as f64;
+            held_joint_mae.insert(h.name.clone(), serde_json::json!(mean));
+        }
+    }
     ResultRow {
         iterations,
         mae_deg,
@@ -121,6 +154,7 @@ pub fn aggregate(robot: &Robot, iterations: usize, scores: &[FrameScore]) -> Res
             .sum::<f64>()
             / n,
         add_mm: scores.iter().map(|s| s.add_mm).sum::<f64>() / n,
+        held_joint_mae,
         ms_per_frame: scores.iter().map(|s| s.ms).sum::<f64>() / n,
     }
 }

@@ -33,13 +33,10 @@ pub fn matrix_rows(pose: &Isometry3<f64>) -> [[f64; 4]; 4] {
     rows
 }
 
-/// Read a robot mask PNG (nonzero = robot) of the image's size, moved down by `row_offset`
-/// rows (the dev sets' pybullet masks sit one row above the exact pinhole: use 1 for them).
-pub fn read_mask(
-    path: &Path,
-    intrinsics: &PinholeIntrinsics,
-    row_offset: i32,
-) -> Result<Vec<bool>, Error> {
+/// Read a robot mask PNG (nonzero = robot) of the image's size. The mask must follow the
+/// same exact pinhole as the keypoints (pixel centres at integer coordinates), as a real
+/// camera's segmentation does.
+pub fn read_mask(path: &Path, intrinsics: &PinholeIntrinsics) -> Result<Vec<bool>, Error> {
     let img = image::open(path)
         .map_err(|e| Error::Image {
             path: path.to_path_buf(),
@@ -68,22 +65,7 @@ pub fn read_mask(
             },
         });
     }
-    Ok(shift_rows(&mask, w as usize, h as usize, row_offset))
-}
-
-/// `mask` (row-major, `w`×`h`) moved down by `row_offset` rows (up when negative); rows
-/// moved in are background.
-pub fn shift_rows(mask: &[bool], w: usize, h: usize, row_offset: i32) -> Vec<bool> {
-    let mut out = vec![false; w * h];
-    for y in 0..h as i64 {
-        let sy = y - row_offset as i64;
-        if sy < 0 || sy >= h as i64 {
-            continue;
-        }
-        let (dst, src) = (y as usize * w, sy as usize * w);
-        out[dst..dst + w].copy_from_slice(&mask[src..src + w]);
-    }
-    out
+    Ok(mask)
 }
 
 /// Pinhole intrinsics from a DREAM camera-settings file's values.
@@ -166,6 +148,30 @@ impl LoadedFrame {
                     ))
                 })
             })
+            .collect()
+    }
+
+    /// Ground-truth held (off-chain) joints in [`RobotModel::held_joints`] order: the value
+    /// `sim_state` lists for each (the Panda frames' finger opening), `None` where it lists
+    /// none.
+    ///
+    /// [`RobotModel::held_joints`]: crate::robot::RobotModel::held_joints
+    pub fn listed_held(&self, robot: &Robot) -> Vec<Option<f64>> {
+        robot
+            .model
+            .held_joints()
+            .iter()
+            .map(|h| self.frame.joint(&h.name))
+            .collect()
+    }
+
+    /// [`Self::listed_held`] with the model's default where the frame lists none: what a
+    /// ground-truth render uses.
+    pub fn true_held(&self, robot: &Robot) -> Vec<f64> {
+        self.listed_held(robot)
+            .iter()
+            .zip(robot.model.held_joints())
+            .map(|(v, h)| v.unwrap_or(h.default))
             .collect()
     }
 

@@ -151,6 +151,10 @@ enum Command {
         /// Joint angles, radians, chain order (without `--frame`).
         #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
         joints: Option<Vec<f64>>,
+        /// A held joint's value with `--joints`, `NAME=VALUE` (default: its range midpoint).
+        /// Repeatable.
+        #[arg(long = "held-joint", value_name = "NAME=VALUE", value_parser = parse_held_joint)]
+        held_joint: Vec<(String, f64)>,
         /// Camera settings (`_camera_settings.json` format); default beside the frame.
         #[arg(long)]
         camera: Option<PathBuf>,
@@ -229,11 +233,11 @@ struct InitArgs {
     /// robot.
     #[arg(long, default_value_t = 30)]
     background_threshold: u8,
-    /// Move the mask (given, beside the frame or from `--background`) down by this many pixel
-    /// rows before use. The shared dev sets' pybullet images sit one row above the exact
-    /// pinhole: pass 1 for them.
-    #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
-    mask_row_offset: i32,
+    /// A held (off-chain) joint whose value you know, `NAME=VALUE` (metres for prismatic,
+    /// radians for revolute), e.g. `panda_finger_joint1=0.03`: fixed at it instead of
+    /// estimated. Repeatable.
+    #[arg(long = "held-joint", value_name = "NAME=VALUE", value_parser = parse_held_joint)]
+    held_joint: Vec<(String, f64)>,
 }
 
 impl InitArgs {
@@ -287,6 +291,7 @@ impl InitArgs {
         config.iterations = iterations.iter().copied().max().unwrap_or(0);
         config.refine.solver = edmpose::refine::Solver::parse(&self.solver).expect("clap checked");
         config.refine.renderer = self.backend();
+        config.refine.known_held = self.held_joint.clone();
         Ok(edmpose::Estimator::with_robot(robot.clone(), config)?)
     }
 
@@ -323,12 +328,7 @@ impl InitArgs {
             };
             let mask = edmpose::background::mask_from_background(&rgb, &background, &config)
                 .map_err(|m| edmpose::Error::Input(format!("{}: {m}", bg.display())))?;
-            return Ok(Some(edmpose::frame::shift_rows(
-                &mask,
-                rgb.width() as usize,
-                rgb.height() as usize,
-                self.mask_row_offset,
-            )));
+            return Ok(Some(mask));
         }
         let path = match &self.mask {
             Some(p) => p.clone(),
@@ -340,11 +340,7 @@ impl InitArgs {
                 p
             }
         };
-        Ok(Some(edmpose::frame::read_mask(
-            &path,
-            &frame.intrinsics,
-            self.mask_row_offset,
-        )?))
+        Ok(Some(edmpose::frame::read_mask(&path, &frame.intrinsics)?))
     }
 
     /// The calibrated camera for a frame, if one was asked for.
@@ -362,6 +358,21 @@ impl InitArgs {
             }
         }
     }
+}
+
+/// `NAME=VALUE` of `--held-joint`.
+fn parse_held_joint(s: &str) -> Result<(String, f64), String> {
+    let (name, value) = s
+        .split_once('=')
+        .ok_or_else(|| format!("`{s}`: expected NAME=VALUE"))?;
+    let v: f64 = value
+        .trim()
+        .parse()
+        .map_err(|e| format!("`{s}`: value is not a number ({e})"))?;
+    if !v.is_finite() {
+        return Err(format!("`{s}`: value is not finite"));
+    }
+    Ok((name.trim().to_string(), v))
 }
 
 /// An error caused by the user's input (exit code 2) rather than by edmpose (exit code 3).
@@ -478,6 +489,7 @@ fn run(cli: Cli) -> Result<()> {
                 intrinsics: f.intrinsics,
                 camera_from_base: f.true_camera_from_base(&robot)?,
                 start: f.true_joints(&robot)?,
+                held: f.true_held(&robot),
                 camera_name: "synthetic".into(),
             };
             edmpose::sequence::write_sequence(&robot, &config, &out)?;
@@ -489,6 +501,7 @@ fn run(cli: Cli) -> Result<()> {
             frame,
             truth,
             joints,
+            held_joint,
             camera,
             pose,
             out,
@@ -501,6 +514,7 @@ fn run(cli: Cli) -> Result<()> {
                 frame: frame.as_deref(),
                 truth,
                 joints: joints.as_deref(),
+                held: &held_joint,
                 camera: camera.as_deref(),
                 pose: pose.as_deref(),
                 out: &out,
@@ -572,8 +586,20 @@ fn inspect(robot: &Robot) -> Result<()> {
     }
     if !model.held_joints().is_empty() {
         println!("\nheld joints (off the chain)");
-        for (name, v) in model.held_joints() {
-            println!("  {name:<28} {v}");
+        for h in model.held_joints() {
+            let unit = if h.prismatic { "m" } else { "rad" };
+            println!(
+                "  {:<28} [{}, {}] {unit}, default {}{}",
+                h.name,
+                h.limits.lower_rad,
+                h.limits.upper_rad,
+                h.default,
+                if h.followers.len() > 1 {
+                    format!(" (moves {})", h.followers.join(", "))
+                } else {
+                    String::new()
+                }
+            );
         }
     }
     println!("\nlinks");
@@ -742,6 +768,7 @@ fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<()> 
             robot,
             &frame,
             &est.joints,
+            &est.held,
             &est.camera_from_base,
             path,
             args.backend(),
@@ -761,8 +788,13 @@ fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<()> 
             .filter(|(_, &o)| o)
             .map(|(n, _)| *n)
             .collect();
+        let mut held = serde_json::Map::new();
+        for (h, v) in robot.model.held_joints().iter().zip(&est.held) {
+            held.insert(h.name.clone(), serde_json::json!(v));
+        }
         let mut out = serde_json::json!({
             "joints": jmap,
+            "held_joints": held,
             "camera_from_base": matrix_rows(&est.camera_from_base),
             "observed_joints": observed,
             "iterations": n_iter,
@@ -805,6 +837,28 @@ fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<()> 
                     "not observed (default)"
                 }
             );
+        }
+        for (h, v) in robot.model.held_joints().iter().zip(&est.held) {
+            let known = args
+                .held_joint
+                .iter()
+                .any(|(n, _)| robot.model.held_index(n) == robot.model.held_index(&h.name));
+            let how = if known {
+                "given"
+            } else if n_iter > 0 && mask.is_some() {
+                "estimated"
+            } else {
+                "default"
+            };
+            if h.prismatic {
+                println!("  {:<22} {:+9.4} m   {how} (held joint)", h.name, v);
+            } else {
+                println!(
+                    "  {:<22} {v:+9.4} {:+9.2}   {how} (held joint)",
+                    h.name,
+                    v.to_degrees()
+                );
+            }
         }
         println!("camera_from_base");
         for row in matrix_rows(&est.camera_from_base) {
@@ -853,6 +907,7 @@ fn draw_estimate_overlay(
     robot: &Robot,
     frame: &LoadedFrame,
     q: &[f64],
+    held: &[f64],
     camera_from_base: &nalgebra::Isometry3<f64>,
     path: &std::path::Path,
     renderer: edmpose::render::BackendKind,
@@ -865,8 +920,14 @@ fn draw_estimate_overlay(
         ))
     })?;
     let mut img = edmpose::overlay::load_rgb(&rgb_path)?;
-    let (out, _) =
-        edmpose::overlay::render_silhouette(robot, &intrinsics, q, camera_from_base, renderer)?;
+    let (out, _) = edmpose::overlay::render_silhouette(
+        robot,
+        &intrinsics,
+        q,
+        held,
+        camera_from_base,
+        renderer,
+    )?;
     let model_px = edmpose::overlay::model_keypoints(robot, &intrinsics, q, camera_from_base)?;
     edmpose::overlay::draw_overlay(&mut img, &out, &frame.pixels, &model_px);
     edmpose::overlay::save_png(&image::DynamicImage::ImageRgb8(img), path)?;
@@ -921,6 +982,7 @@ fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutputs)
                                 robot,
                                 &frame,
                                 &e.joints,
+                                &e.held,
                                 &estimator.aliases_of(&e.joints),
                                 &e.camera_from_base,
                                 &e.observed,
@@ -1095,6 +1157,23 @@ fn print_table(
             r.ms_per_frame
         );
     }
+    for h in robot.model.held_joints() {
+        let values: Vec<String> = rows
+            .iter()
+            .filter_map(|r| {
+                let v = r.held_joint_mae.get(&h.name)?.as_f64()?;
+                Some(format!("{v:.2} (iter {})", r.iterations))
+            })
+            .collect();
+        if !values.is_empty() {
+            println!(
+                "held joint {}: mean error {} {}",
+                h.name,
+                if h.prismatic { "mm" } else { "deg" },
+                values.join(", ")
+            );
+        }
+    }
     println!(
         "(mean absolute error, degrees; * = not observed by the input; alias = observed error \
          up to the exact keypoint aliases)"
@@ -1153,6 +1232,7 @@ fn track(
                 robot,
                 &frame,
                 &est.joints,
+                &est.held,
                 &estimator.aliases_of(&est.joints),
                 &est.camera_from_base,
                 &est.observed,
@@ -1230,6 +1310,7 @@ struct RenderRequest<'a> {
     frame: Option<&'a std::path::Path>,
     truth: bool,
     joints: Option<&'a [f64]>,
+    held: &'a [(String, f64)],
     camera: Option<&'a std::path::Path>,
     pose: Option<&'a std::path::Path>,
     out: &'a std::path::Path,
@@ -1238,7 +1319,7 @@ struct RenderRequest<'a> {
 }
 
 fn render(robot: &Robot, req: RenderRequest) -> Result<()> {
-    let (q, camera_from_base, intrinsics, frame) = match req.frame {
+    let (q, held, camera_from_base, intrinsics, frame) = match req.frame {
         Some(path) => {
             if !req.truth {
                 return Err(edmpose::Error::Input(
@@ -1246,15 +1327,16 @@ fn render(robot: &Robot, req: RenderRequest) -> Result<()> {
                 )
                 .into());
             }
-            if req.joints.is_some() || req.pose.is_some() {
+            if req.joints.is_some() || req.pose.is_some() || !req.held.is_empty() {
                 return Err(edmpose::Error::Input(
-                    "--frame --truth takes no --joints or --pose".into(),
+                    "--frame --truth takes no --joints, --held-joint or --pose".into(),
                 )
                 .into());
             }
             let f = LoadedFrame::read(robot, path, req.camera)?;
             (
                 f.true_joints(robot)?,
+                f.true_held(robot),
                 f.true_camera_from_base(robot)?,
                 f.intrinsics,
                 Some(f),
@@ -1272,13 +1354,29 @@ fn render(robot: &Robot, req: RenderRequest) -> Result<()> {
             let m = edmpose::dataset::read_camera_pose(pose)?;
             robot.model.check_joints(joints)?;
             let intrinsics = edmpose::frame::intrinsics_from(&c);
-            (joints.to_vec(), isometry_from_matrix(&m), intrinsics, None)
+            let mut held = robot.model.held_defaults();
+            for (name, value) in req.held {
+                let k = robot.model.held_index(name).ok_or_else(|| {
+                    edmpose::robot::RobotError::UnknownHeldJoint {
+                        joint: name.clone(),
+                    }
+                })?;
+                held[k] = *value;
+            }
+            (
+                joints.to_vec(),
+                held,
+                isometry_from_matrix(&m),
+                intrinsics,
+                None,
+            )
         }
     };
     let (out, adapter) = edmpose::overlay::render_silhouette(
         robot,
         &intrinsics,
         &q,
+        &held,
         &camera_from_base,
         req.renderer,
     )?;
@@ -1292,6 +1390,20 @@ fn render(robot: &Robot, req: RenderRequest) -> Result<()> {
         out.area(),
         adapter
     );
+    // A ground-truth render beside the frame's own mask: how well the model matches it.
+    if let Some(f) = frame.as_ref().filter(|f| f.frame.mask_path().exists()) {
+        let mask = edmpose::frame::read_mask(&f.frame.mask_path(), &f.intrinsics)?;
+        let (mut inter, mut union) = (0usize, 0usize);
+        for (&l, &m) in out.link.iter().zip(&mask) {
+            inter += usize::from(l != 0 && m);
+            union += usize::from(l != 0 || m);
+        }
+        println!(
+            "IoU with {}: {:.4}",
+            f.frame.mask_path().display(),
+            inter as f64 / union.max(1) as f64
+        );
+    }
     if let Some(path) = req.overlay {
         let frame = frame.as_ref().ok_or_else(|| {
             edmpose::Error::Input("--overlay draws over a frame's RGB image: give --frame".into())

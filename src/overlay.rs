@@ -91,6 +91,7 @@ pub fn render_silhouette(
     robot: &crate::Robot,
     intrinsics: &edmpose_geometry::PinholeIntrinsics,
     q: &[f64],
+    held: &[f64],
     camera_from_base: &nalgebra::Isometry3<f64>,
     renderer: edmpose_render::BackendKind,
 ) -> Result<(RenderOutput, String), Error> {
@@ -106,10 +107,7 @@ pub fn render_silhouette(
     let mut out = vec![RenderOutput::new(intrinsics.width, intrinsics.height)];
     renderer.render(
         intrinsics,
-        &[edmpose_render::Hypothesis {
-            joints: q,
-            camera_from_base: *camera_from_base,
-        }],
+        &[edmpose_render::Hypothesis::new(q, *camera_from_base).with_held(held)],
         &mut out,
         edmpose_render::Readback::Silhouette,
     )?;

@@ -25,6 +25,9 @@ pub struct SequenceConfig {
     pub camera_from_base: Isometry3<f64>,
     /// Joints of frame 0 (clamped into the limits with a margin for the swing).
     pub start: Vec<f64>,
+    /// Held (off-chain) joints, fixed over the sequence, in the model's order (empty: their
+    /// defaults); written into every frame's `sim_state`.
+    pub held: Vec<f64>,
     /// The camera settings' `name`.
     pub camera_name: String,
 }
@@ -87,6 +90,7 @@ pub fn write_sequence(robot: &Robot, config: &SequenceConfig, out: &Path) -> Res
     let names = robot.model.joint_names();
     for k in 0..config.frames {
         let q = trajectory(robot, config, k);
+        data.set_held(&robot.model, &config.held)?;
         forward_kinematics(&robot.model, &mut data, &q)?;
         let keypoints: Vec<_> = robot
             .keypoints
@@ -113,7 +117,19 @@ pub fn write_sequence(robot: &Robot, config: &SequenceConfig, out: &Path) -> Res
                 "camera_from_base": matrix_rows(&config.camera_from_base),
             }],
             "sim_state": {
-                "joints": names.iter().zip(&q).map(|(n, v)| serde_json::json!({"name": n, "position": v})).collect::<Vec<_>>(),
+                "joints": names
+                    .iter()
+                    .zip(&q)
+                    .map(|(n, v)| serde_json::json!({"name": n, "position": v}))
+                    .chain(
+                        robot
+                            .model
+                            .held_joints()
+                            .iter()
+                            .zip(&data.held)
+                            .map(|(h, v)| serde_json::json!({"name": h.name, "position": v})),
+                    )
+                    .collect::<Vec<_>>(),
             },
         });
         let stem = out.join(format!("{k:06}"));
@@ -124,10 +140,7 @@ pub fn write_sequence(robot: &Robot, config: &SequenceConfig, out: &Path) -> Res
         .map_err(io)?;
         renderer.render(
             &intr,
-            &[Hypothesis {
-                joints: &q,
-                camera_from_base: config.camera_from_base,
-            }],
+            &[Hypothesis::new(&q, config.camera_from_base).with_held(&config.held)],
             &mut render,
             Readback::Silhouette,
         )?;

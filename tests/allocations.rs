@@ -79,7 +79,7 @@ fn frames(robot: &edmpose::Robot, rels: &[&str]) -> Vec<Frame> {
     rels.iter()
         .map(|rel| {
             let frame = LoadedFrame::read(robot, &fixture(rel), None).unwrap();
-            let mask = read_mask(&frame.frame.mask_path(), &frame.intrinsics, 1).unwrap();
+            let mask = read_mask(&frame.frame.mask_path(), &frame.intrinsics).unwrap();
             Frame {
                 name: rel.to_string(),
                 frame,

@@ -181,8 +181,6 @@ fn panda_and_ur5_run_the_same_pipeline_with_only_the_robot_changed() {
             frame.to_str().unwrap(),
             "--camera-pose",
             "truth",
-            "--mask-row-offset",
-            "1",
             "--json",
         ]);
         let joints = json["joints"].as_object().unwrap();

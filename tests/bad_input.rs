@@ -294,19 +294,19 @@ fn bad_masks() {
         expect_input_error(&["estimate", "--frame", f, "--mask", m], m);
     }
     assert!(matches!(
-        read_mask(&small, &intr, 0),
+        read_mask(&small, &intr),
         Err(Error::Image { .. })
     ));
     assert!(matches!(
-        read_mask(&text, &intr, 0),
+        read_mask(&text, &intr),
         Err(Error::Image { .. })
     ));
     assert!(matches!(
-        read_mask(&empty, &intr, 0),
+        read_mask(&empty, &intr),
         Err(Error::DegenerateMask { .. })
     ));
     assert!(matches!(
-        read_mask(&full, &intr, 0),
+        read_mask(&full, &intr),
         Err(Error::DegenerateMask { .. })
     ));
     // The library refuses a mask buffer of the wrong size too.
@@ -463,8 +463,6 @@ fn no_gpu_adapter_is_a_clear_error() {
             "--renderer",
             "cpu",
             "--iterations",
-            "1",
-            "--mask-row-offset",
             "1",
         ][..],
     ] {

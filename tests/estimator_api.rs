@@ -18,7 +18,7 @@ fn an_estimator_is_built_once_and_reused_across_frames() {
     for name in ["000000", "000042", "000000"] {
         let frame =
             LoadedFrame::read(&robot, &fixture(&format!("realsense/{name}.json")), None).unwrap();
-        let mask = read_mask(&frame.frame.mask_path(), &frame.intrinsics, 1).unwrap();
+        let mask = read_mask(&frame.frame.mask_path(), &frame.intrinsics).unwrap();
         let truth = frame.true_joints(&robot).unwrap();
         let obs = Observation {
             pixels: &frame.pixels,

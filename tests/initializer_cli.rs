@@ -254,8 +254,6 @@ fn estimate_with_refinement_reports_objective_and_iou() {
         &[
             "--iterations",
             "2",
-            "--mask-row-offset",
-            "1",
             "--camera-pose",
             "truth",
         ],

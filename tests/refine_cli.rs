@@ -54,8 +54,6 @@ fn estimate_refines_three_iterations_by_default() {
         "--json",
         "--camera-pose",
         "truth",
-        "--mask-row-offset",
-        "1",
     ]);
     assert_eq!(json["iterations"], 3);
     assert_eq!(json["solver"], "gn");
@@ -82,8 +80,6 @@ fn finite_difference_solver_runs_the_same_iterations() {
         "--json",
         "--camera-pose",
         "truth",
-        "--mask-row-offset",
-        "1",
         "--iterations",
         "2",
     ];
@@ -118,8 +114,6 @@ fn the_cpu_renderer_refines_like_the_gpu_renderer() {
             "--json",
             "--camera-pose",
             "truth",
-            "--mask-row-offset",
-            "1",
             "--renderer",
             renderer,
         ])
@@ -165,8 +159,6 @@ fn random_and_mid_range_starts_are_deterministic_and_worse_than_the_initializer(
             "--json",
             "--camera-pose",
             "truth",
-            "--mask-row-offset",
-            "1",
             "--iterations",
             iters,
             "--init",
@@ -210,8 +202,6 @@ fn background_differencing_gives_a_usable_mask() {
         "--json",
         "--camera-pose",
         "truth",
-        "--mask-row-offset",
-        "1",
         "--background",
         white.to_str().unwrap(),
     ]);
@@ -285,8 +275,6 @@ fn eval_sweeps_starts_and_plots() {
         fixture("realsense").to_str().unwrap(),
         "--camera-pose",
         "truth",
-        "--mask-row-offset",
-        "1",
         "--iterations",
         "0,1",
         "--init",

@@ -37,18 +37,23 @@ fn truth_mask_matches_the_dataset_mask_and_arbitrary_input_agrees() {
         ours.pixels().all(|p| p.0[0] == 0 || p.0[0] == 255),
         "binary mask"
     );
-    // pybullet's masks sit one row above the exact pinhole (see the renderer's tests).
+    // pybullet's masks follow the same exact pinhole: no offset.
     let (w, h) = ours.dimensions();
     let (mut inter, mut union) = (0, 0);
-    for y in 1..h {
+    for y in 0..h {
         for x in 0..w {
             let a = ours.get_pixel(x, y).0[0] > 0;
-            let b = theirs.get_pixel(x, y - 1).0[0] > 127;
+            let b = theirs.get_pixel(x, y).0[0] > 127;
             inter += (a && b) as u32;
             union += (a || b) as u32;
         }
     }
-    assert!(inter as f64 / union as f64 > 0.97);
+    let iou = inter as f64 / union as f64;
+    assert!(iou > 0.99, "IoU {iou}");
+    assert!(
+        String::from_utf8_lossy(&r.stdout).contains("IoU with"),
+        "the truth render reports its IoU with the frame's mask"
+    );
     assert_eq!(
         image::open(&overlay).unwrap().to_rgb8().dimensions(),
         (w, h)
@@ -61,6 +66,10 @@ fn truth_mask_matches_the_dataset_mask_and_arbitrary_input_agrees() {
         .iter()
         .map(|j| format!("{:.17}", j["position"].as_f64().unwrap()))
         .collect();
+    let fingers = json["sim_state"]["joints"].as_array().unwrap()[7]["position"]
+        .as_f64()
+        .unwrap();
+    let held = format!("panda_finger_joint1={fingers:.17}");
     let pose = tmp("pose.json");
     std::fs::write(&pose, json["objects"][0]["camera_from_base"].to_string()).unwrap();
     let out2 = tmp("mask2.png");
@@ -72,6 +81,8 @@ fn truth_mask_matches_the_dataset_mask_and_arbitrary_input_agrees() {
         fixture("realsense/_camera_settings.json").to_str().unwrap(),
         "--pose",
         pose.to_str().unwrap(),
+        "--held-joint",
+        &held,
         "--out",
         out2.to_str().unwrap(),
     ]);

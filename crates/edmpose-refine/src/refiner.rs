@@ -10,7 +10,8 @@ use edmpose_render::{
     BackendKind, Hypothesis, Readback, RenderBackend, RenderError, RenderOutput, SilhouetteRenderer,
 };
 use edmpose_robot::{
-    forward_kinematics, point_jacobian, KinematicsData, LinkMesh, RobotError, RobotModel,
+    check_held, forward_kinematics, held_point_jacobian, point_jacobian, KinematicsData, LinkMesh,
+    RobotError, RobotModel,
 };
 use nalgebra::{DMatrix, DVector, Isometry3, Point3, Vector2, Vector3};
 
@@ -38,6 +39,10 @@ pub struct RefineConfig {
     /// Where the silhouettes are rasterized: wgpu (default) or the CPU rasterizer (no
     /// driver, no allocation per call). Read by whoever opens the [`RenderBackend`].
     pub renderer: BackendKind,
+    /// Held (off-chain) joints whose value the user knows, by URDF name: fixed at it. Every
+    /// other held joint (the Panda's finger opening) is estimated: a search over its range in
+    /// the tip view, then a parameter of the Gauss–Newton steps.
+    pub known_held: Vec<(String, f64)>,
 }
 
 /// The refiner's linearisation of the objective; both run the same iterations, multi-starts
@@ -103,6 +108,7 @@ impl Default for RefineConfig {
             tip_zoom: 4.5,
             solver: Solver::GaussNewton,
             renderer: BackendKind::Gpu,
+            known_held: Vec::new(),
         }
     }
 }
@@ -126,6 +132,8 @@ pub enum RefineError {
     EmptyMask,
     #[error("mask is all robot (no background pixel)")]
     FullMask,
+    #[error("{what}: {problem}")]
+    Input { what: String, problem: String },
 }
 
 /// What the refiner compares against.
@@ -144,6 +152,8 @@ pub struct Observation<'a> {
 #[derive(Debug, Clone)]
 pub struct RefineReport {
     pub joints: Vec<f64>,
+    /// Held joints' values ([`RobotModel::held_joints`] order): estimated, or as known.
+    pub held: Vec<f64>,
     pub camera_from_base: Isometry3<f64>,
     /// Objective before the first iteration, then after each.
     pub objective: Vec<f64>,
@@ -158,6 +168,7 @@ impl Default for RefineReport {
     fn default() -> Self {
         Self {
             joints: Vec::new(),
+            held: Vec::new(),
             camera_from_base: Isometry3::identity(),
             objective: Vec::new(),
             iou_initial: f64::NAN,
@@ -229,15 +240,26 @@ pub struct Refiner {
     kp_all_free: FitOptions,
     kp_observed: FitOptions,
     all_joints: Vec<usize>,
+    /// Held joints: the current values every render uses, which are known (fixed), the
+    /// estimated ones by index, their point Jacobian, the GN trials' and the held search's
+    /// values (flat, `held.len()` per entry).
+    held: Vec<f64>,
+    held_known: Vec<Option<f64>>,
+    held_free: Vec<usize>,
+    held_jac: Vec<Vector3<f64>>,
+    trial_held: Vec<f64>,
+    held_cands: Vec<f64>,
+    held_best: Vec<f64>,
 }
 
 const BATCH: u32 = 8;
 
-/// Entries `range` (at most [`BATCH`]) of `states` as render hypotheses.
-fn hypotheses(states: &States, range: std::ops::Range<usize>) -> Batch<'_> {
+/// Entries `range` (at most [`BATCH`]) of `states` as render hypotheses, the held joints at
+/// `held`.
+fn hypotheses<'a>(states: &'a States, range: std::ops::Range<usize>, held: &'a [f64]) -> Batch<'a> {
     let mut b = Batch::default();
     for k in range {
-        b.push(states.joints(k), states.pose(k));
+        b.push(Hypothesis::new(states.joints(k), states.pose(k)).with_held(held));
     }
     b
 }
@@ -253,6 +275,7 @@ impl Default for Batch<'_> {
         Self {
             hyps: [Hypothesis {
                 joints: &[],
+                held: &[],
                 camera_from_base: Isometry3::identity(),
             }; BATCH as usize],
             len: 0,
@@ -261,11 +284,8 @@ impl Default for Batch<'_> {
 }
 
 impl<'a> Batch<'a> {
-    fn push(&mut self, joints: &'a [f64], camera_from_base: Isometry3<f64>) {
-        self.hyps[self.len] = Hypothesis {
-            joints,
-            camera_from_base,
-        };
+    fn push(&mut self, hypothesis: Hypothesis<'a>) {
+        self.hyps[self.len] = hypothesis;
         self.len += 1;
     }
 
@@ -337,9 +357,65 @@ impl Refiner {
             BATCH,
         )?;
         let n = (config.width * config.height) as usize;
+        if config.width < 16 || config.height < 16 {
+            return Err(RefineError::Input {
+                what: "refine resolution".into(),
+                problem: format!(
+                    "{}×{} is too small (at least 16×16)",
+                    config.width, config.height
+                ),
+            });
+        }
         let dof = model.dof();
-        let cols = dof + 6;
+        if keypoint_links.iter().any(|&l| l >= model.links().len())
+            || aliases.iter().any(|&a| a + 2 >= dof)
+            || observed.len() != dof
+            || gauge.len() != dof
+        {
+            return Err(RefineError::Input {
+                what: "refiner set-up".into(),
+                problem: format!(
+                    "{} keypoint links, aliases {aliases:?}, {} observed and {} gauge flags do \
+                     not fit a {dof}-joint robot with {} links",
+                    keypoint_links.len(),
+                    observed.len(),
+                    gauge.len(),
+                    model.links().len()
+                ),
+            });
+        }
+        let nh = model.held_joints().len();
+        let mut held_known = vec![None; nh];
+        for (name, value) in &config.known_held {
+            let Some(k) = model.held_index(name) else {
+                return Err(RobotError::UnknownHeldJoint {
+                    joint: name.clone(),
+                }
+                .into());
+            };
+            let h = &model.held_joints()[k];
+            if !value.is_finite() || !h.limits.contains(*value) {
+                return Err(RefineError::Input {
+                    what: format!("held joint {name}"),
+                    problem: format!(
+                        "value {value} is outside its range [{}, {}]",
+                        h.limits.lower_rad, h.limits.upper_rad
+                    ),
+                });
+            }
+            held_known[k] = Some(*value);
+        }
+        let held_free: Vec<usize> = (0..nh).filter(|&k| held_known[k].is_none()).collect();
+        let m = held_free.len();
+        let cols = dof + 6 + m;
         Ok(Self {
+            held: model.held_defaults(),
+            held_jac: vec![Vector3::zeros(); nh],
+            trial_held: Vec::with_capacity(3 * nh),
+            held_cands: Vec::with_capacity(BATCH as usize * nh),
+            held_best: Vec::with_capacity(nh),
+            held_known,
+            held_free,
             unobserved: (0..dof).filter(|&i| !observed[i]).collect(),
             gauges: (0..dof).filter(|&i| gauge[i]).collect(),
             cands: States::default(),
@@ -347,11 +423,11 @@ impl Refiner {
             values: Vec::new(),
             trials: States::default(),
             chosen: vec![0.0; dof],
-            sys_h: [DMatrix::zeros(dof, dof), DMatrix::zeros(cols, cols)],
-            sys_g: [DVector::zeros(dof), DVector::zeros(cols)],
-            factor: [DMatrix::zeros(dof, dof), DMatrix::zeros(cols, cols)],
-            step: [DVector::zeros(dof), DVector::zeros(cols)],
-            rows: [DVector::zeros(dof), DVector::zeros(cols)],
+            sys_h: [DMatrix::zeros(dof + m, dof + m), DMatrix::zeros(cols, cols)],
+            sys_g: [DVector::zeros(dof + m), DVector::zeros(cols)],
+            factor: [DMatrix::zeros(dof + m, dof + m), DMatrix::zeros(cols, cols)],
+            step: [DVector::zeros(dof + m), DVector::zeros(cols)],
+            rows: [DVector::zeros(dof + m), DVector::zeros(cols)],
             tip_h: DMatrix::zeros(0, 0),
             tip_g: DVector::zeros(0),
             sub_h: DMatrix::zeros(0, 0),
@@ -490,7 +566,7 @@ impl Refiner {
         observed_contour: &[usize],
     ) -> Result<usize, RefineError> {
         let n = candidates.len();
-        let hyps = hypotheses(candidates, 0..n);
+        let hyps = hypotheses(candidates, 0..n, &self.held);
         self.renderer.render(
             cam,
             hyps.as_slice(),
@@ -602,7 +678,7 @@ impl Refiner {
         iterations: usize,
     ) -> Result<RefineReport, RefineError> {
         let mut report = RefineReport::default();
-        self.refine_with(obs, q0, pose0, iterations, true, &mut report)?;
+        self.refine_with(obs, q0, pose0, &[], iterations, true, &mut report)?;
         Ok(report)
     }
 
@@ -616,7 +692,7 @@ impl Refiner {
         iterations: usize,
         report: &mut RefineReport,
     ) -> Result<(), RefineError> {
-        self.refine_with(obs, q0, pose0, iterations, true, report)
+        self.refine_with(obs, q0, pose0, &[], iterations, true, report)
     }
 
     /// The refinement objective of each of the `count` starts `start(0..count)` against the
@@ -639,16 +715,21 @@ impl Refiner {
             return Ok(());
         };
         self.set_mask(mask, obs.intrinsics)?;
+        self.reset_held();
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
         let mut weights: Option<Weights> = None;
         for first in (0..count).step_by(BATCH as usize) {
             let end = (first + BATCH as usize).min(count);
-            let mut batch = Batch::default();
+            let mut kp = [0.0; BATCH as usize];
             for k in first..end {
                 let h = start(k);
                 self.model.check_joints(h.joints)?;
-                batch.push(h.joints, h.camera_from_base);
+                kp[k - first] = self.keypoint_cost(obs, h.joints, &h.camera_from_base)?;
+            }
+            let mut batch = Batch::default();
+            for k in first..end {
+                batch.push(start(k).with_held(&self.held));
             }
             self.renderer.render(
                 &cam,
@@ -656,11 +737,11 @@ impl Refiner {
                 &mut self.outputs[..end - first],
                 Readback::Silhouette,
             )?;
-            for (k, h) in batch.as_slice().iter().enumerate() {
+            for (k, kp_cost) in kp.iter().enumerate().take(end - first) {
                 let (s, n_c) = self.silhouette_cost(k);
                 let balance = self.config.keypoint_balance;
                 let w = *weights.get_or_insert_with(|| Weights::new(n_c, balance, n_kp));
-                out.push(w.objective(s, self.keypoint_cost(obs, h.joints, &h.camera_from_base)?));
+                out.push(w.objective(s, *kp_cost));
             }
         }
         Ok(())
@@ -678,6 +759,8 @@ impl Refiner {
         solver: Solver,
     ) -> Result<Vec<f64>, RefineError> {
         self.model.check_joints(q)?;
+        self.check_observation(obs)?;
+        self.reset_held();
         let mask = obs.mask.ok_or(RefineError::EmptyMask)?;
         let Start {
             cam,
@@ -688,8 +771,11 @@ impl Refiner {
             Solver::GaussNewton => self.gn_system(obs, &cam, q, pose, w)?,
             Solver::FiniteDifference => self.fd_system(obs, &cam, q, pose, w, f0)?,
         };
+        // Joints and camera (the held joints' entries, which only Gauss–Newton has, left out).
+        let cols = q.len() + if obs.camera_known { 0 } else { 6 };
         Ok(self.sys_g[usize::from(!obs.camera_known)]
             .iter()
+            .take(cols)
             .copied()
             .collect())
     }
@@ -707,10 +793,7 @@ impl Refiner {
         self.set_mask(mask, obs.intrinsics)?;
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
-        let hyp = [Hypothesis {
-            joints: q,
-            camera_from_base: *pose,
-        }];
+        let hyp = [Hypothesis::new(q, *pose).with_held(&self.held)];
         self.renderer
             .render(&cam, &hyp, &mut self.outputs[..1], Readback::All)?;
         let (s0, n_c) = self.silhouette_cost(0);
@@ -720,16 +803,18 @@ impl Refiner {
     }
 
     /// Local refinement only (no global searches): for tracking, where the start is the
-    /// previous frame's estimate and already in the right basin.
+    /// previous frame's estimate (joints, camera, and held joints `held0`: empty for their
+    /// defaults) and already in the right basin.
     pub fn refine_local(
         &mut self,
         obs: &Observation,
         q0: &[f64],
         pose0: &Isometry3<f64>,
+        held0: &[f64],
         iterations: usize,
     ) -> Result<RefineReport, RefineError> {
         let mut report = RefineReport::default();
-        self.refine_with(obs, q0, pose0, iterations, false, &mut report)?;
+        self.refine_with(obs, q0, pose0, held0, iterations, false, &mut report)?;
         Ok(report)
     }
 
@@ -739,22 +824,51 @@ impl Refiner {
         obs: &Observation,
         q0: &[f64],
         pose0: &Isometry3<f64>,
+        held0: &[f64],
         iterations: usize,
         report: &mut RefineReport,
     ) -> Result<(), RefineError> {
-        self.refine_with(obs, q0, pose0, iterations, false, report)
+        self.refine_with(obs, q0, pose0, held0, iterations, false, report)
     }
 
+    /// The held joints at their start: the known values, the others at `held0` (empty: their
+    /// defaults).
+    fn reset_held_to(&mut self, held0: &[f64]) -> Result<(), RefineError> {
+        if !held0.is_empty() {
+            check_held(&self.model, held0)?;
+        }
+        for (k, h) in self.model.held_joints().iter().enumerate() {
+            self.held[k] = match self.held_known[k] {
+                Some(v) => v,
+                None if held0.is_empty() => h.default,
+                None => h.limits.clamp(held0[k]),
+            };
+        }
+        self.data.held.copy_from_slice(&self.held);
+        Ok(())
+    }
+
+    /// [`Self::reset_held_to`] the defaults.
+    fn reset_held(&mut self) {
+        self.reset_held_to(&[]).expect("no values to check");
+    }
+
+    #[allow(clippy::too_many_arguments)]
     fn refine_with(
         &mut self,
         obs: &Observation,
         q0: &[f64],
         pose0: &Isometry3<f64>,
+        held0: &[f64],
         iterations: usize,
         global: bool,
         report: &mut RefineReport,
     ) -> Result<(), RefineError> {
         self.model.check_joints(q0)?;
+        self.check_observation(obs)?;
+        self.reset_held_to(held0)?;
+        report.held.clear();
+        report.held.extend_from_slice(&self.held);
         let Some(mask) = obs.mask else {
             return self.keypoints_only(obs, q0, pose0, iterations, report);
         };
@@ -804,6 +918,7 @@ impl Refiner {
             }
             if it == tip_at {
                 self.tip_search(obs, mask, q, &pose, w, &mut current)?;
+                self.held_search(obs, mask, q, &pose, w, &mut current)?;
             }
             // Linearise at the current render (slot 0).
             match self.config.solver {
@@ -814,6 +929,7 @@ impl Refiner {
             let mus = [mu * 0.1, mu, mu * 10.0];
             let mut trials = std::mem::take(&mut self.trials);
             trials.reset(n);
+            self.trial_held.clear();
             for m in mus {
                 let slot = usize::from(free_pose);
                 if !damped_step(
@@ -837,8 +953,28 @@ impl Refiner {
                     t,
                 );
                 *trials.pose_mut(trials.len() - 1) = p;
+                // The held joints' part of the step (after the pose's), inside their range.
+                let first_held = n + if free_pose { 6 } else { 0 };
+                let nh = self.held.len();
+                let base = self.trial_held.len();
+                self.trial_held.extend_from_slice(&self.held);
+                if self.step[slot].len() == first_held + self.held_free.len() {
+                    for (a, &k) in self.held_free.iter().enumerate() {
+                        let l = self.model.held_joints()[k].limits;
+                        self.trial_held[base + k] =
+                            l.clamp(self.held[k] + self.step[slot][first_held + a]);
+                    }
+                }
+                debug_assert_eq!(self.trial_held.len(), base + nh);
             }
-            let hyps = hypotheses(&trials, 0..3);
+            let nh = self.held.len();
+            let mut hyps = Batch::default();
+            for t in 0..3 {
+                hyps.push(
+                    Hypothesis::new(trials.joints(t), trials.pose(t))
+                        .with_held(&self.trial_held[t * nh..(t + 1) * nh]),
+                );
+            }
             self.renderer.render(
                 &cam,
                 hyps.as_slice(),
@@ -860,12 +996,12 @@ impl Refiner {
                 Some((f, t)) => {
                     q.copy_from_slice(trials.joints(t));
                     pose = trials.pose(t);
+                    self.held
+                        .copy_from_slice(&self.trial_held[t * nh..(t + 1) * nh]);
+                    self.data.held.copy_from_slice(&self.held);
                     current = f;
                     // The next linearisation needs the surface points: render the step fully.
-                    let accepted = [Hypothesis {
-                        joints: q,
-                        camera_from_base: pose,
-                    }];
+                    let accepted = [Hypothesis::new(q, pose).with_held(&self.held)];
                     self.renderer
                         .render(&cam, &accepted, &mut self.outputs[..1], Readback::All)?;
                     mu = mus[t].clamp(1e-6, 1e6);
@@ -876,6 +1012,8 @@ impl Refiner {
             objective.push(current);
         }
         report.iou_final = self.iou(0);
+        report.held.clear();
+        report.held.extend_from_slice(&self.held);
         report.camera_from_base = pose;
         report.iou_initial = iou_initial;
         report.used_mask = true;
@@ -924,7 +1062,9 @@ impl Refiner {
         let Weights { n_ref, kp_weight } = w;
         let free_pose = !obs.camera_known;
         let n = q.len();
-        let cols = n + if free_pose { 6 } else { 0 };
+        // Columns: the joints, the camera twist when free, the estimated held joints.
+        let first_held = n + if free_pose { 6 } else { 0 };
+        let cols = first_held + self.held_free.len();
         if h.shape() != (cols, cols) {
             *h = DMatrix::zeros(cols, cols);
         }
@@ -933,6 +1073,7 @@ impl Refiner {
         }
         h.fill(0.0);
         g.fill(0.0);
+        self.data.held.copy_from_slice(&self.held);
         forward_kinematics(&self.model, &mut self.data, q)?;
         let (w, hh) = (self.config.width as usize, self.config.height as usize);
         let (_, n_c) = self.silhouette_cost_on(0, sdt);
@@ -984,6 +1125,12 @@ impl Refiner {
                         row[n + 3 + c] = a[c];
                     }
                 }
+                if !self.held_free.is_empty() {
+                    held_point_jacobian(&self.model, &self.data, link, &p_link, &mut self.held_jac)?;
+                    for (c, &k) in self.held_free.iter().enumerate() {
+                        row[first_held + c] = a.dot(&(rot * self.held_jac[k]));
+                    }
+                }
                 let weight = scale * (self.config.huber_px / s.abs().max(1e-9)).min(1.0);
                 h.ger(weight, &row, &row, 1.0);
                 g.axpy(weight * s, &row, 1.0);
@@ -1008,8 +1155,10 @@ impl Refiner {
             pose,
             &self.kp_all_free,
         )?;
-        h.gemm_tr(kp_weight, jk, jk, 1.0);
-        g.gemv_tr(kp_weight, jk, r, 1.0);
+        // The keypoints do not depend on the held joints: their block is the leading one.
+        h.view_mut((0, 0), (first_held, first_held))
+            .gemm_tr(kp_weight, jk, jk, 1.0);
+        g.rows_mut(0, first_held).gemv_tr(kp_weight, jk, r, 1.0);
         Ok(())
     }
 
@@ -1209,6 +1358,140 @@ impl Refiner {
         found.map(|_| ())
     }
 
+    /// Choose the estimated held joints (the Panda's finger opening) in the magnified view of
+    /// the tip, one after the other: the current value and `BATCH − 1` bin centres of its
+    /// range, scored on both directions of contour alignment; the best is kept if the full
+    /// objective does not rise. Gauss–Newton then refines it with everything else.
+    fn held_search(
+        &mut self,
+        obs: &Observation,
+        mask: &[bool],
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+    ) -> Result<(), RefineError> {
+        if self.held_free.is_empty() || self.config.tip_zoom <= 1.0 {
+            return Ok(());
+        }
+        self.data.held.copy_from_slice(&self.held);
+        forward_kinematics(&self.model, &mut self.data, q)?;
+        let tip = pose * self.data.link_origin(self.model.tip_link());
+        let Some(zoom) = self.zoom_on(obs, mask, &tip) else {
+            return Ok(());
+        };
+        let zsdt = std::mem::take(&mut self.zoom_sdt);
+        let zcontour = std::mem::take(&mut self.zoom_contour);
+        let mut best = std::mem::take(&mut self.held_best);
+        best.clear();
+        best.extend_from_slice(&self.held);
+        let nh = best.len();
+        let k = BATCH as usize - 1;
+        let mut result = Ok(());
+        for fi in 0..self.held_free.len() {
+            let j = self.held_free[fi];
+            let l = self.model.held_joints()[j].limits;
+            let (lo, hi) = if l.is_bounded() {
+                (l.lower_rad, l.upper_rad)
+            } else {
+                (-std::f64::consts::PI, std::f64::consts::PI)
+            };
+            self.held_cands.clear();
+            self.held_cands.extend_from_slice(&best);
+            for v in 0..k {
+                let base = self.held_cands.len();
+                self.held_cands.extend_from_slice(&best);
+                self.held_cands[base + j] = lo + (hi - lo) * (v as f64 + 0.5) / k as f64;
+            }
+            let mut batch = Batch::default();
+            for c in 0..=k {
+                batch.push(
+                    Hypothesis::new(q, *pose).with_held(&self.held_cands[c * nh..(c + 1) * nh]),
+                );
+            }
+            if let Err(e) = self.renderer.render(
+                &zoom,
+                batch.as_slice(),
+                &mut self.outputs[..=k],
+                Readback::Silhouette,
+            ) {
+                result = Err(e.into());
+                break;
+            }
+            let mut win = (f64::INFINITY, 0usize);
+            for c in 0..=k {
+                let cost = self.symmetric_cost(c, &zsdt, &zcontour);
+                if cost < win.0 {
+                    win = (cost, c);
+                }
+            }
+            best.copy_from_slice(&self.held_cands[win.1 * nh..(win.1 + 1) * nh]);
+        }
+        self.zoom_sdt = zsdt;
+        self.zoom_contour = zcontour;
+        if result.is_ok() {
+            // Back to the full view (the zoomed renders used slot 0).
+            let held = std::mem::take(&mut self.held);
+            match self.keep_if_better_held(obs, (q, pose), (q, pose), (&held, &best), w, *current)
+            {
+                Ok(Some(f)) => {
+                    *current = f;
+                    let mut held = held;
+                    held.copy_from_slice(&best);
+                    self.held = held;
+                }
+                Ok(None) => self.held = held,
+                Err(e) => {
+                    self.held = held;
+                    result = Err(e);
+                }
+            }
+            self.data.held.copy_from_slice(&self.held);
+        }
+        self.held_best = best;
+        result
+    }
+
+    /// The observation fits this robot: one pixel slot per keypoint, finite pixels, a
+    /// usable pinhole.
+    fn check_observation(&self, obs: &Observation) -> Result<(), RefineError> {
+        if obs.pixels.len() != self.keypoint_links.len() {
+            return Err(RefineError::Input {
+                what: "keypoints".into(),
+                problem: format!(
+                    "{} given, the robot's keypoint map has {}",
+                    obs.pixels.len(),
+                    self.keypoint_links.len()
+                ),
+            });
+        }
+        if let Some(i) = obs
+            .pixels
+            .iter()
+            .position(|p| p.is_some_and(|p| !p.x.is_finite() || !p.y.is_finite()))
+        {
+            return Err(RefineError::Input {
+                what: format!("keypoint {i}"),
+                problem: "pixel is not finite".into(),
+            });
+        }
+        let k = obs.intrinsics;
+        if !(k.fx.is_finite() && k.fy.is_finite() && k.fx > 0.0 && k.fy > 0.0)
+            || !(k.cx.is_finite() && k.cy.is_finite())
+            || k.width == 0
+            || k.height == 0
+        {
+            return Err(RefineError::Input {
+                what: "intrinsics".into(),
+                problem: format!(
+                    "fx {} fy {} cx {} cy {} {}×{} is not a pinhole camera",
+                    k.fx, k.fy, k.cx, k.cy, k.width, k.height
+                ),
+            });
+        }
+        Ok(())
+    }
+
     /// The tip search in the zoomed view `zoom` (signed distances `zsdt`, contour
     /// `zcontour`), from `q`: the choice into `chosen`.
     #[allow(clippy::too_many_arguments)]
@@ -1276,10 +1559,7 @@ impl Refiner {
         let mut h = std::mem::take(&mut self.tip_h);
         let mut g = std::mem::take(&mut self.tip_g);
         for _ in 0..ZOOM_GN_ITERATIONS {
-            let hyp = [Hypothesis {
-                joints: chosen,
-                camera_from_base: *pose,
-            }];
+            let hyp = [Hypothesis::new(chosen, *pose).with_held(&self.held)];
             self.renderer
                 .render(zoom, &hyp, &mut self.outputs[..1], Readback::All)?;
             let (c0, n_c) = self.silhouette_cost_on(0, zsdt);
@@ -1332,7 +1612,7 @@ impl Refiner {
             if cands.is_empty() {
                 break;
             }
-            let hyps = hypotheses(cands, 0..cands.len());
+            let hyps = hypotheses(cands, 0..cands.len(), &self.held);
             self.renderer.render(
                 zoom,
                 hyps.as_slice(),
@@ -1404,7 +1684,7 @@ impl Refiner {
                 let t = cands.push(&best, best_pose * about_axis.inverse());
                 t[g] = turned;
             }
-            let hyps = hypotheses(&cands, 0..cands.len());
+            let hyps = hypotheses(&cands, 0..cands.len(), &self.held);
             if let Err(e) = self.renderer.render(
                 &zoom,
                 hyps.as_slice(),
@@ -1454,26 +1734,40 @@ impl Refiner {
         w: Weights,
         current: f64,
     ) -> Result<Option<f64>, RefineError> {
+        let held = std::mem::take(&mut self.held);
+        let out = self.keep_if_better_held(obs, current_state, candidate, (&held, &held), w, current);
+        self.held = held;
+        out
+    }
+
+    /// [`Self::keep_if_better`] where the states' held joints differ too (`held`: the
+    /// current's and the candidate's).
+    fn keep_if_better_held(
+        &mut self,
+        obs: &Observation,
+        current_state: (&[f64], &Isometry3<f64>),
+        candidate: (&[f64], &Isometry3<f64>),
+        held: (&[f64], &[f64]),
+        w: Weights,
+        current: f64,
+    ) -> Result<Option<f64>, RefineError> {
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
-        let render = |this: &mut Self, (q, p): (&[f64], &Isometry3<f64>)| {
-            let hyp = [Hypothesis {
-                joints: q,
-                camera_from_base: *p,
-            }];
+        let render = |this: &mut Self, (q, p): (&[f64], &Isometry3<f64>), h: &[f64]| {
+            let hyp = [Hypothesis::new(q, *p).with_held(h)];
             this.renderer
                 .render(&cam, &hyp, &mut this.outputs[..1], Readback::All)
         };
-        if candidate.0 == current_state.0 && candidate.1 == current_state.1 {
-            render(self, current_state)?;
+        if candidate.0 == current_state.0 && candidate.1 == current_state.1 && held.0 == held.1 {
+            render(self, current_state, held.0)?;
             return Ok(None);
         }
-        render(self, candidate)?;
+        render(self, candidate, held.1)?;
         let (sc, _) = self.silhouette_cost(0);
         let f = w.objective(sc, self.keypoint_cost(obs, candidate.0, candidate.1)?);
         if f <= current {
             return Ok(Some(f));
         }
-        render(self, current_state)?;
+        render(self, current_state, held.0)?;
         Ok(None)
     }
 
@@ -1594,7 +1888,7 @@ impl Refiner {
         let per = BATCH as usize - 1;
         for start in (0..states.len()).step_by(per) {
             let end = (start + per).min(states.len());
-            let hyps = hypotheses(states, start..end);
+            let hyps = hypotheses(states, start..end, &self.held);
             self.renderer.render(
                 cam,
                 hyps.as_slice(),
@@ -1637,10 +1931,8 @@ impl Refiner {
         if f >= current {
             return Ok(None);
         }
-        let winner = [Hypothesis {
-            joints: candidates.joints(idx),
-            camera_from_base: candidates.pose(idx),
-        }];
+        let winner = [Hypothesis::new(candidates.joints(idx), candidates.pose(idx))
+            .with_held(&self.held)];
         self.renderer
             .render(cam, &winner, &mut self.outputs[..1], Readback::All)?;
         Ok(Some((f, idx)))

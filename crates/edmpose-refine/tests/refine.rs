@@ -58,18 +58,10 @@ fn setup() -> Setup {
     }
 }
 
-/// The fixture's mask, moved down one row: pybullet draws masks one row above the exact
-/// pinhole (see the renderer's tests).
+/// The fixture's mask (pybullet draws it with the same exact pinhole as the keypoints).
 fn mask(path: &Path) -> Vec<bool> {
     let img = image::open(path).unwrap().to_luma8();
-    let (w, h) = img.dimensions();
-    let mut m = vec![false; (w * h) as usize];
-    for y in 1..h {
-        for x in 0..w {
-            m[(y * w + x) as usize] = img.get_pixel(x, y - 1).0[0] > 127;
-        }
-    }
-    m
+    img.pixels().map(|p| p.0[0] > 127).collect()
 }
 
 fn truth(frame: &edmpose_dataset::Frame, model: &RobotModel) -> (Vec<f64>, Isometry3<f64>) {

@@ -13,8 +13,28 @@ use crate::{GpuContext, RenderError};
 /// One pose to render.
 #[derive(Debug, Clone, Copy)]
 pub struct Hypothesis<'a> {
+    /// Chain joints, radians.
     pub joints: &'a [f64],
+    /// Held (off-chain) joint values in [`RobotModel::held_joints`] order, or empty for their
+    /// defaults.
+    pub held: &'a [f64],
     pub camera_from_base: Isometry3<f64>,
+}
+
+impl<'a> Hypothesis<'a> {
+    /// `joints` seen from `camera_from_base`, the held joints at their defaults.
+    pub fn new(joints: &'a [f64], camera_from_base: Isometry3<f64>) -> Self {
+        Self {
+            joints,
+            held: &[],
+            camera_from_base,
+        }
+    }
+
+    /// The same with the held joints at `held`.
+    pub fn with_held(self, held: &'a [f64]) -> Self {
+        Self { held, ..self }
+    }
 }
 
 /// What a render reads back.
@@ -500,6 +520,7 @@ impl GpuRenderer {
         check_call(intrinsics, (w, h), self.targets.layers, hypotheses, outputs)?;
         // Uniforms: intrinsics, clip range, camera_from_link per link.
         for (b, hyp) in hypotheses.iter().enumerate() {
+            self.data.set_held(&self.model, hyp.held)?;
             forward_kinematics(&self.model, &mut self.data, hyp.joints)?;
             let off = b * self.block as usize;
             let header: [f32; 8] = [

@@ -78,15 +78,19 @@ fn shader_validates_with_naga() {
     .expect("WGSL validates");
 }
 
-/// IoU of our render with the mask, the mask read `row_offset` rows up (`mask[y − offset]`
-/// against ours at `y`).
-fn iou(out: &RenderOutput, mask: &image::GrayImage, row_offset: i64) -> f64 {
+/// IoU of our render with the mask moved by `(dx, dy)` pixels (`mask[y − dy][x − dx]`
+/// against ours at `(x, y)`).
+fn iou(out: &RenderOutput, mask: &image::GrayImage, dx: i64, dy: i64) -> f64 {
     let (w, h) = (out.width as i64, out.height as i64);
     let (mut inter, mut union) = (0usize, 0usize);
     for y in 0..h {
         for x in 0..w {
-            let my = y - row_offset;
-            let a = my >= 0 && my < h && mask.get_pixel(x as u32, my as u32).0[0] > 127;
+            let (mx, my) = (x - dx, y - dy);
+            let a = mx >= 0
+                && my >= 0
+                && mx < w
+                && my < h
+                && mask.get_pixel(mx as u32, my as u32).0[0] > 127;
             let b = out.link[(y * w + x) as usize] != 0;
             inter += (a && b) as usize;
             union += (a || b) as usize;
@@ -95,10 +99,10 @@ fn iou(out: &RenderOutput, mask: &image::GrayImage, row_offset: i64) -> f64 {
     inter as f64 / union as f64
 }
 
-/// The dev sets' masks come from pybullet's TinyRenderer, which draws one pixel row higher
-/// than the exact pinhole that the keypoints' `projected_location` (and this renderer) follow.
-/// Measured on every fixture frame: the one-row shift is the best integer alignment, and
-/// after it the silhouettes agree to IoU ≥ 0.99.
+/// The fixtures' masks come from pybullet's TinyRenderer, an independent rasterizer, drawn with
+/// the same exact pinhole as the keypoints' `projected_location`. With every joint the frame
+/// lists (the finger opening too), our render matches them to IoU >= 0.99 with no offset, and
+/// a one-row or one-column shift either way matches worse.
 #[test]
 fn ground_truth_silhouettes_match_the_independent_renderer() {
     let (model, _) = panda();
@@ -110,36 +114,52 @@ fn ground_truth_silhouettes_match_the_independent_renderer() {
     for path in fixture_frames() {
         let frame = read_frame(&path).unwrap();
         let (q, pose) = truth(&frame, &model);
+        let held: Vec<f64> = model
+            .held_joints()
+            .iter()
+            .map(|h| frame.joint(&h.name).unwrap())
+            .collect();
+        let mask = image::open(frame.mask_path()).unwrap().to_luma8();
+        for (held, bound) in [(&held[..], 0.99), (&[][..], 0.95)] {
+            r.render(
+                &cam,
+                &[Hypothesis::new(&q, pose).with_held(held)],
+                &mut out,
+                Readback::Silhouette,
+            )
+            .unwrap();
+            let exact = iou(&out[0], &mask, 0, 0);
+            assert!(
+                exact >= bound,
+                "{} (fingers {held:?}): IoU {exact:.4}",
+                path.display()
+            );
+            if !held.is_empty() {
+                for (dx, dy) in [(0, -1), (0, 1), (-1, 0), (1, 0)] {
+                    let shifted = iou(&out[0], &mask, dx, dy);
+                    assert!(
+                        shifted < exact,
+                        "{}: shift ({dx}, {dy}) fits better ({shifted:.4} vs {exact:.4})",
+                        path.display()
+                    );
+                }
+            }
+        }
+        // The frame's own finger opening fits at least as well as the default one (the last
+        // render above).
+        let default_opening = iou(&out[0], &mask, 0, 0);
         r.render(
             &cam,
-            &[Hypothesis {
-                joints: &q,
-                camera_from_base: pose,
-            }],
+            &[Hypothesis::new(&q, pose).with_held(&held)],
             &mut out,
             Readback::Silhouette,
         )
         .unwrap();
-        let mask = image::open(frame.mask_path()).unwrap().to_luma8();
-        let shifted = iou(&out[0], &mask, 1);
         assert!(
-            shifted >= 0.97,
-            "{}: IoU {shifted:.4} (mask shifted one row)",
+            iou(&out[0], &mask, 0, 0) >= default_opening,
+            "{}",
             path.display()
         );
-        let exact = iou(&out[0], &mask, 0);
-        assert!(
-            exact >= 0.96,
-            "{}: IoU {exact:.4} unshifted",
-            path.display()
-        );
-        for other in [-1, 2] {
-            assert!(
-                iou(&out[0], &mask, other) < shifted,
-                "{}: offset {other} fits better",
-                path.display()
-            );
-        }
     }
 }
 
@@ -161,6 +181,7 @@ fn depth_matches_fk_at_keypoints_inside_the_silhouette() {
             &cam,
             &[Hypothesis {
                 joints: &q,
+                held: &[],
                 camera_from_base: pose,
             }],
             &mut out,
@@ -231,6 +252,7 @@ fn a_batch_equals_single_renders_pixel_for_pixel() {
         .iter()
         .map(|(q, p)| Hypothesis {
             joints: q,
+            held: &[],
             camera_from_base: *p,
         })
         .collect();
@@ -276,6 +298,7 @@ fn simplified_meshes_stay_within_a_pixel_of_the_full_meshes() {
         let (q, pose) = truth(&read_frame(&path).unwrap(), &model);
         let h = [Hypothesis {
             joints: &q,
+            held: &[],
             camera_from_base: pose,
         }];
         rf.render(&cam, &h, &mut a, Readback::Depth).unwrap();
@@ -324,6 +347,7 @@ fn the_cpu_rasterizer_draws_what_the_gpu_draws() {
         .iter()
         .map(|(q, p)| Hypothesis {
             joints: q,
+            held: &[],
             camera_from_base: *p,
         })
         .collect();

@@ -37,7 +37,10 @@ pub enum RobotError {
     UnsupportedJoint { joint: String, kind: String },
     #[error("URDF: joint `{joint}` has a zero or non-finite axis")]
     BadAxis { joint: String },
-    #[error("URDF: joint `{joint}` has limits lower {lower} > upper {upper}")]
+    #[error(
+        "URDF: joint `{joint}` has limits lower {lower}, upper {upper} (they must be finite \
+         numbers with lower <= upper)"
+    )]
     BadLimits {
         joint: String,
         lower: f64,
@@ -51,6 +54,10 @@ pub enum RobotError {
     },
     #[error("held joint value given for `{joint}`, which is not an off-chain movable joint")]
     UnknownHeldJoint { joint: String },
+    #[error("held joint `{joint}`: value {value} is not a finite number")]
+    BadHeldValue { joint: String, value: f64 },
+    #[error("expected {expected} held joint values, got {got}")]
+    HeldCount { expected: usize, got: usize },
     #[error("the chain from `{base}` to `{tip}` has no revolute joint")]
     NoJoints { base: String, tip: String },
     #[error("expected {expected} joint values, got {got}")]

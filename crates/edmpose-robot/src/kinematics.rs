@@ -4,6 +4,30 @@ use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 
 use crate::{LinkMotion, RobotError, RobotModel};
 
+/// Check a held-joint vector's length and values.
+///
+/// # Errors
+/// [`RobotError::HeldCount`] or [`RobotError::BadHeldValue`].
+pub fn check_held(model: &RobotModel, held: &[f64]) -> Result<(), RobotError> {
+    if held.len() != model.held_joints().len() {
+        return Err(RobotError::HeldCount {
+            expected: model.held_joints().len(),
+            got: held.len(),
+        });
+    }
+    if let Some((v, h)) = held
+        .iter()
+        .zip(model.held_joints())
+        .find(|(v, _)| !v.is_finite())
+    {
+        return Err(RobotError::BadHeldValue {
+            joint: h.name.clone(),
+            value: *v,
+        });
+    }
+    Ok(())
+}
+
 /// Per-configuration kinematic state sized once from a [`RobotModel`] (one per thread).
 ///
 /// After [`forward_kinematics`]: `base_from_link[l]` is the pose of link `l` in the base frame
@@ -15,6 +39,9 @@ pub struct KinematicsData {
     pub base_from_joint: Vec<Isometry3<f64>>,
     /// The configuration the data was last computed at.
     pub q: Vec<f64>,
+    /// The values of the model's held joints ([`RobotModel::held_joints`]) that
+    /// [`forward_kinematics`] uses; their defaults until changed.
+    pub held: Vec<f64>,
 }
 
 impl KinematicsData {
@@ -23,7 +50,24 @@ impl KinematicsData {
             base_from_link: vec![Isometry3::identity(); model.links().len()],
             base_from_joint: vec![Isometry3::identity(); model.dof()],
             q: vec![0.0; model.dof()],
+            held: model.held_defaults(),
         }
+    }
+
+    /// Set the held joints' values (empty: their defaults).
+    ///
+    /// # Errors
+    /// [`RobotError::HeldCount`] or [`RobotError::BadHeldValue`]; `self` is unchanged then.
+    pub fn set_held(&mut self, model: &RobotModel, held: &[f64]) -> Result<(), RobotError> {
+        if held.is_empty() {
+            for (v, h) in self.held.iter_mut().zip(model.held_joints()) {
+                *v = h.default;
+            }
+            return Ok(());
+        }
+        check_held(model, held)?;
+        self.held.copy_from_slice(held);
+        Ok(())
     }
 
     /// Origin of link `l` in the base frame, metres.
@@ -32,7 +76,8 @@ impl KinematicsData {
     }
 }
 
-/// Compute every link frame at configuration `q` (radians, chain order).
+/// Compute every link frame at configuration `q` (radians, chain order), the held joints at
+/// `data.held`.
 ///
 /// # Errors
 /// [`RobotError::JointCount`] or [`RobotError::NonFiniteJoint`] for a bad `q`.
@@ -56,6 +101,22 @@ pub fn forward_kinematics(
             LinkMotion::Chain { index } => {
                 data.base_from_joint[index] = base_from_joint;
                 UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q[index]) * link.joint_from_link
+            }
+            LinkMotion::Held {
+                index,
+                axis,
+                prismatic,
+                multiplier,
+                offset,
+            } => {
+                let v = multiplier * data.held[index] + offset;
+                data.base_from_link[l] = if prismatic {
+                    base_from_joint * Translation3::from(axis * v)
+                } else {
+                    base_from_joint
+                        * UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_unchecked(axis), v)
+                };
+                continue;
             }
             LinkMotion::Fixed | LinkMotion::Root => link.joint_from_link,
         };
@@ -103,6 +164,62 @@ pub fn point_jacobian(
         } else {
             Vector3::zeros()
         };
+    }
+    Ok(())
+}
+
+/// Position Jacobian of a point fixed to `link` with respect to the held joints, in the base
+/// frame: column `k` is `∂ point_in_base / ∂ held_k` (zero for held joints that do not move
+/// the link; a mimic contributes its multiplier).
+///
+/// `data` must hold the result of [`forward_kinematics`]; `jacobian` must have
+/// `model.held_joints().len()` columns.
+///
+/// # Errors
+/// [`RobotError::LinkIndex`] for a bad link, [`RobotError::HeldCount`] for a wrongly sized
+/// output.
+pub fn held_point_jacobian(
+    model: &RobotModel,
+    data: &KinematicsData,
+    link: usize,
+    point_in_link: &Point3<f64>,
+    jacobian: &mut [Vector3<f64>],
+) -> Result<(), RobotError> {
+    if link >= model.links().len() {
+        return Err(RobotError::LinkIndex {
+            index: link,
+            count: model.links().len(),
+        });
+    }
+    if jacobian.len() != model.held_joints().len() {
+        return Err(RobotError::HeldCount {
+            expected: model.held_joints().len(),
+            got: jacobian.len(),
+        });
+    }
+    jacobian.fill(Vector3::zeros());
+    let point_in_base = data.base_from_link[link] * point_in_link;
+    let mut cur = link;
+    while let Some(parent) = model.links()[cur].parent {
+        let l = &model.links()[cur];
+        if let LinkMotion::Held {
+            index,
+            axis,
+            prismatic,
+            multiplier,
+            ..
+        } = l.motion
+        {
+            let frame = data.base_from_link[parent] * l.parent_from_joint;
+            let axis = frame.rotation * axis;
+            jacobian[index] += multiplier
+                * if prismatic {
+                    axis
+                } else {
+                    axis.cross(&(point_in_base - Point3::from(frame.translation.vector)))
+                };
+        }
+        cur = parent;
     }
     Ok(())
 }

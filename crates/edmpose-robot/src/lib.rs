@@ -19,9 +19,13 @@ mod model;
 
 pub use error::RobotError;
 pub use keypoints::{KeypointMap, KeypointSpec};
-pub use kinematics::{forward_kinematics, point_jacobian, KinematicsData};
+pub use kinematics::{
+    check_held, forward_kinematics, held_point_jacobian, point_jacobian, KinematicsData,
+};
 pub use mesh::{load_visual_meshes, LinkMesh};
-pub use model::{ChainJoint, ChainSpec, JointLimits, Link, LinkMotion, RobotModel, VisualSpec};
+pub use model::{
+    ChainJoint, ChainSpec, HeldJoint, JointLimits, Link, LinkMotion, RobotModel, VisualSpec,
+};
 
 /// Wrap an angle to (−π, π].
 pub fn wrap_angle(angle_rad: f64) -> f64 {

@@ -66,10 +66,40 @@ pub struct ChainJoint {
 pub enum LinkMotion {
     /// The base link itself.
     Root,
-    /// A fixed joint (or a movable joint held at a value, folded in).
+    /// A fixed joint.
     Fixed,
     /// Moved by chain joint `index` (0-based) about the joint frame's z axis.
     Chain { index: usize },
+    /// Moved by an off-chain movable joint (a gripper finger): held joint `index` of
+    /// [`RobotModel::held_joints`], through `value = multiplier · held[index] + offset` (a URDF
+    /// mimic; 1 and 0 for the held joint itself), along (prismatic) or about (revolute)
+    /// `axis`, a unit vector in the joint frame.
+    Held {
+        index: usize,
+        axis: Vector3<f64>,
+        prismatic: bool,
+        multiplier: f64,
+        offset: f64,
+    },
+}
+
+/// A movable joint off the serial chain that changes the robot's appearance but not its
+/// keypoints (the Panda's finger opening). Its URDF mimics follow it. Renders use
+/// [`HeldJoint::default`] unless a value is given ([`KinematicsData::held`]).
+///
+/// [`KinematicsData::held`]: crate::KinematicsData::held
+#[derive(Debug, Clone, PartialEq)]
+pub struct HeldJoint {
+    pub name: String,
+    /// Prismatic (metres) or revolute (radians).
+    pub prismatic: bool,
+    /// Its range (metres or radians); infinite for a continuous joint.
+    pub limits: JointLimits,
+    /// The value used when none is given: [`ChainSpec::held_values`], else the midpoint of
+    /// its range (0 without one).
+    pub default: f64,
+    /// The URDF joints that move with it: itself, then its mimics.
+    pub followers: Vec<String>,
 }
 
 /// One visual element of a link, as the URDF gives it.
@@ -133,8 +163,8 @@ pub struct RobotModel {
     links: Vec<Link>,
     joints: Vec<ChainJoint>,
     tip_link: usize,
-    /// Off-chain movable joints and the value each is held at.
-    held: Vec<(String, f64)>,
+    /// Off-chain movable joints that no other joint mimics.
+    held: Vec<HeldJoint>,
 }
 
 fn pose_to_isometry(pose: &urdf_rs::Pose) -> Isometry3<f64> {
@@ -365,9 +395,8 @@ impl RobotModel {
             v
         };
 
-        // Held values of off-chain movable joints (mimic resolved against held joints).
-        let mut held: Vec<(String, f64)> = Vec::new();
-        let mut held_value: HashMap<String, f64> = HashMap::new();
+        // Off-chain movable joints (mimics resolved to the joint they follow).
+        let mut held: Vec<HeldJoint> = Vec::new();
         for name in spec.held_values.keys() {
             let ok = urdf.joints.iter().enumerate().any(|(j, joint)| {
                 &joint.name == name && !on_chain[j] && joint.joint_type != urdf_rs::JointType::Fixed
@@ -408,13 +437,7 @@ impl RobotModel {
                                     upper_rad: joint.limit.upper,
                                 }
                             };
-                            if limits.lower_rad > limits.upper_rad {
-                                return Err(RobotError::BadLimits {
-                                    joint: joint.name.clone(),
-                                    lower: limits.lower_rad,
-                                    upper: limits.upper_rad,
-                                });
-                            }
+                            check_limits(&joint.name, &limits)?;
                             let index = joints.len();
                             joints.push(ChainJoint {
                                 name: joint.name.clone(),
@@ -430,20 +453,11 @@ impl RobotModel {
                                 index + 1,
                             )
                         } else {
-                            let held_offset = match joint.joint_type {
-                                urdf_rs::JointType::Fixed => Isometry3::identity(),
+                            let motion = match joint.joint_type {
+                                urdf_rs::JointType::Fixed => LinkMotion::Fixed,
                                 urdf_rs::JointType::Revolute
                                 | urdf_rs::JointType::Continuous
                                 | urdf_rs::JointType::Prismatic => {
-                                    let value = held_joint_value(
-                                        urdf,
-                                        j,
-                                        &spec.held_values,
-                                        &held_value,
-                                        &on_chain,
-                                    )?;
-                                    held_value.insert(joint.name.clone(), value);
-                                    held.push((joint.name.clone(), value));
                                     let axis = Vector3::from(joint.axis.xyz.0);
                                     let n = axis.norm();
                                     if !n.is_finite() || n < 1e-12 {
@@ -451,21 +465,15 @@ impl RobotModel {
                                             joint: joint.name.clone(),
                                         });
                                     }
-                                    let axis = axis / n;
-                                    if joint.joint_type == urdf_rs::JointType::Prismatic {
-                                        Isometry3::translation(
-                                            axis.x * value,
-                                            axis.y * value,
-                                            axis.z * value,
-                                        )
-                                    } else {
-                                        Isometry3::from_parts(
-                                            Translation3::identity(),
-                                            UnitQuaternion::from_axis_angle(
-                                                &nalgebra::Unit::new_unchecked(axis),
-                                                value,
-                                            ),
-                                        )
+                                    let (index, multiplier, offset) =
+                                        held_driver(urdf, j, spec, &on_chain, &mut held)?;
+                                    LinkMotion::Held {
+                                        index,
+                                        axis: axis / n,
+                                        prismatic: joint.joint_type
+                                            == urdf_rs::JointType::Prismatic,
+                                        multiplier,
+                                        offset,
                                     }
                                 }
                                 _ => {
@@ -477,8 +485,8 @@ impl RobotModel {
                             };
                             (
                                 Some(p),
-                                LinkMotion::Fixed,
-                                origin * held_offset,
+                                motion,
+                                origin,
                                 UnitQuaternion::identity(),
                                 parent_moved_by,
                             )
@@ -568,9 +576,24 @@ impl RobotModel {
         self.tip_link
     }
 
-    /// Off-chain movable joints and the value each is held at.
-    pub fn held_joints(&self) -> &[(String, f64)] {
+    /// Off-chain movable joints that no other joint mimics (each with its followers), in
+    /// the order of [`KinematicsData::held`](crate::KinematicsData::held).
+    pub fn held_joints(&self) -> &[HeldJoint] {
         &self.held
+    }
+
+    /// Index of the held joint called `name` (or one of its followers; a prefix such as
+    /// `panda/` is accepted as for [`Self::joint_index`]).
+    pub fn held_index(&self, name: &str) -> Option<usize> {
+        let short = name.rsplit('/').next().unwrap_or(name);
+        self.held
+            .iter()
+            .position(|h| h.followers.iter().any(|f| f == name || f == short))
+    }
+
+    /// Every held joint's default value.
+    pub fn held_defaults(&self) -> Vec<f64> {
+        self.held.iter().map(|h| h.default).collect()
     }
 
     /// Index of the link called `name`.
@@ -629,56 +652,107 @@ impl RobotModel {
     }
 }
 
-fn held_joint_value(
+/// The held joint that drives off-chain URDF joint `j`, registering it in `held` when first
+/// seen: `(index, multiplier, offset)` of `value_j = multiplier · held[index] + offset`. A
+/// mimic follows its target unless the spec gives it a value of its own.
+fn held_driver(
     urdf: &urdf_rs::Robot,
     j: usize,
-    given: &HashMap<String, f64>,
-    held_so_far: &HashMap<String, f64>,
+    spec: &ChainSpec,
     on_chain: &[bool],
-) -> Result<f64, RobotError> {
+    held: &mut Vec<HeldJoint>,
+) -> Result<(usize, f64, f64), RobotError> {
     let joint = &urdf.joints[j];
-    if let Some(v) = given.get(&joint.name) {
-        return Ok(*v);
-    }
-    if let Some(mimic) = &joint.mimic {
-        let target = urdf
-            .joints
-            .iter()
-            .position(|k| k.name == mimic.joint)
-            .ok_or_else(|| RobotError::BadMimic {
-                joint: joint.name.clone(),
-                target: mimic.joint.clone(),
-                why: "does not exist".into(),
-            })?;
-        if on_chain[target] {
-            return Err(RobotError::BadMimic {
-                joint: joint.name.clone(),
-                target: mimic.joint.clone(),
-                why: "is on the chain (a mimic of a chain joint is not representable)".into(),
-            });
-        }
-        let base = match given
-            .get(&mimic.joint)
-            .or_else(|| held_so_far.get(&mimic.joint))
-        {
-            Some(v) => *v,
-            None => {
-                let l = &urdf.joints[target].limit;
-                if l.lower <= l.upper && (l.lower != 0.0 || l.upper != 0.0) {
-                    0.5 * (l.lower + l.upper)
-                } else {
-                    0.0
-                }
+    let (driver, multiplier, offset) = match &joint.mimic {
+        Some(mimic) if !spec.held_values.contains_key(&joint.name) => {
+            let target = urdf
+                .joints
+                .iter()
+                .position(|k| k.name == mimic.joint)
+                .ok_or_else(|| RobotError::BadMimic {
+                    joint: joint.name.clone(),
+                    target: mimic.joint.clone(),
+                    why: "does not exist".into(),
+                })?;
+            if on_chain[target] {
+                return Err(RobotError::BadMimic {
+                    joint: joint.name.clone(),
+                    target: mimic.joint.clone(),
+                    why: "is on the chain (a mimic of a chain joint is not representable)".into(),
+                });
             }
-        };
-        return Ok(mimic.multiplier.unwrap_or(1.0) * base + mimic.offset.unwrap_or(0.0));
+            if urdf.joints[target].mimic.is_some() {
+                return Err(RobotError::BadMimic {
+                    joint: joint.name.clone(),
+                    target: mimic.joint.clone(),
+                    why: "mimics another joint itself".into(),
+                });
+            }
+            (
+                target,
+                mimic.multiplier.unwrap_or(1.0),
+                mimic.offset.unwrap_or(0.0),
+            )
+        }
+        _ => (j, 1.0, 0.0),
+    };
+    let name = &urdf.joints[driver].name;
+    let index = match held.iter().position(|h| &h.name == name) {
+        Some(i) => i,
+        None => {
+            let d = &urdf.joints[driver];
+            let continuous = d.joint_type == urdf_rs::JointType::Continuous;
+            let limits = if continuous {
+                JointLimits {
+                    lower_rad: f64::NEG_INFINITY,
+                    upper_rad: f64::INFINITY,
+                }
+            } else {
+                JointLimits {
+                    lower_rad: d.limit.lower,
+                    upper_rad: d.limit.upper,
+                }
+            };
+            check_limits(name, &limits)?;
+            let default = match spec.held_values.get(name) {
+                Some(&v) if v.is_finite() => v,
+                Some(&v) => {
+                    return Err(RobotError::BadHeldValue {
+                        joint: name.clone(),
+                        value: v,
+                    })
+                }
+                None => limits.midpoint(),
+            };
+            held.push(HeldJoint {
+                name: name.clone(),
+                prismatic: d.joint_type == urdf_rs::JointType::Prismatic,
+                limits,
+                default,
+                followers: vec![name.clone()],
+            });
+            held.len() - 1
+        }
+    };
+    if driver != j {
+        held[index].followers.push(joint.name.clone());
     }
-    let l = &joint.limit;
-    if joint.joint_type == urdf_rs::JointType::Continuous || l.lower > l.upper {
-        Ok(0.0)
-    } else {
-        Ok(0.5 * (l.lower + l.upper))
+    Ok((index, multiplier, offset))
+}
+
+/// Limits must be numbers with `lower <= upper` (infinite only for continuous joints, whose
+/// limits are set here, not read).
+fn check_limits(joint: &str, limits: &JointLimits) -> Result<(), RobotError> {
+    let (lo, hi) = (limits.lower_rad, limits.upper_rad);
+    let continuous = lo == f64::NEG_INFINITY && hi == f64::INFINITY;
+    if !continuous && (!lo.is_finite() || !hi.is_finite() || lo > hi) {
+        return Err(RobotError::BadLimits {
+            joint: joint.to_string(),
+            lower: lo,
+            upper: hi,
+        });
     }
+    Ok(())
 }
 
 fn visual_spec(

@@ -4,8 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use edmpose_robot::{
-    forward_kinematics, load_visual_meshes, point_jacobian, ChainSpec, KeypointMap, KinematicsData,
-    RobotError, RobotModel,
+    forward_kinematics, held_point_jacobian, load_visual_meshes, point_jacobian, ChainSpec,
+    KeypointMap, KinematicsData, RobotError, RobotModel,
 };
 use nalgebra::{Point3, Vector3};
 use proptest::prelude::*;
@@ -37,12 +37,17 @@ fn panda_zero_configuration_matches_franka_values() {
     // The flange's z axis points down at q = 0.
     let z = data.base_from_link[model.link_index("panda_link8").unwrap()].rotation * Vector3::z();
     assert!((z + Vector3::z()).norm() < 1e-12);
-    // Fingers are held at their range midpoint, 0.02 m each.
-    assert_eq!(model.held_joints().len(), 2);
-    assert!(model
-        .held_joints()
-        .iter()
-        .all(|(_, v)| (*v - 0.02).abs() < 1e-12));
+    // One held joint, the finger opening (finger 2 mimics finger 1), at its range midpoint.
+    assert_eq!(model.held_joints().len(), 1);
+    let fingers = &model.held_joints()[0];
+    assert_eq!(fingers.name, "panda_finger_joint1");
+    assert_eq!(
+        fingers.followers,
+        vec!["panda_finger_joint1", "panda_finger_joint2"]
+    );
+    assert!(fingers.prismatic);
+    assert!((fingers.default - 0.02).abs() < 1e-12);
+    assert_eq!(model.held_index("panda_finger_joint2"), Some(0));
 }
 
 #[test]
@@ -230,7 +235,9 @@ fn branching_chain_without_tip_is_an_error_and_a_tip_resolves_it() {
     let model = urdf_model(TWO_ARMS, &spec).unwrap();
     assert_eq!(model.joint_names(), vec!["right"]);
     // The other arm is held at its midpoint.
-    assert_eq!(model.held_joints(), &[("left".to_string(), 0.0)]);
+    assert_eq!(model.held_joints().len(), 1);
+    assert_eq!(model.held_joints()[0].name, "left");
+    assert_eq!(model.held_joints()[0].default, 0.0);
 }
 
 #[test]
@@ -280,4 +287,74 @@ fn unknown_tip_and_bad_urdf_file_are_errors() {
         RobotModel::from_urdf_file(Path::new("/nonexistent/robot.urdf"), &ChainSpec::default())
             .unwrap_err();
     assert!(err.to_string().contains("/nonexistent/robot.urdf"));
+}
+
+/// The finger opening moves each finger along its own axis, the mimic mirrored, by exactly
+/// the held value; the hand and the chain do not move; the held Jacobian matches finite
+/// differences.
+#[test]
+fn held_finger_opening_moves_the_fingers_and_its_jacobian_matches_differences() {
+    let model = panda();
+    let q = [0.3, -0.4, 0.2, -2.0, 0.1, 1.8, 0.7];
+    let left = model.link_index("panda_leftfinger").unwrap();
+    let right = model.link_index("panda_rightfinger").unwrap();
+    let hand = model.link_index("panda_hand").unwrap();
+    let mut a = KinematicsData::new(&model);
+    let mut b = KinematicsData::new(&model);
+    a.set_held(&model, &[0.01]).unwrap();
+    b.set_held(&model, &[0.035]).unwrap();
+    forward_kinematics(&model, &mut a, &q).unwrap();
+    forward_kinematics(&model, &mut b, &q).unwrap();
+    let hand_y = a.base_from_link[hand].rotation * Vector3::y();
+    let dl = b.link_origin(left) - a.link_origin(left);
+    let dr = b.link_origin(right) - a.link_origin(right);
+    assert!((dl - 0.025 * hand_y).norm() < 1e-12, "left finger {dl:?}");
+    assert!((dr + 0.025 * hand_y).norm() < 1e-12, "right finger {dr:?}");
+    assert!((b.link_origin(hand) - a.link_origin(hand)).norm() < 1e-15);
+    // Distance between the fingers' origins is twice the opening.
+    let gap = (b.link_origin(left) - b.link_origin(right)).norm();
+    assert!((gap - 0.07).abs() < 1e-12, "gap {gap}");
+
+    let p = Point3::new(0.004, -0.01, 0.03);
+    for link in [left, right, hand] {
+        let mut jac = vec![Vector3::zeros(); 1];
+        held_point_jacobian(&model, &a, link, &p, &mut jac).unwrap();
+        let h = 1e-6;
+        let mut plus = KinematicsData::new(&model);
+        let mut minus = KinematicsData::new(&model);
+        plus.set_held(&model, &[0.01 + h]).unwrap();
+        minus.set_held(&model, &[0.01 - h]).unwrap();
+        forward_kinematics(&model, &mut plus, &q).unwrap();
+        forward_kinematics(&model, &mut minus, &q).unwrap();
+        let fd = (plus.base_from_link[link] * p - minus.base_from_link[link] * p) / (2.0 * h);
+        assert!((jac[0] - fd).norm() < 1e-8, "link {link}: {:?} vs {fd:?}", jac[0]);
+    }
+    // Wrong sizes and values are errors.
+    assert!(matches!(
+        a.set_held(&model, &[0.0, 0.0]),
+        Err(RobotError::HeldCount { .. })
+    ));
+    assert!(matches!(
+        a.set_held(&model, &[f64::NAN]),
+        Err(RobotError::BadHeldValue { .. })
+    ));
+    a.set_held(&model, &[]).unwrap();
+    assert_eq!(a.held, vec![0.02]);
+}
+
+/// NaN and infinite limits are rejected when the model is built (they would pass a plain
+/// `lower > upper` check and make `clamp` panic later).
+#[test]
+fn non_finite_limits_are_errors() {
+    for (lower, upper) in [("nan", "1"), ("-1", "inf"), ("-inf", "1"), ("1", "-1")] {
+        let xml = format!(
+            r#"<robot name="l"><link name="a"/><link name="b"/>
+      <joint name="j" type="revolute"><parent link="a"/><child link="b"/><axis xyz="0 0 1"/>
+        <limit lower="{lower}" upper="{upper}" effort="1" velocity="1"/></joint></robot>"#
+        );
+        match urdf_model(&xml, &ChainSpec::default()) {
+            Err(RobotError::BadLimits { joint, .. }) => assert_eq!(joint, "j"),
+            other => panic!("limits {lower}, {upper}: expected BadLimits, got {other:?}"),
+        }
+    }
 }
