@@ -92,8 +92,11 @@ pub fn ik_layer_into(
     }
 }
 
-/// Bring an angle from (−π, π] into a joint's limits by adding a multiple of 2π where that
-/// lands inside; otherwise the representative nearest to the range.
+/// Bring an angle into a joint's limits: add the multiple of 2π that lands inside them, or
+/// where none does (an angle in the gap of a joint with less than a full turn, e.g. the
+/// Panda's joint 1 at ±180° against ±166°), the representative nearest to the range, clamped
+/// onto its nearer limit. The result is always within the limits: every candidate built from
+/// it is a configuration the robot can take.
 pub fn wrap_into_limits(angle_rad: f64, limits: &JointLimits) -> f64 {
     if !limits.is_bounded() {
         return angle_rad;
@@ -116,7 +119,7 @@ pub fn wrap_into_limits(angle_rad: f64, limits: &JointLimits) -> f64 {
             best = a;
         }
     }
-    best
+    limits.clamp(best)
 }
 
 /// `(q_a + π, −q_{a+1}, q_{a+2} + π)`, wrapped into the limits: the keypoint alias of the joint

@@ -96,8 +96,11 @@ pub fn distance_to(
     }
 }
 
-/// Signed distance to a mask's boundary: positive outside the mask (distance to the nearest
-/// mask pixel), negative inside (minus the distance to the nearest background pixel).
+/// Signed distance (pixels) from each pixel centre to the mask's boundary, which runs along
+/// the pixel edges between mask and background pixels: positive outside, negative inside, zero
+/// on the boundary. So a pixel next to the boundary reads +0.5 outside and −0.5 inside (the
+/// distance to the nearest pixel of the other kind, less the half pixel to the shared edge),
+/// and the field's slope across the boundary is 1 like everywhere else.
 pub fn signed_distance(
     mask: &[bool],
     width: usize,
@@ -112,8 +115,8 @@ pub fn signed_distance(
     background.extend(mask.iter().map(|m| !m));
     distance_to(mask, width, height, ws, out);
     distance_to(&background, width, height, ws, &mut inside);
-    for (o, i) in out.iter_mut().zip(&inside) {
-        *o -= i;
+    for ((o, i), &m) in out.iter_mut().zip(&inside).zip(mask) {
+        *o = if m { 0.5 - i } else { *o - 0.5 };
     }
     ws.inside = inside;
     ws.background = background;
@@ -158,7 +161,34 @@ mod tests {
         let mut s = vec![0.0; w * h];
         signed_distance(&mask, w, h, &mut ws, &mut s);
         assert!(s[10 * w + 10] < -4.0);
-        assert!((s[10 * w + 2] - 3.0).abs() < 1e-9);
-        assert!((s[10 * w + 5] + 1.0).abs() < 1e-9);
+        // Column 2 is 2.5 pixels from the edge between columns 4 and 5.
+        assert!((s[10 * w + 2] - 2.5).abs() < 1e-9);
+        // Either side of that edge: ±0.5, the zero level between them.
+        assert!((s[10 * w + 5] + 0.5).abs() < 1e-9);
+        assert!((s[10 * w + 4] - 0.5).abs() < 1e-9);
+        // The slope across the boundary is 1, as inside and outside.
+        assert!((s[10 * w + 6] - s[10 * w + 5] + 1.0).abs() < 1e-9);
+        assert!((s[10 * w + 4] - s[10 * w + 5] - 1.0).abs() < 1e-9);
+    }
+
+    /// The field of a mask and of its complement are each other's negatives: the boundary is
+    /// the same edge seen from either side (no bias outward or inward).
+    #[test]
+    fn complement_negates_the_field() {
+        let (w, h) = (31, 19);
+        let mask: Vec<bool> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f64 - 14.3, (i / w) as f64 - 8.7);
+                x * x / 60.0 + y * y / 20.0 < 1.0
+            })
+            .collect();
+        let complement: Vec<bool> = mask.iter().map(|m| !m).collect();
+        let mut ws = DtWorkspace::default();
+        let (mut a, mut b) = (vec![0.0; w * h], vec![0.0; w * h]);
+        signed_distance(&mask, w, h, &mut ws, &mut a);
+        signed_distance(&complement, w, h, &mut ws, &mut b);
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x + y).abs() < 1e-12, "{x} vs {y}");
+        }
     }
 }

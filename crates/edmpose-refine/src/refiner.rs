@@ -79,6 +79,13 @@ impl Solver {
 /// within this (RMS, pixels), after it otherwise.
 const SEARCH_START_RMS_PX: f64 = 5.0;
 
+/// A contour pixel is a silhouette pixel next to the background; the silhouette's edge lies
+/// half a pixel further out. Its residual is the other mask's signed distance (zero on that
+/// mask's boundary, see [`signed_distance`]) at that edge: the pixel's value plus half a
+/// pixel. So an exactly aligned contour costs zero, and one a pixel too wide or too narrow
+/// costs the same ±1.
+const CONTOUR_EDGE_PX: f64 = 0.5;
+
 /// Two joint axes count as coincident (a singular configuration) within these.
 const SINGULAR_AXIS_SIN: f64 = 0.2;
 const SINGULAR_OFFSET_M: f64 = 0.02;
@@ -134,6 +141,16 @@ pub enum RefineError {
     FullMask,
     #[error("{what}: {problem}")]
     Input { what: String, problem: String },
+    #[error(
+        "internal: a refinement candidate has {joint} = {value} outside its limits [{lower}, \
+         {upper}]"
+    )]
+    OutsideLimits {
+        joint: String,
+        value: f64,
+        lower: f64,
+        upper: f64,
+    },
 }
 
 /// What the refiner compares against.
@@ -253,6 +270,33 @@ pub struct Refiner {
 }
 
 const BATCH: u32 = 8;
+
+/// Render `hypotheses` after checking that each is a configuration the robot can take: every
+/// chain and held joint within its URDF limits. The searches build their candidates inside
+/// the limits; a candidate outside them is a bug in a search, reported rather than scored.
+fn render_checked(
+    renderer: &mut SilhouetteRenderer,
+    model: &RobotModel,
+    intrinsics: &PinholeIntrinsics,
+    hypotheses: &[Hypothesis],
+    outputs: &mut [RenderOutput],
+    readback: Readback,
+) -> Result<(), RefineError> {
+    for h in hypotheses {
+        let chain = model.joints().iter().zip(h.joints).map(|(j, v)| (&j.name, j.limits, *v));
+        let held = model.held_joints().iter().zip(h.held).map(|(j, v)| (&j.name, j.limits, *v));
+        if let Some((joint, limits, value)) = chain.chain(held).find(|(_, l, v)| !l.contains(*v)) {
+            return Err(RefineError::OutsideLimits {
+                joint: joint.clone(),
+                value,
+                lower: limits.lower_rad,
+                upper: limits.upper_rad,
+            });
+        }
+    }
+    renderer.render(intrinsics, hypotheses, outputs, readback)?;
+    Ok(())
+}
 
 /// Entries `range` (at most [`BATCH`]) of `states` as render hypotheses, the held joints at
 /// `held`.
@@ -567,7 +611,7 @@ impl Refiner {
     ) -> Result<usize, RefineError> {
         let n = candidates.len();
         let hyps = hypotheses(candidates, 0..n, &self.held);
-        self.renderer.render(
+        render_checked(&mut self.renderer, &self.model, 
             cam,
             hyps.as_slice(),
             &mut self.outputs[..n],
@@ -604,7 +648,7 @@ impl Refiner {
         signed_distance(&self.render_mask, w, h, &mut self.ws, &mut rsdt);
         let i2m = observed_contour
             .iter()
-            .map(|&i| self.huber(rsdt[i]))
+            .map(|&i| self.huber(rsdt[i] + CONTOUR_EDGE_PX))
             .sum::<f64>()
             / observed_contour.len() as f64;
         self.render_sdt = rsdt;
@@ -619,7 +663,7 @@ impl Refiner {
         for y in 0..h {
             for x in 0..w {
                 if Self::contour(out, x, y) {
-                    sum += self.huber(sdt[y * w + x]);
+                    sum += self.huber(sdt[y * w + x] + CONTOUR_EDGE_PX);
                     n += 1;
                 }
             }
@@ -731,7 +775,7 @@ impl Refiner {
             for k in first..end {
                 batch.push(start(k).with_held(&self.held));
             }
-            self.renderer.render(
+            render_checked(&mut self.renderer, &self.model, 
                 &cam,
                 batch.as_slice(),
                 &mut self.outputs[..end - first],
@@ -794,8 +838,7 @@ impl Refiner {
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
         let hyp = [Hypothesis::new(q, *pose).with_held(&self.held)];
-        self.renderer
-            .render(&cam, &hyp, &mut self.outputs[..1], Readback::All)?;
+        render_checked(&mut self.renderer, &self.model, &cam, &hyp, &mut self.outputs[..1], Readback::All)?;
         let (s0, n_c) = self.silhouette_cost(0);
         let w = Weights::new(n_c, self.config.keypoint_balance, n_kp);
         let objective = w.objective(s0, self.keypoint_cost(obs, q, pose)?);
@@ -975,7 +1018,7 @@ impl Refiner {
                         .with_held(&self.trial_held[t * nh..(t + 1) * nh]),
                 );
             }
-            self.renderer.render(
+            render_checked(&mut self.renderer, &self.model, 
                 &cam,
                 hyps.as_slice(),
                 &mut self.outputs[1..4],
@@ -1002,8 +1045,7 @@ impl Refiner {
                     current = f;
                     // The next linearisation needs the surface points: render the step fully.
                     let accepted = [Hypothesis::new(q, pose).with_held(&self.held)];
-                    self.renderer
-                        .render(&cam, &accepted, &mut self.outputs[..1], Readback::All)?;
+                    render_checked(&mut self.renderer, &self.model, &cam, &accepted, &mut self.outputs[..1], Readback::All)?;
                     mu = mus[t].clamp(1e-6, 1e6);
                 }
                 None => mu = (mu * 100.0).min(1e6),
@@ -1092,7 +1134,8 @@ impl Refiner {
                     continue;
                 }
                 let i = y * w + x;
-                let s = sdt[i].clamp(-self.config.clip_px, self.config.clip_px);
+                let s =
+                    (sdt[i] + CONTOUR_EDGE_PX).clamp(-self.config.clip_px, self.config.clip_px);
                 if s.abs() >= self.config.clip_px {
                     continue;
                 }
@@ -1409,7 +1452,7 @@ impl Refiner {
                     Hypothesis::new(q, *pose).with_held(&self.held_cands[c * nh..(c + 1) * nh]),
                 );
             }
-            if let Err(e) = self.renderer.render(
+            if let Err(e) = render_checked(&mut self.renderer, &self.model, 
                 &zoom,
                 batch.as_slice(),
                 &mut self.outputs[..=k],
@@ -1560,8 +1603,7 @@ impl Refiner {
         let mut g = std::mem::take(&mut self.tip_g);
         for _ in 0..ZOOM_GN_ITERATIONS {
             let hyp = [Hypothesis::new(chosen, *pose).with_held(&self.held)];
-            self.renderer
-                .render(zoom, &hyp, &mut self.outputs[..1], Readback::All)?;
+            render_checked(&mut self.renderer, &self.model, zoom, &hyp, &mut self.outputs[..1], Readback::All)?;
             let (c0, n_c) = self.silhouette_cost_on(0, zsdt);
             if n_c == 0 {
                 break;
@@ -1613,7 +1655,7 @@ impl Refiner {
                 break;
             }
             let hyps = hypotheses(cands, 0..cands.len(), &self.held);
-            self.renderer.render(
+            render_checked(&mut self.renderer, &self.model, 
                 zoom,
                 hyps.as_slice(),
                 &mut self.outputs[1..1 + cands.len()],
@@ -1685,7 +1727,7 @@ impl Refiner {
                 t[g] = turned;
             }
             let hyps = hypotheses(&cands, 0..cands.len(), &self.held);
-            if let Err(e) = self.renderer.render(
+            if let Err(e) = render_checked(&mut self.renderer, &self.model, 
                 &zoom,
                 hyps.as_slice(),
                 &mut self.outputs[..cands.len()],
@@ -1754,8 +1796,7 @@ impl Refiner {
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
         let render = |this: &mut Self, (q, p): (&[f64], &Isometry3<f64>), h: &[f64]| {
             let hyp = [Hypothesis::new(q, *p).with_held(h)];
-            this.renderer
-                .render(&cam, &hyp, &mut this.outputs[..1], Readback::All)
+            render_checked(&mut this.renderer, &this.model, &cam, &hyp, &mut this.outputs[..1], Readback::All)
         };
         if candidate.0 == current_state.0 && candidate.1 == current_state.1 && held.0 == held.1 {
             render(self, current_state, held.0)?;
@@ -1889,7 +1930,7 @@ impl Refiner {
         for start in (0..states.len()).step_by(per) {
             let end = (start + per).min(states.len());
             let hyps = hypotheses(states, start..end, &self.held);
-            self.renderer.render(
+            render_checked(&mut self.renderer, &self.model, 
                 cam,
                 hyps.as_slice(),
                 &mut self.outputs[1..1 + end - start],
@@ -1933,8 +1974,7 @@ impl Refiner {
         }
         let winner = [Hypothesis::new(candidates.joints(idx), candidates.pose(idx))
             .with_held(&self.held)];
-        self.renderer
-            .render(cam, &winner, &mut self.outputs[..1], Readback::All)?;
+        render_checked(&mut self.renderer, &self.model, cam, &winner, &mut self.outputs[..1], Readback::All)?;
         Ok(Some((f, idx)))
     }
 

@@ -6,7 +6,7 @@ use edmpose_dataset::{read_camera_settings, read_frame};
 use edmpose_geometry::pose::twist_exp;
 use edmpose_geometry::PinholeIntrinsics;
 use edmpose_refine::{Observation, RefineConfig, Refiner, Solver};
-use edmpose_render::{simplify_meshes, RenderBackend};
+use edmpose_render::{simplify_meshes, Hypothesis, RenderBackend};
 use edmpose_robot::{angle_difference, load_visual_meshes, KeypointMap, RobotModel};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector2, Vector6};
 
@@ -21,6 +21,10 @@ struct Setup {
 }
 
 fn setup() -> Setup {
+    setup_with(RefineConfig::default())
+}
+
+fn setup_with(config: RefineConfig) -> Setup {
     let urdf = root().join("assets/panda/panda.urdf");
     let map = KeypointMap::read_file(&KeypointMap::default_path_for(&urdf)).unwrap();
     let model = RobotModel::from_urdf_file(&urdf, &map.chain_spec()).unwrap();
@@ -31,14 +35,14 @@ fn setup() -> Setup {
     let mut gauge = vec![false; 7];
     gauge[0] = true;
     let refiner = Refiner::new(
-        RenderBackend::open(RefineConfig::default().renderer).unwrap(),
+        RenderBackend::open(config.renderer).unwrap(),
         &model,
         &meshes,
         links,
         vec![0],
         observed,
         gauge,
-        RefineConfig::default(),
+        config,
     )
     .unwrap();
     let c = read_camera_settings(&root().join("tests/fixtures/realsense/_camera_settings.json"))
@@ -271,5 +275,124 @@ fn analytic_gradient_matches_finite_differences() {
             (0.5..2.0).contains(&ratio),
             "magnitudes differ: ratio {ratio}"
         );
+    }
+}
+
+/// The objective's minimum is at the truth: on each clean fixture (the independent renderer's
+/// mask, exact keypoints, the frame's finger opening given), the ground truth scores lower
+/// than every ±0.5° single-joint perturbation and than the truth against the mask moved by
+/// one image pixel in any direction. A distance field without a zero level at the boundary
+/// (a boundary pixel reading ±1) fails this (measured: a joint-7 or joint-5 turn of 0.5°
+/// scored at or below the truth on every fixture).
+#[test]
+fn objective_is_lowest_at_the_truth() {
+    for name in ["000000", "000007", "000042"] {
+        let frame =
+            read_frame(&root().join(format!("tests/fixtures/realsense/{name}.json"))).unwrap();
+        let fingers = frame.joint("panda_finger_joint1").unwrap();
+        let mut s = setup_with(RefineConfig {
+            known_held: vec![("panda_finger_joint1".into(), fingers)],
+            // The image's own resolution: at the default 320×240 a 0.5° turn of the wrist
+            // (joints 6, 7) moves less than the render's quantization (measured: ties and
+            // inversions of ~1 %), which says nothing about the field.
+            width: 640,
+            height: 480,
+            ..Default::default()
+        });
+        let (q, pose) = truth(&frame, &s.model);
+        let m = mask(&frame.mask_path());
+        let px = pixels(&frame);
+        let obs = Observation {
+            mask: Some(&m),
+            pixels: &px,
+            intrinsics: &s.intr,
+            camera_known: true,
+        };
+        let mut states = vec![q.clone()];
+        for i in 0..q.len() {
+            for d in [-0.5f64, 0.5] {
+                let mut p = q.clone();
+                p[i] += d.to_radians();
+                states.push(p);
+            }
+        }
+        let mut f = Vec::new();
+        s.refiner
+            .score_starts(
+                &obs,
+                states.len(),
+                |k| Hypothesis::new(&states[k], pose),
+                &mut f,
+            )
+            .unwrap();
+        for (k, v) in f.iter().enumerate().skip(1) {
+            let (joint, d) = ((k - 1) / 2, if k % 2 == 1 { -0.5 } else { 0.5 });
+            assert!(
+                f[0] < *v,
+                "{name}: truth {:.3} vs joint {} {d:+}°: {v:.3}",
+                f[0],
+                joint + 1
+            );
+        }
+        let (w, h) = (s.intr.width as i64, s.intr.height as i64);
+        for (dx, dy) in [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)] {
+            let moved: Vec<bool> = (0..w * h)
+                .map(|i| {
+                    let (x, y) = (i % w - dx, i / w - dy);
+                    x >= 0 && y >= 0 && x < w && y < h && m[(y * w + x) as usize]
+                })
+                .collect();
+            let shifted = Observation {
+                mask: Some(&moved),
+                ..obs
+            };
+            let mut g = Vec::new();
+            s.refiner
+                .score_starts(&shifted, 1, |_| Hypothesis::new(&q, pose), &mut g)
+                .unwrap();
+            assert!(
+                f[0] < g[0],
+                "{name}: truth {:.3} vs mask moved ({dx}, {dy}): {:.3}",
+                f[0],
+                g[0]
+            );
+        }
+    }
+}
+
+/// Every candidate of every search is a configuration the robot can take (the refiner
+/// reports one outside the URDF limits as an error instead of scoring it), and so is the
+/// result: from starts at the Panda's joint 1 = 0 and joint 3 = 0, whose shoulder alias
+/// (q1 + π, −q2, q3 + π) lies outside joint 1's ±166°, with the camera unknown (gauge sweep,
+/// singular split, aliases, tip and held searches all run) and known.
+#[test]
+fn every_candidate_and_result_is_inside_the_limits() {
+    let mut s = setup();
+    for name in ["000000", "000007", "000042"] {
+        let frame =
+            read_frame(&root().join(format!("tests/fixtures/realsense/{name}.json"))).unwrap();
+        let (mut q, pose) = truth(&frame, &s.model);
+        q[0] = 0.0;
+        q[2] = 0.0;
+        let m = mask(&frame.mask_path());
+        let px = pixels(&frame);
+        for camera_known in [false, true] {
+            let obs = Observation {
+                mask: Some(&m),
+                pixels: &px,
+                intrinsics: &s.intr,
+                camera_known,
+            };
+            let report = s
+                .refiner
+                .refine(&obs, &q, &pose, 3)
+                .unwrap_or_else(|e| panic!("{name}, camera known {camera_known}: {e}"));
+            for (v, j) in report.joints.iter().zip(s.model.joints()) {
+                assert!(j.limits.contains(*v), "{name}: {} = {v}", j.name);
+            }
+            for (v, h) in report.held.iter().zip(s.model.held_joints()) {
+                assert!(h.limits.contains(*v), "{name}: {} = {v}", h.name);
+            }
+        }
     }
 }
