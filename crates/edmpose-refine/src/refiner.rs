@@ -960,6 +960,9 @@ impl Refiner {
                 self.multi_start(obs, &cam, q, &mut pose, w, &mut current)?;
             }
             if it == tip_at {
+                // The hand's turn is judged with the fingers as open as they look, and the
+                // opening again with the hand turned right.
+                self.held_search(obs, mask, q, &pose, w, &mut current)?;
                 self.tip_search(obs, mask, q, &pose, w, &mut current)?;
                 self.held_search(obs, mask, q, &pose, w, &mut current)?;
             }
@@ -1403,8 +1406,9 @@ impl Refiner {
 
     /// Choose the estimated held joints (the Panda's finger opening) in the magnified view of
     /// the tip, one after the other: the current value and `BATCH − 1` bin centres of its
-    /// range, scored on both directions of contour alignment; the best is kept if the full
-    /// objective does not rise. Gauss–Newton then refines it with everything else.
+    /// range, then ±1, 2, 3 quarter bins around the winner, scored on both directions of
+    /// contour alignment; the best is kept if the full objective does not rise. Gauss–Newton
+    /// then refines it with everything else.
     fn held_search(
         &mut self,
         obs: &Observation,
@@ -1428,7 +1432,6 @@ impl Refiner {
         let mut best = std::mem::take(&mut self.held_best);
         best.clear();
         best.extend_from_slice(&self.held);
-        let nh = best.len();
         let k = BATCH as usize - 1;
         let mut result = Ok(());
         for fi in 0..self.held_free.len() {
@@ -1439,36 +1442,32 @@ impl Refiner {
             } else {
                 (-std::f64::consts::PI, std::f64::consts::PI)
             };
-            self.held_cands.clear();
-            self.held_cands.extend_from_slice(&best);
-            for v in 0..k {
-                let base = self.held_cands.len();
+            // Coarse: the current value and `k` bin centres of the range; fine: the winner and
+            // ±1, 2, 3 steps of a quarter bin around it (covering the winner's bin).
+            for pass in 0..2 {
+                self.held_cands.clear();
                 self.held_cands.extend_from_slice(&best);
-                self.held_cands[base + j] = lo + (hi - lo) * (v as f64 + 0.5) / k as f64;
-            }
-            let mut batch = Batch::default();
-            for c in 0..=k {
-                batch.push(
-                    Hypothesis::new(q, *pose).with_held(&self.held_cands[c * nh..(c + 1) * nh]),
-                );
-            }
-            if let Err(e) = render_checked(&mut self.renderer, &self.model, 
-                &zoom,
-                batch.as_slice(),
-                &mut self.outputs[..=k],
-                Readback::Silhouette,
-            ) {
-                result = Err(e.into());
-                break;
-            }
-            let mut win = (f64::INFINITY, 0usize);
-            for c in 0..=k {
-                let cost = self.symmetric_cost(c, &zsdt, &zcontour);
-                if cost < win.0 {
-                    win = (cost, c);
+                let centre = best[j];
+                let bin = (hi - lo) / k as f64;
+                let values = if pass == 0 { k } else { 6 };
+                for v in 0..values {
+                    let base = self.held_cands.len();
+                    self.held_cands.extend_from_slice(&best);
+                    self.held_cands[base + j] = if pass == 0 {
+                        lo + bin * (v as f64 + 0.5)
+                    } else {
+                        let quarter = [-3.0, -2.0, -1.0, 1.0, 2.0, 3.0][v];
+                        (centre + quarter * 0.25 * bin).clamp(lo, hi)
+                    };
+                }
+                if let Err(e) = self.held_pass(&zoom, q, pose, &zsdt, &zcontour, &mut best) {
+                    result = Err(e);
+                    break;
                 }
             }
-            best.copy_from_slice(&self.held_cands[win.1 * nh..(win.1 + 1) * nh]);
+            if result.is_err() {
+                break;
+            }
         }
         self.zoom_sdt = zsdt;
         self.zoom_contour = zcontour;
@@ -1493,6 +1492,42 @@ impl Refiner {
         }
         self.held_best = best;
         result
+    }
+
+    /// Render the held-joint candidates in `held_cands` (one batch, joints `q`) through
+    /// `zoom` and write the best by [`Self::symmetric_cost`] into `best`.
+    fn held_pass(
+        &mut self,
+        zoom: &PinholeIntrinsics,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        zsdt: &[f64],
+        zcontour: &[usize],
+        best: &mut [f64],
+    ) -> Result<(), RefineError> {
+        let nh = best.len();
+        let count = self.held_cands.len() / nh.max(1);
+        let mut batch = Batch::default();
+        for c in 0..count {
+            batch.push(Hypothesis::new(q, *pose).with_held(&self.held_cands[c * nh..(c + 1) * nh]));
+        }
+        render_checked(
+            &mut self.renderer,
+            &self.model,
+            zoom,
+            batch.as_slice(),
+            &mut self.outputs[..count],
+            Readback::Silhouette,
+        )?;
+        let mut win = (f64::INFINITY, 0usize);
+        for c in 0..count {
+            let cost = self.symmetric_cost(c, zsdt, zcontour);
+            if cost < win.0 {
+                win = (cost, c);
+            }
+        }
+        best.copy_from_slice(&self.held_cands[win.1 * nh..(win.1 + 1) * nh]);
+        Ok(())
     }
 
     /// The observation fits this robot: one pixel slot per keypoint, finite pixels, a
