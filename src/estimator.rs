@@ -626,7 +626,9 @@ impl Estimator {
                 .refine
                 .known_held
                 .iter()
-                .find(|(n, _)| self.robot.model.held_index(n) == self.robot.model.held_index(&h.name))
+                .find(|(n, _)| {
+                    self.robot.model.held_index(n) == self.robot.model.held_index(&h.name)
+                })
                 .map_or(h.default, |(_, v)| *v)
         }));
     }

@@ -80,6 +80,51 @@ pub enum Error {
     Input(String),
 }
 
+/// Whose fault an error is: what a caller (and the CLI's exit code) does about it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ErrorClass {
+    /// The input is wrong (a file, a field, a value): fix the input. CLI exit code 2.
+    Input,
+    /// The machine lacks something (no usable GPU adapter): install it or choose the CPU
+    /// rasterizer. CLI exit code 3.
+    Environment,
+    /// edmpose failed on valid input (a render or solver failure, a bug). CLI exit code 3.
+    Internal,
+}
+
+impl Error {
+    /// Whose fault this error is.
+    pub fn class(&self) -> ErrorClass {
+        match self {
+            Self::Render(e) => render_error_class(e),
+            Self::Refine(e) => refine_error_class(e),
+            _ => ErrorClass::Input,
+        }
+    }
+}
+
+/// [`Error::class`] of a renderer error.
+pub fn render_error_class(e: &edmpose_render::RenderError) -> ErrorClass {
+    use edmpose_render::RenderError as R;
+    match e {
+        R::NoAdapter | R::UnsupportedAdapter { .. } | R::Device { .. } => ErrorClass::Environment,
+        R::TooManyLinks { .. } | R::NoGeometry | R::Robot(_) | R::EmptySize { .. } => {
+            ErrorClass::Input
+        }
+        _ => ErrorClass::Internal,
+    }
+}
+
+/// [`Error::class`] of a refiner error.
+pub fn refine_error_class(e: &edmpose_refine::RefineError) -> ErrorClass {
+    use edmpose_refine::RefineError as R;
+    match e {
+        R::Render(r) => render_error_class(r),
+        R::OutsideLimits { .. } => ErrorClass::Internal,
+        _ => ErrorClass::Input,
+    }
+}
+
 /// A robot as every stage sees it: the kinematic model, its keypoint map (keypoint → link
 /// index), and its distance-geometric point set.
 #[derive(Debug, Clone)]

@@ -238,6 +238,10 @@ struct InitArgs {
     /// estimated. Repeatable.
     #[arg(long = "held-joint", value_name = "NAME=VALUE", value_parser = parse_held_joint)]
     held_joint: Vec<(String, f64)>,
+    /// The refinement's render resolution, `WIDTHxHEIGHT` (the mask is resampled to it; at
+    /// least 16x16).
+    #[arg(long, value_name = "WxH", default_value = "320x240", value_parser = parse_size)]
+    refine_size: (u32, u32),
 }
 
 impl InitArgs {
@@ -292,6 +296,7 @@ impl InitArgs {
         config.refine.solver = edmpose::refine::Solver::parse(&self.solver).expect("clap checked");
         config.refine.renderer = self.backend();
         config.refine.known_held = self.held_joint.clone();
+        (config.refine.width, config.refine.height) = self.refine_size;
         Ok(edmpose::Estimator::with_robot(robot.clone(), config)?)
     }
 
@@ -360,6 +365,15 @@ impl InitArgs {
     }
 }
 
+/// `WIDTHxHEIGHT` of `--refine-size`.
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("`{s}`: expected WIDTHxHEIGHT"))?;
+    let parse = |v: &str| v.trim().parse::<u32>().map_err(|e| format!("`{s}`: {e}"));
+    Ok((parse(w)?, parse(h)?))
+}
+
 /// `NAME=VALUE` of `--held-joint`.
 fn parse_held_joint(s: &str) -> Result<(String, f64), String> {
     let (name, value) = s
@@ -375,19 +389,39 @@ fn parse_held_joint(s: &str) -> Result<(String, f64), String> {
     Ok((name.trim().to_string(), v))
 }
 
-/// An error caused by the user's input (exit code 2) rather than by edmpose (exit code 3).
-fn is_input_error(e: &anyhow::Error) -> bool {
-    e.chain().any(|c| {
-        c.is::<edmpose::Error>()
-            || c.is::<edmpose::robot::RobotError>()
+/// Whose fault an error is, from the first edmpose error in its chain: input (exit code 2),
+/// environment or internal (exit code 3). An error with none (an output file that cannot be
+/// written, say) is the environment's.
+fn error_class(e: &anyhow::Error) -> edmpose::ErrorClass {
+    use edmpose::ErrorClass;
+    for c in e.chain() {
+        if let Some(e) = c.downcast_ref::<edmpose::Error>() {
+            return e.class();
+        }
+        if let Some(e) = c.downcast_ref::<edmpose::render::RenderError>() {
+            return edmpose::render_error_class(e);
+        }
+        if let Some(e) = c.downcast_ref::<edmpose::refine::RefineError>() {
+            return edmpose::refine_error_class(e);
+        }
+        if let Some(e) = c.downcast_ref::<edmpose::regress::train::TrainError>() {
+            return match e {
+                edmpose::regress::train::TrainError::Config(_)
+                | edmpose::regress::train::TrainError::Mlp(_) => ErrorClass::Input,
+                _ => ErrorClass::Internal,
+            };
+        }
+        if c.is::<edmpose::robot::RobotError>()
             || c.is::<edmpose::dataset::DatasetError>()
             || c.is::<edmpose::geometry::PoseError>()
             || c.is::<edmpose::geometry::point_set::PointSetError>()
-            || c.is::<edmpose::render::RenderError>()
             || c.is::<edmpose::regress::InitError>()
             || c.is::<edmpose::regress::MlpError>()
-            || c.is::<edmpose::refine::RefineError>()
-    })
+        {
+            return ErrorClass::Input;
+        }
+    }
+    ErrorClass::Environment
 }
 
 fn main() -> ExitCode {
@@ -399,15 +433,33 @@ fn main() -> ExitCode {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
     let cli = Cli::parse();
-    match run(cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
+    // A panic is a bug: say so, and exit 3 like any internal failure (not Rust's 101).
+    std::panic::set_hook(Box::new(|info| {
+        eprintln!(
+            "error: internal error (a bug in edmpose, please report it with the command and \
+             its input): {info}"
+        );
+    }));
+    match std::panic::catch_unwind(|| run(cli)) {
+        Ok(Ok(())) => ExitCode::SUCCESS,
+        Ok(Err(e)) => {
             eprintln!("error: {e}");
             for cause in e.chain().skip(1) {
                 eprintln!("  caused by: {cause}");
             }
-            ExitCode::from(if is_input_error(&e) { 2 } else { 3 })
+            match error_class(&e) {
+                edmpose::ErrorClass::Input => ExitCode::from(2),
+                edmpose::ErrorClass::Environment => ExitCode::from(3),
+                edmpose::ErrorClass::Internal => {
+                    eprintln!(
+                        "  (this is edmpose's failure, not the input's: please report it with \
+                         the command and its input)"
+                    );
+                    ExitCode::from(3)
+                }
+            }
         }
+        Err(_) => ExitCode::from(3),
     }
 }
 

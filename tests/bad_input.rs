@@ -11,7 +11,9 @@ use edmpose::dataset::{read_camera_settings, read_frame, DatasetError};
 use edmpose::frame::{read_mask, LoadedFrame};
 use edmpose::regress::InitError;
 use edmpose::robot::RobotError;
-use edmpose::{default_robot_urdf, Error, Estimator, EstimatorConfig, Observation, Robot};
+use edmpose::{
+    default_robot_urdf, Error, ErrorClass, Estimator, EstimatorConfig, Observation, Robot,
+};
 
 /// Run the CLI, expect exit code 2 and `needle` in the message; no panic.
 fn expect_input_error(args: &[&str], needle: &str) {
@@ -293,14 +295,8 @@ fn bad_masks() {
         expect_input_error(&["estimate", "--frame", f, "--mask", m], needle);
         expect_input_error(&["estimate", "--frame", f, "--mask", m], m);
     }
-    assert!(matches!(
-        read_mask(&small, &intr),
-        Err(Error::Image { .. })
-    ));
-    assert!(matches!(
-        read_mask(&text, &intr),
-        Err(Error::Image { .. })
-    ));
+    assert!(matches!(read_mask(&small, &intr), Err(Error::Image { .. })));
+    assert!(matches!(read_mask(&text, &intr), Err(Error::Image { .. })));
     assert!(matches!(
         read_mask(&empty, &intr),
         Err(Error::DegenerateMask { .. })
@@ -450,21 +446,21 @@ fn no_gpu_adapter_is_a_clear_error() {
     };
     let out = without_gpu(&[]);
     let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
+    // The machine's fault, not the input's: exit code 3, and what to do about it.
+    assert_eq!(out.status.code(), Some(3), "{err}");
     assert!(err.contains("no GPU adapter found"), "{err}");
     assert!(
         err.contains("scripts/setup.sh"),
         "says what to install: {err}"
     );
+    // The library says the same through the error's class (the variable is process-wide,
+    // so the library's own adapter search is exercised by the CLI above).
+    let e = Error::Render(edmpose::render::RenderError::NoAdapter);
+    assert_eq!(e.class(), ErrorClass::Environment, "{e}");
     // The initializer alone needs no GPU, nor does the refinement on the CPU rasterizer.
     for extra in [
         &["--iterations", "0"][..],
-        &[
-            "--renderer",
-            "cpu",
-            "--iterations",
-            "1",
-        ][..],
+        &["--renderer", "cpu", "--iterations", "1"][..],
     ] {
         let out = without_gpu(extra);
         assert!(
@@ -473,4 +469,202 @@ fn no_gpu_adapter_is_a_clear_error() {
             String::from_utf8_lossy(&out.stderr)
         );
     }
+}
+
+/// A URDF whose limits are NaN or infinite is refused when the robot loads (a plain
+/// `lower > upper` check passes NaN, and `clamp` would panic later).
+#[test]
+fn non_finite_urdf_limits() {
+    let s = Scratch::new("limits");
+    for (i, (lower, upper)) in [("nan", "1.5"), ("-1.5", "inf")].iter().enumerate() {
+        let urdf = arm3_variant(
+            &s.dir.join(format!("l{i}")),
+            |u| {
+                u.replace(
+                    r#"<limit lower="-1.5" upper="1.5""#,
+                    &format!(r#"<limit lower="{lower}" upper="{upper}""#),
+                )
+            },
+            true,
+        );
+        expect_input_error(
+            &["inspect", "--robot", urdf.to_str().unwrap()],
+            "joint `pitch` has limits",
+        );
+        assert!(matches!(
+            Robot::load(&urdf, None),
+            Err(Error::Robot(RobotError::BadLimits { .. }))
+        ));
+    }
+}
+
+/// A joint the URDF fixes with zero-width limits trains (it keeps its one value) instead of
+/// panicking in the sampler.
+#[test]
+fn zero_width_limits_train() {
+    let s = Scratch::new("zero-width");
+    let urdf = arm3_variant(
+        &s.dir.join("arm"),
+        |u| {
+            u.replace(
+                r#"<limit lower="-1.5" upper="1.5""#,
+                r#"<limit lower="0.3" upper="0.3""#,
+            )
+        },
+        true,
+    );
+    let out = s.dir.join("arm/w.safetensors");
+    let r = edmpose(&[
+        "train",
+        "--robot",
+        urdf.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--samples",
+        "256",
+        "--epochs",
+        "1",
+    ]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success(), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    let model = Robot::load(&urdf, None).unwrap().model;
+    let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(1);
+    for _ in 0..20 {
+        let q = edmpose::regress::synth::random_configuration(&model, &mut rng);
+        assert_eq!(q[1], 0.3);
+    }
+}
+
+/// The refiner's own evidence type is checked: keypoint slices of the wrong length, NaN
+/// pixels and unusable intrinsics are errors, and so are set-ups that do not fit the robot
+/// (an alias triple past the chain's end, flag vectors of the wrong length, a zero-sized
+/// render).
+#[test]
+fn refiner_observation_and_set_up_are_validated() {
+    use edmpose::refine::{Observation as RefineObservation, RefineConfig, RefineError, Refiner};
+    use edmpose::render::RenderBackend;
+    let robot = Robot::load(&default_robot_urdf(), None).unwrap();
+    let meshes = edmpose::render::simplify_meshes(
+        &edmpose::robot::load_visual_meshes(&robot.model).unwrap(),
+        0.15,
+    );
+    let config = RefineConfig {
+        renderer: edmpose::render::BackendKind::Cpu,
+        ..Default::default()
+    };
+    let build = |aliases: Vec<usize>, observed: Vec<bool>, config: RefineConfig| {
+        Refiner::new(
+            RenderBackend::Cpu,
+            &robot.model,
+            &meshes,
+            robot.keypoint_links.clone(),
+            aliases,
+            observed,
+            vec![false; 7],
+            config,
+        )
+    };
+    assert!(matches!(
+        build(vec![5], vec![true; 7], config.clone()),
+        Err(RefineError::Input { .. })
+    ));
+    assert!(matches!(
+        build(vec![0], vec![true; 6], config.clone()),
+        Err(RefineError::Input { .. })
+    ));
+    let tiny = RefineConfig {
+        width: 0,
+        height: 0,
+        ..config.clone()
+    };
+    assert!(matches!(
+        build(vec![0], vec![true; 7], tiny),
+        Err(RefineError::Input { .. })
+    ));
+    let mut refiner = build(vec![0], vec![true; 7], config).unwrap();
+    let lf = LoadedFrame::read(&robot, &fixture("realsense/000000.json"), None).unwrap();
+    let mask = read_mask(&lf.frame.mask_path(), &lf.intrinsics).unwrap();
+    let q = lf.true_joints(&robot).unwrap();
+    let pose = lf.true_camera_from_base(&robot).unwrap();
+    let mut long = lf.pixels.clone();
+    long.push(None);
+    let mut nan = lf.pixels.clone();
+    nan[2] = Some(nalgebra::Vector2::new(f64::NAN, 1.0));
+    let mut bad_intrinsics = lf.intrinsics;
+    bad_intrinsics.fx = f64::NAN;
+    for (pixels, intrinsics, what) in [
+        (&long, &lf.intrinsics, "keypoints"),
+        (&nan, &lf.intrinsics, "keypoint 2"),
+        (&lf.pixels, &bad_intrinsics, "intrinsics"),
+    ] {
+        let obs = RefineObservation {
+            mask: Some(&mask),
+            pixels,
+            intrinsics,
+            camera_known: true,
+        };
+        match refiner.refine(&obs, &q, &pose, 1) {
+            Err(RefineError::Input { what: w, .. }) => assert_eq!(w, what),
+            other => panic!("{what}: expected an input error, got {other:?}"),
+        }
+    }
+}
+
+/// A zero-sized refinement resolution is bad input through the CLI and the library.
+#[test]
+fn zero_sized_refine_resolution() {
+    expect_input_error(
+        &[
+            "estimate",
+            "--frame",
+            fixture("realsense/000000.json").to_str().unwrap(),
+            "--renderer",
+            "cpu",
+            "--refine-size",
+            "0x0",
+        ],
+        "too small",
+    );
+    let mut config = EstimatorConfig::new(default_robot_urdf());
+    config.refine.renderer = edmpose::render::BackendKind::Cpu;
+    config.refine.width = 0;
+    let e = Estimator::new(config).unwrap_err();
+    assert_eq!(e.class(), ErrorClass::Input, "{e}");
+}
+
+/// Unknown held joints and values outside their range are bad input.
+#[test]
+fn bad_held_joint_values() {
+    let frame = fixture("realsense/000000.json");
+    expect_input_error(
+        &[
+            "estimate",
+            "--frame",
+            frame.to_str().unwrap(),
+            "--held-joint",
+            "panda_finger_joint1=0.5",
+        ],
+        "outside its range",
+    );
+    expect_input_error(
+        &[
+            "estimate",
+            "--frame",
+            frame.to_str().unwrap(),
+            "--held-joint",
+            "panda_joint3=0.1",
+        ],
+        "not an off-chain movable joint",
+    );
+    expect_input_error(
+        &[
+            "estimate",
+            "--frame",
+            frame.to_str().unwrap(),
+            "--held-joint",
+            "panda_finger_joint1",
+        ],
+        "NAME=VALUE",
+    );
 }

@@ -249,15 +249,7 @@ fn eval_writes_the_documented_json() {
 #[test]
 fn estimate_with_refinement_reports_objective_and_iou() {
     let frame = fixture("realsense/000000.json");
-    let json = estimate_json(
-        &frame,
-        &[
-            "--iterations",
-            "2",
-            "--camera-pose",
-            "truth",
-        ],
-    );
+    let json = estimate_json(&frame, &["--iterations", "2", "--camera-pose", "truth"]);
     assert_eq!(json["iterations"], 2);
     let objective: Vec<f64> = json["objective"]
         .as_array()

@@ -47,14 +47,7 @@ fn objective(json: &serde_json::Value) -> Vec<f64> {
 fn estimate_refines_three_iterations_by_default() {
     let frame = fixture("realsense/000000.json");
     let f = frame.to_str().unwrap();
-    let json = ok_json(&[
-        "estimate",
-        "--frame",
-        f,
-        "--json",
-        "--camera-pose",
-        "truth",
-    ]);
+    let json = ok_json(&["estimate", "--frame", f, "--json", "--camera-pose", "truth"]);
     assert_eq!(json["iterations"], 3);
     assert_eq!(json["solver"], "gn");
     assert_eq!(json["init"], "regressor");
@@ -131,11 +124,10 @@ fn the_cpu_renderer_refines_like_the_gpu_renderer() {
     );
     let (a, b) = (objective(&gpu), objective(&cpu));
     assert_eq!(a.len(), b.len());
+    // The two rasterizers may differ on a pixel or two of an edge (fill rules), and one
+    // contour pixel a pixel off costs 0.5 (its Huber term): 1 % plus two such pixels.
     for (x, y) in a.iter().zip(&b) {
-        assert!(
-            (x - y).abs() <= 0.01 * x.abs() + 1e-6,
-            "gpu {a:?} cpu {b:?}"
-        );
+        assert!((x - y).abs() <= 0.01 * x.abs() + 1.0, "gpu {a:?} cpu {b:?}");
     }
     let err = worst(&cpu, &frame, 1..=6);
     assert!(err < 3.0, "cpu: worst of joints 1-6: {err}°");
@@ -310,4 +302,80 @@ fn eval_sweeps_starts_and_plots() {
     let img = image::open(&plot).unwrap();
     assert_eq!((img.width(), img.height()), (960, 600));
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A normal run on a headless machine prints only edmpose's own output: stdout is the one
+/// JSON object, stderr is empty (no driver probe messages such as Mesa's
+/// `XDG_RUNTIME_DIR is invalid`), on the default (GPU) renderer.
+#[test]
+fn a_normal_run_prints_nothing_on_stderr() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_edmpose"))
+        .args([
+            "estimate",
+            "--frame",
+            fixture("realsense/000000.json").to_str().unwrap(),
+            "--iterations",
+            "1",
+            "--json",
+        ])
+        .env_remove("XDG_RUNTIME_DIR")
+        .env_remove("NODEVICE_SELECT")
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    assert_eq!(String::from_utf8_lossy(&out.stderr), "", "stderr");
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(json["iterations"], 1);
+}
+
+/// The finger opening: estimated on a mask refinement and reported under `held_joints`
+/// (metres), close to the frame's truth on a clean fixture; given with `--held-joint`, it is
+/// reported as given.
+#[test]
+fn the_gripper_opening_is_estimated_or_given() {
+    let frame = fixture("realsense/000000.json");
+    let truth = read_frame(&frame)
+        .unwrap()
+        .joint("panda_finger_joint1")
+        .unwrap();
+    let json = ok_json(&[
+        "estimate",
+        "--frame",
+        frame.to_str().unwrap(),
+        "--camera-pose",
+        "truth",
+        "--renderer",
+        "cpu",
+        "--json",
+    ]);
+    let est = json["held_joints"]["panda_finger_joint1"].as_f64().unwrap();
+    // Measured 0.08 mm on this frame; the search's fine step is 1.4 mm.
+    assert!((est - truth).abs() < 1.5e-3, "opening {est} vs {truth}");
+    let json = ok_json(&[
+        "estimate",
+        "--frame",
+        frame.to_str().unwrap(),
+        "--camera-pose",
+        "truth",
+        "--renderer",
+        "cpu",
+        "--held-joint",
+        "panda_finger_joint1=0.031",
+        "--json",
+    ]);
+    assert_eq!(json["held_joints"]["panda_finger_joint1"], 0.031);
+    // A robot without held joints reports none.
+    let ur5 = ok_json(&[
+        "estimate",
+        "--robot",
+        common::asset("ur5/ur5.urdf").to_str().unwrap(),
+        "--frame",
+        fixture("ur5/000000.json").to_str().unwrap(),
+        "--renderer",
+        "cpu",
+        "--iterations",
+        "1",
+        "--json",
+    ]);
+    assert_eq!(ur5["held_joints"], serde_json::json!({}));
 }

@@ -135,7 +135,8 @@ fn no_gpu_adapter_is_a_clear_error_saying_what_to_install() {
         .env("WGPU_BACKEND", "dx12")
         .output()
         .unwrap();
-    assert_eq!(r.status.code(), Some(2));
+    // The environment's fault, not the input's.
+    assert_eq!(r.status.code(), Some(3));
     let err = String::from_utf8_lossy(&r.stderr);
     assert!(
         err.contains("no GPU adapter") && err.contains("mesa-vulkan-drivers"),

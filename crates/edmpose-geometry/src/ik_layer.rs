@@ -126,19 +126,28 @@ pub fn wrap_into_limits(angle_rad: f64, limits: &JointLimits) -> f64 {
 /// triple starting at `a` (the Panda's shoulder flip moves no link origin).
 pub fn apply_alias(joints: &[edmpose_robot::ChainJoint], q: &[f64], a: usize) -> Vec<f64> {
     let mut s = q.to_vec();
-    apply_alias_into(joints, q, a, &mut s);
+    // An index that does not fit gives `q` back unchanged (no alias).
+    let _ = apply_alias_into(joints, q, a, &mut s);
     s
 }
 
-/// [`apply_alias`] into `out` (`q.len()` long; may hold anything).
+/// [`apply_alias`] into `out` (`q.len()` long; may hold anything). A triple that does not fit
+/// the chain (`a + 2 >= q.len()`, or `joints`, `out` of another length) leaves `out` a copy
+/// of what fits of `q` and returns `false`.
+#[must_use = "false: the alias index does not fit the chain and nothing was aliased"]
 pub fn apply_alias_into(
     joints: &[edmpose_robot::ChainJoint],
     q: &[f64],
     a: usize,
     out: &mut [f64],
-) {
-    out.copy_from_slice(q);
+) -> bool {
+    let n = q.len().min(out.len());
+    out[..n].copy_from_slice(&q[..n]);
+    if a + 2 >= q.len() || joints.len() != q.len() || out.len() != q.len() {
+        return false;
+    }
     out[a] = wrap_into_limits(q[a] + std::f64::consts::PI, &joints[a].limits);
     out[a + 1] = wrap_into_limits(-q[a + 1], &joints[a + 1].limits);
     out[a + 2] = wrap_into_limits(q[a + 2] + std::f64::consts::PI, &joints[a + 2].limits);
+    true
 }

@@ -283,8 +283,16 @@ fn render_checked(
     readback: Readback,
 ) -> Result<(), RefineError> {
     for h in hypotheses {
-        let chain = model.joints().iter().zip(h.joints).map(|(j, v)| (&j.name, j.limits, *v));
-        let held = model.held_joints().iter().zip(h.held).map(|(j, v)| (&j.name, j.limits, *v));
+        let chain = model
+            .joints()
+            .iter()
+            .zip(h.joints)
+            .map(|(j, v)| (&j.name, j.limits, *v));
+        let held = model
+            .held_joints()
+            .iter()
+            .zip(h.held)
+            .map(|(j, v)| (&j.name, j.limits, *v));
         if let Some((joint, limits, value)) = chain.chain(held).find(|(_, l, v)| !l.contains(*v)) {
             return Err(RefineError::OutsideLimits {
                 joint: joint.clone(),
@@ -392,14 +400,6 @@ impl Refiner {
         gauge: Vec<bool>,
         config: RefineConfig,
     ) -> Result<Self, RefineError> {
-        let renderer = SilhouetteRenderer::with_backend(
-            backend,
-            model,
-            meshes,
-            config.width,
-            config.height,
-            BATCH,
-        )?;
         let n = (config.width * config.height) as usize;
         if config.width < 16 || config.height < 16 {
             return Err(RefineError::Input {
@@ -428,6 +428,14 @@ impl Refiner {
                 ),
             });
         }
+        let renderer = SilhouetteRenderer::with_backend(
+            backend,
+            model,
+            meshes,
+            config.width,
+            config.height,
+            BATCH,
+        )?;
         let nh = model.held_joints().len();
         let mut held_known = vec![None; nh];
         for (name, value) in &config.known_held {
@@ -611,7 +619,9 @@ impl Refiner {
     ) -> Result<usize, RefineError> {
         let n = candidates.len();
         let hyps = hypotheses(candidates, 0..n, &self.held);
-        render_checked(&mut self.renderer, &self.model, 
+        render_checked(
+            &mut self.renderer,
+            &self.model,
             cam,
             hyps.as_slice(),
             &mut self.outputs[..n],
@@ -775,7 +785,9 @@ impl Refiner {
             for k in first..end {
                 batch.push(start(k).with_held(&self.held));
             }
-            render_checked(&mut self.renderer, &self.model, 
+            render_checked(
+                &mut self.renderer,
+                &self.model,
                 &cam,
                 batch.as_slice(),
                 &mut self.outputs[..end - first],
@@ -838,7 +850,14 @@ impl Refiner {
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
         let hyp = [Hypothesis::new(q, *pose).with_held(&self.held)];
-        render_checked(&mut self.renderer, &self.model, &cam, &hyp, &mut self.outputs[..1], Readback::All)?;
+        render_checked(
+            &mut self.renderer,
+            &self.model,
+            &cam,
+            &hyp,
+            &mut self.outputs[..1],
+            Readback::All,
+        )?;
         let (s0, n_c) = self.silhouette_cost(0);
         let w = Weights::new(n_c, self.config.keypoint_balance, n_kp);
         let objective = w.objective(s0, self.keypoint_cost(obs, q, pose)?);
@@ -1021,7 +1040,9 @@ impl Refiner {
                         .with_held(&self.trial_held[t * nh..(t + 1) * nh]),
                 );
             }
-            render_checked(&mut self.renderer, &self.model, 
+            render_checked(
+                &mut self.renderer,
+                &self.model,
                 &cam,
                 hyps.as_slice(),
                 &mut self.outputs[1..4],
@@ -1048,7 +1069,14 @@ impl Refiner {
                     current = f;
                     // The next linearisation needs the surface points: render the step fully.
                     let accepted = [Hypothesis::new(q, pose).with_held(&self.held)];
-                    render_checked(&mut self.renderer, &self.model, &cam, &accepted, &mut self.outputs[..1], Readback::All)?;
+                    render_checked(
+                        &mut self.renderer,
+                        &self.model,
+                        &cam,
+                        &accepted,
+                        &mut self.outputs[..1],
+                        Readback::All,
+                    )?;
                     mu = mus[t].clamp(1e-6, 1e6);
                 }
                 None => mu = (mu * 100.0).min(1e6),
@@ -1137,8 +1165,7 @@ impl Refiner {
                     continue;
                 }
                 let i = y * w + x;
-                let s =
-                    (sdt[i] + CONTOUR_EDGE_PX).clamp(-self.config.clip_px, self.config.clip_px);
+                let s = (sdt[i] + CONTOUR_EDGE_PX).clamp(-self.config.clip_px, self.config.clip_px);
                 if s.abs() >= self.config.clip_px {
                     continue;
                 }
@@ -1172,7 +1199,13 @@ impl Refiner {
                     }
                 }
                 if !self.held_free.is_empty() {
-                    held_point_jacobian(&self.model, &self.data, link, &p_link, &mut self.held_jac)?;
+                    held_point_jacobian(
+                        &self.model,
+                        &self.data,
+                        link,
+                        &p_link,
+                        &mut self.held_jac,
+                    )?;
                     for (c, &k) in self.held_free.iter().enumerate() {
                         row[first_held + c] = a.dot(&(rot * self.held_jac[k]));
                     }
@@ -1474,8 +1507,7 @@ impl Refiner {
         if result.is_ok() {
             // Back to the full view (the zoomed renders used slot 0).
             let held = std::mem::take(&mut self.held);
-            match self.keep_if_better_held(obs, (q, pose), (q, pose), (&held, &best), w, *current)
-            {
+            match self.keep_if_better_held(obs, (q, pose), (q, pose), (&held, &best), w, *current) {
                 Ok(Some(f)) => {
                     *current = f;
                     let mut held = held;
@@ -1638,7 +1670,14 @@ impl Refiner {
         let mut g = std::mem::take(&mut self.tip_g);
         for _ in 0..ZOOM_GN_ITERATIONS {
             let hyp = [Hypothesis::new(chosen, *pose).with_held(&self.held)];
-            render_checked(&mut self.renderer, &self.model, zoom, &hyp, &mut self.outputs[..1], Readback::All)?;
+            render_checked(
+                &mut self.renderer,
+                &self.model,
+                zoom,
+                &hyp,
+                &mut self.outputs[..1],
+                Readback::All,
+            )?;
             let (c0, n_c) = self.silhouette_cost_on(0, zsdt);
             if n_c == 0 {
                 break;
@@ -1690,7 +1729,9 @@ impl Refiner {
                 break;
             }
             let hyps = hypotheses(cands, 0..cands.len(), &self.held);
-            render_checked(&mut self.renderer, &self.model, 
+            render_checked(
+                &mut self.renderer,
+                &self.model,
                 zoom,
                 hyps.as_slice(),
                 &mut self.outputs[1..1 + cands.len()],
@@ -1762,7 +1803,9 @@ impl Refiner {
                 t[g] = turned;
             }
             let hyps = hypotheses(&cands, 0..cands.len(), &self.held);
-            if let Err(e) = render_checked(&mut self.renderer, &self.model, 
+            if let Err(e) = render_checked(
+                &mut self.renderer,
+                &self.model,
                 &zoom,
                 hyps.as_slice(),
                 &mut self.outputs[..cands.len()],
@@ -1812,7 +1855,8 @@ impl Refiner {
         current: f64,
     ) -> Result<Option<f64>, RefineError> {
         let held = std::mem::take(&mut self.held);
-        let out = self.keep_if_better_held(obs, current_state, candidate, (&held, &held), w, current);
+        let out =
+            self.keep_if_better_held(obs, current_state, candidate, (&held, &held), w, current);
         self.held = held;
         out
     }
@@ -1831,7 +1875,14 @@ impl Refiner {
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
         let render = |this: &mut Self, (q, p): (&[f64], &Isometry3<f64>), h: &[f64]| {
             let hyp = [Hypothesis::new(q, *p).with_held(h)];
-            render_checked(&mut this.renderer, &this.model, &cam, &hyp, &mut this.outputs[..1], Readback::All)
+            render_checked(
+                &mut this.renderer,
+                &this.model,
+                &cam,
+                &hyp,
+                &mut this.outputs[..1],
+                Readback::All,
+            )
         };
         if candidate.0 == current_state.0 && candidate.1 == current_state.1 && held.0 == held.1 {
             render(self, current_state, held.0)?;
@@ -1965,7 +2016,9 @@ impl Refiner {
         for start in (0..states.len()).step_by(per) {
             let end = (start + per).min(states.len());
             let hyps = hypotheses(states, start..end, &self.held);
-            render_checked(&mut self.renderer, &self.model, 
+            render_checked(
+                &mut self.renderer,
+                &self.model,
                 cam,
                 hyps.as_slice(),
                 &mut self.outputs[1..1 + end - start],
@@ -2007,9 +2060,16 @@ impl Refiner {
         if f >= current {
             return Ok(None);
         }
-        let winner = [Hypothesis::new(candidates.joints(idx), candidates.pose(idx))
-            .with_held(&self.held)];
-        render_checked(&mut self.renderer, &self.model, cam, &winner, &mut self.outputs[..1], Readback::All)?;
+        let winner =
+            [Hypothesis::new(candidates.joints(idx), candidates.pose(idx)).with_held(&self.held)];
+        render_checked(
+            &mut self.renderer,
+            &self.model,
+            cam,
+            &winner,
+            &mut self.outputs[..1],
+            Readback::All,
+        )?;
         Ok(Some((f, idx)))
     }
 
@@ -2060,7 +2120,11 @@ impl Refiner {
         out.push(q, Isometry3::identity());
         for &a in &self.aliases {
             let t = out.push(q, Isometry3::identity());
-            apply_alias_into(j, q, a, t);
+            let aliased = apply_alias_into(j, q, a, t);
+            debug_assert!(
+                aliased,
+                "alias indices are checked where the aliases are found"
+            );
         }
     }
 

@@ -693,7 +693,11 @@ impl Initializer {
             }
             for &k in &self.aliases {
                 tmp.resize(a.len(), 0.0);
-                apply_alias_into(joints, a, k, tmp);
+                let aliased = apply_alias_into(joints, a, k, tmp);
+                debug_assert!(
+                    aliased,
+                    "alias indices are checked where the aliases are found"
+                );
                 if close(tmp) {
                     return true;
                 }
@@ -888,7 +892,11 @@ impl Initializer {
             for k in 0..starts.len() {
                 tmp.copy_from_slice(starts.joints(k));
                 let t = starts.push(tmp, Isometry3::identity());
-                apply_alias_into(self.model.joints(), tmp, a, t);
+                let aliased = apply_alias_into(self.model.joints(), tmp, a, t);
+                debug_assert!(
+                    aliased,
+                    "alias indices are checked where the aliases are found"
+                );
                 gauge_mid(t, &self.gauge, &self.mid);
             }
         }

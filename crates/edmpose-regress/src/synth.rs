@@ -57,7 +57,10 @@ pub fn random_configuration(model: &RobotModel, rng: &mut impl Rng) -> Vec<f64> 
             } else {
                 (-std::f64::consts::PI, std::f64::consts::PI)
             };
-            if uniform {
+            if hi <= lo {
+                // A joint the URDF fixes (zero-width limits): its one value.
+                lo
+            } else if uniform {
                 rng.gen_range(lo..hi)
             } else {
                 let n = Normal::new(0.5 * (lo + hi), 0.25 * (hi - lo)).expect("finite range");

@@ -374,14 +374,6 @@ pub fn train(
         },
     )?;
     let ps = Arc::new(point_set.clone());
-    let mut cfg = cfg.clone();
-    if let Ok(v) = std::env::var("EDMPOSE_EXP_RAMP") {
-        cfg.angle_loss_ramp_epochs = v.parse().unwrap();
-    }
-    if let Ok(v) = std::env::var("EDMPOSE_EXP_CLIP") {
-        cfg.angle_grad_clip = v.parse().unwrap();
-    }
-    let cfg = &cfg;
     let mut rng = rand::rngs::StdRng::seed_from_u64(cfg.seed.wrapping_add(1));
     let mut order: Vec<usize> = (0..train_set.len()).collect();
     let batches_per_epoch = train_set.len() / cfg.batch;

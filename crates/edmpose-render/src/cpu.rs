@@ -118,7 +118,7 @@ impl CpuRasterizer {
         readback: Readback,
     ) -> Result<(), RenderError> {
         self.data.set_held(&self.model, hyp.held)?;
-            forward_kinematics(&self.model, &mut self.data, hyp.joints)?;
+        forward_kinematics(&self.model, &mut self.data, hyp.joints)?;
         // The same f64 → f32 boundary as the GPU path: camera_from_link in f32.
         for l in 0..self.num_links {
             let m = (hyp.camera_from_base * self.data.base_from_link[l]).to_homogeneous();

@@ -200,6 +200,13 @@ impl SilhouetteRenderer {
         height: u32,
         max_batch: u32,
     ) -> Result<Self, RenderError> {
+        if width == 0 || height == 0 || max_batch == 0 {
+            return Err(RenderError::EmptySize {
+                width,
+                height,
+                batch: max_batch,
+            });
+        }
         let backend = match backend {
             RenderBackend::Gpu(ctx) => Backend::Gpu(Box::new(GpuRenderer::new(
                 *ctx, model, meshes, width, height, max_batch,

@@ -415,91 +415,91 @@ impl RobotModel {
         let mut queue = std::collections::VecDeque::new();
         queue.push_back(base);
         while let Some(u) = queue.pop_front() {
-            let (parent, motion, parent_from_joint, joint_from_link, moved_by) =
-                match parent_joint[u] {
-                    Some(j) if u != base => {
-                        let joint = &urdf.joints[j];
-                        let p = model_index[lookup_unchecked(&joint.parent.link)]
-                            .expect("parents are visited first");
-                        let origin = pose_to_isometry(&joint.origin);
-                        let parent_moved_by = links[p].moved_by;
-                        if on_chain[j] && is_rotary(&joint.joint_type) {
-                            let fold = fold_axis(&joint.name, joint.axis.xyz.0)?;
-                            let continuous = joint.joint_type == urdf_rs::JointType::Continuous;
-                            let limits = if continuous {
-                                JointLimits {
-                                    lower_rad: f64::NEG_INFINITY,
-                                    upper_rad: f64::INFINITY,
-                                }
-                            } else {
-                                JointLimits {
-                                    lower_rad: joint.limit.lower,
-                                    upper_rad: joint.limit.upper,
-                                }
-                            };
-                            check_limits(&joint.name, &limits)?;
-                            let index = joints.len();
-                            joints.push(ChainJoint {
-                                name: joint.name.clone(),
-                                limits,
-                                continuous,
-                                child_link: links.len(),
-                            });
-                            (
-                                Some(p),
-                                LinkMotion::Chain { index },
-                                origin * Isometry3::from_parts(Translation3::identity(), fold),
-                                fold.inverse(),
-                                index + 1,
-                            )
+            let (parent, motion, parent_from_joint, joint_from_link, moved_by) = match parent_joint
+                [u]
+            {
+                Some(j) if u != base => {
+                    let joint = &urdf.joints[j];
+                    let p = model_index[lookup_unchecked(&joint.parent.link)]
+                        .expect("parents are visited first");
+                    let origin = pose_to_isometry(&joint.origin);
+                    let parent_moved_by = links[p].moved_by;
+                    if on_chain[j] && is_rotary(&joint.joint_type) {
+                        let fold = fold_axis(&joint.name, joint.axis.xyz.0)?;
+                        let continuous = joint.joint_type == urdf_rs::JointType::Continuous;
+                        let limits = if continuous {
+                            JointLimits {
+                                lower_rad: f64::NEG_INFINITY,
+                                upper_rad: f64::INFINITY,
+                            }
                         } else {
-                            let motion = match joint.joint_type {
-                                urdf_rs::JointType::Fixed => LinkMotion::Fixed,
-                                urdf_rs::JointType::Revolute
-                                | urdf_rs::JointType::Continuous
-                                | urdf_rs::JointType::Prismatic => {
-                                    let axis = Vector3::from(joint.axis.xyz.0);
-                                    let n = axis.norm();
-                                    if !n.is_finite() || n < 1e-12 {
-                                        return Err(RobotError::BadAxis {
-                                            joint: joint.name.clone(),
-                                        });
-                                    }
-                                    let (index, multiplier, offset) =
-                                        held_driver(urdf, j, spec, &on_chain, &mut held)?;
-                                    LinkMotion::Held {
-                                        index,
-                                        axis: axis / n,
-                                        prismatic: joint.joint_type
-                                            == urdf_rs::JointType::Prismatic,
-                                        multiplier,
-                                        offset,
-                                    }
-                                }
-                                _ => {
-                                    return Err(RobotError::UnsupportedJoint {
+                            JointLimits {
+                                lower_rad: joint.limit.lower,
+                                upper_rad: joint.limit.upper,
+                            }
+                        };
+                        check_limits(&joint.name, &limits)?;
+                        let index = joints.len();
+                        joints.push(ChainJoint {
+                            name: joint.name.clone(),
+                            limits,
+                            continuous,
+                            child_link: links.len(),
+                        });
+                        (
+                            Some(p),
+                            LinkMotion::Chain { index },
+                            origin * Isometry3::from_parts(Translation3::identity(), fold),
+                            fold.inverse(),
+                            index + 1,
+                        )
+                    } else {
+                        let motion = match joint.joint_type {
+                            urdf_rs::JointType::Fixed => LinkMotion::Fixed,
+                            urdf_rs::JointType::Revolute
+                            | urdf_rs::JointType::Continuous
+                            | urdf_rs::JointType::Prismatic => {
+                                let axis = Vector3::from(joint.axis.xyz.0);
+                                let n = axis.norm();
+                                if !n.is_finite() || n < 1e-12 {
+                                    return Err(RobotError::BadAxis {
                                         joint: joint.name.clone(),
-                                        kind: kind_name(&joint.joint_type).to_string(),
-                                    })
+                                    });
                                 }
-                            };
-                            (
-                                Some(p),
-                                motion,
-                                origin,
-                                UnitQuaternion::identity(),
-                                parent_moved_by,
-                            )
-                        }
+                                let (index, multiplier, offset) =
+                                    held_driver(urdf, j, spec, &on_chain, &mut held)?;
+                                LinkMotion::Held {
+                                    index,
+                                    axis: axis / n,
+                                    prismatic: joint.joint_type == urdf_rs::JointType::Prismatic,
+                                    multiplier,
+                                    offset,
+                                }
+                            }
+                            _ => {
+                                return Err(RobotError::UnsupportedJoint {
+                                    joint: joint.name.clone(),
+                                    kind: kind_name(&joint.joint_type).to_string(),
+                                })
+                            }
+                        };
+                        (
+                            Some(p),
+                            motion,
+                            origin,
+                            UnitQuaternion::identity(),
+                            parent_moved_by,
+                        )
                     }
-                    _ => (
-                        None,
-                        LinkMotion::Root,
-                        Isometry3::identity(),
-                        UnitQuaternion::identity(),
-                        0,
-                    ),
-                };
+                }
+                _ => (
+                    None,
+                    LinkMotion::Root,
+                    Isometry3::identity(),
+                    UnitQuaternion::identity(),
+                    0,
+                ),
+            };
             let visuals = urdf.links[u]
                 .visual
                 .iter()

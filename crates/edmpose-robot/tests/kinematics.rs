@@ -327,7 +327,11 @@ fn held_finger_opening_moves_the_fingers_and_its_jacobian_matches_differences() 
         forward_kinematics(&model, &mut plus, &q).unwrap();
         forward_kinematics(&model, &mut minus, &q).unwrap();
         let fd = (plus.base_from_link[link] * p - minus.base_from_link[link] * p) / (2.0 * h);
-        assert!((jac[0] - fd).norm() < 1e-8, "link {link}: {:?} vs {fd:?}", jac[0]);
+        assert!(
+            (jac[0] - fd).norm() < 1e-8,
+            "link {link}: {:?} vs {fd:?}",
+            jac[0]
+        );
     }
     // Wrong sizes and values are errors.
     assert!(matches!(
