@@ -69,6 +69,7 @@ fn estimate_json_has_the_documented_shape_and_is_accurate() {
             keys,
             [
                 "joints",
+                "held_joints",
                 "camera_from_base",
                 "observed_joints",
                 "iterations",

@@ -92,11 +92,12 @@ pub fn ik_layer_into(
     }
 }
 
-/// Bring an angle into a joint's limits: add the multiple of 2π that lands inside them, or
-/// where none does (an angle in the gap of a joint with less than a full turn, e.g. the
-/// Panda's joint 1 at ±180° against ±166°), the representative nearest to the range, clamped
-/// onto its nearer limit. The result is always within the limits: every candidate built from
-/// it is a configuration the robot can take.
+/// Bring an angle towards a joint's limits: add the multiple of 2π that lands inside them,
+/// or where none does (an angle in the gap of a joint with less than a full turn, e.g. the
+/// Panda's joint 1 at ±180° against ±166°), the representative nearest to the range, which is
+/// then *outside* it. That is what comparing angles needs (and what a gauge joint, free with
+/// the camera, may pass through); a configuration to render or return needs
+/// [`nearest_within_limits`].
 pub fn wrap_into_limits(angle_rad: f64, limits: &JointLimits) -> f64 {
     if !limits.is_bounded() {
         return angle_rad;
@@ -119,7 +120,13 @@ pub fn wrap_into_limits(angle_rad: f64, limits: &JointLimits) -> f64 {
             best = a;
         }
     }
-    limits.clamp(best)
+    best
+}
+
+/// [`wrap_into_limits`], then clamped onto the nearer limit: always a value the joint can
+/// take.
+pub fn nearest_within_limits(angle_rad: f64, limits: &JointLimits) -> f64 {
+    limits.clamp(wrap_into_limits(angle_rad, limits))
 }
 
 /// `(q_a + π, −q_{a+1}, q_{a+2} + π)`, wrapped into the limits: the keypoint alias of the joint

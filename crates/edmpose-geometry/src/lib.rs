@@ -21,7 +21,10 @@ pub mod pose;
 pub mod states;
 
 pub use camera::PinholeIntrinsics;
-pub use ik_layer::{apply_alias, apply_alias_into, ik_layer, ik_layer_exact, wrap_into_limits};
+pub use ik_layer::{
+    apply_alias, apply_alias_into, ik_layer, ik_layer_exact, nearest_within_limits,
+    wrap_into_limits,
+};
 pub use mds::classical_mds;
 pub use point_set::PointSetModel;
 pub use pose::{rigid_fit, solve_pnp, PoseError};

@@ -321,15 +321,16 @@ proptest! {
     })]
 
     /// Whatever the angle and the range (narrower or wider than a turn), the result is inside
-    /// the limits; where a 2π representative of the angle lies inside, it is that one.
+    /// the limits; where a 2π representative of the angle lies inside, it is that one (and
+    /// `wrap_into_limits` gives the same).
     #[test]
-    fn wrap_into_limits_stays_inside(
+    fn nearest_within_limits_stays_inside(
         angle in -20.0f64..20.0,
         lower in -7.0f64..3.0,
         width in 0.0f64..8.0,
     ) {
         let limits = edmpose_robot::JointLimits { lower_rad: lower, upper_rad: lower + width };
-        let w = wrap_into_limits(angle, &limits);
+        let w = edmpose_geometry::nearest_within_limits(angle, &limits);
         prop_assert!(limits.contains(w), "{w} outside [{lower}, {}]", lower + width);
         let tau = std::f64::consts::TAU;
         let k = ((lower - angle) / tau).ceil();
@@ -338,19 +339,7 @@ proptest! {
             // Congruent to the angle.
             let d = (w - angle) / tau;
             prop_assert!((d - d.round()).abs() < 1e-9, "{w} is not {angle} + k·2π");
+            prop_assert!((wrap_into_limits(angle, &limits) - w).abs() < 1e-9);
         }
     }
-}
-
-/// The Panda's joint 1 at 0 aliases to ±180°, outside its ±166° range: the alias is clamped
-/// onto the nearer limit, not returned outside it.
-#[test]
-fn aliases_stay_inside_the_limits() {
-    let (model, _) = panda();
-    let q = [0.0, 0.3, 0.0, -1.5, 0.0, 1.5, 0.0];
-    let a = edmpose_geometry::apply_alias(model.joints(), &q, 0);
-    for (v, j) in a.iter().zip(model.joints()) {
-        assert!(j.limits.contains(*v), "{}: {v}", j.name);
-    }
-    assert!((a[0].abs() - model.joints()[0].limits.upper_rad).abs() < 1e-12);
 }

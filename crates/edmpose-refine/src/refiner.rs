@@ -4,7 +4,8 @@ use edmpose_geometry::keypoint_fit::{
     apply_step_into, damped_step, fit_keypoints_in, FitOptions, FitWorkspace, KeypointObservation,
 };
 use edmpose_geometry::{
-    apply_alias_into, wrap_into_limits, PinholeIntrinsics, StateList as States,
+    apply_alias_into, nearest_within_limits, wrap_into_limits, PinholeIntrinsics,
+    StateList as States,
 };
 use edmpose_render::{
     BackendKind, Hypothesis, Readback, RenderBackend, RenderError, RenderOutput, SilhouetteRenderer,
@@ -267,6 +268,8 @@ pub struct Refiner {
     trial_held: Vec<f64>,
     held_cands: Vec<f64>,
     held_best: Vec<f64>,
+    /// The start brought inside the limits.
+    start_q: Vec<f64>,
 }
 
 const BATCH: u32 = 8;
@@ -466,6 +469,7 @@ impl Refiner {
             trial_held: Vec::with_capacity(3 * nh),
             held_cands: Vec::with_capacity(BATCH as usize * nh),
             held_best: Vec::with_capacity(nh),
+            start_q: Vec::with_capacity(dof),
             held_known,
             held_free,
             unobserved: (0..dof).filter(|&i| !observed[i]).collect(),
@@ -752,7 +756,8 @@ impl Refiner {
     /// The refinement objective of each of the `count` starts `start(0..count)` against the
     /// observation, rendered in batches, with the weights the refinement of the first would
     /// use, into `out` (one per start): to choose where to refine from among the
-    /// initializer's hypotheses. Without a mask, the keypoint term alone.
+    /// initializer's hypotheses. Without a mask, the keypoint term alone. The states are
+    /// scored as given (the refinement itself brings a start inside the limits).
     pub fn score_starts<'a>(
         &mut self,
         obs: &Observation,
@@ -785,9 +790,7 @@ impl Refiner {
             for k in first..end {
                 batch.push(start(k).with_held(&self.held));
             }
-            render_checked(
-                &mut self.renderer,
-                &self.model,
+            self.renderer.render(
                 &cam,
                 batch.as_slice(),
                 &mut self.outputs[..end - first],
@@ -929,6 +932,29 @@ impl Refiner {
         self.model.check_joints(q0)?;
         self.check_observation(obs)?;
         self.reset_held_to(held0)?;
+        // A start outside the limits (a perturbed or predicted configuration) is brought
+        // inside first: the refinement only visits configurations the robot can take.
+        let mut start = std::mem::take(&mut self.start_q);
+        start.clear();
+        start.extend(
+            q0.iter()
+                .zip(self.model.joints())
+                .map(|(v, j)| j.limits.clamp(*v)),
+        );
+        let out = self.refine_clamped(obs, &start, pose0, iterations, global, report);
+        self.start_q = start;
+        out
+    }
+
+    fn refine_clamped(
+        &mut self,
+        obs: &Observation,
+        q0: &[f64],
+        pose0: &Isometry3<f64>,
+        iterations: usize,
+        global: bool,
+        report: &mut RefineReport,
+    ) -> Result<(), RefineError> {
         report.held.clear();
         report.held.extend_from_slice(&self.held);
         let Some(mask) = obs.mask else {
@@ -1650,7 +1676,7 @@ impl Refiner {
                 flip + d,
             ] {
                 let c = cands.push(chosen, *pose);
-                c[i] = l.clamp(wrap_into_limits(v, &l));
+                c[i] = nearest_within_limits(v, &l);
             }
             let best = self.best_in_view(zoom, cands, zsdt, zcontour)?;
             chosen.copy_from_slice(cands.joints(best));
@@ -1913,10 +1939,16 @@ impl Refiner {
     ) -> Result<(), RefineError> {
         let mut bases = std::mem::take(&mut self.bases);
         let mut cands = std::mem::take(&mut self.cands);
-        self.with_aliases(q, &mut bases);
+        let aliased = self.with_aliases(q, pose, obs.camera_known, &mut bases);
+        if let Err(e) = aliased {
+            self.bases = bases;
+            self.cands = cands;
+            return Err(e);
+        }
         cands.reset(q.len());
         for bi in 0..bases.len() {
             let b = bases.joints(bi);
+            let base_pose = bases.pose(bi);
             forward_kinematics(&self.model, &mut self.data, b)?;
             for &g in &self.gauges {
                 let limits = self.model.joints()[g].limits;
@@ -1935,7 +1967,7 @@ impl Refiner {
                     let about_axis = axis_frame
                         * edmpose_geometry::point_set::rz(applied)
                         * axis_frame.inverse();
-                    let t = cands.push(b, *pose * about_axis.inverse());
+                    let t = cands.push(b, base_pose * about_axis.inverse());
                     t[g] = turned;
                 }
             }
@@ -2087,18 +2119,24 @@ impl Refiner {
     ) -> Result<(), RefineError> {
         let mut bases = std::mem::take(&mut self.bases);
         let mut cands = std::mem::take(&mut self.cands);
-        self.with_aliases(q, &mut bases);
+        let aliased = self.with_aliases(q, pose, obs.camera_known, &mut bases);
+        if let Err(e) = aliased {
+            self.bases = bases;
+            self.cands = cands;
+            return Err(e);
+        }
         cands.reset(q.len());
         // `unobserved_starts` values per unobserved joint (a product grid).
         let m = self.unobserved.len() as u32;
         let k = self.config.unobserved_starts.pow(m);
         for bi in 0..bases.len() {
             let b = bases.joints(bi);
+            let base_pose = bases.pose(bi);
             if b != &*q {
-                cands.push(b, *pose);
+                cands.push(b, base_pose);
             }
             for v in 0..self.grid_len(k) {
-                let t = cands.push(b, *pose);
+                let t = cands.push(b, base_pose);
                 self.spread_unobserved(t, v, k);
             }
         }
@@ -2113,19 +2151,49 @@ impl Refiner {
         Ok(())
     }
 
-    /// `q` followed by each of its exact aliases, into `out`.
-    fn with_aliases(&self, q: &[f64], out: &mut States) {
-        let j = self.model.joints();
+    /// `q` at `pose` followed by each of its exact aliases, into `out`, every one inside the
+    /// limits. An alias joint that leaves its range (the Panda's joint 1 at 0 aliases to
+    /// ±180°, against ±166°) is clamped onto it; when that joint is a gauge of an unknown
+    /// camera, the camera is turned back about its axis by the difference, so the keypoints
+    /// stay exactly where the alias put them.
+    fn with_aliases(
+        &mut self,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        camera_known: bool,
+        out: &mut States,
+    ) -> Result<(), RefineError> {
         out.reset(q.len());
-        out.push(q, Isometry3::identity());
-        for &a in &self.aliases {
-            let t = out.push(q, Isometry3::identity());
-            let aliased = apply_alias_into(j, q, a, t);
+        out.push(q, *pose);
+        for ai in 0..self.aliases.len() {
+            let a = self.aliases[ai];
+            let k = out.len();
+            let t = out.push(q, *pose);
+            let aliased = apply_alias_into(self.model.joints(), q, a, t);
             debug_assert!(
                 aliased,
                 "alias indices are checked where the aliases are found"
             );
+            let mut p = *pose;
+            for i in a..a + 3 {
+                let limits = self.model.joints()[i].limits;
+                let inside = limits.clamp(out.joints(k)[i]);
+                let outside = out.joints(k)[i];
+                if inside == outside {
+                    continue;
+                }
+                if !camera_known && self.gauges.contains(&i) {
+                    forward_kinematics(&self.model, &mut self.data, out.joints(k))?;
+                    let axis = self.data.base_from_joint[i];
+                    let about =
+                        axis * edmpose_geometry::point_set::rz(inside - outside) * axis.inverse();
+                    p *= about.inverse();
+                }
+                out.joints_mut(k)[i] = inside;
+            }
+            *out.pose_mut(k) = p;
         }
+        Ok(())
     }
 
     /// The unobserved joints of `t` at the `v`-th point of a grid of about `k` points:
@@ -2140,7 +2208,7 @@ impl Refiner {
             let (lo, hi) = l.search_range();
             let idx = rest % per;
             rest /= per;
-            t[i] = wrap_into_limits(lo + (hi - lo) * (idx as f64 + 0.5) / per as f64, &l);
+            t[i] = nearest_within_limits(lo + (hi - lo) * (idx as f64 + 0.5) / per as f64, &l);
         }
     }
 
@@ -2149,7 +2217,7 @@ impl Refiner {
     fn sweep_joint(&self, t: &mut [f64], i: usize, v: usize, k: usize) {
         let l = self.model.joints()[i].limits;
         let (lo, hi) = l.search_range();
-        t[i] = wrap_into_limits(lo + (hi - lo) * (v as f64 + 0.5) / k as f64, &l);
+        t[i] = nearest_within_limits(lo + (hi - lo) * (v as f64 + 0.5) / k as f64, &l);
     }
 
     /// Values per unobserved joint in a grid of about `k` points.

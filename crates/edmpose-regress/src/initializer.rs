@@ -818,6 +818,17 @@ impl Initializer {
             }) = options;
             result?;
         }
+        // What is returned is a configuration the robot can take (the fits clamp to the
+        // limits already; this also covers the regressor alone, whose IK-layer angles may
+        // lie in a joint's gap).
+        for (v, j) in out.joints.iter_mut().zip(self.model.joints()) {
+            *v = j.limits.clamp(*v);
+        }
+        for alt in out.alternatives.iter_mut() {
+            for (v, j) in alt.joints.iter_mut().zip(self.model.joints()) {
+                *v = j.limits.clamp(*v);
+            }
+        }
         let base_from_f0 = *self.point_set.base_from_f0();
         out.points_in_base.clear();
         out.points_in_base
