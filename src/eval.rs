@@ -1,11 +1,10 @@
 //! Scoring estimates against ground truth, per frame and per dataset.
 
-use nalgebra::Isometry3;
 use serde::Serialize;
 
 use crate::frame::LoadedFrame;
 use crate::robot::{angle_difference, forward_kinematics, KinematicsData};
-use crate::{Error, Robot};
+use crate::{Error, Estimate, Robot};
 
 /// One frame's errors.
 #[derive(Debug, Clone)]
@@ -25,17 +24,22 @@ pub struct FrameScore {
     pub ms: f64,
 }
 
-/// Score an estimate of one frame.
+/// Score an estimate of one frame (`aliases`: the estimate's exact keypoint aliases; `ms`:
+/// what it cost).
 pub fn score_frame(
     robot: &Robot,
     frame: &LoadedFrame,
-    joints: &[f64],
-    held: &[f64],
+    estimate: &Estimate,
     aliases: &[Vec<f64>],
-    camera_from_base: &Isometry3<f64>,
-    observed: &[bool],
     ms: f64,
 ) -> Result<FrameScore, Error> {
+    let Estimate {
+        joints,
+        held,
+        camera_from_base,
+        observed,
+        ..
+    } = estimate;
     let truth = frame.true_joints(robot)?;
     let errors = |q: &[f64]| -> Vec<f64> {
         q.iter()

@@ -1033,11 +1033,8 @@ fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutputs)
                             Ok(edmpose::eval::score_frame(
                                 robot,
                                 &frame,
-                                &e.joints,
-                                &e.held,
+                                e,
                                 &estimator.aliases_of(&e.joints),
-                                &e.camera_from_base,
-                                &e.observed,
                                 e.timing.initializer_ms + e.timing.refine_ms,
                             )?)
                         })
@@ -1283,11 +1280,8 @@ fn track(
             let score = edmpose::eval::score_frame(
                 robot,
                 &frame,
-                &est.joints,
-                &est.held,
+                &est,
                 &estimator.aliases_of(&est.joints),
-                &est.camera_from_base,
-                &est.observed,
                 elapsed,
             )?;
             Ok((est, elapsed, score.joint_error_deg))

@@ -1612,11 +1612,8 @@ impl Refiner {
             });
         }
         let k = obs.intrinsics;
-        if !(k.fx.is_finite() && k.fy.is_finite() && k.fx > 0.0 && k.fy > 0.0)
-            || !(k.cx.is_finite() && k.cy.is_finite())
-            || k.width == 0
-            || k.height == 0
-        {
+        let finite = [k.fx, k.fy, k.cx, k.cy].iter().all(|v| v.is_finite());
+        if !finite || k.fx <= 0.0 || k.fy <= 0.0 || k.width == 0 || k.height == 0 {
             return Err(RefineError::Input {
                 what: "intrinsics".into(),
                 problem: format!(
@@ -1837,7 +1834,7 @@ impl Refiner {
                 &mut self.outputs[..cands.len()],
                 Readback::Silhouette,
             ) {
-                result = Err(e.into());
+                result = Err(e);
                 break;
             }
             let mut win = (f64::INFINITY, 0usize);

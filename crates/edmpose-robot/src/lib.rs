@@ -2,7 +2,9 @@
 //!
 //! This crate owns everything that is a fact about the robot and nothing about images: it turns
 //! a URDF (parsed by `urdf-rs`) into an immutable [`RobotModel`], the serial chain of revolute
-//! joints from a base link to a tip link with every other link of the tree attached to it; it
+//! joints from a base link to a tip link with every other link of the tree attached to it (the
+//! movable joints off the chain, such as gripper fingers, become [`HeldJoint`]s whose values
+//! each configuration may set, their mimics following); it
 //! computes forward kinematics of every link frame into a reusable [`KinematicsData`] (the
 //! Pinocchio `Model`/`Data` split: sized once, no allocation per call) and the analytic
 //! position Jacobian of any point fixed to any link; it loads the visual meshes (OBJ through

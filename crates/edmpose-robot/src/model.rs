@@ -427,18 +427,7 @@ impl RobotModel {
                     if on_chain[j] && is_rotary(&joint.joint_type) {
                         let fold = fold_axis(&joint.name, joint.axis.xyz.0)?;
                         let continuous = joint.joint_type == urdf_rs::JointType::Continuous;
-                        let limits = if continuous {
-                            JointLimits {
-                                lower_rad: f64::NEG_INFINITY,
-                                upper_rad: f64::INFINITY,
-                            }
-                        } else {
-                            JointLimits {
-                                lower_rad: joint.limit.lower,
-                                upper_rad: joint.limit.upper,
-                            }
-                        };
-                        check_limits(&joint.name, &limits)?;
+                        let limits = joint_limits(joint)?;
                         let index = joints.len();
                         joints.push(ChainJoint {
                             name: joint.name.clone(),
@@ -701,19 +690,7 @@ fn held_driver(
         Some(i) => i,
         None => {
             let d = &urdf.joints[driver];
-            let continuous = d.joint_type == urdf_rs::JointType::Continuous;
-            let limits = if continuous {
-                JointLimits {
-                    lower_rad: f64::NEG_INFINITY,
-                    upper_rad: f64::INFINITY,
-                }
-            } else {
-                JointLimits {
-                    lower_rad: d.limit.lower,
-                    upper_rad: d.limit.upper,
-                }
-            };
-            check_limits(name, &limits)?;
+            let limits = joint_limits(d)?;
             let default = match spec.held_values.get(name) {
                 Some(&v) if v.is_finite() => v,
                 Some(&v) => {
@@ -740,19 +717,28 @@ fn held_driver(
     Ok((index, multiplier, offset))
 }
 
-/// Limits must be numbers with `lower <= upper` (infinite only for continuous joints, whose
-/// limits are set here, not read).
-fn check_limits(joint: &str, limits: &JointLimits) -> Result<(), RobotError> {
-    let (lo, hi) = (limits.lower_rad, limits.upper_rad);
-    let continuous = lo == f64::NEG_INFINITY && hi == f64::INFINITY;
-    if !continuous && (!lo.is_finite() || !hi.is_finite() || lo > hi) {
+/// A joint's limits: infinite for a continuous joint, else the URDF's, which must be finite
+/// numbers with `lower <= upper` (NaN would pass a plain `lower > upper` check and make
+/// `clamp` panic later).
+fn joint_limits(joint: &urdf_rs::Joint) -> Result<JointLimits, RobotError> {
+    if joint.joint_type == urdf_rs::JointType::Continuous {
+        return Ok(JointLimits {
+            lower_rad: f64::NEG_INFINITY,
+            upper_rad: f64::INFINITY,
+        });
+    }
+    let (lo, hi) = (joint.limit.lower, joint.limit.upper);
+    if !lo.is_finite() || !hi.is_finite() || lo > hi {
         return Err(RobotError::BadLimits {
-            joint: joint.to_string(),
+            joint: joint.name.clone(),
             lower: lo,
             upper: hi,
         });
     }
-    Ok(())
+    Ok(JointLimits {
+        lower_rad: lo,
+        upper_rad: hi,
+    })
 }
 
 fn visual_spec(
