@@ -396,3 +396,33 @@ fn every_candidate_and_result_is_inside_the_limits() {
         }
     }
 }
+
+/// The held joints' Gauss–Newton column: local refinement (no searches) from the truth with
+/// the finger opening 6 mm off moves it back toward the truth, on a clean fixture whose hand
+/// faces the camera; with the opening known it stays where it is given.
+#[test]
+fn gauss_newton_moves_the_finger_opening() {
+    let mut s = setup();
+    let frame = read_frame(&root().join("tests/fixtures/realsense/000000.json")).unwrap();
+    let truth_opening = frame.joint("panda_finger_joint1").unwrap();
+    let (q, pose) = truth(&frame, &s.model);
+    let m = mask(&frame.mask_path());
+    let px = pixels(&frame);
+    let obs = Observation {
+        mask: Some(&m),
+        pixels: &px,
+        intrinsics: &s.intr,
+        camera_known: true,
+    };
+    let start = truth_opening + 0.006;
+    let report = s.refiner.refine_local(&obs, &q, &pose, &[start], 3).unwrap();
+    let err = (report.held[0] - truth_opening).abs();
+    eprintln!("opening {:.4} (truth {truth_opening:.4}, start {start:.4})", report.held[0]);
+    assert!(err < 0.5 * 0.006, "opening {} vs {truth_opening}", report.held[0]);
+    let mut known = setup_with(RefineConfig {
+        known_held: vec![("panda_finger_joint1".into(), start)],
+        ..Default::default()
+    });
+    let report = known.refiner.refine_local(&obs, &q, &pose, &[], 3).unwrap();
+    assert_eq!(report.held, vec![start]);
+}
