@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use edmpose_geometry::pose::solve_pnp;
 use edmpose_geometry::PinholeIntrinsics;
-use edmpose_refine::{RefineConfig, RefineReport, Refiner};
+use edmpose_refine::{RefineConfig, RefineReport, Refiner, RenderCount};
 use edmpose_regress::{InitialEstimate, Initializer, InitializerConfig, KeypointInput};
 use edmpose_render::Hypothesis;
 use edmpose_robot::{forward_kinematics, KinematicsData};
@@ -186,6 +186,9 @@ pub struct Estimate {
     /// [`Estimator::track`] predicts the next frame's start with it (constant velocity).
     pub joint_velocity: Vec<f64>,
     pub timing: Timing,
+    /// What the refinement rendered (zero without one): the cost of this estimate in renders
+    /// and pixels.
+    pub renders: RenderCount,
 }
 
 impl Default for Estimate {
@@ -207,6 +210,7 @@ impl Default for Estimate {
             source: Source::Initialized,
             joint_velocity: Vec::new(),
             timing: Timing::default(),
+            renders: RenderCount::default(),
         }
     }
 }
@@ -416,6 +420,7 @@ impl Estimator {
             initializer_ms: start.ms,
             refine_ms: 0.0,
         };
+        est.renders = RenderCount::default();
         if iterations > 0 {
             self.refine_start(obs, start, iterations, est)?;
         }
@@ -442,6 +447,7 @@ impl Estimator {
         let t = Instant::now();
         self.ensure_refiner()?;
         let refiner = self.refiner.as_mut().expect("built");
+        refiner.reset_render_count();
         let robs = edmpose_refine::Observation {
             mask: obs.mask,
             pixels: obs.pixels,
@@ -493,6 +499,7 @@ impl Estimator {
             &mut self.report,
         )?;
         est.timing.refine_ms = t.elapsed().as_secs_f64() * 1e3;
+        est.renders = refiner.render_count();
         let report = &self.report;
         est.joints.clear();
         est.joints.extend_from_slice(&report.joints);
@@ -543,6 +550,7 @@ impl Estimator {
         }
         self.ensure_refiner()?;
         let refiner = self.refiner.as_mut().expect("built");
+        refiner.reset_render_count();
         refiner.refine_local_into(
             &edmpose_refine::Observation {
                 mask: obs.mask,
@@ -557,6 +565,7 @@ impl Estimator {
             &mut self.report,
         )?;
         let refine_ms = t.elapsed().as_secs_f64() * 1e3;
+        let local_renders = refiner.render_count();
         let report = &self.report;
         let keypoint_rms_px = keypoint_rms(
             &self.robot,
@@ -575,6 +584,9 @@ impl Estimator {
                 std::mem::swap(state, &mut fresh);
                 state.source = Source::Reinitialized;
                 state.timing.refine_ms += refine_ms;
+                state.renders.full += local_renders.full;
+                state.renders.partial += local_renders.partial;
+                state.renders.pixels += local_renders.pixels;
             }
             self.fresh = fresh;
             return result;
@@ -614,6 +626,7 @@ impl Estimator {
             initializer_ms: 0.0,
             refine_ms,
         };
+        state.renders = local_renders;
         Ok(())
     }
 

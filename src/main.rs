@@ -860,6 +860,11 @@ fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<()> 
             },
         });
         if n_iter > 0 {
+            out["renders"] = serde_json::json!({
+                "full": est.renders.full,
+                "partial": est.renders.partial,
+                "pixels": est.renders.pixels,
+            });
             out["renderer"] = serde_json::json!(estimator.adapter());
             out["objective"] = serde_json::json!(est.objective);
             out["refined_on"] = serde_json::json!(est.refined_on.as_str());

@@ -379,3 +379,45 @@ fn the_gripper_opening_is_estimated_or_given() {
     ]);
     assert_eq!(ur5["held_joints"], serde_json::json!({}));
 }
+
+/// What an estimate costs in renders is reported, and a calibrated-camera estimate with the
+/// default 3 iterations stays within its render budget: at most 90 whole-robot renders at
+/// the refinement's 320×240 (measured 76–83 on the fixtures, 2026-12-15; the budget is the
+/// README's and comes down as renders are saved); with an unknown camera the gauge searches
+/// add about 40 (at most 130).
+#[test]
+fn estimates_stay_within_their_render_budget() {
+    for name in ["000000", "000007", "000042"] {
+        let frame = fixture(&format!("realsense/{name}.json"));
+        for (extra, budget) in [(&["--camera-pose", "truth"][..], 90), (&[][..], 130)] {
+            let mut args = vec![
+                "estimate",
+                "--frame",
+                frame.to_str().unwrap(),
+                "--renderer",
+                "cpu",
+                "--json",
+            ];
+            args.extend_from_slice(extra);
+            let json = ok_json(&args);
+            let full = json["renders"]["full"].as_u64().unwrap();
+            let pixels = json["renders"]["pixels"].as_u64().unwrap();
+            assert!(full > 20, "{name} {extra:?}: {full} renders");
+            assert!(
+                full <= budget,
+                "{name} {extra:?}: {full} renders > {budget}"
+            );
+            assert!(pixels >= full * 320 * 240, "{name}: {pixels} pixels");
+        }
+    }
+    // Without refinement nothing is rendered, and the key is absent.
+    let json = ok_json(&[
+        "estimate",
+        "--frame",
+        fixture("realsense/000000.json").to_str().unwrap(),
+        "--iterations",
+        "0",
+        "--json",
+    ]);
+    assert!(json.get("renders").is_none());
+}

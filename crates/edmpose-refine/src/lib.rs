@@ -19,4 +19,6 @@
 pub mod dt;
 mod refiner;
 
-pub use refiner::{Observation, RefineConfig, RefineError, RefineReport, Refiner, Solver};
+pub use refiner::{
+    Observation, RefineConfig, RefineError, RefineReport, Refiner, RenderCount, Solver,
+};

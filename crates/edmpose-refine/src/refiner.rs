@@ -198,7 +198,7 @@ impl Default for RefineReport {
 
 /// Render-and-compare refinement; owns its renderer and buffers.
 pub struct Refiner {
-    renderer: SilhouetteRenderer,
+    renderer: CountingRenderer,
     model: RobotModel,
     keypoint_links: Vec<usize>,
     /// Exact keypoint aliases `(i, i+1, i+2)` to try at the start.
@@ -274,39 +274,76 @@ pub struct Refiner {
 
 const BATCH: u32 = 8;
 
-/// Render `hypotheses` after checking that each is a configuration the robot can take: every
-/// chain and held joint within its URDF limits. The searches build their candidates inside
-/// the limits; a candidate outside them is a bug in a search, reported rather than scored.
-fn render_checked(
-    renderer: &mut SilhouetteRenderer,
-    model: &RobotModel,
-    intrinsics: &PinholeIntrinsics,
-    hypotheses: &[Hypothesis],
-    outputs: &mut [RenderOutput],
-    readback: Readback,
-) -> Result<(), RefineError> {
-    for h in hypotheses {
-        let chain = model
-            .joints()
-            .iter()
-            .zip(h.joints)
-            .map(|(j, v)| (&j.name, j.limits, *v));
-        let held = model
-            .held_joints()
-            .iter()
-            .zip(h.held)
-            .map(|(j, v)| (&j.name, j.limits, *v));
-        if let Some((joint, limits, value)) = chain.chain(held).find(|(_, l, v)| !l.contains(*v)) {
-            return Err(RefineError::OutsideLimits {
-                joint: joint.clone(),
-                value,
-                lower: limits.lower_rad,
-                upper: limits.upper_rad,
-            });
+/// What a refinement cost in renders: whole-robot renders (every hypothesis of every batch),
+/// partial ones (only the moving links over a kept layer; none yet), and the pixels they
+/// covered.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RenderCount {
+    pub full: usize,
+    pub partial: usize,
+    pub pixels: u64,
+}
+
+/// The refiner's renderer, counting what it renders.
+#[derive(Debug)]
+struct CountingRenderer {
+    renderer: SilhouetteRenderer,
+    count: RenderCount,
+}
+
+impl CountingRenderer {
+    /// Render `hypotheses` after checking that each is a configuration the robot can take:
+    /// every chain and held joint within its URDF limits. The searches build their candidates
+    /// inside the limits; a candidate outside them is a bug in a search, reported rather than
+    /// scored.
+    fn render_checked(
+        &mut self,
+        model: &RobotModel,
+        intrinsics: &PinholeIntrinsics,
+        hypotheses: &[Hypothesis],
+        outputs: &mut [RenderOutput],
+        readback: Readback,
+    ) -> Result<(), RefineError> {
+        for h in hypotheses {
+            let chain = model
+                .joints()
+                .iter()
+                .zip(h.joints)
+                .map(|(j, v)| (&j.name, j.limits, *v));
+            let held = model
+                .held_joints()
+                .iter()
+                .zip(h.held)
+                .map(|(j, v)| (&j.name, j.limits, *v));
+            if let Some((joint, limits, value)) =
+                chain.chain(held).find(|(_, l, v)| !l.contains(*v))
+            {
+                return Err(RefineError::OutsideLimits {
+                    joint: joint.clone(),
+                    value,
+                    lower: limits.lower_rad,
+                    upper: limits.upper_rad,
+                });
+            }
         }
+        self.render(intrinsics, hypotheses, outputs, readback)
     }
-    renderer.render(intrinsics, hypotheses, outputs, readback)?;
-    Ok(())
+
+    /// Render `hypotheses` as given, counted.
+    fn render(
+        &mut self,
+        intrinsics: &PinholeIntrinsics,
+        hypotheses: &[Hypothesis],
+        outputs: &mut [RenderOutput],
+        readback: Readback,
+    ) -> Result<(), RefineError> {
+        self.renderer
+            .render(intrinsics, hypotheses, outputs, readback)?;
+        self.count.full += hypotheses.len();
+        self.count.pixels +=
+            hypotheses.len() as u64 * u64::from(intrinsics.width) * u64::from(intrinsics.height);
+        Ok(())
+    }
 }
 
 /// Entries `range` (at most [`BATCH`]) of `states` as render hypotheses, the held joints at
@@ -501,7 +538,10 @@ impl Refiner {
                 iterations: 1,
             },
             all_joints: (0..dof).collect(),
-            renderer,
+            renderer: CountingRenderer {
+                renderer,
+                count: RenderCount::default(),
+            },
             data: KinematicsData::new(model),
             jac: vec![Vector3::zeros(); model.dof()],
             model: model.clone(),
@@ -533,7 +573,17 @@ impl Refiner {
     }
 
     pub fn adapter(&self) -> String {
-        self.renderer.adapter()
+        self.renderer.renderer.adapter()
+    }
+
+    /// The renders made since the last [`Self::reset_render_count`] (or since built).
+    pub fn render_count(&self) -> RenderCount {
+        self.renderer.count
+    }
+
+    /// Start counting renders afresh.
+    pub fn reset_render_count(&mut self) {
+        self.renderer.count = RenderCount::default();
     }
 
     /// Box-filter the image-resolution mask to the render resolution and take its signed
@@ -623,8 +673,7 @@ impl Refiner {
     ) -> Result<usize, RefineError> {
         let n = candidates.len();
         let hyps = hypotheses(candidates, 0..n, &self.held);
-        render_checked(
-            &mut self.renderer,
+        self.renderer.render_checked(
             &self.model,
             cam,
             hyps.as_slice(),
@@ -853,8 +902,7 @@ impl Refiner {
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
         let hyp = [Hypothesis::new(q, *pose).with_held(&self.held)];
-        render_checked(
-            &mut self.renderer,
+        self.renderer.render_checked(
             &self.model,
             &cam,
             &hyp,
@@ -1066,8 +1114,7 @@ impl Refiner {
                         .with_held(&self.trial_held[t * nh..(t + 1) * nh]),
                 );
             }
-            render_checked(
-                &mut self.renderer,
+            self.renderer.render_checked(
                 &self.model,
                 &cam,
                 hyps.as_slice(),
@@ -1095,8 +1142,7 @@ impl Refiner {
                     current = f;
                     // The next linearisation needs the surface points: render the step fully.
                     let accepted = [Hypothesis::new(q, pose).with_held(&self.held)];
-                    render_checked(
-                        &mut self.renderer,
+                    self.renderer.render_checked(
                         &self.model,
                         &cam,
                         &accepted,
@@ -1569,8 +1615,7 @@ impl Refiner {
         for c in 0..count {
             batch.push(Hypothesis::new(q, *pose).with_held(&self.held_cands[c * nh..(c + 1) * nh]));
         }
-        render_checked(
-            &mut self.renderer,
+        self.renderer.render_checked(
             &self.model,
             zoom,
             batch.as_slice(),
@@ -1693,8 +1738,7 @@ impl Refiner {
         let mut g = std::mem::take(&mut self.tip_g);
         for _ in 0..ZOOM_GN_ITERATIONS {
             let hyp = [Hypothesis::new(chosen, *pose).with_held(&self.held)];
-            render_checked(
-                &mut self.renderer,
+            self.renderer.render_checked(
                 &self.model,
                 zoom,
                 &hyp,
@@ -1752,8 +1796,7 @@ impl Refiner {
                 break;
             }
             let hyps = hypotheses(cands, 0..cands.len(), &self.held);
-            render_checked(
-                &mut self.renderer,
+            self.renderer.render_checked(
                 &self.model,
                 zoom,
                 hyps.as_slice(),
@@ -1826,8 +1869,7 @@ impl Refiner {
                 t[g] = turned;
             }
             let hyps = hypotheses(&cands, 0..cands.len(), &self.held);
-            if let Err(e) = render_checked(
-                &mut self.renderer,
+            if let Err(e) = self.renderer.render_checked(
                 &self.model,
                 &zoom,
                 hyps.as_slice(),
@@ -1898,8 +1940,7 @@ impl Refiner {
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
         let render = |this: &mut Self, (q, p): (&[f64], &Isometry3<f64>), h: &[f64]| {
             let hyp = [Hypothesis::new(q, *p).with_held(h)];
-            render_checked(
-                &mut this.renderer,
+            this.renderer.render_checked(
                 &this.model,
                 &cam,
                 &hyp,
@@ -2045,8 +2086,7 @@ impl Refiner {
         for start in (0..states.len()).step_by(per) {
             let end = (start + per).min(states.len());
             let hyps = hypotheses(states, start..end, &self.held);
-            render_checked(
-                &mut self.renderer,
+            self.renderer.render_checked(
                 &self.model,
                 cam,
                 hyps.as_slice(),
@@ -2091,8 +2131,7 @@ impl Refiner {
         }
         let winner =
             [Hypothesis::new(candidates.joints(idx), candidates.pose(idx)).with_held(&self.held)];
-        render_checked(
-            &mut self.renderer,
+        self.renderer.render_checked(
             &self.model,
             cam,
             &winner,

@@ -415,10 +415,20 @@ fn gauss_newton_moves_the_finger_opening() {
         camera_known: true,
     };
     let start = truth_opening + 0.006;
-    let report = s.refiner.refine_local(&obs, &q, &pose, &[start], 3).unwrap();
+    let report = s
+        .refiner
+        .refine_local(&obs, &q, &pose, &[start], 3)
+        .unwrap();
     let err = (report.held[0] - truth_opening).abs();
-    eprintln!("opening {:.4} (truth {truth_opening:.4}, start {start:.4})", report.held[0]);
-    assert!(err < 0.5 * 0.006, "opening {} vs {truth_opening}", report.held[0]);
+    eprintln!(
+        "opening {:.4} (truth {truth_opening:.4}, start {start:.4})",
+        report.held[0]
+    );
+    assert!(
+        err < 0.5 * 0.006,
+        "opening {} vs {truth_opening}",
+        report.held[0]
+    );
     let mut known = setup_with(RefineConfig {
         known_held: vec![("panda_finger_joint1".into(), start)],
         ..Default::default()
