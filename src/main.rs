@@ -98,6 +98,11 @@ enum Command {
         /// Evaluate only the first N frames of each dataset (in name order).
         #[arg(long)]
         max_frames: Option<usize>,
+        /// Frames estimated in parallel, one estimator per worker (default: one per core).
+        /// Each frame's ms is still its own estimate's wall time, which sharing the cores can
+        /// raise; results do not depend on it.
+        #[arg(long)]
+        jobs: Option<usize>,
     },
     /// Track through a folder's frames in order: the first estimated, each next one refined
     /// from the previous estimate (re-initialized when the fit is lost).
@@ -167,8 +172,9 @@ enum Command {
         /// Also draw the silhouette outline and keypoints over the frame's RGB image.
         #[arg(long)]
         overlay: Option<PathBuf>,
-        /// `gpu` (wgpu) or `cpu` (edmpose's rasterizer).
-        #[arg(long, default_value = "gpu", value_parser = ["gpu", "cpu"])]
+        /// `auto` (wgpu on a hardware GPU, else edmpose's rasterizer), `gpu` (wgpu) or `cpu`
+        /// (edmpose's rasterizer).
+        #[arg(long, default_value = "auto", value_parser = ["auto", "gpu", "cpu"])]
         renderer: String,
     },
     /// Train the EDM regressor on synthetic data generated from the URDF.
@@ -217,9 +223,11 @@ struct InitArgs {
     /// `gn`: Gauss–Newton with analytic Jacobians; `fd`: finite differences (the baseline).
     #[arg(long, default_value = "gn", value_parser = ["gn", "fd"])]
     solver: String,
-    /// Where the refinement rasterizes: `gpu` (wgpu: a GPU, or Mesa's software Vulkan) or
-    /// `cpu` (edmpose's own rasterizer: no driver, no allocation per render).
-    #[arg(long, default_value = "gpu", value_parser = ["gpu", "cpu"])]
+    /// Where the refinement rasterizes: `auto` (wgpu on a hardware GPU; the CPU rasterizer
+    /// where the only adapter is a software one, which is slower, or there is none), `gpu`
+    /// (wgpu: a GPU, or Mesa's software Vulkan) or `cpu` (edmpose's own rasterizer: no driver,
+    /// no allocation per render).
+    #[arg(long, default_value = "auto", value_parser = ["auto", "gpu", "cpu"])]
     renderer: String,
     /// Observed robot mask (PNG, nonzero = robot; default `NNNNNN.mask.png` beside the frame
     /// when it exists; without one the refinement fits the keypoints alone).
@@ -495,6 +503,7 @@ fn run(cli: Cli) -> Result<()> {
             json,
             plot,
             max_frames,
+            jobs,
         } => eval(
             &robot.load()?,
             &init,
@@ -503,6 +512,7 @@ fn run(cli: Cli) -> Result<()> {
                 json: json.as_deref(),
                 plot: plot.as_deref(),
                 max_frames,
+                jobs,
             },
         ),
         Command::Track {
@@ -1004,48 +1014,79 @@ struct EvalOutputs<'a> {
     json: Option<&'a std::path::Path>,
     plot: Option<&'a std::path::Path>,
     max_frames: Option<usize>,
+    jobs: Option<usize>,
 }
 
 fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutputs) -> Result<()> {
     let (json_out, plot) = (outs.json, outs.plot);
     let iterations = args.iterations("0,3")?;
     let mut runs = Vec::new();
+    let jobs = outs
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
     for init in args.inits()? {
-        let mut estimator = args.estimator(robot, init, &iterations)?;
+        // One estimator per worker, built once and reused over the datasets.
+        let mut estimators = (0..jobs)
+            .map(|_| args.estimator(robot, init, &iterations))
+            .collect::<Result<Vec<_>>>()?;
         for dir in datasets {
             let mut frames = edmpose::dataset::list_frames(dir)?;
             frames.truncate(outs.max_frames.unwrap_or(usize::MAX));
+            let score = |estimator: &mut edmpose::Estimator, path: &PathBuf| {
+                let frame = LoadedFrame::read(robot, path, None)?;
+                let camera_from_base = args.camera_pose(robot, &frame)?;
+                let mask = if iterations.iter().any(|&k| k > 0) {
+                    args.mask(&frame)?
+                } else {
+                    None
+                };
+                let ests = estimator
+                    .estimate_at(
+                        &observation(&frame, mask.as_deref(), camera_from_base),
+                        &iterations,
+                    )
+                    .with_context(|| format!("estimating {}", path.display()))?;
+                ests.iter()
+                    .map(|e| {
+                        Ok(edmpose::eval::score_frame(
+                            robot,
+                            &frame,
+                            e,
+                            &estimator.aliases_of(&e.joints),
+                            e.timing.initializer_ms + e.timing.refine_ms,
+                        )?)
+                    })
+                    .collect::<Result<Vec<edmpose::eval::FrameScore>>>()
+            };
+            // Worker w takes frames w, w + jobs, …; the results go back in frame order.
+            let mut results: Vec<Option<Result<Vec<edmpose::eval::FrameScore>>>> =
+                (0..frames.len()).map(|_| None).collect();
+            std::thread::scope(|scope| {
+                let handles: Vec<_> = estimators
+                    .iter_mut()
+                    .enumerate()
+                    .map(|(w, estimator)| {
+                        let (frames, score) = (&frames, &score);
+                        scope.spawn(move || {
+                            (w..frames.len())
+                                .step_by(jobs)
+                                .map(|i| (i, score(estimator, &frames[i])))
+                                .collect::<Vec<_>>()
+                        })
+                    })
+                    .collect();
+                for h in handles {
+                    for (i, r) in h.join().expect("an eval worker panicked") {
+                        results[i] = Some(r);
+                    }
+                }
+            });
             let mut scores: Vec<Vec<edmpose::eval::FrameScore>> =
                 vec![Vec::new(); iterations.len()];
             let mut skipped = 0;
-            for path in &frames {
-                let result = (|| -> Result<Vec<edmpose::eval::FrameScore>> {
-                    let frame = LoadedFrame::read(robot, path, None)?;
-                    let camera_from_base = args.camera_pose(robot, &frame)?;
-                    let mask = if iterations.iter().any(|&k| k > 0) {
-                        args.mask(&frame)?
-                    } else {
-                        None
-                    };
-                    let ests = estimator
-                        .estimate_at(
-                            &observation(&frame, mask.as_deref(), camera_from_base),
-                            &iterations,
-                        )
-                        .with_context(|| format!("estimating {}", path.display()))?;
-                    ests.iter()
-                        .map(|e| {
-                            Ok(edmpose::eval::score_frame(
-                                robot,
-                                &frame,
-                                e,
-                                &estimator.aliases_of(&e.joints),
-                                e.timing.initializer_ms + e.timing.refine_ms,
-                            )?)
-                        })
-                        .collect()
-                })();
-                match result {
+            for (path, result) in frames.iter().zip(results) {
+                match result.expect("every frame was scored") {
                     Ok(s) => {
                         for (k, sc) in s.into_iter().enumerate() {
                             scores[k].push(sc);
@@ -1057,6 +1098,7 @@ fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutputs)
                     }
                 }
             }
+            let estimator = &estimators[0];
             let observed = estimator.keypoint_observed(args.camera_pose.is_some());
             let rows: Vec<_> = iterations
                 .iter()

@@ -6,7 +6,9 @@
 use std::path::Path;
 
 use edmpose_geometry::PinholeIntrinsics;
-use edmpose_render::{GpuContext, Hypothesis, Readback, RenderOutput, SilhouetteRenderer};
+use edmpose_render::{
+    BackendKind, Hypothesis, Readback, RenderBackend, RenderOutput, SilhouetteRenderer,
+};
 use edmpose_robot::{forward_kinematics, load_visual_meshes, KinematicsData};
 use nalgebra::Isometry3;
 
@@ -77,8 +79,8 @@ pub fn write_sequence(robot: &Robot, config: &SequenceConfig, out: &Path) -> Res
     )
     .map_err(io)?;
     let meshes = load_visual_meshes(&robot.model)?;
-    let mut renderer = SilhouetteRenderer::new(
-        GpuContext::new()?,
+    let mut renderer = SilhouetteRenderer::with_backend(
+        RenderBackend::open(BackendKind::Auto)?,
         &robot.model,
         &meshes,
         intr.width,

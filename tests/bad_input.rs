@@ -444,9 +444,10 @@ fn no_gpu_adapter_is_a_clear_error() {
             .output()
             .unwrap()
     };
-    let out = without_gpu(&[]);
+    // Asking for the GPU renderer where there is none is the machine's fault, not the
+    // input's: exit code 3, and what to do about it.
+    let out = without_gpu(&["--renderer", "gpu"]);
     let err = String::from_utf8_lossy(&out.stderr);
-    // The machine's fault, not the input's: exit code 3, and what to do about it.
     assert_eq!(out.status.code(), Some(3), "{err}");
     assert!(err.contains("no GPU adapter found"), "{err}");
     assert!(
@@ -457,10 +458,12 @@ fn no_gpu_adapter_is_a_clear_error() {
     // so the library's own adapter search is exercised by the CLI above).
     let e = Error::Render(edmpose::render::RenderError::NoAdapter);
     assert_eq!(e.class(), ErrorClass::Environment, "{e}");
-    // The initializer alone needs no GPU, nor does the refinement on the CPU rasterizer.
+    // The initializer alone needs no GPU, nor does the refinement on the CPU rasterizer,
+    // which the default (`auto`) renderer falls back to.
     for extra in [
         &["--iterations", "0"][..],
         &["--renderer", "cpu", "--iterations", "1"][..],
+        &["--iterations", "1", "--json"][..],
     ] {
         let out = without_gpu(extra);
         assert!(

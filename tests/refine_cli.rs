@@ -421,3 +421,41 @@ fn estimates_stay_within_their_render_budget() {
     ]);
     assert!(json.get("renders").is_none());
 }
+
+/// `eval --jobs` spreads frames over workers (one estimator each) without changing a result.
+#[test]
+fn eval_in_parallel_gives_the_same_results() {
+    let dir = temp("eval-jobs");
+    let run = |jobs: &str| {
+        let json = dir.join(format!("jobs{jobs}.json"));
+        let out = edmpose(&[
+            "eval",
+            "--dataset",
+            fixture("realsense").to_str().unwrap(),
+            "--iterations",
+            "0,1",
+            "--camera-pose",
+            "truth",
+            "--renderer",
+            "cpu",
+            "--jobs",
+            jobs,
+            "--json",
+            json.to_str().unwrap(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let mut v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
+        for r in v["datasets"][0]["results"].as_array_mut().unwrap() {
+            r["ms_per_frame"] = serde_json::Value::Null;
+        }
+        v
+    };
+    let (one, two) = (run("1"), run("2"));
+    assert_eq!(one["datasets"][0]["frames"], 3);
+    assert_eq!(one, two);
+}

@@ -131,6 +131,8 @@ fn no_gpu_adapter_is_a_clear_error_saying_what_to_install() {
             "--truth",
             "--out",
             out.to_str().unwrap(),
+            "--renderer",
+            "gpu",
         ])
         .env("WGPU_BACKEND", "dx12")
         .output()

@@ -37,8 +37,9 @@ pub struct RefineConfig {
     pub tip_zoom: f64,
     /// How each iteration linearises the objective.
     pub solver: Solver,
-    /// Where the silhouettes are rasterized: wgpu (default) or the CPU rasterizer (no
-    /// driver, no allocation per call). Read by whoever opens the [`RenderBackend`].
+    /// Where the silhouettes are rasterized: `Auto` (default: wgpu on a hardware GPU, else
+    /// the CPU rasterizer), wgpu, or the CPU rasterizer (no driver, no allocation per call).
+    /// Read by whoever opens the [`RenderBackend`].
     pub renderer: BackendKind,
     /// Held (off-chain) joints whose value the user knows, by URDF name: fixed at it. Every
     /// other held joint (the Panda's finger opening) is estimated: a search over its range in
@@ -115,7 +116,7 @@ impl Default for RefineConfig {
             unobserved_starts: 4,
             tip_zoom: 4.5,
             solver: Solver::GaussNewton,
-            renderer: BackendKind::Gpu,
+            renderer: BackendKind::Auto,
             known_held: Vec::new(),
         }
     }

@@ -126,14 +126,24 @@ pub enum RenderBackend {
 }
 
 impl RenderBackend {
-    /// `gpu` opens the best adapter ([`GpuContext::new`]); `cpu` needs nothing.
+    /// `gpu` opens the best adapter ([`GpuContext::new`]); `cpu` needs nothing; `auto` opens
+    /// the best adapter and keeps it if it is a hardware GPU, else (a software adapter such as
+    /// lavapipe, which is slower than the CPU rasterizer, or none at all) takes the CPU
+    /// rasterizer.
     ///
     /// # Errors
-    /// [`RenderError::NoAdapter`] for `gpu` on a machine without one.
+    /// [`RenderError::NoAdapter`] (or `UnsupportedAdapter`) for `gpu` on a machine without a
+    /// usable one.
     pub fn open(kind: BackendKind) -> Result<Self, RenderError> {
         Ok(match kind {
             BackendKind::Gpu => Self::Gpu(Box::new(GpuContext::new()?)),
             BackendKind::Cpu => Self::Cpu,
+            BackendKind::Auto => match GpuContext::new() {
+                Ok(ctx) if ctx.adapter_info.device_type != wgpu::DeviceType::Cpu => {
+                    Self::Gpu(Box::new(ctx))
+                }
+                _ => Self::Cpu,
+            },
         })
     }
 }
@@ -141,7 +151,9 @@ impl RenderBackend {
 /// Which backend to open, as a setting.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum BackendKind {
+    /// wgpu on a hardware GPU, else the CPU rasterizer (see [`RenderBackend::open`]).
     #[default]
+    Auto,
     Gpu,
     Cpu,
 }
@@ -150,9 +162,12 @@ impl std::str::FromStr for BackendKind {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
+            "auto" => Ok(Self::Auto),
             "gpu" => Ok(Self::Gpu),
             "cpu" => Ok(Self::Cpu),
-            other => Err(format!("unknown renderer `{other}` (expected gpu or cpu)")),
+            other => Err(format!(
+                "unknown renderer `{other}` (expected auto, gpu or cpu)"
+            )),
         }
     }
 }
