@@ -42,6 +42,9 @@ pub struct CpuRasterizer {
     /// the depth buffer (1/z; larger is nearer).
     camera_from_link: Vec<[f32; 12]>,
     camera: Vec<[f32; 3]>,
+    /// Per vertex in front of the near plane: `(u, v, 1/z)`, computed once per render rather
+    /// than once per triangle that uses the vertex (the same arithmetic, so the same bits).
+    screen: Vec<[f32; 3]>,
     inv_depth: Vec<f32>,
 }
 
@@ -66,6 +69,7 @@ impl CpuRasterizer {
             model: model.clone(),
             num_links,
             camera: vec![[0.0; 3]; positions.len()],
+            screen: vec![[0.0; 3]; positions.len()],
             positions,
             vertex_link,
             indices,
@@ -129,9 +133,16 @@ impl CpuRasterizer {
                 }
             }
         }
-        for ((cam, p), &l) in self
+        let (fx, fy, cx, cy) = (
+            intrinsics.fx as f32,
+            intrinsics.fy as f32,
+            intrinsics.cx as f32,
+            intrinsics.cy as f32,
+        );
+        for (((cam, scr), p), &l) in self
             .camera
             .iter_mut()
+            .zip(self.screen.iter_mut())
             .zip(&self.positions)
             .zip(&self.vertex_link)
         {
@@ -139,6 +150,7 @@ impl CpuRasterizer {
             for (r, c) in cam.iter_mut().enumerate() {
                 *c = t[r * 4] * p[0] + t[r * 4 + 1] * p[1] + t[r * 4 + 2] * p[2] + t[r * 4 + 3];
             }
+            *scr = project(fx, fy, cx, cy, cam);
         }
         self.inv_depth.fill(1.0 / FAR_M);
         out.link.fill(0);
@@ -157,16 +169,38 @@ impl CpuRasterizer {
             cy: intrinsics.cy as f32,
             readback,
         };
+        let (w, h) = (self.width as f32, self.height as f32);
         for tri in self.indices.chunks_exact(3) {
             let v = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
+            let behind = v
+                .iter()
+                .filter(|&&i| self.camera[i][2] < NEAR_M)
+                .count();
+            if behind == 0 {
+                // Wholly off the image: no pixel centre can be covered.
+                let (a, b, c) = (self.screen[v[0]], self.screen[v[1]], self.screen[v[2]]);
+                if (a[0] < 0.0 && b[0] < 0.0 && c[0] < 0.0)
+                    || (a[1] < 0.0 && b[1] < 0.0 && c[1] < 0.0)
+                    || (a[0] > w - 1.0 && b[0] > w - 1.0 && c[0] > w - 1.0)
+                    || (a[1] > h - 1.0 && b[1] > h - 1.0 && c[1] > h - 1.0)
+                {
+                    continue;
+                }
+            }
             let link = self.vertex_link[v[0]] + 1;
             let verts = v.map(|i| ClipVertex {
                 camera: self.camera[i],
                 link: self.positions[i],
             });
-            let behind = verts.iter().filter(|p| p.camera[2] < NEAR_M).count();
             match behind {
-                0 => raster(&target, &verts, link, &mut self.inv_depth, out),
+                0 => raster(
+                    &target,
+                    &verts,
+                    Some(&[self.screen[v[0]], self.screen[v[1]], self.screen[v[2]]]),
+                    link,
+                    &mut self.inv_depth,
+                    out,
+                ),
                 3 => {}
                 _ => {
                     // Sutherland–Hodgman against z = near: a triangle or a quad.
@@ -189,6 +223,7 @@ impl CpuRasterizer {
                         raster(
                             &target,
                             &[poly[0], poly[k], poly[k + 1]],
+                            None,
                             link,
                             &mut self.inv_depth,
                             out,
@@ -219,24 +254,27 @@ struct Target {
     readback: Readback,
 }
 
+/// Screen position `(u, v)` (pixel centres at integers) and `1/z` of a camera-frame point.
+fn project(fx: f32, fy: f32, cx: f32, cy: f32, p: &[f32; 3]) -> [f32; 3] {
+    let iz = 1.0 / p[2];
+    [fx * p[0] * iz + cx, fy * p[1] * iz + cy, iz]
+}
+
 /// Rasterize one triangle in front of the near plane: pixel centres inside or on its edges,
-/// nearer than what is there and not beyond the far plane.
+/// nearer than what is there and not beyond the far plane. `screen`: the vertices' projections
+/// when already known.
 fn raster(
     t: &Target,
     verts: &[ClipVertex; 3],
+    screen: Option<&[[f32; 3]; 3]>,
     link: u32,
     inv_depth: &mut [f32],
     out: &mut RenderOutput,
 ) {
-    // Screen positions (u, v) with pixel centres at integers, and 1/z.
-    let s = verts.map(|p| {
-        let iz = 1.0 / p.camera[2];
-        [
-            t.fx * p.camera[0] * iz + t.cx,
-            t.fy * p.camera[1] * iz + t.cy,
-            iz,
-        ]
-    });
+    let s = match screen {
+        Some(s) => *s,
+        None => verts.map(|p| project(t.fx, t.fy, t.cx, t.cy, &p.camera)),
+    };
     let area =
         (s[1][0] - s[0][0]) * (s[2][1] - s[0][1]) - (s[1][1] - s[0][1]) * (s[2][0] - s[0][0]);
     if area.abs() < 1e-12 || !area.is_finite() {
