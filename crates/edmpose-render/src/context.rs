@@ -39,6 +39,8 @@ pub enum RenderError {
     Robot(#[from] edmpose_robot::RobotError),
     #[error("GPU readback failed: {0}")]
     Readback(String),
+    #[error("CPU rasterizer: {0}")]
+    Worker(String),
 }
 
 /// A headless wgpu device and queue.

@@ -1,6 +1,7 @@
-//! The CPU rasterizer: the same projection, depth test and outputs as the wgpu pipeline, on one
-//! thread, into buffers sized once. It allocates nothing per call, needs no GPU driver, and is
-//! deterministic bit for bit on one machine.
+//! The CPU rasterizer: the same projection, depth test and outputs as the wgpu pipeline, into
+//! buffers sized once, a batch spread over the machine's cores. It allocates nothing per call,
+//! needs no GPU driver, and is deterministic bit for bit on one machine (each hypothesis is
+//! rendered whole by one thread).
 //!
 //! Rules it shares with `shaders/silhouette.wgsl`: pixel `(x, y)` samples the projected
 //! location `(u, v) = (x, y)` (DREAM's pinhole, pixel centres at integers); triangles are
@@ -10,6 +11,8 @@
 //! Coverage on a shared edge is inclusive (no top-left rule): a pixel centre exactly on an
 //! edge is covered by both triangles, and the depth test picks one; silhouettes differ from the
 //! GPU's only where a centre lies exactly on the silhouette's outline.
+
+use std::sync::{Arc, Condvar, Mutex};
 
 use edmpose_geometry::PinholeIntrinsics;
 use edmpose_robot::{forward_kinematics, KinematicsData, LinkMesh, RobotModel};
@@ -24,12 +27,10 @@ struct ClipVertex {
     link: [f32; 3],
 }
 
-/// The robot's triangles rasterized on the CPU; built once per robot, resolution and batch
-/// capacity.
+/// What every thread reads: the robot and its merged mesh.
 #[derive(Debug)]
-pub struct CpuRasterizer {
+struct Mesh {
     model: RobotModel,
-    data: KinematicsData,
     num_links: usize,
     /// Per vertex: position in its link's frame and the link.
     positions: Vec<[f32; 3]>,
@@ -37,9 +38,14 @@ pub struct CpuRasterizer {
     indices: Vec<u32>,
     width: u32,
     height: u32,
-    max_batch: u32,
-    /// Per call: `camera_from_link` per link (row-major 3×4), the camera-frame vertices, and
-    /// the depth buffer (1/z; larger is nearer).
+}
+
+/// One thread's per-render scratch, sized once: the kinematics, `camera_from_link` per link
+/// (row-major 3×4), the camera-frame vertices and their projections, the depth buffer (1/z;
+/// larger is nearer).
+#[derive(Debug)]
+struct Lane {
+    data: KinematicsData,
     camera_from_link: Vec<[f32; 12]>,
     camera: Vec<[f32; 3]>,
     /// Per vertex in front of the near plane: `(u, v, 1/z)`, computed once per render rather
@@ -48,9 +54,22 @@ pub struct CpuRasterizer {
     inv_depth: Vec<f32>,
 }
 
+/// The robot's triangles rasterized on the CPU; built once per robot, resolution and batch
+/// capacity. A batch is split over the calling thread and persistent helper threads (one per
+/// further core, at most `max_batch − 1`), each hypothesis rendered whole by one thread, so the
+/// output does not depend on the split.
+#[derive(Debug)]
+pub struct CpuRasterizer {
+    mesh: Arc<Mesh>,
+    lane: Lane,
+    helpers: Vec<Helper>,
+    max_batch: u32,
+}
+
 impl CpuRasterizer {
     /// Meshes (one per link of `model`, link frame) for `width × height` images, up to
-    /// `max_batch` hypotheses per call.
+    /// `max_batch` hypotheses per call, on as many threads as the machine has cores (at most
+    /// `max_batch`, and 8).
     pub fn new(
         model: &RobotModel,
         meshes: &[LinkMesh],
@@ -58,31 +77,47 @@ impl CpuRasterizer {
         height: u32,
         max_batch: u32,
     ) -> Result<Self, RenderError> {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        Self::with_threads(model, meshes, width, height, max_batch, cores)
+    }
+
+    /// [`Self::new`] on exactly `threads` threads (the caller's and `threads − 1` helpers;
+    /// capped at `max_batch`): 1 renders everything on the calling thread.
+    pub fn with_threads(
+        model: &RobotModel,
+        meshes: &[LinkMesh],
+        width: u32,
+        height: u32,
+        max_batch: u32,
+        threads: usize,
+    ) -> Result<Self, RenderError> {
         let MergedMesh {
             positions,
             links: vertex_link,
             indices,
         } = MergedMesh::new(meshes)?;
-        let num_links = model.links().len();
-        Ok(Self {
-            data: KinematicsData::new(model),
+        let mesh = Arc::new(Mesh {
             model: model.clone(),
-            num_links,
-            camera: vec![[0.0; 3]; positions.len()],
-            screen: vec![[0.0; 3]; positions.len()],
+            num_links: model.links().len(),
             positions,
             vertex_link,
             indices,
             width,
             height,
+        });
+        let helpers = (1..threads.clamp(1, 8).min(max_batch.max(1) as usize))
+            .map(|k| Helper::spawn(Arc::clone(&mesh), k))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self {
+            lane: Lane::new(&mesh),
+            mesh,
+            helpers,
             max_batch,
-            camera_from_link: vec![[0.0; 12]; num_links],
-            inv_depth: vec![0.0; (width * height) as usize],
         })
     }
 
     pub fn size(&self) -> (u32, u32) {
-        (self.width, self.height)
+        (self.mesh.width, self.mesh.height)
     }
 
     pub fn max_batch(&self) -> u32 {
@@ -90,7 +125,12 @@ impl CpuRasterizer {
     }
 
     pub fn triangle_count(&self) -> usize {
-        self.indices.len() / 3
+        self.mesh.indices.len() / 3
+    }
+
+    /// Threads a batch is spread over (the caller's included).
+    pub fn threads(&self) -> usize {
+        1 + self.helpers.len()
     }
 
     /// Render `hypotheses` into `outputs`; the contract of [`crate::SilhouetteRenderer::render`].
@@ -101,30 +141,86 @@ impl CpuRasterizer {
         outputs: &mut [RenderOutput],
         readback: Readback,
     ) -> Result<(), RenderError> {
-        check_call(
-            intrinsics,
-            (self.width, self.height),
-            self.max_batch,
-            hypotheses,
-            outputs,
-        )?;
+        check_call(intrinsics, self.size(), self.max_batch, hypotheses, outputs)?;
+        let n = hypotheses.len();
+        let lanes = (1 + self.helpers.len()).min(n);
+        if lanes <= 1 {
+            return self
+                .lane
+                .render_all(&self.mesh, intrinsics, hypotheses, outputs, readback);
+        }
+        // Contiguous chunks: the first for this thread, the others for the helpers. The
+        // helpers read the hypotheses and write their outputs through raw pointers, so this
+        // call must not return (nor unwind) before every one of them is done: `Dispatched`
+        // waits for them when dropped.
+        let chunk = n.div_ceil(lanes);
+        let (mine, theirs) = hypotheses.split_at(chunk);
+        let (my_outputs, their_outputs) = outputs.split_at_mut(chunk);
+        let mut dispatched = Dispatched {
+            helpers: &self.helpers[..0],
+            first_error: None,
+        };
+        let used = theirs.len().div_ceil(chunk);
+        for (k, (hyps, outs)) in theirs
+            .chunks(chunk)
+            .zip(their_outputs.chunks_mut(chunk))
+            .enumerate()
+        {
+            self.helpers[k].start(Job {
+                intrinsics: *intrinsics,
+                hypotheses: hyps.as_ptr().cast(),
+                outputs: outs.as_mut_ptr(),
+                len: hyps.len(),
+                readback,
+            });
+            dispatched.helpers = &self.helpers[..=k];
+        }
+        debug_assert_eq!(dispatched.helpers.len(), used);
+        let own = self
+            .lane
+            .render_all(&self.mesh, intrinsics, mine, my_outputs, readback);
+        let theirs = dispatched.wait();
+        own.and(theirs)
+    }
+}
+
+impl Lane {
+    fn new(mesh: &Mesh) -> Self {
+        Self {
+            data: KinematicsData::new(&mesh.model),
+            camera_from_link: vec![[0.0; 12]; mesh.num_links],
+            camera: vec![[0.0; 3]; mesh.positions.len()],
+            screen: vec![[0.0; 3]; mesh.positions.len()],
+            inv_depth: vec![0.0; (mesh.width * mesh.height) as usize],
+        }
+    }
+
+    fn render_all(
+        &mut self,
+        mesh: &Mesh,
+        intrinsics: &PinholeIntrinsics,
+        hypotheses: &[Hypothesis],
+        outputs: &mut [RenderOutput],
+        readback: Readback,
+    ) -> Result<(), RenderError> {
         for (hyp, out) in hypotheses.iter().zip(outputs.iter_mut()) {
-            self.render_one(intrinsics, hyp, out, readback)?;
+            self.render_one(mesh, intrinsics, hyp, out, readback)?;
         }
         Ok(())
     }
 
     fn render_one(
         &mut self,
+        mesh: &Mesh,
         intrinsics: &PinholeIntrinsics,
         hyp: &Hypothesis,
         out: &mut RenderOutput,
         readback: Readback,
     ) -> Result<(), RenderError> {
-        self.data.set_held(&self.model, hyp.held)?;
-        forward_kinematics(&self.model, &mut self.data, hyp.joints)?;
+        self.data.set_held(&mesh.model, hyp.held)?;
+        forward_kinematics(&mesh.model, &mut self.data, hyp.joints)?;
         // The same f64 → f32 boundary as the GPU path: camera_from_link in f32.
-        for l in 0..self.num_links {
+        for l in 0..mesh.num_links {
             let m = (hyp.camera_from_base * self.data.base_from_link[l]).to_homogeneous();
             let t = &mut self.camera_from_link[l];
             for r in 0..3 {
@@ -143,8 +239,8 @@ impl CpuRasterizer {
             .camera
             .iter_mut()
             .zip(self.screen.iter_mut())
-            .zip(&self.positions)
-            .zip(&self.vertex_link)
+            .zip(&mesh.positions)
+            .zip(&mesh.vertex_link)
         {
             let t = &self.camera_from_link[l as usize];
             for (r, c) in cam.iter_mut().enumerate() {
@@ -161,21 +257,18 @@ impl CpuRasterizer {
             out.point_in_link.fill([0.0; 3]);
         }
         let target = Target {
-            width: self.width as i64,
-            height: self.height as i64,
-            fx: intrinsics.fx as f32,
-            fy: intrinsics.fy as f32,
-            cx: intrinsics.cx as f32,
-            cy: intrinsics.cy as f32,
+            width: mesh.width as i64,
+            height: mesh.height as i64,
+            fx,
+            fy,
+            cx,
+            cy,
             readback,
         };
-        let (w, h) = (self.width as f32, self.height as f32);
-        for tri in self.indices.chunks_exact(3) {
+        let (w, h) = (mesh.width as f32, mesh.height as f32);
+        for tri in mesh.indices.chunks_exact(3) {
             let v = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
-            let behind = v
-                .iter()
-                .filter(|&&i| self.camera[i][2] < NEAR_M)
-                .count();
+            let behind = v.iter().filter(|&&i| self.camera[i][2] < NEAR_M).count();
             if behind == 0 {
                 // Wholly off the image: no pixel centre can be covered.
                 let (a, b, c) = (self.screen[v[0]], self.screen[v[1]], self.screen[v[2]]);
@@ -187,10 +280,10 @@ impl CpuRasterizer {
                     continue;
                 }
             }
-            let link = self.vertex_link[v[0]] + 1;
+            let link = mesh.vertex_link[v[0]] + 1;
             let verts = v.map(|i| ClipVertex {
                 camera: self.camera[i],
-                link: self.positions[i],
+                link: mesh.positions[i],
             });
             match behind {
                 0 => raster(
@@ -233,6 +326,165 @@ impl CpuRasterizer {
             }
         }
         Ok(())
+    }
+}
+
+/// A chunk of a batch handed to a helper: the caller's slices as raw pointers, valid until
+/// the helper reports it done (the caller waits for that before its borrows end).
+#[derive(Debug, Clone, Copy)]
+struct Job {
+    intrinsics: PinholeIntrinsics,
+    hypotheses: *const Hypothesis<'static>,
+    outputs: *mut RenderOutput,
+    len: usize,
+    readback: Readback,
+}
+
+// SAFETY: a `Job` only travels to one helper, which dereferences its pointers while the
+// dispatching call waits (see `CpuRasterizer::render`); the pointed-to data is not touched by
+// anyone else meanwhile (the caller renders other, disjoint chunks).
+unsafe impl Send for Job {}
+
+#[derive(Debug)]
+enum Slot {
+    Idle,
+    Work(Job),
+    Done(Result<(), RenderError>),
+    Exit,
+}
+
+#[derive(Debug)]
+struct Handoff {
+    slot: Mutex<Slot>,
+    changed: Condvar,
+}
+
+/// A persistent helper thread with its own [`Lane`]. Handing it a job and waiting for it
+/// takes a lock and a condition variable (futexes on Linux): no allocation per call.
+#[derive(Debug)]
+struct Helper {
+    handoff: Arc<Handoff>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Helper {
+    fn spawn(mesh: Arc<Mesh>, k: usize) -> Result<Self, RenderError> {
+        let handoff = Arc::new(Handoff {
+            slot: Mutex::new(Slot::Idle),
+            changed: Condvar::new(),
+        });
+        let theirs = Arc::clone(&handoff);
+        let thread = std::thread::Builder::new()
+            .name(format!("edmpose-raster-{k}"))
+            .spawn(move || helper_loop(&mesh, &theirs))
+            .map_err(|e| RenderError::Worker(format!("cannot start a rasterizer thread: {e}")))?;
+        Ok(Self {
+            handoff,
+            thread: Some(thread),
+        })
+    }
+
+    fn start(&self, job: Job) {
+        let mut slot = lock(&self.handoff.slot);
+        *slot = Slot::Work(job);
+        self.handoff.changed.notify_all();
+    }
+
+    /// Wait for the job started last and take its result.
+    fn finish(&self) -> Result<(), RenderError> {
+        let mut slot = lock(&self.handoff.slot);
+        loop {
+            match std::mem::replace(&mut *slot, Slot::Idle) {
+                Slot::Done(result) => return result,
+                other => {
+                    *slot = other;
+                    slot = self
+                        .handoff
+                        .changed
+                        .wait(slot)
+                        .unwrap_or_else(std::sync::PoisonError::into_inner);
+                }
+            }
+        }
+    }
+}
+
+impl Drop for Helper {
+    fn drop(&mut self) {
+        *lock(&self.handoff.slot) = Slot::Exit;
+        self.handoff.changed.notify_all();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn lock(m: &Mutex<Slot>) -> std::sync::MutexGuard<'_, Slot> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+fn helper_loop(mesh: &Mesh, handoff: &Handoff) {
+    let mut lane = Lane::new(mesh);
+    loop {
+        let job = {
+            let mut slot = lock(&handoff.slot);
+            loop {
+                match &*slot {
+                    Slot::Work(job) => break *job,
+                    Slot::Exit => return,
+                    Slot::Idle | Slot::Done(_) => {
+                        slot = handoff
+                            .changed
+                            .wait(slot)
+                            .unwrap_or_else(std::sync::PoisonError::into_inner);
+                    }
+                }
+            }
+        };
+        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            // SAFETY: the dispatching call keeps these slices alive and untouched by anyone
+            // else until this job's `Done` is taken (`Dispatched` waits even on unwinding).
+            let (hyps, outs) = unsafe {
+                (
+                    std::slice::from_raw_parts(job.hypotheses, job.len),
+                    std::slice::from_raw_parts_mut(job.outputs, job.len),
+                )
+            };
+            lane.render_all(mesh, &job.intrinsics, hyps, outs, job.readback)
+        }))
+        .unwrap_or_else(|_| Err(RenderError::Worker("a rasterizer thread panicked".into())));
+        let mut slot = lock(&handoff.slot);
+        *slot = Slot::Done(result);
+        handoff.changed.notify_all();
+    }
+}
+
+/// The helpers a batch was handed to; waits for all of them, also when dropped during an
+/// unwind, so no helper outlives the borrowed slices it writes.
+struct Dispatched<'h> {
+    helpers: &'h [Helper],
+    first_error: Option<RenderError>,
+}
+
+impl Dispatched<'_> {
+    fn wait(mut self) -> Result<(), RenderError> {
+        for h in std::mem::take(&mut self.helpers) {
+            if let Err(e) = h.finish() {
+                self.first_error.get_or_insert(e);
+            }
+        }
+        match self.first_error.take() {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for Dispatched<'_> {
+    fn drop(&mut self) {
+        for h in self.helpers {
+            let _ = h.finish();
+        }
     }
 }
 

@@ -237,7 +237,10 @@ impl SilhouetteRenderer {
     pub fn adapter(&self) -> String {
         match &self.backend {
             Backend::Gpu(r) => r.adapter(),
-            Backend::Cpu(_) => "CPU rasterizer (edmpose, one thread)".to_string(),
+            Backend::Cpu(r) => match r.threads() {
+                1 => "CPU rasterizer (edmpose, one thread)".to_string(),
+                n => format!("CPU rasterizer (edmpose, {n} threads)"),
+            },
         }
     }
 
