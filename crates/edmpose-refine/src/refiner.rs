@@ -683,7 +683,7 @@ impl Refiner {
         )?;
         let mut best = (f64::INFINITY, 0usize);
         for c in 0..n {
-            let cost = self.symmetric_cost(c, sdt, observed_contour);
+            let cost = self.symmetric_cost(c, sdt, observed_contour, best.0);
             if cost < best.0 {
                 best = (cost, c);
             }
@@ -695,9 +695,20 @@ impl Refiner {
     /// distance over the rendered contour (model→image) plus the mean robust rendered signed
     /// distance over the observed contour pixels `observed_contour` (image→model: features
     /// the observation has and the render lacks, such as the side of a nearly symmetric hand).
-    fn symmetric_cost(&mut self, k: usize, sdt: &[f64], observed_contour: &[usize]) -> f64 {
+    ///
+    /// Only a cost below `bound` matters to the searches (each keeps the lowest so far): the
+    /// image→model term is never negative, so when model→image alone reaches `bound`, that
+    /// term (a distance transform of the render) is skipped and model→image returned, which is
+    /// still `>= bound`. The choice is the same as with every term computed.
+    fn symmetric_cost(
+        &mut self,
+        k: usize,
+        sdt: &[f64],
+        observed_contour: &[usize],
+        bound: f64,
+    ) -> f64 {
         let (m2i, _) = self.silhouette_cost_on(k, sdt);
-        if observed_contour.is_empty() {
+        if observed_contour.is_empty() || m2i >= bound {
             return m2i;
         }
         let (w, h) = (
@@ -1625,7 +1636,7 @@ impl Refiner {
         )?;
         let mut win = (f64::INFINITY, 0usize);
         for c in 0..count {
-            let cost = self.symmetric_cost(c, zsdt, zcontour);
+            let cost = self.symmetric_cost(c, zsdt, zcontour, win.0);
             if cost < win.0 {
                 win = (cost, c);
             }
@@ -1882,7 +1893,7 @@ impl Refiner {
             }
             let mut win = (f64::INFINITY, 0usize);
             for c in 0..cands.len() {
-                let cost = self.symmetric_cost(c, &zsdt, &zcontour);
+                let cost = self.symmetric_cost(c, &zsdt, &zcontour, win.0);
                 if cost < win.0 {
                     win = (cost, c);
                 }
