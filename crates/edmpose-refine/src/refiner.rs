@@ -271,6 +271,9 @@ pub struct Refiner {
     held_best: Vec<f64>,
     /// The start brought inside the limits.
     start_q: Vec<f64>,
+    /// The zoomed view `zoom_mask`, `zoom_sdt` and `zoom_contour` hold (none after a new
+    /// mask): the held and tip searches look at the same tip point and reuse them.
+    zoom_key: Option<PinholeIntrinsics>,
 }
 
 const BATCH: u32 = 8;
@@ -508,6 +511,7 @@ impl Refiner {
             held_cands: Vec::with_capacity(BATCH as usize * nh),
             held_best: Vec::with_capacity(nh),
             start_q: Vec::with_capacity(dof),
+            zoom_key: None,
             held_known,
             held_free,
             unobserved: (0..dof).filter(|&i| !observed[i]).collect(),
@@ -613,6 +617,7 @@ impl Refiner {
         self.last_mask.clear();
         self.last_mask.extend_from_slice(mask);
         self.last_mask_size = (intr.width, intr.height);
+        self.zoom_key = None;
         let (w, h) = (self.config.width as usize, self.config.height as usize);
         for y in 0..h {
             let (y0, y1) = (y * ih / h, ((y + 1) * ih / h).max(y * ih / h + 1));
@@ -1437,6 +1442,10 @@ impl Refiner {
             width: self.config.width,
             height: self.config.height,
         };
+        if self.zoom_key == Some(zoom) {
+            return Some(zoom);
+        }
+        self.zoom_key = None;
         let (iw, ih) = (intr.width as i64, intr.height as i64);
         for y in 0..h {
             for x in 0..w {
@@ -1464,6 +1473,7 @@ impl Refiner {
                 }
             }
         }
+        self.zoom_key = Some(zoom);
         Some(zoom)
     }
 
