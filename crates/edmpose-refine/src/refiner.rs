@@ -1044,6 +1044,8 @@ impl Refiner {
         objective.clear();
         objective.push(current);
         let mut mu = 1e-2;
+        // Where the final state's silhouette is: slot 0, or the last accepted trial's slot.
+        let mut final_slot = 0;
         let free_pose = !obs.camera_known;
         let n = q.len();
         // The global searches over what keypoints cannot tell (gauge, singular splits, aliases,
@@ -1157,15 +1159,21 @@ impl Refiner {
                         .copy_from_slice(&self.trial_held[t * nh..(t + 1) * nh]);
                     self.data.held.copy_from_slice(&self.held);
                     current = f;
-                    // The next linearisation needs the surface points: render the step fully.
-                    let accepted = [Hypothesis::new(q, pose).with_held(&self.held)];
-                    self.renderer.render_checked(
-                        &self.model,
-                        &cam,
-                        &accepted,
-                        &mut self.outputs[..1],
-                        Readback::All,
-                    )?;
+                    if it + 1 < iterations {
+                        // The next linearisation needs the surface points: render the step
+                        // fully.
+                        let accepted = [Hypothesis::new(q, pose).with_held(&self.held)];
+                        self.renderer.render_checked(
+                            &self.model,
+                            &cam,
+                            &accepted,
+                            &mut self.outputs[..1],
+                            Readback::All,
+                        )?;
+                    } else {
+                        // The last step: its silhouette (slot 1 + t) is all the IoU needs.
+                        final_slot = 1 + t;
+                    }
                     mu = mus[t].clamp(1e-6, 1e6);
                 }
                 None => mu = (mu * 100.0).min(1e6),
@@ -1173,7 +1181,7 @@ impl Refiner {
             self.trials = trials;
             objective.push(current);
         }
-        report.iou_final = self.iou(0);
+        report.iou_final = self.iou(final_slot);
         report.held.clear();
         report.held.extend_from_slice(&self.held);
         report.camera_from_base = pose;
