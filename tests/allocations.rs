@@ -9,16 +9,13 @@
 //! `cargo run --release --example alloc_report` prints those counts.)
 
 mod common;
-use common::{asset, fixture};
+use common::{asset, fixture, Counting};
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use edmpose::frame::{read_mask, LoadedFrame};
 use edmpose::render::BackendKind;
 use edmpose::{Estimate, Estimator, EstimatorConfig, Observation};
-
-struct Counting;
 
 thread_local! {
     /// Count only this thread's allocations, and only while armed (other tests' threads and
@@ -33,31 +30,8 @@ fn note() {
     }
 }
 
-// SAFETY: forwards to the system allocator unchanged; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: the caller's contract is the system allocator's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: as above.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: as above.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: as above.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: Counting = Counting(note);
 
 /// Allocations `f` makes on this thread.
 fn allocations<T>(f: impl FnOnce() -> T) -> (T, usize) {
