@@ -382,7 +382,7 @@ fn the_gripper_opening_is_estimated_or_given() {
 
 /// What an estimate costs in renders is reported, and a calibrated-camera estimate with the
 /// default 3 iterations stays within its render budget: at most 90 whole-robot renders at
-/// the refinement's 320×240 (measured 76–83 on the fixtures, 2026-12-15; the budget is the
+/// the refinement's 320×240 (measured 76–82 on the fixtures, 2026-12-15; the budget is the
 /// README's and comes down as renders are saved); with an unknown camera the gauge searches
 /// add about 40 (at most 130).
 #[test]
