@@ -68,6 +68,14 @@ fn mask(path: &Path) -> Vec<bool> {
     img.pixels().map(|p| p.0[0] > 127).collect()
 }
 
+/// A realsense fixture frame with its mask and keypoint pixels.
+fn fixture_frame(name: &str) -> (edmpose_dataset::Frame, Vec<bool>, Vec<Option<Vector2<f64>>>) {
+    let frame = read_frame(&root().join(format!("tests/fixtures/realsense/{name}.json"))).unwrap();
+    let m = mask(&frame.mask_path());
+    let px = pixels(&frame);
+    (frame, m, px)
+}
+
 fn truth(frame: &edmpose_dataset::Frame, model: &RobotModel) -> (Vec<f64>, Isometry3<f64>) {
     let q = model
         .joints()
@@ -287,8 +295,7 @@ fn analytic_gradient_matches_finite_differences() {
 #[test]
 fn objective_is_lowest_at_the_truth() {
     for name in ["000000", "000007", "000042"] {
-        let frame =
-            read_frame(&root().join(format!("tests/fixtures/realsense/{name}.json"))).unwrap();
+        let (frame, m, px) = fixture_frame(name);
         let fingers = frame.joint("panda_finger_joint1").unwrap();
         let mut s = setup_with(RefineConfig {
             known_held: vec![("panda_finger_joint1".into(), fingers)],
@@ -300,8 +307,6 @@ fn objective_is_lowest_at_the_truth() {
             ..Default::default()
         });
         let (q, pose) = truth(&frame, &s.model);
-        let m = mask(&frame.mask_path());
-        let px = pixels(&frame);
         let obs = Observation {
             mask: Some(&m),
             pixels: &px,
@@ -369,13 +374,10 @@ fn objective_is_lowest_at_the_truth() {
 fn every_candidate_and_result_is_inside_the_limits() {
     let mut s = setup();
     for name in ["000000", "000007", "000042"] {
-        let frame =
-            read_frame(&root().join(format!("tests/fixtures/realsense/{name}.json"))).unwrap();
+        let (frame, m, px) = fixture_frame(name);
         let (mut q, pose) = truth(&frame, &s.model);
         q[0] = 0.0;
         q[2] = 0.0;
-        let m = mask(&frame.mask_path());
-        let px = pixels(&frame);
         for camera_known in [false, true] {
             let obs = Observation {
                 mask: Some(&m),
@@ -403,11 +405,9 @@ fn every_candidate_and_result_is_inside_the_limits() {
 #[test]
 fn gauss_newton_moves_the_finger_opening() {
     let mut s = setup();
-    let frame = read_frame(&root().join("tests/fixtures/realsense/000000.json")).unwrap();
+    let (frame, m, px) = fixture_frame("000000");
     let truth_opening = frame.joint("panda_finger_joint1").unwrap();
     let (q, pose) = truth(&frame, &s.model);
-    let m = mask(&frame.mask_path());
-    let px = pixels(&frame);
     let obs = Observation {
         mask: Some(&m),
         pixels: &px,

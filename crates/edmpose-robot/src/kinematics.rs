@@ -142,12 +142,7 @@ pub fn point_jacobian(
     point_in_link: &Point3<f64>,
     jacobian: &mut [Vector3<f64>],
 ) -> Result<(), RobotError> {
-    let Some(l) = model.links().get(link) else {
-        return Err(RobotError::LinkIndex {
-            index: link,
-            count: model.links().len(),
-        });
-    };
+    let l = link_of(model, link)?;
     if jacobian.len() != model.dof() {
         return Err(RobotError::JointCount {
             expected: model.dof(),
@@ -185,12 +180,7 @@ pub fn held_point_jacobian(
     point_in_link: &Point3<f64>,
     jacobian: &mut [Vector3<f64>],
 ) -> Result<(), RobotError> {
-    if link >= model.links().len() {
-        return Err(RobotError::LinkIndex {
-            index: link,
-            count: model.links().len(),
-        });
-    }
+    link_of(model, link)?;
     if jacobian.len() != model.held_joints().len() {
         return Err(RobotError::HeldCount {
             expected: model.held_joints().len(),
@@ -222,4 +212,12 @@ pub fn held_point_jacobian(
         cur = parent;
     }
     Ok(())
+}
+
+/// Link `link` of `model`, or [`RobotError::LinkIndex`].
+fn link_of(model: &RobotModel, link: usize) -> Result<&crate::Link, RobotError> {
+    model.links().get(link).ok_or(RobotError::LinkIndex {
+        index: link,
+        count: model.links().len(),
+    })
 }
