@@ -380,16 +380,22 @@ fn the_gripper_opening_is_estimated_or_given() {
     assert_eq!(ur5["held_joints"], serde_json::json!({}));
 }
 
-/// What an estimate costs in renders is reported, and a calibrated-camera estimate with the
-/// default 3 iterations stays within its render budget: at most 90 whole-robot renders at
-/// the refinement's 320×240 (measured 76–82 on the fixtures, 2026-12-15; the budget is the
-/// README's and comes down as renders are saved); with an unknown camera the gauge searches
-/// add about 40 (at most 130).
+/// What an estimate costs in renders is reported, and an estimate with the default 3
+/// iterations stays within its render budget at the refinement's 320×240. Calibrated camera:
+/// at most 90 hypotheses rendered, at most 15 of them whole-robot renders (the rest layered:
+/// only the links that move over a layer of the still ones) and at most 50 images' worth of
+/// pixels (measured 2026-12-15 on the fixtures: 76–82 hypotheses, 7–9 full, 29–43 images).
+/// Unknown camera (the gauge searches turn the base, so every link moves): 130 hypotheses,
+/// 30 full, 70 images (measured 117–121, 21–25, 51–60). The budgets are the README's and
+/// come down as renders are saved.
 #[test]
 fn estimates_stay_within_their_render_budget() {
     for name in ["000000", "000007", "000042"] {
         let frame = fixture(&format!("realsense/{name}.json"));
-        for (extra, budget) in [(&["--camera-pose", "truth"][..], 90), (&[][..], 130)] {
+        for (extra, budget) in [
+            (&["--camera-pose", "truth"][..], [90, 15, 50]),
+            (&[][..], [130, 30, 70]),
+        ] {
             let mut args = vec![
                 "estimate",
                 "--frame",
@@ -400,14 +406,24 @@ fn estimates_stay_within_their_render_budget() {
             ];
             args.extend_from_slice(extra);
             let json = ok_json(&args);
-            let full = json["renders"]["full"].as_u64().unwrap();
-            let pixels = json["renders"]["pixels"].as_u64().unwrap();
-            assert!(full > 20, "{name} {extra:?}: {full} renders");
+            let count = |k: &str| json["renders"][k].as_u64().unwrap();
+            let (full, partial) = (count("full"), count("partial"));
+            let images = count("pixels") / (320 * 240);
             assert!(
-                full <= budget,
-                "{name} {extra:?}: {full} renders > {budget}"
+                full + partial > 40,
+                "{name} {extra:?}: {full} + {partial} renders"
             );
-            assert!(pixels >= full * 320 * 240, "{name}: {pixels} pixels");
+            assert!(
+                full + partial <= budget[0] && full <= budget[1] && images <= budget[2],
+                "{name} {extra:?}: {full} full + {partial} layered renders, {images} images \
+                 of pixels; the budget is {budget:?}"
+            );
+            // Layered renders happen (the hand's searches), and cost less than full ones.
+            assert!(
+                partial > full,
+                "{name} {extra:?}: {partial} layered renders"
+            );
+            assert!(images < full + partial, "{name}: {images} images");
         }
     }
     // Without refinement nothing is rendered, and the key is absent.

@@ -8,7 +8,8 @@ use edmpose_geometry::{
     StateList as States,
 };
 use edmpose_render::{
-    BackendKind, Hypothesis, Readback, RenderBackend, RenderError, RenderOutput, SilhouetteRenderer,
+    BackendKind, Hypothesis, Readback, RenderBackend, RenderError, RenderOutput, RenderTally,
+    SilhouetteRenderer,
 };
 use edmpose_robot::{
     check_held, forward_kinematics, held_point_jacobian, point_jacobian, KinematicsData, LinkMesh,
@@ -278,9 +279,9 @@ pub struct Refiner {
 
 const BATCH: u32 = 8;
 
-/// What a refinement cost in renders: whole-robot renders (every hypothesis of every batch),
-/// partial ones (only the moving links over a kept layer; none yet), and the pixels they
-/// covered.
+/// What a refinement cost in renders: whole-robot renders, layered ones (only the links that
+/// move across their batch, drawn over a layer of the still ones rendered once per batch:
+/// the CPU rasterizer's [`RenderTally`]), and the pixels they could touch.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct RenderCount {
     pub full: usize,
@@ -292,7 +293,8 @@ pub struct RenderCount {
 #[derive(Debug)]
 struct CountingRenderer {
     renderer: SilhouetteRenderer,
-    count: RenderCount,
+    /// The renderer's tally at the last reset.
+    since: RenderTally,
 }
 
 impl CountingRenderer {
@@ -343,9 +345,6 @@ impl CountingRenderer {
     ) -> Result<(), RefineError> {
         self.renderer
             .render(intrinsics, hypotheses, outputs, readback)?;
-        self.count.full += hypotheses.len();
-        self.count.pixels +=
-            hypotheses.len() as u64 * u64::from(intrinsics.width) * u64::from(intrinsics.height);
         Ok(())
     }
 }
@@ -545,7 +544,7 @@ impl Refiner {
             all_joints: (0..dof).collect(),
             renderer: CountingRenderer {
                 renderer,
-                count: RenderCount::default(),
+                since: RenderTally::default(),
             },
             data: KinematicsData::new(model),
             jac: vec![Vector3::zeros(); model.dof()],
@@ -583,12 +582,17 @@ impl Refiner {
 
     /// The renders made since the last [`Self::reset_render_count`] (or since built).
     pub fn render_count(&self) -> RenderCount {
-        self.renderer.count
+        let (now, since) = (self.renderer.renderer.tally(), self.renderer.since);
+        RenderCount {
+            full: (now.full - since.full) as usize,
+            partial: (now.partial - since.partial) as usize,
+            pixels: now.pixels - since.pixels,
+        }
     }
 
     /// Start counting renders afresh.
     pub fn reset_render_count(&mut self) {
-        self.renderer.count = RenderCount::default();
+        self.renderer.since = self.renderer.renderer.tally();
     }
 
     /// Box-filter the image-resolution mask to the render resolution and take its signed

@@ -12,12 +12,15 @@
 //! edge is covered by both triangles, and the depth test picks one; silhouettes differ from the
 //! GPU's only where a centre lies exactly on the silhouette's outline.
 
+use std::ops::Range;
 use std::sync::{Arc, Condvar, Mutex};
 
 use edmpose_geometry::PinholeIntrinsics;
 use edmpose_robot::{forward_kinematics, KinematicsData, LinkMesh, RobotModel};
 
-use crate::renderer::{check_call, Hypothesis, MergedMesh, Readback, RenderOutput, FAR_M, NEAR_M};
+use crate::renderer::{
+    check_call, Hypothesis, MergedMesh, Readback, RenderOutput, RenderTally, FAR_M, NEAR_M,
+};
 use crate::RenderError;
 
 /// A camera-frame vertex and its position in its link's frame.
@@ -27,43 +30,205 @@ struct ClipVertex {
     link: [f32; 3],
 }
 
-/// What every thread reads: the robot and its merged mesh.
+/// `camera_from_link` of one link, row-major 3×4, f32 (the GPU path's boundary).
+type Frame = [f32; 12];
+
+/// What every thread reads: the merged mesh, grouped by link.
 #[derive(Debug)]
 struct Mesh {
-    model: RobotModel,
     num_links: usize,
-    /// Per vertex: position in its link's frame and the link.
+    /// Per vertex: position in its link's frame.
     positions: Vec<[f32; 3]>,
-    vertex_link: Vec<u32>,
     indices: Vec<u32>,
+    /// Per link: its vertices and its triangles (in units of triangles), contiguous because
+    /// the merged mesh is ordered by link.
+    link_vertices: Vec<Range<usize>>,
+    link_triangles: Vec<Range<usize>>,
+    /// Per link: the bounding box `(min, max)` of its vertices in its frame (`None`: none).
+    link_box: Vec<Option<([f32; 3], [f32; 3])>>,
+    /// Every link drawn (a full render's selection).
+    every_link: Vec<bool>,
     width: u32,
     height: u32,
 }
 
-/// One thread's per-render scratch, sized once: the kinematics, `camera_from_link` per link
-/// (row-major 3×4), the camera-frame vertices and their projections, the depth buffer (1/z;
-/// larger is nearer).
+impl Mesh {
+    fn new(num_links: usize, merged: MergedMesh, width: u32, height: u32) -> Self {
+        let MergedMesh {
+            positions,
+            links: vertex_link,
+            indices,
+        } = merged;
+        let mut link_vertices = vec![0..0; num_links];
+        let mut link_triangles = vec![0..0; num_links];
+        let mut link_box: Vec<Option<([f32; 3], [f32; 3])>> = vec![None; num_links];
+        for (i, (&l, p)) in vertex_link.iter().zip(&positions).enumerate() {
+            let l = l as usize;
+            let r = &mut link_vertices[l];
+            if r.start == r.end {
+                *r = i..i;
+            }
+            r.end = i + 1;
+            let b = link_box[l].get_or_insert((*p, *p));
+            b.0 = [0, 1, 2].map(|k| b.0[k].min(p[k]));
+            b.1 = [0, 1, 2].map(|k| b.1[k].max(p[k]));
+        }
+        for (t, tri) in indices.chunks_exact(3).enumerate() {
+            let r = &mut link_triangles[vertex_link[tri[0] as usize] as usize];
+            if r.start == r.end {
+                *r = t..t;
+            }
+            r.end = t + 1;
+        }
+        Self {
+            num_links,
+            positions,
+            indices,
+            link_vertices,
+            link_triangles,
+            link_box,
+            every_link: vec![true; num_links],
+            width,
+            height,
+        }
+    }
+
+    /// The pixel rectangle `[x0, y0, x1, y1]` (inclusive, clipped to the image) that link `l`
+    /// can cover under `frame`; `Some(None)` when it is wholly off the image, `None` when that
+    /// cannot be told (a corner of its box near or behind the camera). The box's projection
+    /// holds every vertex's (a convex set in front of the camera projects into the convex hull
+    /// of its corners); the one-pixel margin covers f32 rounding, so a link is only culled
+    /// where every one of its triangles would be culled or cover no pixel centre.
+    fn link_rect(&self, l: usize, t: &Frame, k: &Intrinsics) -> Option<Option<[i64; 4]>> {
+        let Some((lo, hi)) = self.link_box[l] else {
+            return Some(None);
+        };
+        let (mut u0, mut v0, mut u1, mut v1) = (
+            f32::INFINITY,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NEG_INFINITY,
+        );
+        for c in 0..8 {
+            let p = [
+                if c & 1 == 0 { lo[0] } else { hi[0] },
+                if c & 2 == 0 { lo[1] } else { hi[1] },
+                if c & 4 == 0 { lo[2] } else { hi[2] },
+            ];
+            let cam = transform(t, &p);
+            // (NaN included.)
+            if cam[2].is_nan() || cam[2] < NEAR_M + 1e-3 {
+                return None;
+            }
+            let s = project(k.fx, k.fy, k.cx, k.cy, &cam);
+            u0 = u0.min(s[0]);
+            u1 = u1.max(s[0]);
+            v0 = v0.min(s[1]);
+            v1 = v1.max(s[1]);
+        }
+        let (w, h) = (self.width as f32, self.height as f32);
+        if !(u1 >= -1.0 && v1 >= -1.0 && u0 <= w && v0 <= h) {
+            return Some(None);
+        }
+        Some(Some([
+            ((u0 - 1.0).floor() as i64).max(0),
+            ((v0 - 1.0).floor() as i64).max(0),
+            ((u1 + 1.0).ceil() as i64).min(self.width as i64 - 1),
+            ((v1 + 1.0).ceil() as i64).min(self.height as i64 - 1),
+        ]))
+    }
+
+    /// Pixels a render under `frames` drawing `draw` can touch: the area of the rectangle
+    /// around those links (the whole image when one of them cannot be bounded).
+    fn drawn_area(&self, frames: &[Frame], draw: &[bool], k: &Intrinsics) -> u64 {
+        let whole = u64::from(self.width) * u64::from(self.height);
+        let mut rect: Option<[i64; 4]> = None;
+        for l in (0..self.num_links).filter(|&l| draw[l]) {
+            match self.link_rect(l, &frames[l], k) {
+                None => return whole,
+                Some(None) => {}
+                Some(Some(r)) => {
+                    let u = rect.get_or_insert(r);
+                    *u = [
+                        u[0].min(r[0]),
+                        u[1].min(r[1]),
+                        u[2].max(r[2]),
+                        u[3].max(r[3]),
+                    ];
+                }
+            }
+        }
+        rect.map_or(0, |r| ((r[2] - r[0] + 1) * (r[3] - r[1] + 1)).max(0) as u64)
+    }
+}
+
+/// The intrinsics in f32, as the rasterizer uses them.
+#[derive(Debug, Clone, Copy)]
+struct Intrinsics {
+    fx: f32,
+    fy: f32,
+    cx: f32,
+    cy: f32,
+}
+
+impl From<&PinholeIntrinsics> for Intrinsics {
+    fn from(k: &PinholeIntrinsics) -> Self {
+        Self {
+            fx: k.fx as f32,
+            fy: k.fy as f32,
+            cx: k.cx as f32,
+            cy: k.cy as f32,
+        }
+    }
+}
+
+/// The links that hold still across a batch, rasterized once: what each of the batch's
+/// renders starts from instead of a cleared image.
+#[derive(Debug)]
+struct Layer {
+    out: RenderOutput,
+    inv_depth: Vec<f32>,
+}
+
+/// One thread's per-render scratch, sized once: the camera-frame vertices and their
+/// projections, the depth buffer (1/z; larger is nearer), the links drawn.
 #[derive(Debug)]
 struct Lane {
-    data: KinematicsData,
-    camera_from_link: Vec<[f32; 12]>,
     camera: Vec<[f32; 3]>,
     /// Per vertex in front of the near plane: `(u, v, 1/z)`, computed once per render rather
     /// than once per triangle that uses the vertex (the same arithmetic, so the same bits).
     screen: Vec<[f32; 3]>,
     inv_depth: Vec<f32>,
+    /// Per link: drawn in this render (selected and not off the image).
+    drawn: Vec<bool>,
 }
 
 /// The robot's triangles rasterized on the CPU; built once per robot, resolution and batch
 /// capacity. A batch is split over the calling thread and persistent helper threads (one per
 /// further core, at most `max_batch − 1`), each hypothesis rendered whole by one thread, so the
 /// output does not depend on the split.
+///
+/// The links whose camera-frame pose is the same, bit for bit, in every hypothesis of a batch
+/// (the arm below the hand while a search turns the hand or opens the fingers) are rasterized
+/// once into a layer; each hypothesis then starts from a copy of it and draws only the links
+/// that move. With the depth rule below this gives exactly the pixels a full render gives
+/// (tested), so no search has to declare what it moves: the batch says it. Links whose box
+/// projects off the image (most of the arm in a zoomed view of the hand) are skipped whole.
 #[derive(Debug)]
 pub struct CpuRasterizer {
     mesh: Arc<Mesh>,
+    model: RobotModel,
+    data: KinematicsData,
     lane: Lane,
     helpers: Vec<Helper>,
     max_batch: u32,
+    /// Per hypothesis of the current call, per link: `camera_from_link`.
+    frames: Vec<Frame>,
+    /// Per link: holds still across the current batch; its complement.
+    still: Vec<bool>,
+    moving: Vec<bool>,
+    layer: Layer,
+    tally: RenderTally,
 }
 
 impl CpuRasterizer {
@@ -91,28 +256,31 @@ impl CpuRasterizer {
         max_batch: u32,
         threads: usize,
     ) -> Result<Self, RenderError> {
-        let MergedMesh {
-            positions,
-            links: vertex_link,
-            indices,
-        } = MergedMesh::new(meshes)?;
-        let mesh = Arc::new(Mesh {
-            model: model.clone(),
-            num_links: model.links().len(),
-            positions,
-            vertex_link,
-            indices,
+        let num_links = model.links().len();
+        let mesh = Arc::new(Mesh::new(
+            num_links,
+            MergedMesh::new(meshes)?,
             width,
             height,
-        });
+        ));
         let helpers = (1..threads.clamp(1, 8).min(max_batch.max(1) as usize))
             .map(|k| Helper::spawn(Arc::clone(&mesh), k))
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Self {
             lane: Lane::new(&mesh),
-            mesh,
+            model: model.clone(),
+            data: KinematicsData::new(model),
             helpers,
             max_batch,
+            frames: vec![[0.0; 12]; max_batch as usize * num_links],
+            still: vec![false; num_links],
+            moving: vec![true; num_links],
+            layer: Layer {
+                out: RenderOutput::new(width, height),
+                inv_depth: vec![0.0; (width * height) as usize],
+            },
+            tally: RenderTally::default(),
+            mesh,
         })
     }
 
@@ -133,6 +301,12 @@ impl CpuRasterizer {
         1 + self.helpers.len()
     }
 
+    /// What this rasterizer has rendered since it was built: full and layered renders and
+    /// the pixels they could touch.
+    pub fn tally(&self) -> RenderTally {
+        self.tally
+    }
+
     /// Render `hypotheses` into `outputs`; the contract of [`crate::SilhouetteRenderer::render`].
     pub fn render(
         &mut self,
@@ -143,159 +317,218 @@ impl CpuRasterizer {
     ) -> Result<(), RenderError> {
         check_call(intrinsics, self.size(), self.max_batch, hypotheses, outputs)?;
         let n = hypotheses.len();
+        if n == 0 {
+            return Ok(());
+        }
+        let nl = self.mesh.num_links;
+        let k = Intrinsics::from(intrinsics);
+        for (h, frames) in hypotheses.iter().zip(self.frames.chunks_exact_mut(nl)) {
+            self.data.set_held(&self.model, h.held)?;
+            forward_kinematics(&self.model, &mut self.data, h.joints)?;
+            // The same f64 → f32 boundary as the GPU path: camera_from_link in f32.
+            for (l, t) in frames.iter_mut().enumerate() {
+                let m = (h.camera_from_base * self.data.base_from_link[l]).to_homogeneous();
+                for r in 0..3 {
+                    for c in 0..4 {
+                        t[r * 4 + c] = m[(r, c)] as f32;
+                    }
+                }
+            }
+        }
+        let frames = &self.frames[..n * nl];
+        let same = |a: &Frame, b: &Frame| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+        for l in 0..nl {
+            self.still[l] = n >= 2
+                && !self.mesh.link_triangles[l].is_empty()
+                && (1..n).all(|j| same(&frames[j * nl + l], &frames[l]));
+            self.moving[l] = !self.still[l];
+        }
+        let whole = u64::from(self.mesh.width) * u64::from(self.mesh.height);
+        let layered = self.still.iter().any(|&s| s);
+        if layered {
+            self.lane.render_one(
+                &self.mesh,
+                &k,
+                &frames[..nl],
+                &self.still,
+                None,
+                &mut self.layer.out,
+                readback,
+            );
+            self.layer.inv_depth.copy_from_slice(&self.lane.inv_depth);
+            self.tally.partial += n as u64;
+            self.tally.pixels += whole;
+            for f in frames.chunks_exact(nl) {
+                self.tally.pixels += self.mesh.drawn_area(f, &self.moving, &k);
+            }
+        } else {
+            self.tally.full += n as u64;
+            self.tally.pixels += n as u64 * whole;
+        }
+        let draw: &[bool] = if layered {
+            &self.moving
+        } else {
+            &self.mesh.every_link
+        };
+        let layer = layered.then_some(&self.layer);
         let lanes = (1 + self.helpers.len()).min(n);
         if lanes <= 1 {
-            return self
-                .lane
-                .render_all(&self.mesh, intrinsics, hypotheses, outputs, readback);
+            self.lane
+                .render_all(&self.mesh, &k, frames, draw, layer, outputs, readback);
+            return Ok(());
         }
         // Contiguous chunks: the first for this thread, the others for the helpers. The
-        // helpers read the hypotheses and write their outputs through raw pointers, so this
-        // call must not return (nor unwind) before every one of them is done: `Dispatched`
-        // waits for them when dropped.
+        // helpers read the frames, selection and layer and write their outputs through raw
+        // pointers, so this call must not return (nor unwind) before every one of them is
+        // done: `Dispatched` waits for them when dropped.
         let chunk = n.div_ceil(lanes);
-        let (mine, theirs) = hypotheses.split_at(chunk);
+        let (mine, theirs) = frames.split_at(chunk * nl);
         let (my_outputs, their_outputs) = outputs.split_at_mut(chunk);
         let mut dispatched = Dispatched {
             helpers: &self.helpers[..0],
             first_error: None,
         };
-        let used = theirs.len().div_ceil(chunk);
-        for (k, (hyps, outs)) in theirs
-            .chunks(chunk)
+        for (j, (fr, outs)) in theirs
+            .chunks(chunk * nl)
             .zip(their_outputs.chunks_mut(chunk))
             .enumerate()
         {
-            self.helpers[k].start(Job {
-                intrinsics: *intrinsics,
-                hypotheses: hyps.as_ptr().cast(),
+            self.helpers[j].start(Job {
+                intrinsics: k,
+                frames: fr.as_ptr(),
+                draw: draw.as_ptr(),
+                layer: layer.map_or(std::ptr::null(), |l| l as *const Layer),
                 outputs: outs.as_mut_ptr(),
-                len: hyps.len(),
+                len: outs.len(),
                 readback,
             });
-            dispatched.helpers = &self.helpers[..=k];
+            dispatched.helpers = &self.helpers[..=j];
         }
-        debug_assert_eq!(dispatched.helpers.len(), used);
-        let own = self
-            .lane
-            .render_all(&self.mesh, intrinsics, mine, my_outputs, readback);
-        let theirs = dispatched.wait();
-        own.and(theirs)
+        self.lane
+            .render_all(&self.mesh, &k, mine, draw, layer, my_outputs, readback);
+        dispatched.wait()
     }
 }
 
 impl Lane {
     fn new(mesh: &Mesh) -> Self {
         Self {
-            data: KinematicsData::new(&mesh.model),
-            camera_from_link: vec![[0.0; 12]; mesh.num_links],
             camera: vec![[0.0; 3]; mesh.positions.len()],
             screen: vec![[0.0; 3]; mesh.positions.len()],
             inv_depth: vec![0.0; (mesh.width * mesh.height) as usize],
+            drawn: vec![false; mesh.num_links],
         }
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn render_all(
         &mut self,
         mesh: &Mesh,
-        intrinsics: &PinholeIntrinsics,
-        hypotheses: &[Hypothesis],
+        k: &Intrinsics,
+        frames: &[Frame],
+        draw: &[bool],
+        layer: Option<&Layer>,
         outputs: &mut [RenderOutput],
         readback: Readback,
-    ) -> Result<(), RenderError> {
-        for (hyp, out) in hypotheses.iter().zip(outputs.iter_mut()) {
-            self.render_one(mesh, intrinsics, hyp, out, readback)?;
+    ) {
+        for (f, out) in frames.chunks_exact(mesh.num_links).zip(outputs.iter_mut()) {
+            self.render_one(mesh, k, f, draw, layer, out, readback);
         }
-        Ok(())
     }
 
+    /// Render the links selected by `draw` under `frames` into `out`, over a copy of `layer`
+    /// (or a cleared image).
+    #[allow(clippy::too_many_arguments)]
     fn render_one(
         &mut self,
         mesh: &Mesh,
-        intrinsics: &PinholeIntrinsics,
-        hyp: &Hypothesis,
+        k: &Intrinsics,
+        frames: &[Frame],
+        draw: &[bool],
+        layer: Option<&Layer>,
         out: &mut RenderOutput,
         readback: Readback,
-    ) -> Result<(), RenderError> {
-        self.data.set_held(&mesh.model, hyp.held)?;
-        forward_kinematics(&mesh.model, &mut self.data, hyp.joints)?;
-        // The same f64 → f32 boundary as the GPU path: camera_from_link in f32.
+    ) {
         for l in 0..mesh.num_links {
-            let m = (hyp.camera_from_base * self.data.base_from_link[l]).to_homogeneous();
-            let t = &mut self.camera_from_link[l];
-            for r in 0..3 {
-                for c in 0..4 {
-                    t[r * 4 + c] = m[(r, c)] as f32;
+            self.drawn[l] = draw[l] && !matches!(mesh.link_rect(l, &frames[l], k), Some(None));
+            if !self.drawn[l] {
+                continue;
+            }
+            let t = &frames[l];
+            let r = mesh.link_vertices[l].clone();
+            for (cam, (scr, p)) in self.camera[r.clone()]
+                .iter_mut()
+                .zip(self.screen[r.clone()].iter_mut().zip(&mesh.positions[r]))
+            {
+                *cam = transform(t, p);
+                *scr = project(k.fx, k.fy, k.cx, k.cy, cam);
+            }
+        }
+        match layer {
+            None => {
+                self.inv_depth.fill(1.0 / FAR_M);
+                out.link.fill(0);
+                if readback != Readback::Silhouette {
+                    out.depth_m.fill(0.0);
+                }
+                if readback == Readback::All {
+                    out.point_in_link.fill([0.0; 3]);
                 }
             }
-        }
-        let (fx, fy, cx, cy) = (
-            intrinsics.fx as f32,
-            intrinsics.fy as f32,
-            intrinsics.cx as f32,
-            intrinsics.cy as f32,
-        );
-        for (((cam, scr), p), &l) in self
-            .camera
-            .iter_mut()
-            .zip(self.screen.iter_mut())
-            .zip(&mesh.positions)
-            .zip(&mesh.vertex_link)
-        {
-            let t = &self.camera_from_link[l as usize];
-            for (r, c) in cam.iter_mut().enumerate() {
-                *c = t[r * 4] * p[0] + t[r * 4 + 1] * p[1] + t[r * 4 + 2] * p[2] + t[r * 4 + 3];
+            Some(layer) => {
+                self.inv_depth.copy_from_slice(&layer.inv_depth);
+                out.link.copy_from_slice(&layer.out.link);
+                if readback != Readback::Silhouette {
+                    out.depth_m.copy_from_slice(&layer.out.depth_m);
+                }
+                if readback == Readback::All {
+                    out.point_in_link.copy_from_slice(&layer.out.point_in_link);
+                }
             }
-            *scr = project(fx, fy, cx, cy, cam);
-        }
-        self.inv_depth.fill(1.0 / FAR_M);
-        out.link.fill(0);
-        if readback != Readback::Silhouette {
-            out.depth_m.fill(0.0);
-        }
-        if readback == Readback::All {
-            out.point_in_link.fill([0.0; 3]);
         }
         let target = Target {
             width: mesh.width as i64,
             height: mesh.height as i64,
-            fx,
-            fy,
-            cx,
-            cy,
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
             readback,
         };
         let (w, h) = (mesh.width as f32, mesh.height as f32);
-        for tri in mesh.indices.chunks_exact(3) {
-            let v = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
-            let behind = v.iter().filter(|&&i| self.camera[i][2] < NEAR_M).count();
-            if behind == 0 {
-                // Wholly off the image: no pixel centre can be covered.
-                let (a, b, c) = (self.screen[v[0]], self.screen[v[1]], self.screen[v[2]]);
-                if (a[0] < 0.0 && b[0] < 0.0 && c[0] < 0.0)
-                    || (a[1] < 0.0 && b[1] < 0.0 && c[1] < 0.0)
-                    || (a[0] > w - 1.0 && b[0] > w - 1.0 && c[0] > w - 1.0)
-                    || (a[1] > h - 1.0 && b[1] > h - 1.0 && c[1] > h - 1.0)
-                {
-                    continue;
-                }
-            }
-            let link = mesh.vertex_link[v[0]] + 1;
-            let verts = v.map(|i| ClipVertex {
-                camera: self.camera[i],
-                link: mesh.positions[i],
-            });
-            match behind {
-                0 => raster(
-                    &target,
-                    &verts,
-                    Some(&[self.screen[v[0]], self.screen[v[1]], self.screen[v[2]]]),
-                    link,
-                    &mut self.inv_depth,
-                    out,
-                ),
-                3 => {}
-                _ => {
+        for l in (0..mesh.num_links).filter(|&l| self.drawn[l]) {
+            let link = l as u32 + 1;
+            let tris = mesh.link_triangles[l].clone();
+            for tri in mesh.indices[tris.start * 3..tris.end * 3].chunks_exact(3) {
+                let v = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
+                let behind = v.iter().filter(|&&i| self.camera[i][2] < NEAR_M).count();
+                if behind == 0 {
+                    // Wholly off the image: no pixel centre can be covered.
+                    let (a, b, c) = (self.screen[v[0]], self.screen[v[1]], self.screen[v[2]]);
+                    if (a[0] < 0.0 && b[0] < 0.0 && c[0] < 0.0)
+                        || (a[1] < 0.0 && b[1] < 0.0 && c[1] < 0.0)
+                        || (a[0] > w - 1.0 && b[0] > w - 1.0 && c[0] > w - 1.0)
+                        || (a[1] > h - 1.0 && b[1] > h - 1.0 && c[1] > h - 1.0)
+                    {
+                        continue;
+                    }
+                    let verts = v.map(|i| ClipVertex {
+                        camera: self.camera[i],
+                        link: mesh.positions[i],
+                    });
+                    raster(
+                        &target,
+                        &verts,
+                        Some(&[a, b, c]),
+                        link,
+                        &mut self.inv_depth,
+                        out,
+                    );
+                } else if behind < 3 {
+                    let verts = v.map(|i| ClipVertex {
+                        camera: self.camera[i],
+                        link: mesh.positions[i],
+                    });
                     // Sutherland–Hodgman against z = near: a triangle or a quad.
                     let mut poly = [ClipVertex::default(); 4];
                     let mut n = 0;
@@ -325,16 +558,25 @@ impl Lane {
                 }
             }
         }
-        Ok(())
     }
+}
+
+/// A link-frame point in the camera frame.
+fn transform(t: &Frame, p: &[f32; 3]) -> [f32; 3] {
+    [0, 1, 2].map(|r| t[r * 4] * p[0] + t[r * 4 + 1] * p[1] + t[r * 4 + 2] * p[2] + t[r * 4 + 3])
 }
 
 /// A chunk of a batch handed to a helper: the caller's slices as raw pointers, valid until
 /// the helper reports it done (the caller waits for that before its borrows end).
 #[derive(Debug, Clone, Copy)]
 struct Job {
-    intrinsics: PinholeIntrinsics,
-    hypotheses: *const Hypothesis<'static>,
+    intrinsics: Intrinsics,
+    /// `len × num_links` frames.
+    frames: *const Frame,
+    /// `num_links` flags.
+    draw: *const bool,
+    /// Null: start from a cleared image.
+    layer: *const Layer,
     outputs: *mut RenderOutput,
     len: usize,
     readback: Readback,
@@ -444,13 +686,24 @@ fn helper_loop(mesh: &Mesh, handoff: &Handoff) {
         let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             // SAFETY: the dispatching call keeps these slices alive and untouched by anyone
             // else until this job's `Done` is taken (`Dispatched` waits even on unwinding).
-            let (hyps, outs) = unsafe {
+            let (frames, draw, layer, outs) = unsafe {
                 (
-                    std::slice::from_raw_parts(job.hypotheses, job.len),
+                    std::slice::from_raw_parts(job.frames, job.len * mesh.num_links),
+                    std::slice::from_raw_parts(job.draw, mesh.num_links),
+                    job.layer.as_ref(),
                     std::slice::from_raw_parts_mut(job.outputs, job.len),
                 )
             };
-            lane.render_all(mesh, &job.intrinsics, hyps, outs, job.readback)
+            lane.render_all(
+                mesh,
+                &job.intrinsics,
+                frames,
+                draw,
+                layer,
+                outs,
+                job.readback,
+            );
+            Ok(())
         }))
         .unwrap_or_else(|_| Err(RenderError::Worker("a rasterizer thread panicked".into())));
         let mut slot = lock(&handoff.slot);
@@ -569,7 +822,9 @@ fn raster(
             }
             let iz = b0 * s[0][2] + b1 * s[1][2] + b2 * s[2][2];
             let px = y as usize * w + x as usize;
-            if iz <= inv_depth[px] {
+            // Nearer wins; at equal depth the earlier-drawn link (the mesh is ordered by
+            // link), so a layered render keeps what a full render keeps.
+            if !(iz > inv_depth[px] || (iz == inv_depth[px] && link < out.link[px])) {
                 continue;
             }
             inv_depth[px] = iz;

@@ -8,7 +8,8 @@
 //! (0 = background), camera-frame depth and surface point in its link's frame, read back into
 //! preallocated [`RenderOutput`]s. The same renderer runs on the CPU instead
 //! ([`RenderBackend::Cpu`], [`CpuRasterizer`]: the same projection and depth rule, no driver,
-//! no per-call allocation) where a controller needs that or there is no adapter. Projection
+//! no per-call allocation; the links that hold still across a batch drawn once, links off
+//! the image skipped) where a controller needs that or there is no adapter. Projection
 //! is DREAM's exact pinhole (pixel centres at integer coordinates, y down). It also builds simplified meshes for the refinement
 //! ([`simplify_meshes`], meshoptimizer). The shader lives in `shaders/silhouette.wgsl`.
 
@@ -22,7 +23,8 @@ pub use context::{GpuContext, RenderError};
 pub use cpu::CpuRasterizer;
 pub use lod::simplify_meshes;
 pub use renderer::{
-    BackendKind, GpuRenderer, Hypothesis, Readback, RenderBackend, RenderOutput, SilhouetteRenderer,
+    BackendKind, GpuRenderer, Hypothesis, Readback, RenderBackend, RenderOutput, RenderTally,
+    SilhouetteRenderer,
 };
 
 /// The WGSL source of the silhouette shader (`MAX_LINKS` not yet substituted).

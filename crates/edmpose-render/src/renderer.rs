@@ -265,6 +265,15 @@ impl SilhouetteRenderer {
         }
     }
 
+    /// What this renderer has rendered since it was built (the GPU path renders every
+    /// hypothesis fully).
+    pub fn tally(&self) -> RenderTally {
+        match &self.backend {
+            Backend::Gpu(r) => r.tally,
+            Backend::Cpu(r) => r.tally(),
+        }
+    }
+
     /// Whether this renderer is the CPU rasterizer.
     pub fn is_cpu(&self) -> bool {
         matches!(self.backend, Backend::Cpu(_))
@@ -288,6 +297,17 @@ impl SilhouetteRenderer {
     }
 }
 
+/// What a renderer has rendered: full renders (every link rasterized), layered ones (only the
+/// links that move across their batch, over a layer of the still ones drawn once per batch)
+/// and the pixels they could touch (the whole image for a full render and for each batch's
+/// layer, the moving links' rectangle for a layered one).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RenderTally {
+    pub full: u64,
+    pub partial: u64,
+    pub pixels: u64,
+}
+
 /// All links' meshes in one vertex list (link frame) with each vertex's link and the
 /// triangles' indices into it: what either backend draws.
 pub(crate) struct MergedMesh {
@@ -301,7 +321,11 @@ impl MergedMesh {
     /// [`RenderError::NoGeometry`] when there is no triangle.
     pub fn new(meshes: &[LinkMesh]) -> Result<Self, RenderError> {
         let (mut positions, mut links, mut indices) = (Vec::new(), Vec::new(), Vec::new());
-        for m in meshes {
+        // Ordered by link (stably): the draw order that decides equal-depth ties, so that a
+        // layered render (the still links first) keeps what a full render keeps.
+        let mut ordered: Vec<&LinkMesh> = meshes.iter().collect();
+        ordered.sort_by_key(|m| m.link);
+        for m in ordered {
             let base = positions.len() as u32;
             positions.extend_from_slice(&m.positions);
             links.extend(std::iter::repeat_n(m.link as u32, m.positions.len()));
@@ -376,6 +400,7 @@ pub struct GpuRenderer {
     index_count: u32,
     targets: Targets,
     staging: Vec<u8>,
+    tally: RenderTally,
 }
 
 impl std::fmt::Debug for GpuRenderer {
@@ -507,6 +532,7 @@ impl GpuRenderer {
             indices,
             index_count: idx.len() as u32,
             staging: vec![0; (block * max_batch as u64) as usize],
+            tally: RenderTally::default(),
             targets,
             ctx,
         })
@@ -543,6 +569,8 @@ impl GpuRenderer {
         let link_only = readback == Readback::Silhouette;
         let (w, h) = (self.targets.width, self.targets.height);
         check_call(intrinsics, (w, h), self.targets.layers, hypotheses, outputs)?;
+        self.tally.full += hypotheses.len() as u64;
+        self.tally.pixels += hypotheses.len() as u64 * u64::from(w) * u64::from(h);
         // Uniforms: intrinsics, clip range, camera_from_link per link.
         for (b, hyp) in hypotheses.iter().enumerate() {
             self.data.set_held(&self.model, hyp.held)?;

@@ -401,3 +401,106 @@ fn the_cpu_rasterizer_draws_what_the_gpu_draws() {
         .render(&intrinsics(), &hyps[..1], &mut s, Readback::All)
         .is_err());
 }
+
+/// The rendered targets of two outputs, bit for bit: link, depth and surface point.
+fn same_bits(a: &RenderOutput, b: &RenderOutput) -> bool {
+    a.link == b.link
+        && a.depth_m
+            .iter()
+            .zip(&b.depth_m)
+            .all(|(x, y)| x.to_bits() == y.to_bits())
+        && a.point_in_link
+            .iter()
+            .zip(&b.point_in_link)
+            .all(|(x, y)| (0..3).all(|k| x[k].to_bits() == y[k].to_bits()))
+}
+
+/// A batch whose hypotheses move only part of the arm (the hand's turn and the fingers, or
+/// everything from the elbow on) is rendered as a layer of the still links plus the moving
+/// ones; that equals rendering each hypothesis alone (a full render), bit for bit in every
+/// target, in the refinement's view and in a 4.5× zoomed view of the hand, on every fixture.
+/// The tally says which path each render took, so the test fails if layering stops happening
+/// as well as if it draws anything differently.
+#[test]
+fn layered_renders_equal_full_renders_pixel_for_pixel() {
+    use edmpose_render::{RenderBackend, RenderTally};
+    let (model, _) = panda();
+    let meshes = edmpose_render::simplify_meshes(&load_visual_meshes(&model).unwrap(), 0.15);
+    let mut cpu =
+        SilhouetteRenderer::with_backend(RenderBackend::Cpu, &model, &meshes, 320, 240, 8).unwrap();
+    let cam = intrinsics().scaled(320, 240);
+    let mut data = KinematicsData::new(&model);
+    let fingers = model.held_joints()[0].limits;
+    let mut changed = 0;
+    for path in fixture_frames() {
+        let (q, pose) = truth(&read_frame(&path).unwrap(), &model);
+        forward_kinematics(&model, &mut data, &q).unwrap();
+        let tip = cam.project(&(pose * data.link_origin(model.tip_link())));
+        let s = 4.5;
+        let zoom = PinholeIntrinsics {
+            fx: cam.fx * s,
+            fy: cam.fy * s,
+            cx: s * (cam.cx - tip.x) + 160.0,
+            cy: s * (cam.cy - tip.y) + 120.0,
+            ..cam
+        };
+        let j7 = model.joints()[6].limits;
+        let j4 = model.joints()[3].limits;
+        let hand: Vec<(Vec<f64>, f64)> = (0..6)
+            .map(|k| {
+                let mut t = q.clone();
+                t[6] = j7.clamp(q[6] + 0.6 * k as f64 - 1.5);
+                (
+                    t,
+                    fingers.lower_rad + (fingers.upper_rad - fingers.lower_rad) * k as f64 / 5.0,
+                )
+            })
+            .collect();
+        let elbow: Vec<(Vec<f64>, f64)> = (0..4)
+            .map(|k| {
+                let mut t = q.clone();
+                t[3] = j4.clamp(q[3] + 0.15 * k as f64);
+                t[5] += 0.1 * k as f64;
+                (t, 0.02)
+            })
+            .collect();
+        for (view, batch) in [(&cam, &hand), (&zoom, &hand), (&cam, &elbow)] {
+            let held: Vec<[f64; 1]> = batch.iter().map(|(_, f)| [*f]).collect();
+            let hyps: Vec<Hypothesis> = batch
+                .iter()
+                .zip(&held)
+                .map(|((t, _), h)| Hypothesis::new(t, pose).with_held(h))
+                .collect();
+            let n = hyps.len();
+            let mut layered: Vec<RenderOutput> =
+                (0..n).map(|_| RenderOutput::new(320, 240)).collect();
+            let before = cpu.tally();
+            cpu.render(view, &hyps, &mut layered, Readback::All)
+                .unwrap();
+            let after = cpu.tally();
+            assert_eq!(
+                (after.partial - before.partial, after.full - before.full),
+                (n as u64, 0),
+                "{}: the batch was not layered",
+                path.display()
+            );
+            assert!(after.pixels - before.pixels < (n as u64 + 1) * 320 * 240);
+            for (k, h) in hyps.iter().enumerate() {
+                let mut single = [RenderOutput::new(320, 240)];
+                let t0: RenderTally = cpu.tally();
+                cpu.render(view, std::slice::from_ref(h), &mut single, Readback::All)
+                    .unwrap();
+                assert_eq!(cpu.tally().full - t0.full, 1);
+                assert!(single[0].area() > 1000, "{}: nothing drawn", path.display());
+                assert!(
+                    same_bits(&layered[k], &single[0]),
+                    "{} hypothesis {k}: the layered render differs from the full one",
+                    path.display()
+                );
+            }
+            changed += usize::from(layered[0].link != layered[n - 1].link);
+        }
+    }
+    // The batches do move something on screen (the comparison is not of identical images).
+    assert_eq!(changed, 3 * fixture_frames().len());
+}
