@@ -1,6 +1,7 @@
 //! Render + readback on whatever adapter `GpuContext::new` finds (lavapipe without a GPU):
 //! single silhouettes at 640×480 and 320×240 (full and simplified meshes) and a batch of 16;
-//! then the CPU rasterizer on the refinement's cases.
+//! then the CPU rasterizer on the refinement's cases: batches in which every link moves (the
+//! base turns a little per hypothesis) and a batch in which only the hand turns (layered).
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use edmpose::frame::LoadedFrame;
@@ -64,19 +65,32 @@ fn bench(c: &mut Criterion) {
             16,
             Readback::Silhouette,
         ),
+        (
+            "cpu lod 320x240 batch 8 hand turns silhouette only",
+            Cpu,
+            &lod,
+            320,
+            240,
+            8,
+            Readback::Silhouette,
+        ),
     ] {
         let backend = RenderBackend::open(kind).unwrap();
         let mut r =
             SilhouetteRenderer::with_backend(backend, &robot.model, meshes, w, h, batch).unwrap();
         eprintln!("adapter: {}", r.adapter());
         let cam = frame.intrinsics.scaled(w, h);
-        let hyps: Vec<Hypothesis> = (0..batch)
-            .map(|_| Hypothesis {
-                joints: &q,
-                held: &[],
-                camera_from_base: pose,
+        // Distinct hypotheses (identical ones would all be one still layer): the base turned
+        // by a milliradian per hypothesis, or only the hand turned.
+        let joint = if name.contains("hand") { 6 } else { 0 };
+        let qs: Vec<Vec<f64>> = (0..batch)
+            .map(|k| {
+                let mut t = q.clone();
+                t[joint] += if joint == 6 { 0.3 } else { 1e-3 } * k as f64;
+                t
             })
             .collect();
+        let hyps: Vec<Hypothesis> = qs.iter().map(|t| Hypothesis::new(t, pose)).collect();
         let mut outs: Vec<RenderOutput> = (0..batch).map(|_| RenderOutput::new(w, h)).collect();
         group.throughput(Throughput::Elements(batch as u64));
         group.bench_function(name, |b| {

@@ -122,9 +122,97 @@ pub fn signed_distance(
     ws.background = background;
 }
 
+/// [`signed_distance`] of the mask `inside` (a predicate on pixel indices, row-major
+/// `width × height`) at the one pixel `(x, y)`, for a few query pixels where a whole transform
+/// would be wasted: exact (the same bits) wherever the distance to the nearest pixel of the
+/// other kind is at most `max_px`; beyond that `+∞` outside the mask and `−∞` inside (callers
+/// clip there). Searches square rings outwards and stops at the first ring that cannot hold a
+/// nearer pixel, so it costs about the squared distance.
+pub fn signed_distance_at(
+    width: usize,
+    height: usize,
+    x: usize,
+    y: usize,
+    max_px: usize,
+    inside: impl Fn(usize) -> bool,
+) -> f64 {
+    let m = inside(y * width + x);
+    let (xi, yi, w, h) = (x as i64, y as i64, width as i64, height as i64);
+    let mut best = u64::MAX;
+    let probe = |px: i64, py: i64, best: &mut u64| {
+        if px >= 0 && py >= 0 && px < w && py < h && inside((py * w + px) as usize) != m {
+            let d2 = ((px - xi).pow(2) + (py - yi).pow(2)) as u64;
+            *best = (*best).min(d2);
+        }
+    };
+    for r in 1..=max_px as i64 {
+        // Every pixel of ring r is at least r away.
+        if (r * r) as u64 >= best || (xi - r < 0 && yi - r < 0 && xi + r >= w && yi + r >= h) {
+            break;
+        }
+        for px in xi - r..=xi + r {
+            probe(px, yi - r, &mut best);
+            probe(px, yi + r, &mut best);
+        }
+        for py in yi - r + 1..yi + r {
+            probe(xi - r, py, &mut best);
+            probe(xi + r, py, &mut best);
+        }
+    }
+    if best > (max_px * max_px) as u64 {
+        return if m { f64::NEG_INFINITY } else { f64::INFINITY };
+    }
+    let d = (best as f64).sqrt();
+    if m {
+        0.5 - d
+    } else {
+        d - 0.5
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The one-pixel query gives the whole transform's value, bit for bit, wherever the
+    /// distance is within its bound, and ±∞ beyond it; also on masks with no pixel of the
+    /// other kind.
+    #[test]
+    fn a_single_pixel_query_matches_the_whole_transform() {
+        let (w, h) = (37, 23);
+        let masks: Vec<Vec<bool>> = vec![
+            (0..w * h)
+                .map(|i| {
+                    let (x, y) = ((i % w) as f64 - 17.2, (i / w) as f64 - 9.6);
+                    x * x / 90.0 + y * y / 30.0 < 1.0 || (i * 7919) % 61 == 0
+                })
+                .collect(),
+            vec![true; w * h],
+            vec![false; w * h],
+        ];
+        let mut ws = DtWorkspace::default();
+        let mut full = vec![0.0; w * h];
+        let mut exact = 0;
+        for mask in &masks {
+            signed_distance(mask, w, h, &mut ws, &mut full);
+            for max in [3, 6, 40] {
+                for y in 0..h {
+                    for x in 0..w {
+                        let v = signed_distance_at(w, h, x, y, max, |i| mask[i]);
+                        let f = full[y * w + x];
+                        let d = if mask[y * w + x] { 0.5 - f } else { f + 0.5 };
+                        if d <= max as f64 {
+                            assert_eq!(v.to_bits(), f.to_bits(), "({x},{y}) max {max}");
+                            exact += 1;
+                        } else {
+                            assert!(v.is_infinite() && v.signum() == f.signum(), "({x},{y})");
+                        }
+                    }
+                }
+            }
+        }
+        assert!(exact > w * h);
+    }
 
     #[test]
     fn matches_brute_force() {

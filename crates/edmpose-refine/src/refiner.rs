@@ -17,7 +17,7 @@ use edmpose_robot::{
 };
 use nalgebra::{DMatrix, DVector, Isometry3, Point3, Vector2, Vector3};
 
-use crate::dt::{signed_distance, DtWorkspace};
+use crate::dt::{signed_distance, signed_distance_at, DtWorkspace};
 
 /// Settings of the refiner.
 #[derive(Debug, Clone)]
@@ -225,9 +225,6 @@ pub struct Refiner {
     /// The image-resolution mask `observed_mask`/`sdt` were computed from.
     last_mask: Vec<bool>,
     last_mask_size: (u32, u32),
-    /// Scratch: a rendered mask and its signed distances.
-    render_mask: Vec<bool>,
-    render_sdt: Vec<f64>,
     outputs: Vec<RenderOutput>,
     jac: Vec<Vector3<f64>>,
     /// The unobserved joints, and the joints that are a gauge of the camera pose for the
@@ -567,8 +564,6 @@ impl Refiner {
             },
             last_mask: Vec::new(),
             last_mask_size: (0, 0),
-            render_mask: Vec::with_capacity(n),
-            render_sdt: vec![0.0; n],
             outputs: (0..BATCH)
                 .map(|_| RenderOutput::new(config.width, config.height))
                 .collect(),
@@ -709,33 +704,24 @@ impl Refiner {
     /// image→model term is never negative, so when model→image alone reaches `bound`, that
     /// term (a distance transform of the render) is skipped and model→image returned, which is
     /// still `>= bound`. The choice is the same as with every term computed.
-    fn symmetric_cost(
-        &mut self,
-        k: usize,
-        sdt: &[f64],
-        observed_contour: &[usize],
-        bound: f64,
-    ) -> f64 {
+    fn symmetric_cost(&self, k: usize, sdt: &[f64], observed_contour: &[usize], bound: f64) -> f64 {
         let (m2i, _) = self.silhouette_cost_on(k, sdt);
         if observed_contour.is_empty() || m2i >= bound {
             return m2i;
         }
-        let (w, h) = (
-            self.outputs[k].width as usize,
-            self.outputs[k].height as usize,
-        );
-        self.render_mask.clear();
-        self.render_mask
-            .extend(self.outputs[k].link.iter().map(|&l| l != 0));
-        let mut rsdt = std::mem::take(&mut self.render_sdt);
-        rsdt.resize(w * h, 0.0);
-        signed_distance(&self.render_mask, w, h, &mut self.ws, &mut rsdt);
+        // The render's signed distance only where it is read, at the observed contour: exact
+        // up to the Huber clip, and any larger value clips the same.
+        let out = &self.outputs[k];
+        let (w, h) = (out.width as usize, out.height as usize);
+        let reach = self.config.clip_px.max(0.0).ceil() as usize + 1;
         let i2m = observed_contour
             .iter()
-            .map(|&i| self.huber(rsdt[i] + CONTOUR_EDGE_PX))
+            .map(|&i| {
+                let d = signed_distance_at(w, h, i % w, i / w, reach, |j| out.link[j] != 0);
+                self.huber(d + CONTOUR_EDGE_PX)
+            })
             .sum::<f64>()
             / observed_contour.len() as f64;
-        self.render_sdt = rsdt;
         m2i + i2m
     }
 

@@ -489,10 +489,6 @@ impl Lane {
         let target = Target {
             width: mesh.width as i64,
             height: mesh.height as i64,
-            fx: k.fx,
-            fy: k.fy,
-            cx: k.cx,
-            cy: k.cy,
             readback,
         };
         let (w, h) = (mesh.width as f32, mesh.height as f32);
@@ -512,14 +508,11 @@ impl Lane {
                     {
                         continue;
                     }
-                    let verts = v.map(|i| ClipVertex {
-                        camera: self.camera[i],
-                        link: mesh.positions[i],
-                    });
+                    let p = &mesh.positions;
                     raster(
                         &target,
-                        &verts,
-                        Some(&[a, b, c]),
+                        &[a, b, c],
+                        &[p[v[0]], p[v[1]], p[v[2]]],
                         link,
                         &mut self.inv_depth,
                         out,
@@ -532,8 +525,8 @@ impl Lane {
                     // Sutherland–Hodgman against z = near: a triangle or a quad.
                     let mut poly = [ClipVertex::default(); 4];
                     let mut n = 0;
-                    for k in 0..3 {
-                        let (a, b) = (verts[k], verts[(k + 1) % 3]);
+                    for e in 0..3 {
+                        let (a, b) = (verts[e], verts[(e + 1) % 3]);
                         let (ina, inb) = (a.camera[2] >= NEAR_M, b.camera[2] >= NEAR_M);
                         if ina {
                             poly[n] = a;
@@ -545,11 +538,13 @@ impl Lane {
                             n += 1;
                         }
                     }
-                    for k in 1..n.saturating_sub(1) {
+                    let proj = |c: &ClipVertex| project(k.fx, k.fy, k.cx, k.cy, &c.camera);
+                    for j in 1..n.saturating_sub(1) {
+                        let tri = [poly[0], poly[j], poly[j + 1]];
                         raster(
                             &target,
-                            &[poly[0], poly[k], poly[k + 1]],
-                            None,
+                            &[proj(&tri[0]), proj(&tri[1]), proj(&tri[2])],
+                            &[tri[0].link, tri[1].link, tri[2].link],
                             link,
                             &mut self.inv_depth,
                             out,
@@ -562,8 +557,13 @@ impl Lane {
 }
 
 /// A link-frame point in the camera frame.
+#[inline]
 fn transform(t: &Frame, p: &[f32; 3]) -> [f32; 3] {
-    [0, 1, 2].map(|r| t[r * 4] * p[0] + t[r * 4 + 1] * p[1] + t[r * 4 + 2] * p[2] + t[r * 4 + 3])
+    [
+        t[0] * p[0] + t[1] * p[1] + t[2] * p[2] + t[3],
+        t[4] * p[0] + t[5] * p[1] + t[6] * p[2] + t[7],
+        t[8] * p[0] + t[9] * p[1] + t[10] * p[2] + t[11],
+    ]
 }
 
 /// A chunk of a batch handed to a helper: the caller's slices as raw pointers, valid until
@@ -752,11 +752,18 @@ fn lerp_vertex(a: &ClipVertex, b: &ClipVertex, s: f32) -> ClipVertex {
 struct Target {
     width: i64,
     height: i64,
-    fx: f32,
-    fy: f32,
-    cx: f32,
-    cy: f32,
     readback: Readback,
+}
+
+/// `⌈x⌉` and `⌊x⌋` as integers (saturating; 0 for NaN), without a libm call.
+fn ceil(x: f32) -> i64 {
+    let t = x as i64;
+    t + i64::from((t as f32) < x)
+}
+
+fn floor(x: f32) -> i64 {
+    let t = x as i64;
+    t - i64::from((t as f32) > x)
 }
 
 /// Screen position `(u, v)` (pixel centres at integers) and `1/z` of a camera-frame point.
@@ -770,37 +777,28 @@ fn project(fx: f32, fy: f32, cx: f32, cy: f32, p: &[f32; 3]) -> [f32; 3] {
 /// when already known.
 fn raster(
     t: &Target,
-    verts: &[ClipVertex; 3],
-    screen: Option<&[[f32; 3]; 3]>,
+    s: &[[f32; 3]; 3],
+    in_link: &[[f32; 3]; 3],
     link: u32,
     inv_depth: &mut [f32],
     out: &mut RenderOutput,
 ) {
-    let s = match screen {
-        Some(s) => *s,
-        None => verts.map(|p| project(t.fx, t.fy, t.cx, t.cy, &p.camera)),
-    };
     let area =
         (s[1][0] - s[0][0]) * (s[2][1] - s[0][1]) - (s[1][1] - s[0][1]) * (s[2][0] - s[0][0]);
     if area.abs() < 1e-12 || !area.is_finite() {
         return;
     }
-    let lo_x = s.iter().map(|p| p[0]).fold(f32::INFINITY, f32::min).ceil();
-    let hi_x = s
-        .iter()
-        .map(|p| p[0])
-        .fold(f32::NEG_INFINITY, f32::max)
-        .floor();
-    let lo_y = s.iter().map(|p| p[1]).fold(f32::INFINITY, f32::min).ceil();
-    let hi_y = s
-        .iter()
-        .map(|p| p[1])
-        .fold(f32::NEG_INFINITY, f32::max)
-        .floor();
-    let x0 = (lo_x as i64).max(0);
-    let x1 = (hi_x as i64).min(t.width - 1);
-    let y0 = (lo_y as i64).max(0);
-    let y1 = (hi_y as i64).min(t.height - 1);
+    let (mut lo_x, mut hi_x, mut lo_y, mut hi_y) = (s[0][0], s[0][0], s[0][1], s[0][1]);
+    for p in &s[1..] {
+        lo_x = lo_x.min(p[0]);
+        hi_x = hi_x.max(p[0]);
+        lo_y = lo_y.min(p[1]);
+        hi_y = hi_y.max(p[1]);
+    }
+    let x0 = ceil(lo_x).max(0);
+    let x1 = floor(hi_x).min(t.width - 1);
+    let y0 = ceil(lo_y).max(0);
+    let y1 = floor(hi_y).min(t.height - 1);
     if x0 > x1 || y0 > y1 {
         return;
     }
@@ -834,9 +832,8 @@ fn raster(
                 out.depth_m[px] = z;
                 if t.readback == Readback::All {
                     let (p0, p1, p2) = (b0 * s[0][2] * z, b1 * s[1][2] * z, b2 * s[2][2] * z);
-                    out.point_in_link[px] = [0, 1, 2].map(|k| {
-                        p0 * verts[0].link[k] + p1 * verts[1].link[k] + p2 * verts[2].link[k]
-                    });
+                    out.point_in_link[px] = [0, 1, 2]
+                        .map(|k| p0 * in_link[0][k] + p1 * in_link[1][k] + p2 * in_link[2][k]);
                 }
             }
         }
