@@ -490,6 +490,7 @@ impl Lane {
             width: mesh.width as i64,
             height: mesh.height as i64,
             readback,
+            narrow_above: NARROW_ABOVE_PX,
         };
         let (w, h) = (mesh.width as f32, mesh.height as f32);
         for l in (0..mesh.num_links).filter(|&l| self.drawn[l]) {
@@ -753,7 +754,14 @@ struct Target {
     width: i64,
     height: i64,
     readback: Readback,
+    /// Bounding boxes of more pixels than this solve each row for its span.
+    narrow_above: i64,
 }
+
+/// Long thin triangles cover little of their bounding box (measured on the refinement's
+/// renders: 11 % of the pixels of boxes over 64 pixels, which were most of the pixels tested):
+/// those solve each row for its span first.
+const NARROW_ABOVE_PX: i64 = 64;
 
 /// `⌈x⌉` and `⌊x⌋` as integers (saturating; 0 for NaN), without a libm call.
 fn ceil(x: f32) -> i64 {
@@ -808,9 +816,45 @@ fn raster(
         (s[b][0] - s[a][0]) * (y - s[a][1]) - (s[b][1] - s[a][1]) * (x - s[a][0])
     };
     let w = t.width as usize;
+    let narrow = (x1 - x0 + 1) * (y1 - y0 + 1) > t.narrow_above;
+    let mut slopes = [(0.0f32, 0.0f32, None); 3];
+    if narrow {
+        let (ex, ey) = (
+            |a: f32| (x0 as f32 - a).abs().max((x1 as f32 - a).abs()),
+            |a: f32| (y0 as f32 - a).abs().max((y1 as f32 - a).abs()),
+        );
+        for (e, (a, b)) in [(1, 2), (2, 0), (0, 1)].into_iter().enumerate() {
+            let d = s[b][1] - s[a][1];
+            let dx = s[b][0] - s[a][0];
+            // The f32 edge value below is off by at most ~4 ulp of its terms' magnitudes
+            // (bound 1e-6 of their sum): in x, that over |d|, plus a pixel. An edge whose
+            // margin is wide (nearly parallel to the rows, or far off the image) does not
+            // narrow the rows.
+            let margin = 1.0 + 1e-6 * (dx.abs() * ey(s[a][1]) + d.abs() * ex(s[a][0])) / d.abs();
+            let usable = d != 0.0 && margin < 4.0;
+            slopes[e] = (d, dx / d, usable.then_some(margin));
+        }
+    }
     for y in y0..=y1 {
         let yf = y as f32;
-        for x in x0..=x1 {
+        let (mut xs, mut xe) = (x0, x1);
+        if narrow {
+            // Where each edge's weight can be ≥ 0, widened by its margin: the exact test
+            // below still sees every pixel it would have seen over the whole box.
+            for (e, &(d, inv_slope, margin)) in slopes.iter().enumerate() {
+                let a = [1, 2, 0][e];
+                let xb = s[a][0] + inv_slope * (yf - s[a][1]);
+                let Some(m) = margin.filter(|_| xb.is_finite()) else {
+                    continue;
+                };
+                if (d > 0.0) == (area > 0.0) {
+                    xe = xe.min(floor(xb + m));
+                } else {
+                    xs = xs.max(ceil(xb - m));
+                }
+            }
+        }
+        for x in xs..=xe {
             let xf = x as f32;
             let b0 = edge(1, 2, xf, yf) * inv_area;
             let b1 = edge(2, 0, xf, yf) * inv_area;
@@ -837,5 +881,85 @@ fn raster(
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Solving rows for their spans changes no pixel: random triangles (slivers, huge ones,
+    /// vertices far off the image, both windings) rasterized with and without it give the
+    /// same bits in every target.
+    #[test]
+    fn row_spans_change_no_pixel() {
+        let (w, h) = (64u32, 48u32);
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut rnd = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f32 / (1u64 << 53) as f32
+        };
+        let mut outs = [RenderOutput::new(w, h), RenderOutput::new(w, h)];
+        let mut depth = [
+            vec![1.0 / FAR_M; (w * h) as usize],
+            vec![1.0 / FAR_M; (w * h) as usize],
+        ];
+        let mut covered = 0;
+        for t in 0..4000 {
+            let spread = [2.0, 40.0, 400.0, 5000.0][t % 4];
+            let centre = [rnd() * w as f32, rnd() * h as f32];
+            let mut s = [[0.0f32; 3]; 3];
+            for v in &mut s {
+                *v = [
+                    centre[0] + (rnd() - 0.5) * spread,
+                    centre[1] + (rnd() - 0.5) * spread * if t % 3 == 0 { 0.01 } else { 1.0 },
+                    0.2 + rnd(),
+                ];
+            }
+            let in_link = [
+                [rnd(), rnd(), rnd()],
+                [rnd(), rnd(), rnd()],
+                [rnd(), rnd(), rnd()],
+            ];
+            for (k, narrow_above) in [i64::MAX, 0].into_iter().enumerate() {
+                let target = Target {
+                    width: w as i64,
+                    height: h as i64,
+                    readback: Readback::All,
+                    narrow_above,
+                };
+                raster(
+                    &target,
+                    &s,
+                    &in_link,
+                    1 + (t % 5) as u32,
+                    &mut depth[k],
+                    &mut outs[k],
+                );
+            }
+            covered += usize::from(outs[0].link.iter().any(|&l| l != 0));
+            assert_eq!(outs[0].link, outs[1].link, "triangle {t}");
+            assert!(depth[0]
+                .iter()
+                .zip(&depth[1])
+                .all(|(a, b)| a.to_bits() == b.to_bits()));
+            let bits = |o: &RenderOutput| {
+                o.point_in_link
+                    .iter()
+                    .flatten()
+                    .map(|v| v.to_bits())
+                    .collect::<Vec<_>>()
+            };
+            assert_eq!(bits(&outs[0]), bits(&outs[1]));
+            if t % 50 == 49 {
+                for (o, d) in outs.iter_mut().zip(&mut depth) {
+                    o.link.fill(0);
+                    d.fill(1.0 / FAR_M);
+                }
+            }
+        }
+        assert!(covered > 1000, "{covered}");
     }
 }
