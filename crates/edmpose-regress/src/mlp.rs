@@ -68,26 +68,133 @@ struct Dense {
 
 impl Dense {
     fn forward(&self, x: &[f32], y: &mut [f32]) {
-        for (o, (row, b)) in y
-            .iter_mut()
-            .zip(self.w.chunks_exact(self.inputs).zip(&self.b))
-        {
-            // Eight partial sums keep the loop vectorisable without fast-math.
+        // Four rows at a time: four independent accumulator chains hide the add latency
+        // (one row's chain was the bound), while each row's sum is formed in the same order
+        // as one row alone: eight lane-wise partial sums (a multiply, then an add; no fused
+        // multiply-add), so the outputs are the same bits on every machine.
+        let n = self.inputs;
+        let m = n / 8 * 8;
+        let mut done = 0;
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            for (w8, o8) in self.w.chunks_exact(8 * n).zip(y.chunks_exact_mut(8)) {
+                // SAFETY: AVX is available (checked above).
+                let acc = unsafe { partial_sums8_avx(w8, n, &x[..m]) };
+                for k in 0..8 {
+                    let row = &w8[k * n..(k + 1) * n];
+                    o8[k] = self.finish(self.b[done + k], &acc[k], &row[m..], &x[m..]);
+                }
+                done += 8;
+            }
+        }
+        let (w_rest, y_rest) = (&self.w[done * n..], &mut y[done..]);
+        for (w4, o4) in w_rest.chunks_exact(4 * n).zip(y_rest.chunks_exact_mut(4)) {
+            let rows = [&w4[..n], &w4[n..2 * n], &w4[2 * n..3 * n], &w4[3 * n..]];
+            let acc = partial_sums4(rows, &x[..m]);
+            for k in 0..4 {
+                o4[k] = self.finish(self.b[done + k], &acc[k], &rows[k][m..], &x[m..]);
+            }
+            done += 4;
+        }
+        for (i, o) in y[done..].iter_mut().enumerate() {
+            let row = &self.w[(done + i) * n..(done + i + 1) * n];
             let mut acc = [0.0f32; 8];
-            let (rc, rr) = row.split_at(row.len() / 8 * 8);
-            let (xc, xr) = x.split_at(rc.len());
-            for (wc, xc) in rc.chunks_exact(8).zip(xc.chunks_exact(8)) {
+            for (wc, xc) in row[..m].chunks_exact(8).zip(x[..m].chunks_exact(8)) {
                 for k in 0..8 {
                     acc[k] += wc[k] * xc[k];
                 }
             }
-            let mut s = b + acc.iter().sum::<f32>();
-            for (w, x) in rr.iter().zip(xr) {
-                s += w * x;
-            }
-            *o = if self.relu { s.max(0.0) } else { s };
+            *o = self.finish(self.b[done + i], &acc, &row[m..], &x[m..]);
         }
     }
+
+    /// A row's output from its eight lane-wise partial sums and the tail past the last chunk
+    /// of eight: `bias + Σ partial` (lanes in order), the tail's products added in order,
+    /// then the ReLU if the layer has one.
+    #[inline]
+    fn finish(&self, bias: f32, acc: &[f32; 8], row_tail: &[f32], x_tail: &[f32]) -> f32 {
+        let mut s = bias + acc.iter().sum::<f32>();
+        for (w, x) in row_tail.iter().zip(x_tail) {
+            s += w * x;
+        }
+        if self.relu {
+            s.max(0.0)
+        } else {
+            s
+        }
+    }
+}
+
+/// [`partial_sums4`] for the eight consecutive `n`-long rows of `w8`, eight lanes in one AVX
+/// register per row (the same lane-wise multiply and add, so the same bits) and eight
+/// independent chains.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn partial_sums8_avx(w8: &[f32], n: usize, x: &[f32]) -> [[f32; 8]; 8] {
+    use std::arch::x86_64::{
+        _mm256_add_ps, _mm256_loadu_ps, _mm256_mul_ps, _mm256_setzero_ps, _mm256_storeu_ps,
+    };
+    assert!(w8.len() >= 8 * n && n >= x.len() && x.len().is_multiple_of(8));
+    let mut out = [[0.0f32; 8]; 8];
+    // SAFETY (of the loads and stores): row r's chunk at c reads w8[r·n + c .. + 8] with
+    // c + 8 ≤ x.len() ≤ n (asserted), inside w8; x[c .. c + 8] inside x; each store writes
+    // one 8-float array.
+    let mut acc = [_mm256_setzero_ps(); 8];
+    for c in (0..x.len()).step_by(8) {
+        let xv = _mm256_loadu_ps(x.as_ptr().add(c));
+        for (r, a) in acc.iter_mut().enumerate() {
+            let w = _mm256_loadu_ps(w8.as_ptr().add(r * n + c));
+            *a = _mm256_add_ps(*a, _mm256_mul_ps(w, xv));
+        }
+    }
+    for (o, a) in out.iter_mut().zip(&acc) {
+        _mm256_storeu_ps(o.as_mut_ptr(), *a);
+    }
+    out
+}
+
+/// For each of four rows, the eight lane-wise partial sums `Σ_c w[8c + k]·x[8c + k]` over
+/// `x` (a multiple of eight long), each lane a multiply then an add, chunk by chunk.
+#[cfg(target_arch = "x86_64")]
+fn partial_sums4(rows: [&[f32]; 4], x: &[f32]) -> [[f32; 8]; 4] {
+    use std::arch::x86_64::{_mm_add_ps, _mm_loadu_ps, _mm_mul_ps, _mm_setzero_ps, _mm_storeu_ps};
+    assert!(rows.iter().all(|r| r.len() >= x.len()) && x.len().is_multiple_of(8));
+    let mut out = [[0.0f32; 8]; 4];
+    // SAFETY: SSE is part of x86_64; every load reads 4 floats at c or c + 4 with
+    // c + 8 ≤ x.len() ≤ each row's length (asserted), every store writes 4 floats into
+    // an 8-float array at 0 or 4.
+    unsafe {
+        let mut acc = [_mm_setzero_ps(); 8];
+        for c in (0..x.len()).step_by(8) {
+            let (x0, x1) = (
+                _mm_loadu_ps(x.as_ptr().add(c)),
+                _mm_loadu_ps(x.as_ptr().add(c + 4)),
+            );
+            for (r, row) in rows.iter().enumerate() {
+                let w = row.as_ptr().add(c);
+                acc[2 * r] = _mm_add_ps(acc[2 * r], _mm_mul_ps(_mm_loadu_ps(w), x0));
+                acc[2 * r + 1] = _mm_add_ps(acc[2 * r + 1], _mm_mul_ps(_mm_loadu_ps(w.add(4)), x1));
+            }
+        }
+        for (r, o) in out.iter_mut().enumerate() {
+            _mm_storeu_ps(o.as_mut_ptr(), acc[2 * r]);
+            _mm_storeu_ps(o.as_mut_ptr().add(4), acc[2 * r + 1]);
+        }
+    }
+    out
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn partial_sums4(rows: [&[f32]; 4], x: &[f32]) -> [[f32; 8]; 4] {
+    let mut out = [[0.0f32; 8]; 4];
+    for (o, row) in out.iter_mut().zip(rows) {
+        for (wc, xc) in row.chunks_exact(8).zip(x.chunks_exact(8)) {
+            for k in 0..8 {
+                o[k] += wc[k] * xc[k];
+            }
+        }
+    }
+    out
 }
 
 /// The trained regressor: features → packed squared EDM (metres²).
@@ -290,5 +397,60 @@ impl Mlp {
         self.layers[0].forward(features, &mut scratch.h1);
         self.layers[1].forward(&scratch.h1, &mut scratch.h2);
         self.layers[2].forward(&scratch.h2, out);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One row alone, as the layer was first written: the reference every blocked or SIMD
+    /// path must equal bit for bit (one machine's results must not depend on which ran).
+    fn reference(layer: &Dense, x: &[f32], y: &mut [f32]) {
+        for (o, (row, b)) in y
+            .iter_mut()
+            .zip(layer.w.chunks_exact(layer.inputs).zip(&layer.b))
+        {
+            let mut acc = [0.0f32; 8];
+            let (rc, rr) = row.split_at(row.len() / 8 * 8);
+            let (xc, xr) = x.split_at(rc.len());
+            for (wc, xc) in rc.chunks_exact(8).zip(xc.chunks_exact(8)) {
+                for k in 0..8 {
+                    acc[k] += wc[k] * xc[k];
+                }
+            }
+            let mut s = b + acc.iter().sum::<f32>();
+            for (w, x) in rr.iter().zip(xr) {
+                s += w * x;
+            }
+            *o = if layer.relu { s.max(0.0) } else { s };
+        }
+    }
+
+    #[test]
+    fn blocked_layers_equal_the_one_row_reference_bit_for_bit() {
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut rnd = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            ((seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 3.0
+        };
+        for (inputs, outputs) in [(63, 512), (512, 512), (512, 120), (13, 7), (8, 21), (3, 5)] {
+            for relu in [false, true] {
+                let layer = Dense {
+                    w: (0..inputs * outputs).map(|_| rnd()).collect(),
+                    b: (0..outputs).map(|_| rnd()).collect(),
+                    inputs,
+                    relu,
+                };
+                let x: Vec<f32> = (0..inputs).map(|_| rnd()).collect();
+                let (mut a, mut b) = (vec![0.0; outputs], vec![1.0; outputs]);
+                layer.forward(&x, &mut a);
+                reference(&layer, &x, &mut b);
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&a), bits(&b), "{inputs}×{outputs} relu {relu}");
+            }
+        }
     }
 }
