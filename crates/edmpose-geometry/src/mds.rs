@@ -20,8 +20,8 @@ pub fn classical_mds_into(d: &DMatrix<f64>, out: &mut [Point3<f64>]) {
 }
 
 /// Buffers of classical MDS: after the first embedding of a given size, [`Self::embed`]
-/// allocates nothing (the eigendecomposition is an in-place cyclic Jacobi, since
-/// nalgebra's decomposition of a dynamically sized matrix allocates its results).
+/// allocates nothing (the eigendecomposition is in place, since nalgebra's decomposition of
+/// a dynamically sized matrix allocates its results).
 #[derive(Debug, Clone, Default)]
 pub struct MdsWorkspace {
     gram: DMatrix<f64>,
@@ -66,10 +66,12 @@ impl MdsWorkspace {
     }
 }
 
-/// Eigendecomposition of the symmetric `a` (destroyed) by cyclic Jacobi rotations:
+/// Eigendecomposition of the symmetric `a` (destroyed: its first column is scratch):
 /// eigenvalues into `values` (unsorted), unit eigenvectors into the columns of `vectors`
-/// (same size as `a`). No allocation. Converges quadratically; stops when the off-diagonal
-/// mass is below `1e-30` of the matrix's, or after 100 sweeps.
+/// (same size as `a`). No allocation. Householder reduction to tridiagonal form, then the
+/// implicit QL iteration (EISPACK's `tred2`/`tql2` as in JAMA): about `4n³` flops with no
+/// sweeps to converge, several times cheaper than cyclic Jacobi at the point set's sizes.
+/// A matrix with a non-finite entry gives NaN eigenvalues.
 pub fn symmetric_eigen_in_place(
     a: &mut DMatrix<f64>,
     vectors: &mut DMatrix<f64>,
@@ -79,49 +81,198 @@ pub fn symmetric_eigen_in_place(
     assert_eq!(a.shape(), (n, n));
     assert_eq!(vectors.shape(), (n, n));
     assert_eq!(values.len(), n);
-    vectors.fill_with_identity();
-    let total: f64 = a.iter().map(|v| v * v).sum();
-    for _ in 0..100 {
-        let mut off = 0.0;
-        for q in 0..n {
-            for p in 0..q {
-                off += a[(p, q)] * a[(p, q)];
+    if n == 0 {
+        return;
+    }
+    if a.iter().any(|x| !x.is_finite()) {
+        values.fill(f64::NAN);
+        vectors.fill_with_identity();
+        return;
+    }
+    vectors.copy_from(a);
+    let e = &mut a.as_mut_slice()[..n];
+    tridiagonalize(vectors, values, e);
+    tridiagonal_ql(vectors, values, e);
+}
+
+/// Householder reduction of the symmetric `v` to tridiagonal form (JAMA's `tred2`):
+/// the diagonal into `d`, the subdiagonal into `e[1..]`, the orthogonal transformation
+/// accumulated into `v`.
+#[allow(clippy::many_single_char_names)]
+fn tridiagonalize(v: &mut DMatrix<f64>, d: &mut [f64], e: &mut [f64]) {
+    let n = d.len();
+    for j in 0..n {
+        d[j] = v[(n - 1, j)];
+    }
+    for i in (1..n).rev() {
+        let mut scale = 0.0;
+        let mut h = 0.0;
+        for x in &d[..i] {
+            scale += x.abs();
+        }
+        if scale == 0.0 {
+            e[i] = d[i - 1];
+            for j in 0..i {
+                d[j] = v[(i - 1, j)];
+                v[(i, j)] = 0.0;
+                v[(j, i)] = 0.0;
+            }
+        } else {
+            for x in &mut d[..i] {
+                *x /= scale;
+                h += *x * *x;
+            }
+            let mut f = d[i - 1];
+            let mut g = h.sqrt();
+            if f > 0.0 {
+                g = -g;
+            }
+            e[i] = scale * g;
+            h -= f * g;
+            d[i - 1] = f - g;
+            e[..i].fill(0.0);
+            for j in 0..i {
+                f = d[j];
+                v[(j, i)] = f;
+                g = e[j] + v[(j, j)] * f;
+                for k in j + 1..i {
+                    g += v[(k, j)] * d[k];
+                    e[k] += v[(k, j)] * f;
+                }
+                e[j] = g;
+            }
+            f = 0.0;
+            for j in 0..i {
+                e[j] /= h;
+                f += e[j] * d[j];
+            }
+            let hh = f / (h + h);
+            for j in 0..i {
+                e[j] -= hh * d[j];
+            }
+            for j in 0..i {
+                f = d[j];
+                g = e[j];
+                for k in j..i {
+                    v[(k, j)] -= f * e[k] + g * d[k];
+                }
+                d[j] = v[(i - 1, j)];
+                v[(i, j)] = 0.0;
             }
         }
-        if off <= 1e-30 * total || off == 0.0 {
-            break;
-        }
-        for q in 1..n {
-            for p in 0..q {
-                let apq = a[(p, q)];
-                if apq == 0.0 {
-                    continue;
+        d[i] = h;
+    }
+    // Accumulate the transformations.
+    for i in 0..n - 1 {
+        v[(n - 1, i)] = v[(i, i)];
+        v[(i, i)] = 1.0;
+        let h = d[i + 1];
+        if h != 0.0 {
+            for k in 0..=i {
+                d[k] = v[(k, i + 1)] / h;
+            }
+            for j in 0..=i {
+                let mut g = 0.0;
+                for k in 0..=i {
+                    g += v[(k, i + 1)] * v[(k, j)];
                 }
-                // The rotation in the (p, q) plane that zeroes a_pq (Numerical Recipes §11.1).
-                let theta = (a[(q, q)] - a[(p, p)]) / (2.0 * apq);
-                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
-                let c = 1.0 / (t * t + 1.0).sqrt();
-                let s = t * c;
-                for k in 0..n {
-                    let (akp, akq) = (a[(k, p)], a[(k, q)]);
-                    a[(k, p)] = c * akp - s * akq;
-                    a[(k, q)] = s * akp + c * akq;
-                }
-                for k in 0..n {
-                    let (apk, aqk) = (a[(p, k)], a[(q, k)]);
-                    a[(p, k)] = c * apk - s * aqk;
-                    a[(q, k)] = s * apk + c * aqk;
-                }
-                for k in 0..n {
-                    let (vkp, vkq) = (vectors[(k, p)], vectors[(k, q)]);
-                    vectors[(k, p)] = c * vkp - s * vkq;
-                    vectors[(k, q)] = s * vkp + c * vkq;
+                for k in 0..=i {
+                    v[(k, j)] -= g * d[k];
                 }
             }
+        }
+        for k in 0..=i {
+            v[(k, i + 1)] = 0.0;
         }
     }
-    for (i, v) in values.iter_mut().enumerate() {
-        *v = a[(i, i)];
+    for j in 0..n {
+        d[j] = v[(n - 1, j)];
+        v[(n - 1, j)] = 0.0;
+    }
+    v[(n - 1, n - 1)] = 1.0;
+    e[0] = 0.0;
+}
+
+/// The implicit QL iteration on the tridiagonal `(d, e)` from [`tridiagonalize`] (JAMA's
+/// `tql2`): eigenvalues into `d`, the rotations applied to `v`'s columns. At most 60
+/// iterations per eigenvalue (about 2 on average).
+#[allow(clippy::many_single_char_names)]
+fn tridiagonal_ql(v: &mut DMatrix<f64>, d: &mut [f64], e: &mut [f64]) {
+    let n = d.len();
+    for i in 1..n {
+        e[i - 1] = e[i];
+    }
+    e[n - 1] = 0.0;
+    let mut f = 0.0;
+    let mut tst1: f64 = 0.0;
+    let eps = f64::EPSILON;
+    for l in 0..n {
+        tst1 = tst1.max(d[l].abs() + e[l].abs());
+        // e[n − 1] is 0, so this stops by n − 1.
+        let mut m = l;
+        while m + 1 < n && e[m].abs() > eps * tst1 {
+            m += 1;
+        }
+        if m > l {
+            for _ in 0..60 {
+                let g = d[l];
+                let mut p = (d[l + 1] - g) / (2.0 * e[l]);
+                let mut r = hypot(p, 1.0);
+                if p < 0.0 {
+                    r = -r;
+                }
+                d[l] = e[l] / (p + r);
+                d[l + 1] = e[l] * (p + r);
+                let dl1 = d[l + 1];
+                let h = g - d[l];
+                for x in &mut d[l + 2..] {
+                    *x -= h;
+                }
+                f += h;
+                p = d[m];
+                let (mut c, mut c2, mut c3) = (1.0, 1.0, 1.0);
+                let el1 = e[l + 1];
+                let (mut s, mut s2) = (0.0, 0.0);
+                for i in (l..m).rev() {
+                    c3 = c2;
+                    c2 = c;
+                    s2 = s;
+                    let g = c * e[i];
+                    let h = c * p;
+                    r = hypot(p, e[i]);
+                    e[i + 1] = s * r;
+                    s = e[i] / r;
+                    c = p / r;
+                    p = c * d[i] - s * g;
+                    d[i + 1] = h + s * (c * g + s * d[i]);
+                    for k in 0..n {
+                        let h = v[(k, i + 1)];
+                        v[(k, i + 1)] = s * v[(k, i)] + c * h;
+                        v[(k, i)] = c * v[(k, i)] - s * h;
+                    }
+                }
+                p = -s * s2 * c3 * el1 * e[l] / dl1;
+                e[l] = s * p;
+                d[l] = c * p;
+                if e[l].abs() <= eps * tst1 {
+                    break;
+                }
+            }
+        }
+        d[l] += f;
+        e[l] = 0.0;
+    }
+}
+
+/// `√(a² + b²)`: the plain formula where it neither overflows nor underflows (libm's
+/// careful `hypot` was a fifth of the decomposition's time), `f64::hypot` elsewhere.
+#[inline]
+fn hypot(a: f64, b: f64) -> f64 {
+    let s = a * a + b * b;
+    if s.is_finite() && s > 1e-290 {
+        s.sqrt()
+    } else {
+        a.hypot(b)
     }
 }
 
@@ -158,10 +309,10 @@ mod tests {
     use proptest::prelude::*;
 
     proptest! {
-        /// The Jacobi decomposition reconstructs the matrix and matches nalgebra's
-        /// eigenvalues.
+        /// The in-place decomposition reconstructs the matrix, has orthonormal vectors and
+        /// matches nalgebra's eigenvalues (also for low-rank Gram-like matrices, the MDS case).
         #[test]
-        fn jacobi_matches_nalgebra(n in 1usize..16, seed in any::<u64>()) {
+        fn eigen_matches_nalgebra(n in 1usize..20, seed in any::<u64>(), rank in 0usize..4) {
             let mut x = seed | 1;
             let mut next = || {
                 x ^= x << 13;
@@ -170,7 +321,12 @@ mod tests {
                 (x >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
             };
             let b = DMatrix::from_fn(n, n, |_, _| next());
-            let a = &b + b.transpose();
+            let a = if rank == 0 {
+                &b + b.transpose()
+            } else {
+                let c = b.columns(0, rank.min(n)).into_owned();
+                &c * c.transpose()
+            };
             let mut work = a.clone();
             let mut v = DMatrix::zeros(n, n);
             let mut values = vec![0.0; n];
