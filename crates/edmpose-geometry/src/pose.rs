@@ -92,15 +92,38 @@ pub fn solve_pnp(
     // few points for a well-conditioned closed form (4–5 points can have several solutions).
     let good = best.is_some_and(|b| b.rms_px < 0.02 * intrinsics.fx.max(intrinsics.fy));
     if !good || points_in_base.len() < 6 {
-        for start in rotation_starts(points_in_base, &normalized, &centroid) {
-            consider(&mut best, start, 100);
+        // Every start a few steps, then the most promising few to convergence: most of the
+        // 24 starts fall into the same few basins, and the few steps tell them apart.
+        let mut scout = [(f64::INFINITY, Isometry3::identity()); 24];
+        for (s, start) in
+            scout
+                .iter_mut()
+                .zip(rotation_starts(points_in_base, &normalized, &centroid))
+        {
+            let t = refine_pnp(start, points_in_base, pixels, intrinsics, PNP_SCOUT_STEPS);
+            *s = (t.rms_px, t.camera_from_base);
+        }
+        scout.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for (_, start) in scout.iter().take(PNP_SCOUT_KEPT) {
+            consider(&mut best, *start, 100);
         }
     }
     best.ok_or(PoseError::Degenerate)
 }
 
-/// Levenberg–Marquardt on the pixel reprojection error from `initial`, `iterations` steps
-/// (left-multiplied twist updates; a step is taken only if it lowers the error).
+/// The multi-start fallback's scouting: every start this many steps, then the best
+/// [`PNP_SCOUT_KEPT`] to convergence.
+const PNP_SCOUT_STEPS: usize = 6;
+const PNP_SCOUT_KEPT: usize = 4;
+
+/// A PnP step this small ends [`refine_pnp`] (a millionth of a pixel for a point a metre
+/// away at a focal length of 1000 px): what remains is rounding.
+pub const PNP_STEP_TOL: f64 = 1e-10;
+
+/// Levenberg–Marquardt on the pixel reprojection error from `initial`, at most `iterations`
+/// steps (left-multiplied twist updates; a step is taken only if it lowers the error), done
+/// once a step moves the pose by less than [`PNP_STEP_TOL`] (radians and metres, in norm) or
+/// no step lowers the error.
 pub fn refine_pnp(
     initial: Isometry3<f64>,
     points_in_base: &[Point3<f64>],
@@ -160,7 +183,7 @@ pub fn refine_pnp(
                 pose = candidate;
                 current = c;
                 lambda = (lambda * 0.3).max(1e-9);
-                improved = true;
+                improved = step.norm() >= PNP_STEP_TOL;
                 break;
             }
             lambda *= 10.0;
