@@ -123,7 +123,7 @@ pub const PNP_STEP_TOL: f64 = 1e-10;
 /// Levenberg–Marquardt on the pixel reprojection error from `initial`, at most `iterations`
 /// steps (left-multiplied twist updates; a step is taken only if it lowers the error), done
 /// once a step moves the pose by less than [`PNP_STEP_TOL`] (radians and metres, in norm) or
-/// no step lowers the error.
+/// lowers the error by less than a part in 1e10, or no step lowers it.
 pub fn refine_pnp(
     initial: Isometry3<f64>,
     points_in_base: &[Point3<f64>],
@@ -180,10 +180,12 @@ pub fn refine_pnp(
             let candidate = twist_exp(&step) * pose;
             let c = cost(&candidate);
             if c < current {
+                // Converged: the step is rounding, or lowers the error by a part in 1e10 (a
+                // ten-thousandth of a pixel's worth on a fit a few pixels off).
+                improved = step.norm() >= PNP_STEP_TOL && current - c > 1e-10 * current;
                 pose = candidate;
                 current = c;
                 lambda = (lambda * 0.3).max(1e-9);
-                improved = step.norm() >= PNP_STEP_TOL;
                 break;
             }
             lambda *= 10.0;
