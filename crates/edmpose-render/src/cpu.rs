@@ -812,9 +812,6 @@ fn raster(
     }
     // Edge k is opposite vertex k; e_k(p) / area is vertex k's barycentric weight.
     let inv_area = 1.0 / area;
-    let edge = |a: usize, b: usize, x: f32, y: f32| -> f32 {
-        (s[b][0] - s[a][0]) * (y - s[a][1]) - (s[b][1] - s[a][1]) * (x - s[a][0])
-    };
     let w = t.width as usize;
     let narrow = (x1 - x0 + 1) * (y1 - y0 + 1) > t.narrow_above;
     let mut slopes = [(0.0f32, 0.0f32, None); 3];
@@ -854,32 +851,116 @@ fn raster(
                 }
             }
         }
-        for x in xs..=xe {
-            let xf = x as f32;
-            let b0 = edge(1, 2, xf, yf) * inv_area;
-            let b1 = edge(2, 0, xf, yf) * inv_area;
-            let b2 = edge(0, 1, xf, yf) * inv_area;
-            if b0 < 0.0 || b1 < 0.0 || b2 < 0.0 {
-                continue;
-            }
-            let iz = b0 * s[0][2] + b1 * s[1][2] + b2 * s[2][2];
-            let px = y as usize * w + x as usize;
-            // Nearer wins; at equal depth the earlier-drawn link (the mesh is ordered by
-            // link), so a layered render keeps what a full render keeps.
-            if !(iz > inv_depth[px] || (iz == inv_depth[px] && link < out.link[px])) {
-                continue;
-            }
-            inv_depth[px] = iz;
-            out.link[px] = link;
-            if t.readback != Readback::Silhouette {
-                let z = 1.0 / iz;
-                out.depth_m[px] = z;
-                if t.readback == Readback::All {
-                    let (p0, p1, p2) = (b0 * s[0][2] * z, b1 * s[1][2] * z, b2 * s[2][2] * z);
-                    out.point_in_link[px] = [0, 1, 2]
-                        .map(|k| p0 * in_link[0][k] + p1 * in_link[1][k] + p2 * in_link[2][k]);
+        let row = y as usize * w;
+        // The edges' row terms, as the per-pixel expression forms them.
+        let r = [
+            (s[2][0] - s[1][0]) * (yf - s[1][1]),
+            (s[0][0] - s[2][0]) * (yf - s[2][1]),
+            (s[1][0] - s[0][0]) * (yf - s[0][1]),
+        ];
+        let mut x = xs;
+        #[cfg(target_arch = "x86_64")]
+        while x + 3 <= xe {
+            // Four pixels at once, each lane the scalar arithmetic below (so the same bits).
+            let (covered, b) = weights4(s, &r, inv_area, x as f32);
+            for lane in 0..4 {
+                if covered & (1 << lane) != 0 {
+                    let bl = [b[0][lane], b[1][lane], b[2][lane]];
+                    write_fragment(
+                        t,
+                        s,
+                        in_link,
+                        link,
+                        row + (x + lane as i64) as usize,
+                        bl,
+                        inv_depth,
+                        out,
+                    );
                 }
             }
+            x += 4;
+        }
+        while x <= xe {
+            let xf = x as f32;
+            let b0 = (r[0] - (s[2][1] - s[1][1]) * (xf - s[1][0])) * inv_area;
+            let b1 = (r[1] - (s[0][1] - s[2][1]) * (xf - s[2][0])) * inv_area;
+            let b2 = (r[2] - (s[1][1] - s[0][1]) * (xf - s[0][0])) * inv_area;
+            if !(b0 < 0.0 || b1 < 0.0 || b2 < 0.0) {
+                write_fragment(
+                    t,
+                    s,
+                    in_link,
+                    link,
+                    row + x as usize,
+                    [b0, b1, b2],
+                    inv_depth,
+                    out,
+                );
+            }
+            x += 1;
+        }
+    }
+}
+
+/// The barycentric weights `e_k · (1/area)` of pixels `x0 .. x0 + 4` on a row (`r`: the
+/// edges' row terms) and the lanes whose three weights are all not negative, with SSE:
+/// every lane the scalar expression `(r_k − d_k·(x − a_k))·(1/area)`.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn weights4(s: &[[f32; 3]; 3], r: &[f32; 3], inv_area: f32, x0: f32) -> (i32, [[f32; 4]; 3]) {
+    use std::arch::x86_64::{
+        _mm_and_ps, _mm_cmpnlt_ps, _mm_movemask_ps, _mm_mul_ps, _mm_set1_ps, _mm_setr_ps,
+        _mm_setzero_ps, _mm_storeu_ps, _mm_sub_ps,
+    };
+    let mut b = [[0.0f32; 4]; 3];
+    // SAFETY: SSE is part of x86_64; the stores write four floats into four-float arrays.
+    unsafe {
+        let xv = _mm_setr_ps(x0, x0 + 1.0, x0 + 2.0, x0 + 3.0);
+        let ia = _mm_set1_ps(inv_area);
+        let zero = _mm_setzero_ps();
+        let mut mask = _mm_cmpnlt_ps(zero, zero);
+        for (k, (a, bb)) in [(1, 2), (2, 0), (0, 1)].into_iter().enumerate() {
+            let d = _mm_set1_ps(s[bb][1] - s[a][1]);
+            let e = _mm_sub_ps(
+                _mm_set1_ps(r[k]),
+                _mm_mul_ps(d, _mm_sub_ps(xv, _mm_set1_ps(s[a][0]))),
+            );
+            let w = _mm_mul_ps(e, ia);
+            mask = _mm_and_ps(mask, _mm_cmpnlt_ps(w, zero));
+            _mm_storeu_ps(b[k].as_mut_ptr(), w);
+        }
+        (_mm_movemask_ps(mask), b)
+    }
+}
+
+/// A covered pixel `px` with barycentric weights `b`: the depth test (nearer wins; at equal
+/// depth the earlier-drawn link, the mesh being ordered by link, so a layered render keeps
+/// what a full render keeps) and the targets' writes.
+#[inline]
+#[allow(clippy::too_many_arguments)]
+fn write_fragment(
+    t: &Target,
+    s: &[[f32; 3]; 3],
+    in_link: &[[f32; 3]; 3],
+    link: u32,
+    px: usize,
+    b: [f32; 3],
+    inv_depth: &mut [f32],
+    out: &mut RenderOutput,
+) {
+    let iz = b[0] * s[0][2] + b[1] * s[1][2] + b[2] * s[2][2];
+    if !(iz > inv_depth[px] || (iz == inv_depth[px] && link < out.link[px])) {
+        return;
+    }
+    inv_depth[px] = iz;
+    out.link[px] = link;
+    if t.readback != Readback::Silhouette {
+        let z = 1.0 / iz;
+        out.depth_m[px] = z;
+        if t.readback == Readback::All {
+            let (p0, p1, p2) = (b[0] * s[0][2] * z, b[1] * s[1][2] * z, b[2] * s[2][2] * z);
+            out.point_in_link[px] =
+                [0, 1, 2].map(|k| p0 * in_link[0][k] + p1 * in_link[1][k] + p2 * in_link[2][k]);
         }
     }
 }
