@@ -863,6 +863,7 @@ fn raster(
         while x + 3 <= xe {
             // Four pixels at once, each lane the scalar arithmetic below (so the same bits).
             let (covered, b) = weights4(s, &r, inv_area, x as f32);
+            #[allow(clippy::needless_range_loop)] // `lane` indexes three arrays and the bits.
             for lane in 0..4 {
                 if covered & (1 << lane) != 0 {
                     let bl = [b[0][lane], b[1][lane], b[2][lane]];
