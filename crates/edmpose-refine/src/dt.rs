@@ -122,51 +122,90 @@ pub fn signed_distance(
     ws.background = background;
 }
 
-/// [`signed_distance`] of the mask `inside` (a predicate on pixel indices, row-major
-/// `width × height`) at the one pixel `(x, y)`, for a few query pixels where a whole transform
-/// would be wasted: exact (the same bits) wherever the distance to the nearest pixel of the
-/// other kind is at most `max_px`; beyond that `+∞` outside the mask and `−∞` inside (callers
-/// clip there). Searches square rings outwards and stops at the first ring that cannot hold a
-/// nearer pixel, so it costs about the squared distance.
-pub fn signed_distance_at(
+/// A binary mask by rows, as the columns where each row changes class: the exact distance
+/// from one pixel to the nearest pixel of the other kind then costs a binary search per row
+/// scanned outwards (about `2d·log w` for distance `d`, where a ring search costs `4d²`).
+/// Built once per mask into buffers kept across masks.
+#[derive(Debug, Clone, Default)]
+pub struct RowRuns {
     width: usize,
     height: usize,
-    x: usize,
-    y: usize,
-    max_px: usize,
-    inside: impl Fn(usize) -> bool,
-) -> f64 {
-    let m = inside(y * width + x);
-    let (xi, yi, w, h) = (x as i64, y as i64, width as i64, height as i64);
-    let mut best = u64::MAX;
-    let probe = |px: i64, py: i64, best: &mut u64| {
-        if px >= 0 && py >= 0 && px < w && py < h && inside((py * w + px) as usize) != m {
-            let d2 = ((px - xi).pow(2) + (py - yi).pow(2)) as u64;
-            *best = (*best).min(d2);
+    /// Per row: whether its first pixel is inside.
+    first: Vec<bool>,
+    /// Per row `y`: its changes are `changes[offsets[y] .. offsets[y + 1]]`.
+    offsets: Vec<usize>,
+    /// Columns `x` whose pixel differs from pixel `x − 1`, row by row, ascending.
+    changes: Vec<u32>,
+}
+
+impl RowRuns {
+    /// The runs of the `width × height` mask `inside` (a predicate on row-major indices).
+    pub fn build(&mut self, width: usize, height: usize, inside: impl Fn(usize) -> bool) {
+        self.width = width;
+        self.height = height;
+        self.first.clear();
+        self.offsets.clear();
+        self.changes.clear();
+        for y in 0..height {
+            self.offsets.push(self.changes.len());
+            let row = y * width;
+            let mut prev = inside(row);
+            self.first.push(prev);
+            for x in 1..width {
+                let cur = inside(row + x);
+                if cur != prev {
+                    self.changes.push(x as u32);
+                    prev = cur;
+                }
+            }
         }
-    };
-    for r in 1..=max_px as i64 {
-        // Every pixel of ring r is at least r away.
-        if (r * r) as u64 >= best || (xi - r < 0 && yi - r < 0 && xi + r >= w && yi + r >= h) {
-            break;
+        self.offsets.push(self.changes.len());
+    }
+
+    /// Whether `(x, y)` is inside, and the distance in row `y` from column `x` to the
+    /// nearest pixel of the other kind than `m` (0 if `(x, y)` is not of kind `m`).
+    fn row_distance(&self, x: usize, y: usize, m: bool) -> Option<u64> {
+        let ch = &self.changes[self.offsets[y]..self.offsets[y + 1]];
+        let i = ch.partition_point(|&t| t as usize <= x);
+        if self.first[y] ^ (i % 2 == 1) != m {
+            return Some(0);
         }
-        for px in xi - r..=xi + r {
-            probe(px, yi - r, &mut best);
-            probe(px, yi + r, &mut best);
-        }
-        for py in yi - r + 1..yi + r {
-            probe(xi - r, py, &mut best);
-            probe(xi + r, py, &mut best);
+        let right = ch.get(i).map(|&t| t as u64 - x as u64);
+        let left = (i > 0).then(|| x as u64 + 1 - ch[i - 1] as u64);
+        match (left, right) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
         }
     }
-    if best > (max_px * max_px) as u64 {
-        return if m { f64::NEG_INFINITY } else { f64::INFINITY };
-    }
-    let d = (best as f64).sqrt();
-    if m {
-        0.5 - d
-    } else {
-        d - 0.5
+
+    /// [`signed_distance`] of this mask at the one pixel `(x, y)`, for a few query pixels
+    /// where a whole transform would be wasted: exact (the same bits) wherever the distance to
+    /// the nearest pixel of the other kind is at most `max_px`; beyond that `+∞` outside the
+    /// mask and `−∞` inside (callers clip there).
+    pub fn signed_distance_at(&self, x: usize, y: usize, max_px: usize) -> f64 {
+        let ch = &self.changes[self.offsets[y]..self.offsets[y + 1]];
+        let m = self.first[y] ^ (ch.partition_point(|&t| t as usize <= x) % 2 == 1);
+        let mut best = u64::MAX;
+        for dy in 0..=max_px.min(self.height) {
+            if (dy * dy) as u64 >= best {
+                break;
+            }
+            let rows = [y.checked_sub(dy), (y + dy < self.height).then_some(y + dy)];
+            for yr in rows.into_iter().take(if dy == 0 { 1 } else { 2 }).flatten() {
+                if let Some(dx) = self.row_distance(x, yr, m) {
+                    best = best.min(dx * dx + (dy * dy) as u64);
+                }
+            }
+        }
+        if best > (max_px * max_px) as u64 {
+            return if m { f64::NEG_INFINITY } else { f64::INFINITY };
+        }
+        let d = (best as f64).sqrt();
+        if m {
+            0.5 - d
+        } else {
+            d - 0.5
+        }
     }
 }
 
@@ -175,8 +214,8 @@ mod tests {
     use super::*;
 
     /// The one-pixel query gives the whole transform's value, bit for bit, wherever the
-    /// distance is within its bound, and ±∞ beyond it; also on masks with no pixel of the
-    /// other kind.
+    /// distance is within its bound, and ±∞ beyond it; on a blob with speckle, stripes, and
+    /// masks with no pixel of the other kind.
     #[test]
     fn a_single_pixel_query_matches_the_whole_transform() {
         let (w, h) = (37, 23);
@@ -187,18 +226,23 @@ mod tests {
                     x * x / 90.0 + y * y / 30.0 < 1.0 || (i * 7919) % 61 == 0
                 })
                 .collect(),
+            (0..w * h)
+                .map(|i| (i % w) % 5 < 2 || (i / w) % 7 == 3)
+                .collect(),
             vec![true; w * h],
             vec![false; w * h],
         ];
         let mut ws = DtWorkspace::default();
         let mut full = vec![0.0; w * h];
+        let mut runs = RowRuns::default();
         let mut exact = 0;
         for mask in &masks {
             signed_distance(mask, w, h, &mut ws, &mut full);
+            runs.build(w, h, |i| mask[i]);
             for max in [3, 6, 40] {
                 for y in 0..h {
                     for x in 0..w {
-                        let v = signed_distance_at(w, h, x, y, max, |i| mask[i]);
+                        let v = runs.signed_distance_at(x, y, max);
                         let f = full[y * w + x];
                         let d = if mask[y * w + x] { 0.5 - f } else { f + 0.5 };
                         if d <= max as f64 {

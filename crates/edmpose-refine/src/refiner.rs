@@ -17,7 +17,7 @@ use edmpose_robot::{
 };
 use nalgebra::{DMatrix, DVector, Isometry3, Point3, Vector2, Vector3};
 
-use crate::dt::{signed_distance, signed_distance_at, DtWorkspace};
+use crate::dt::{signed_distance, DtWorkspace, RowRuns};
 
 /// Settings of the refiner.
 #[derive(Debug, Clone)]
@@ -225,6 +225,8 @@ pub struct Refiner {
     /// The image-resolution mask `observed_mask`/`sdt` were computed from.
     last_mask: Vec<bool>,
     last_mask_size: (u32, u32),
+    /// Scratch: a render's rows as runs, for its distance field at the observed contour.
+    runs: RowRuns,
     outputs: Vec<RenderOutput>,
     jac: Vec<Vector3<f64>>,
     /// The unobserved joints, and the joints that are a gauge of the camera pose for the
@@ -564,6 +566,7 @@ impl Refiner {
             },
             last_mask: Vec::new(),
             last_mask_size: (0, 0),
+            runs: RowRuns::default(),
             outputs: (0..BATCH)
                 .map(|_| RenderOutput::new(config.width, config.height))
                 .collect(),
@@ -702,27 +705,37 @@ impl Refiner {
     ///
     /// Only a cost below `bound` matters to the searches (each keeps the lowest so far): the
     /// image→model term is never negative, so when model→image alone reaches `bound`, that
-    /// term (a distance transform of the render) is skipped and model→image returned, which is
-    /// still `>= bound`. The choice is the same as with every term computed.
-    fn symmetric_cost(&self, k: usize, sdt: &[f64], observed_contour: &[usize], bound: f64) -> f64 {
+    /// term is skipped and model→image returned, which is still `>= bound`; and its sum stops
+    /// once it is clearly past `bound`. The choice is the same as with every term computed.
+    fn symmetric_cost(
+        &mut self,
+        k: usize,
+        sdt: &[f64],
+        observed_contour: &[usize],
+        bound: f64,
+    ) -> f64 {
         let (m2i, _) = self.silhouette_cost_on(k, sdt);
         if observed_contour.is_empty() || m2i >= bound {
             return m2i;
         }
-        // The render's signed distance only where it is read, at the observed contour: exact
-        // up to the Huber clip, and any larger value clips the same.
+        // The render's signed distance only where it is read, at the observed contour, from
+        // its rows' runs: exact up to the Huber clip, and any larger value clips the same.
         let out = &self.outputs[k];
         let (w, h) = (out.width as usize, out.height as usize);
+        self.runs.build(w, h, |j| out.link[j] != 0);
         let reach = self.config.clip_px.max(0.0).ceil() as usize + 1;
-        let i2m = observed_contour
-            .iter()
-            .map(|&i| {
-                let d = signed_distance_at(w, h, i % w, i / w, reach, |j| out.link[j] != 0);
-                self.huber(d + CONTOUR_EDGE_PX)
-            })
-            .sum::<f64>()
-            / observed_contour.len() as f64;
-        m2i + i2m
+        let n = observed_contour.len() as f64;
+        let mut sum = 0.0;
+        for (c, &i) in observed_contour.iter().enumerate() {
+            let d = self.runs.signed_distance_at(i % w, i / w, reach);
+            sum += self.huber(d + CONTOUR_EDGE_PX);
+            // The terms are not negative: once the partial sum is clearly past `bound`
+            // (a relative margin far above rounding), the whole is too; stop.
+            if c % 32 == 31 && m2i + sum / n > bound * (1.0 + 1e-12) {
+                return m2i + sum / n;
+            }
+        }
+        m2i + sum / n
     }
 
     /// [`Self::silhouette_cost`] against the signed distances `sdt`.
