@@ -183,11 +183,20 @@ impl From<&PinholeIntrinsics> for Intrinsics {
 }
 
 /// The links that hold still across a batch, rasterized once: what each of the batch's
-/// renders starts from instead of a cleared image.
+/// renders starts from instead of a cleared image; kept, with what it was drawn from, for
+/// the next batches that hold the same links in the same places.
 #[derive(Debug)]
 struct Layer {
     out: RenderOutput,
     inv_depth: Vec<f32>,
+    /// Whether the fields below describe `out`.
+    valid: bool,
+    /// The intrinsics' bits and the targets it was drawn with.
+    key: [u32; 4],
+    readback: Readback,
+    /// Per link: drawn in it, and its `camera_from_link` then.
+    still: Vec<bool>,
+    frames: Vec<Frame>,
 }
 
 /// One thread's per-render scratch, sized once: the camera-frame vertices and their
@@ -278,6 +287,11 @@ impl CpuRasterizer {
             layer: Layer {
                 out: RenderOutput::new(width, height),
                 inv_depth: vec![0.0; (width * height) as usize],
+                valid: false,
+                key: [0; 4],
+                readback: Readback::Silhouette,
+                still: vec![false; num_links],
+                frames: vec![[0.0; 12]; num_links],
             },
             tally: RenderTally::default(),
             mesh,
@@ -337,27 +351,61 @@ impl CpuRasterizer {
         }
         let frames = &self.frames[..n * nl];
         let same = |a: &Frame, b: &Frame| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+        let whole = u64::from(self.mesh.width) * u64::from(self.mesh.height);
+        let key = [k.fx, k.fy, k.cx, k.cy].map(f32::to_bits);
         for l in 0..nl {
             self.still[l] = n >= 2
                 && !self.mesh.link_triangles[l].is_empty()
                 && (1..n).all(|j| same(&frames[j * nl + l], &frames[l]));
-            self.moving[l] = !self.still[l];
         }
-        let whole = u64::from(self.mesh.width) * u64::from(self.mesh.height);
-        let layered = self.still.iter().any(|&s| s);
+        // The layer kept from an earlier batch serves this one if every link drawn in it sits
+        // exactly where it was in every hypothesis, and it holds what this batch holds still
+        // (a search's next batch; a single render, such as a search winner's, over any layer
+        // that fits it).
+        let layer = &self.layer;
+        let reuse = layer.valid
+            && layer.key == key
+            && layer.readback == readback
+            && (n == 1 || layer.still == self.still)
+            && (0..nl).all(|l| {
+                !layer.still[l]
+                    || frames
+                        .chunks_exact(nl)
+                        .all(|f| same(&f[l], &layer.frames[l]))
+            });
+        let layered = if reuse {
+            for l in 0..nl {
+                self.moving[l] = !self.layer.still[l];
+            }
+            true
+        } else {
+            for l in 0..nl {
+                self.moving[l] = !self.still[l];
+            }
+            let fresh = self.still.iter().any(|&s| s);
+            if fresh {
+                self.lane.render_one(
+                    &self.mesh,
+                    &k,
+                    &frames[..nl],
+                    &self.still,
+                    None,
+                    &mut self.layer.out,
+                    readback,
+                );
+                let layer = &mut self.layer;
+                layer.inv_depth.copy_from_slice(&self.lane.inv_depth);
+                layer.still.copy_from_slice(&self.still);
+                layer.frames.copy_from_slice(&frames[..nl]);
+                layer.key = key;
+                layer.readback = readback;
+                layer.valid = true;
+                self.tally.pixels += whole;
+            }
+            fresh
+        };
         if layered {
-            self.lane.render_one(
-                &self.mesh,
-                &k,
-                &frames[..nl],
-                &self.still,
-                None,
-                &mut self.layer.out,
-                readback,
-            );
-            self.layer.inv_depth.copy_from_slice(&self.lane.inv_depth);
             self.tally.partial += n as u64;
-            self.tally.pixels += whole;
             for f in frames.chunks_exact(nl) {
                 self.tally.pixels += self.mesh.drawn_area(f, &self.moving, &k);
             }

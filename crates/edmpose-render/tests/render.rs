@@ -428,6 +428,9 @@ fn layered_renders_equal_full_renders_pixel_for_pixel() {
     let meshes = edmpose_render::simplify_meshes(&load_visual_meshes(&model).unwrap(), 0.15);
     let mut cpu =
         SilhouetteRenderer::with_backend(RenderBackend::Cpu, &model, &meshes, 320, 240, 8).unwrap();
+    // Singles only, so never a layer: every render full.
+    let mut full =
+        SilhouetteRenderer::with_backend(RenderBackend::Cpu, &model, &meshes, 320, 240, 8).unwrap();
     let cam = intrinsics().scaled(320, 240);
     let mut data = KinematicsData::new(&model);
     let fingers = model.held_joints()[0].limits;
@@ -485,12 +488,25 @@ fn layered_renders_equal_full_renders_pixel_for_pixel() {
                 path.display()
             );
             assert!(after.pixels - before.pixels < (n as u64 + 1) * 320 * 240);
+            // The layer is kept for the next batch holding the same links still: the batch
+            // again, now over the kept layer (no new layer: only the moving links' pixels).
+            let mut again: Vec<RenderOutput> =
+                (0..n).map(|_| RenderOutput::new(320, 240)).collect();
+            cpu.render(view, &hyps, &mut again, Readback::All).unwrap();
+            let reused = cpu.tally();
+            assert_eq!(reused.partial - after.partial, n as u64);
+            assert!(reused.pixels - after.pixels < after.pixels - before.pixels);
             for (k, h) in hyps.iter().enumerate() {
                 let mut single = [RenderOutput::new(320, 240)];
-                let t0: RenderTally = cpu.tally();
-                cpu.render(view, std::slice::from_ref(h), &mut single, Readback::All)
+                let t0: RenderTally = full.tally();
+                full.render(view, std::slice::from_ref(h), &mut single, Readback::All)
                     .unwrap();
-                assert_eq!(cpu.tally().full - t0.full, 1);
+                assert_eq!(full.tally().full - t0.full, 1);
+                assert!(
+                    same_bits(&again[k], &single[0]),
+                    "{} hypothesis {k}: the render over the kept layer differs",
+                    path.display()
+                );
                 assert!(single[0].area() > 1000, "{}: nothing drawn", path.display());
                 assert!(
                     same_bits(&layered[k], &single[0]),
