@@ -1,0 +1,183 @@
+//! The refiner's settings, its errors, what it compares against and what it reports, and the
+//! constants its searches share.
+
+use super::*;
+
+/// Settings of the refiner.
+#[derive(Debug, Clone)]
+pub struct RefineConfig {
+    /// Render resolution (the observed mask is box-filtered to it).
+    pub width: u32,
+    pub height: u32,
+    /// Huber threshold of the silhouette residuals, render pixels.
+    pub huber_px: f64,
+    /// Signed distances beyond this (render pixels) count as this much.
+    pub clip_px: f64,
+    /// Keypoint weight relative to the whole silhouette term (1 = equal total weight).
+    pub keypoint_balance: f64,
+    /// Joint-7-style starts: values tried for joints the keypoints do not observe.
+    pub unobserved_starts: usize,
+    /// Magnification of the view of the tip link used to choose the unobserved joints
+    /// (1 = off).
+    pub tip_zoom: f64,
+    /// How each iteration linearises the objective.
+    pub solver: Solver,
+    /// Where the silhouettes are rasterized: `Auto` (default: wgpu on a hardware GPU, else
+    /// the CPU rasterizer), wgpu, or the CPU rasterizer (no driver, no allocation per call).
+    /// Read by whoever opens the [`RenderBackend`].
+    pub renderer: BackendKind,
+    /// Held (off-chain) joints whose value the user knows, by URDF name: fixed at it. Every
+    /// other held joint (the Panda's finger opening) is estimated: a search over its range in
+    /// the tip view, then a parameter of the Gauss–Newton steps.
+    pub known_held: Vec<(String, f64)>,
+}
+
+/// The refiner's linearisation of the objective; both run the same iterations, multi-starts
+/// and damped steps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Solver {
+    /// Gauss–Newton with analytic Jacobians: one full render per iteration.
+    #[default]
+    GaussNewton,
+    /// Central finite differences of the objective (the baseline): `2·(parameters)` renders
+    /// per iteration, batched.
+    FiniteDifference,
+}
+
+impl Solver {
+    /// `gn` or `fd`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "gn" => Some(Self::GaussNewton),
+            "fd" => Some(Self::FiniteDifference),
+            _ => None,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::GaussNewton => "gn",
+            Self::FiniteDifference => "fd",
+        }
+    }
+}
+
+/// The global searches run before the first alignment when the start's keypoints reproject
+/// within this (RMS, pixels), after it otherwise.
+pub(super) const SEARCH_START_RMS_PX: f64 = 5.0;
+
+/// A contour pixel is a silhouette pixel next to the background; the silhouette's edge lies
+/// half a pixel further out. Its residual is the other mask's signed distance (zero on that
+/// mask's boundary, see [`signed_distance`]) at that edge: the pixel's value plus half a
+/// pixel. So an exactly aligned contour costs zero, and one a pixel too wide or too narrow
+/// costs the same ±1.
+pub(super) const CONTOUR_EDGE_PX: f64 = 0.5;
+
+/// Two joint axes count as coincident (a singular configuration) within these.
+pub(super) const SINGULAR_AXIS_SIN: f64 = 0.2;
+pub(super) const SINGULAR_OFFSET_M: f64 = 0.02;
+/// A split along a singular pair must lower the objective by 5 % to be taken.
+pub(super) const SINGULAR_MARGIN: f64 = 0.95;
+
+/// Gauss–Newton iterations on the unobserved joints in the zoomed view of the tip.
+pub(super) const ZOOM_GN_ITERATIONS: usize = 2;
+
+/// Spacing of the tip search's fine candidates around the coarse winner and its half turn.
+pub(super) const FINE_STEP_RAD: f64 = 0.14;
+
+/// Finite-difference probe widths: joints, camera rotation, camera translation.
+pub(super) const FD_JOINT_RAD: f64 = 0.0175;
+pub(super) const FD_ROTATION_RAD: f64 = 0.0087;
+pub(super) const FD_TRANSLATION_M: f64 = 0.005;
+
+impl Default for RefineConfig {
+    fn default() -> Self {
+        Self {
+            width: 320,
+            height: 240,
+            huber_px: 2.0,
+            clip_px: 30.0,
+            keypoint_balance: 1.0,
+            unobserved_starts: 4,
+            tip_zoom: 4.5,
+            solver: Solver::GaussNewton,
+            renderer: BackendKind::Auto,
+            known_held: Vec::new(),
+        }
+    }
+}
+
+/// Errors of the refiner.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum RefineError {
+    #[error(transparent)]
+    Render(#[from] RenderError),
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    #[error("mask has {got} pixels, the image {width}×{height} needs {expected}")]
+    MaskSize {
+        got: usize,
+        expected: usize,
+        width: u32,
+        height: u32,
+    },
+    #[error("mask is empty (no robot pixel)")]
+    EmptyMask,
+    #[error("mask is all robot (no background pixel)")]
+    FullMask,
+    #[error("{what}: {problem}")]
+    Input { what: String, problem: String },
+    #[error(
+        "internal: a refinement candidate has {joint} = {value} outside its limits [{lower}, \
+         {upper}]"
+    )]
+    OutsideLimits {
+        joint: String,
+        value: f64,
+        lower: f64,
+        upper: f64,
+    },
+}
+
+/// What the refiner compares against.
+#[derive(Debug, Clone, Copy)]
+pub struct Observation<'a> {
+    /// Robot mask at the image's resolution (row-major); `None`: keypoints only.
+    pub mask: Option<&'a [bool]>,
+    /// Keypoint pixels in the keypoint map's order.
+    pub pixels: &'a [Option<Vector2<f64>>],
+    pub intrinsics: &'a PinholeIntrinsics,
+    /// Whether `camera_from_base` is calibrated (held fixed).
+    pub camera_known: bool,
+}
+
+/// The result of a refinement.
+#[derive(Debug, Clone)]
+pub struct RefineReport {
+    pub joints: Vec<f64>,
+    /// Held joints' values ([`RobotModel::held_joints`] order): estimated, or as known.
+    pub held: Vec<f64>,
+    pub camera_from_base: Isometry3<f64>,
+    /// Objective before the first iteration, then after each.
+    pub objective: Vec<f64>,
+    pub iou_initial: f64,
+    pub iou_final: f64,
+    /// False when there was no mask and only the keypoints were fitted.
+    pub used_mask: bool,
+}
+
+impl Default for RefineReport {
+    /// An empty report, for [`Refiner::refine_into`] to fill.
+    fn default() -> Self {
+        Self {
+            joints: Vec::new(),
+            held: Vec::new(),
+            camera_from_base: Isometry3::identity(),
+            objective: Vec::new(),
+            iou_initial: f64::NAN,
+            iou_final: f64::NAN,
+            used_mask: false,
+        }
+    }
+}

@@ -1,0 +1,287 @@
+//! What the refiner scores: the robust contour costs (model→image against the observed
+//! distance field, image→model against a render's), the keypoint term, IoU, and the batched
+//! scoring of candidate states that every search shares.
+
+use super::*;
+
+impl Refiner {
+    pub(super) fn huber(&self, s: f64) -> f64 {
+        let a = s.abs().min(self.config.clip_px);
+        let d = self.config.huber_px;
+        if a <= d {
+            0.5 * a * a
+        } else {
+            d * (a - d * 0.5)
+        }
+    }
+
+    pub(super) fn contour(out: &RenderOutput, x: usize, y: usize) -> bool {
+        let (w, h) = (out.width as usize, out.height as usize);
+        let i = y * w + x;
+        if out.link[i] == 0 {
+            return false;
+        }
+        x == 0
+            || y == 0
+            || x + 1 == w
+            || y + 1 == h
+            || out.link[i - 1] == 0
+            || out.link[i + 1] == 0
+            || out.link[i - w] == 0
+            || out.link[i + w] == 0
+    }
+
+    /// Mean silhouette cost over the rendered contour of output `k`, and the contour count.
+    pub(super) fn silhouette_cost(&self, k: usize) -> (f64, usize) {
+        self.silhouette_cost_on(k, &self.sdt)
+    }
+
+    /// Render up to [`BATCH`] `candidates` through `cam` and return the index of the one with
+    /// the lowest [`Self::symmetric_cost`] against `sdt` and `observed_contour`.
+    pub(super) fn best_in_view(
+        &mut self,
+        cam: &PinholeIntrinsics,
+        candidates: &States,
+        sdt: &[f64],
+        observed_contour: &[usize],
+    ) -> Result<usize, RefineError> {
+        let n = candidates.len();
+        let hyps = hypotheses(candidates, 0..n, &self.held);
+        self.renderer.render_checked(
+            &self.model,
+            cam,
+            hyps.as_slice(),
+            &mut self.outputs[..n],
+            Readback::Silhouette,
+        )?;
+        let mut best = (f64::INFINITY, 0usize);
+        for c in 0..n {
+            let cost = self.symmetric_cost(c, sdt, observed_contour, best.0);
+            if cost < best.0 {
+                best = (cost, c);
+            }
+        }
+        Ok(best.1)
+    }
+
+    /// Both directions of contour alignment for output `k`: the mean robust observed signed
+    /// distance over the rendered contour (model→image) plus the mean robust rendered signed
+    /// distance over the observed contour pixels `observed_contour` (image→model: features
+    /// the observation has and the render lacks, such as the side of a nearly symmetric hand).
+    ///
+    /// Only a cost below `bound` matters to the searches (each keeps the lowest so far): the
+    /// image→model term is never negative, so when model→image alone reaches `bound`, that
+    /// term is skipped and model→image returned, which is still `>= bound`; and its sum stops
+    /// once it is clearly past `bound`. The choice is the same as with every term computed.
+    pub(super) fn symmetric_cost(
+        &mut self,
+        k: usize,
+        sdt: &[f64],
+        observed_contour: &[usize],
+        bound: f64,
+    ) -> f64 {
+        let (m2i, _) = self.silhouette_cost_on(k, sdt);
+        if observed_contour.is_empty() || m2i >= bound {
+            return m2i;
+        }
+        // The render's signed distance only where it is read, at the observed contour, from
+        // its rows' runs: exact up to the Huber clip, and any larger value clips the same.
+        let out = &self.outputs[k];
+        let (w, h) = (out.width as usize, out.height as usize);
+        self.runs.build(w, h, |j| out.link[j] != 0);
+        let reach = self.config.clip_px.max(0.0).ceil() as usize + 1;
+        let n = observed_contour.len() as f64;
+        let mut sum = 0.0;
+        for (c, &i) in observed_contour.iter().enumerate() {
+            let d = self.runs.signed_distance_at(i % w, i / w, reach);
+            sum += self.huber(d + CONTOUR_EDGE_PX);
+            // The terms are not negative: once the partial sum is clearly past `bound`
+            // (a relative margin far above rounding), the whole is too; stop.
+            if c % 32 == 31 && m2i + sum / n > bound * (1.0 + 1e-12) {
+                return m2i + sum / n;
+            }
+        }
+        m2i + sum / n
+    }
+
+    /// [`Self::silhouette_cost`] against the signed distances `sdt`.
+    pub(super) fn silhouette_cost_on(&self, k: usize, sdt: &[f64]) -> (f64, usize) {
+        let out = &self.outputs[k];
+        let (w, h) = (out.width as usize, out.height as usize);
+        let (mut sum, mut n) = (0.0, 0usize);
+        for y in 0..h {
+            for x in 0..w {
+                if Self::contour(out, x, y) {
+                    sum += self.huber(sdt[y * w + x] + CONTOUR_EDGE_PX);
+                    n += 1;
+                }
+            }
+        }
+        if n == 0 {
+            (self.huber(self.config.clip_px), 0)
+        } else {
+            (sum / n as f64, n)
+        }
+    }
+
+    pub(super) fn iou(&self, k: usize) -> f64 {
+        let out = &self.outputs[k];
+        let (mut i, mut u) = (0usize, 0usize);
+        for (l, &m) in out.link.iter().zip(&self.observed_mask) {
+            let r = *l != 0;
+            i += (r && m) as usize;
+            u += (r || m) as usize;
+        }
+        if u == 0 {
+            1.0
+        } else {
+            i as f64 / u as f64
+        }
+    }
+
+    pub(super) fn keypoint_cost(
+        &mut self,
+        obs: &Observation,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+    ) -> Result<f64, RefineError> {
+        let kobs = KeypointObservation {
+            keypoint_links: &self.keypoint_links,
+            pixels: obs.pixels,
+            intrinsics: obs.intrinsics,
+        };
+        let r = self.kp_ws[usize::from(!obs.camera_known)].residuals(
+            &self.model,
+            &mut self.data,
+            &kobs,
+            q,
+            pose,
+            &self.kp_fixed,
+        )?;
+        Ok(0.5 * r.norm_squared())
+    }
+
+    /// The objective of each of `states` into `values`, rendered in batches into slots 1..=7
+    /// (slot 0, the current state's full render, is left alone).
+    pub(super) fn objectives_of(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        states: &States,
+        w: Weights,
+        values: &mut Vec<f64>,
+    ) -> Result<(), RefineError> {
+        values.clear();
+        let per = BATCH as usize - 1;
+        for start in (0..states.len()).step_by(per) {
+            let end = (start + per).min(states.len());
+            let hyps = hypotheses(states, start..end, &self.held);
+            self.renderer.render_checked(
+                &self.model,
+                cam,
+                hyps.as_slice(),
+                &mut self.outputs[1..1 + end - start],
+                Readback::Silhouette,
+            )?;
+            for k in start..end {
+                let (s, _) = self.silhouette_cost(1 + k - start);
+                values.push(w.objective(
+                    s,
+                    self.keypoint_cost(obs, states.joints(k), &states.pose(k))?,
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Score `candidates` by their silhouettes in batches (slots 1..=7); if the best beats
+    /// `current`, render it fully into slot 0 and return its objective and index.
+    pub(super) fn best_of(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        candidates: &States,
+        w: Weights,
+        current: f64,
+    ) -> Result<Option<(f64, usize)>, RefineError> {
+        let mut values = std::mem::take(&mut self.values);
+        self.objectives_of(obs, cam, candidates, w, &mut values)?;
+        let best = values
+            .iter()
+            .copied()
+            .enumerate()
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(i, f)| (f, i));
+        self.values = values;
+        let Some((f, idx)) = best else {
+            return Ok(None);
+        };
+        if f >= current {
+            return Ok(None);
+        }
+        let winner =
+            [Hypothesis::new(candidates.joints(idx), candidates.pose(idx)).with_held(&self.held)];
+        self.renderer.render_checked(
+            &self.model,
+            cam,
+            &winner,
+            &mut self.outputs[..1],
+            Readback::All,
+        )?;
+        Ok(Some((f, idx)))
+    }
+
+    /// After a search in a zoomed view: render `candidate` in the full view into slot 0 and
+    /// return its objective if it is no worse than `current`; otherwise (or when it is the
+    /// current state) leave slot 0 showing `current_state` and return `None`.
+    pub(super) fn keep_if_better(
+        &mut self,
+        obs: &Observation,
+        current_state: (&[f64], &Isometry3<f64>),
+        candidate: (&[f64], &Isometry3<f64>),
+        w: Weights,
+        current: f64,
+    ) -> Result<Option<f64>, RefineError> {
+        let held = std::mem::take(&mut self.held);
+        let out =
+            self.keep_if_better_held(obs, current_state, candidate, (&held, &held), w, current);
+        self.held = held;
+        out
+    }
+
+    /// [`Self::keep_if_better`] where the states' held joints differ too (`held`: the
+    /// current's and the candidate's).
+    pub(super) fn keep_if_better_held(
+        &mut self,
+        obs: &Observation,
+        current_state: (&[f64], &Isometry3<f64>),
+        candidate: (&[f64], &Isometry3<f64>),
+        held: (&[f64], &[f64]),
+        w: Weights,
+        current: f64,
+    ) -> Result<Option<f64>, RefineError> {
+        let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
+        let render = |this: &mut Self, (q, p): (&[f64], &Isometry3<f64>), h: &[f64]| {
+            let hyp = [Hypothesis::new(q, *p).with_held(h)];
+            this.renderer.render_checked(
+                &this.model,
+                &cam,
+                &hyp,
+                &mut this.outputs[..1],
+                Readback::All,
+            )
+        };
+        if candidate.0 == current_state.0 && candidate.1 == current_state.1 && held.0 == held.1 {
+            render(self, current_state, held.0)?;
+            return Ok(None);
+        }
+        render(self, candidate, held.1)?;
+        let (sc, _) = self.silhouette_cost(0);
+        let f = w.objective(sc, self.keypoint_cost(obs, candidate.0, candidate.1)?);
+        if f <= current {
+            return Ok(Some(f));
+        }
+        render(self, current_state, held.0)?;
+        Ok(None)
+    }
+}

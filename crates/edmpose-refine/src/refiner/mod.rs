@@ -1,0 +1,787 @@
+//! The refiner: its settings, errors and report, the `Refiner` with its buffers and renderer,
+//! the public refinement calls and the Levenberg–Marquardt loop that schedules the searches.
+
+mod config;
+mod cost;
+mod linearise;
+mod render;
+mod search;
+mod view;
+
+use config::*;
+pub use config::{Observation, RefineConfig, RefineError, RefineReport, Solver};
+pub use render::RenderCount;
+use render::*;
+
+use edmpose_geometry::keypoint_fit::{
+    apply_step_into, damped_step, fit_keypoints_in, FitOptions, FitWorkspace, KeypointObservation,
+};
+use edmpose_geometry::{
+    apply_alias_into, nearest_within_limits, wrap_into_limits, PinholeIntrinsics,
+    StateList as States,
+};
+use edmpose_render::{
+    BackendKind, Hypothesis, Readback, RenderBackend, RenderError, RenderOutput, RenderTally,
+    SilhouetteRenderer,
+};
+use edmpose_robot::{
+    check_held, forward_kinematics, held_point_jacobian, point_jacobian, KinematicsData, LinkMesh,
+    RobotError, RobotModel,
+};
+use nalgebra::{DMatrix, DVector, Isometry3, Point3, Vector2, Vector3};
+
+use crate::dt::{signed_distance, DtWorkspace, RowRuns};
+
+/// Render-and-compare refinement; owns its renderer and buffers.
+pub struct Refiner {
+    renderer: CountingRenderer,
+    model: RobotModel,
+    keypoint_links: Vec<usize>,
+    /// Exact keypoint aliases `(i, i+1, i+2)` to try at the start.
+    aliases: Vec<usize>,
+    /// Joints the keypoints observe (others get multi-starts).
+    observed: Vec<bool>,
+    config: RefineConfig,
+    data: KinematicsData,
+    ws: DtWorkspace,
+    observed_mask: Vec<bool>,
+    sdt: Vec<f64>,
+    /// The observed mask and its signed distances in the zoomed view of the tip.
+    zoom_mask: Vec<bool>,
+    zoom_sdt: Vec<f64>,
+    zoom_contour: Vec<usize>,
+    /// Keypoint residual buffers and the all-fixed options of [`Self::keypoint_cost`].
+    /// Per camera mode (index `usize::from(free pose)`), so alternating calibrated and
+    /// uncalibrated frames resizes nothing: the keypoint residual buffers, the keypoint fit's.
+    kp_ws: [FitWorkspace; 2],
+    kp_fit_ws: [FitWorkspace; 2],
+    kp_fixed: FitOptions,
+    /// The image-resolution mask `observed_mask`/`sdt` were computed from.
+    last_mask: Vec<bool>,
+    last_mask_size: (u32, u32),
+    /// Scratch: a render's rows as runs, for its distance field at the observed contour.
+    runs: RowRuns,
+    outputs: Vec<RenderOutput>,
+    jac: Vec<Vector3<f64>>,
+    /// The unobserved joints, and the joints that are a gauge of the camera pose for the
+    /// keypoints (swept when the camera is unknown), by index.
+    unobserved: Vec<usize>,
+    gauges: Vec<usize>,
+    /// Scratch of a search: its candidates, the states they vary (the estimate and its
+    /// aliases), their objectives; a refinement's trial steps; the tip search's choice.
+    cands: States,
+    bases: States,
+    values: Vec<f64>,
+    trials: States,
+    chosen: Vec<f64>,
+    /// The linear system of an iteration, the damped solve's factor and step, one Jacobian
+    /// row per camera mode; the tip polish's reduced system.
+    /// (Per camera mode, as `kp_ws`.)
+    sys_h: [DMatrix<f64>; 2],
+    sys_g: [DVector<f64>; 2],
+    factor: [DMatrix<f64>; 2],
+    step: [DVector<f64>; 2],
+    rows: [DVector<f64>; 2],
+    tip_h: DMatrix<f64>,
+    tip_g: DVector<f64>,
+    sub_h: DMatrix<f64>,
+    sub_g: DVector<f64>,
+    sub_step: DVector<f64>,
+    sub_factor: DMatrix<f64>,
+    /// Keypoint-fit options: everything free (the GN system), the observed joints free
+    /// (refinement without a mask).
+    kp_all_free: FitOptions,
+    kp_observed: FitOptions,
+    all_joints: Vec<usize>,
+    /// Held joints: the current values every render uses, which are known (fixed), the
+    /// estimated ones by index, their point Jacobian, the GN trials' and the held search's
+    /// values (flat, `held.len()` per entry).
+    held: Vec<f64>,
+    held_known: Vec<Option<f64>>,
+    held_free: Vec<usize>,
+    held_jac: Vec<Vector3<f64>>,
+    trial_held: Vec<f64>,
+    held_cands: Vec<f64>,
+    held_best: Vec<f64>,
+    /// The start brought inside the limits.
+    start_q: Vec<f64>,
+    /// The zoomed view `zoom_mask`, `zoom_sdt` and `zoom_contour` hold (none after a new
+    /// mask): the held and tip searches look at the same tip point and reuse them.
+    zoom_key: Option<PinholeIntrinsics>,
+}
+
+impl std::fmt::Debug for Refiner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Refiner")
+            .field("renderer", &self.renderer)
+            .finish()
+    }
+}
+
+/// The objective's weights: the silhouette term's scale (the start's contour size) and the
+/// keypoint term's.
+#[derive(Debug, Clone, Copy)]
+struct Weights {
+    n_ref: f64,
+    kp_weight: f64,
+}
+
+impl Weights {
+    /// For a start whose render has `contour` contour pixels and `n_kp` present keypoints:
+    /// the keypoint term gets `balance` times the silhouette term's total weight.
+    fn new(contour: usize, balance: f64, n_kp: usize) -> Self {
+        let n_ref = contour.max(50) as f64;
+        Self {
+            n_ref,
+            kp_weight: balance * n_ref / (2.0 * n_kp as f64),
+        }
+    }
+
+    /// The objective from a mean silhouette cost and a keypoint cost.
+    fn objective(&self, silhouette_mean: f64, keypoint_cost: f64) -> f64 {
+        self.n_ref * silhouette_mean + self.kp_weight * keypoint_cost
+    }
+}
+
+/// A refinement's start: the render camera, the weights and the objective there.
+struct Start {
+    cam: PinholeIntrinsics,
+    w: Weights,
+    objective: f64,
+}
+
+impl Refiner {
+    /// Build a refiner over `meshes` (use simplified ones), for a robot whose keypoints are
+    /// `keypoint_links`, with the initializer's `aliases`, `observed` and `gauge` joints.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        backend: RenderBackend,
+        model: &RobotModel,
+        meshes: &[LinkMesh],
+        keypoint_links: Vec<usize>,
+        aliases: Vec<usize>,
+        observed: Vec<bool>,
+        gauge: Vec<bool>,
+        config: RefineConfig,
+    ) -> Result<Self, RefineError> {
+        let n = (config.width * config.height) as usize;
+        if config.width < 16 || config.height < 16 {
+            return Err(RefineError::Input {
+                what: "refine resolution".into(),
+                problem: format!(
+                    "{}×{} is too small (at least 16×16)",
+                    config.width, config.height
+                ),
+            });
+        }
+        let dof = model.dof();
+        if keypoint_links.iter().any(|&l| l >= model.links().len())
+            || aliases.iter().any(|&a| a + 2 >= dof)
+            || observed.len() != dof
+            || gauge.len() != dof
+        {
+            return Err(RefineError::Input {
+                what: "refiner set-up".into(),
+                problem: format!(
+                    "{} keypoint links, aliases {aliases:?}, {} observed and {} gauge flags do \
+                     not fit a {dof}-joint robot with {} links",
+                    keypoint_links.len(),
+                    observed.len(),
+                    gauge.len(),
+                    model.links().len()
+                ),
+            });
+        }
+        let renderer = SilhouetteRenderer::with_backend(
+            backend,
+            model,
+            meshes,
+            config.width,
+            config.height,
+            BATCH,
+        )?;
+        let nh = model.held_joints().len();
+        let mut held_known = vec![None; nh];
+        for (name, value) in &config.known_held {
+            let Some(k) = model.held_index(name) else {
+                return Err(RobotError::UnknownHeldJoint {
+                    joint: name.clone(),
+                }
+                .into());
+            };
+            let h = &model.held_joints()[k];
+            if !value.is_finite() || !h.limits.contains(*value) {
+                return Err(RefineError::Input {
+                    what: format!("held joint {name}"),
+                    problem: format!(
+                        "value {value} is outside its range [{}, {}]",
+                        h.limits.lower_rad, h.limits.upper_rad
+                    ),
+                });
+            }
+            held_known[k] = Some(*value);
+        }
+        let held_free: Vec<usize> = (0..nh).filter(|&k| held_known[k].is_none()).collect();
+        let m = held_free.len();
+        let cols = dof + 6 + m;
+        Ok(Self {
+            held: model.held_defaults(),
+            held_jac: vec![Vector3::zeros(); nh],
+            trial_held: Vec::with_capacity(3 * nh),
+            held_cands: Vec::with_capacity(BATCH as usize * nh),
+            held_best: Vec::with_capacity(nh),
+            start_q: Vec::with_capacity(dof),
+            zoom_key: None,
+            held_known,
+            held_free,
+            unobserved: (0..dof).filter(|&i| !observed[i]).collect(),
+            gauges: (0..dof).filter(|&i| gauge[i]).collect(),
+            cands: States::default(),
+            bases: States::default(),
+            values: Vec::new(),
+            trials: States::default(),
+            chosen: vec![0.0; dof],
+            sys_h: [DMatrix::zeros(dof + m, dof + m), DMatrix::zeros(cols, cols)],
+            sys_g: [DVector::zeros(dof + m), DVector::zeros(cols)],
+            factor: [DMatrix::zeros(dof + m, dof + m), DMatrix::zeros(cols, cols)],
+            step: [DVector::zeros(dof + m), DVector::zeros(cols)],
+            rows: [DVector::zeros(dof + m), DVector::zeros(cols)],
+            tip_h: DMatrix::zeros(0, 0),
+            tip_g: DVector::zeros(0),
+            sub_h: DMatrix::zeros(0, 0),
+            sub_g: DVector::zeros(0),
+            sub_step: DVector::zeros(0),
+            sub_factor: DMatrix::zeros(0, 0),
+            kp_all_free: FitOptions {
+                free_joints: vec![true; dof],
+                free_pose: false,
+                iterations: 0,
+            },
+            kp_observed: FitOptions {
+                free_joints: observed.clone(),
+                free_pose: false,
+                iterations: 1,
+            },
+            all_joints: (0..dof).collect(),
+            renderer: CountingRenderer::new(renderer),
+            data: KinematicsData::new(model),
+            jac: vec![Vector3::zeros(); model.dof()],
+            model: model.clone(),
+            keypoint_links,
+            aliases,
+            observed,
+            ws: DtWorkspace::default(),
+            observed_mask: vec![false; n],
+            sdt: vec![0.0; n],
+            zoom_mask: vec![false; n],
+            zoom_sdt: vec![0.0; n],
+            zoom_contour: Vec::new(),
+            kp_ws: Default::default(),
+            kp_fit_ws: Default::default(),
+            kp_fixed: FitOptions {
+                free_joints: vec![false; model.dof()],
+                free_pose: false,
+                iterations: 0,
+            },
+            last_mask: Vec::new(),
+            last_mask_size: (0, 0),
+            runs: RowRuns::default(),
+            outputs: (0..BATCH)
+                .map(|_| RenderOutput::new(config.width, config.height))
+                .collect(),
+            config,
+        })
+    }
+
+    pub fn adapter(&self) -> String {
+        self.renderer.adapter()
+    }
+
+    /// The renders made since the last [`Self::reset_render_count`] (or since built).
+    pub fn render_count(&self) -> RenderCount {
+        self.renderer.count()
+    }
+
+    /// Start counting renders afresh.
+    pub fn reset_render_count(&mut self) {
+        self.renderer.reset();
+    }
+
+    /// Refine from `q0`, `pose0` for exactly `iterations` iterations, with the global
+    /// searches (aliases, unobserved joints, the joint-1 gauge) after the first.
+    pub fn refine(
+        &mut self,
+        obs: &Observation,
+        q0: &[f64],
+        pose0: &Isometry3<f64>,
+        iterations: usize,
+    ) -> Result<RefineReport, RefineError> {
+        let mut report = RefineReport::default();
+        self.refine_with(obs, q0, pose0, &[], iterations, true, &mut report)?;
+        Ok(report)
+    }
+
+    /// [`Self::refine`] into `report`, reusing its buffers: after the first call with a given
+    /// robot, image and camera mode, a refinement allocates nothing.
+    pub fn refine_into(
+        &mut self,
+        obs: &Observation,
+        q0: &[f64],
+        pose0: &Isometry3<f64>,
+        iterations: usize,
+        report: &mut RefineReport,
+    ) -> Result<(), RefineError> {
+        self.refine_with(obs, q0, pose0, &[], iterations, true, report)
+    }
+
+    /// The refinement objective of each of the `count` starts `start(0..count)` against the
+    /// observation, rendered in batches, with the weights the refinement of the first would
+    /// use, into `out` (one per start): to choose where to refine from among the
+    /// initializer's hypotheses. Without a mask, the keypoint term alone. The states are
+    /// scored as given (the refinement itself brings a start inside the limits).
+    pub fn score_starts<'a>(
+        &mut self,
+        obs: &Observation,
+        count: usize,
+        start: impl Fn(usize) -> Hypothesis<'a>,
+        out: &mut Vec<f64>,
+    ) -> Result<(), RefineError> {
+        out.clear();
+        let Some(mask) = obs.mask else {
+            for k in 0..count {
+                let h = start(k);
+                out.push(self.keypoint_cost(obs, h.joints, &h.camera_from_base)?);
+            }
+            return Ok(());
+        };
+        self.set_mask(mask, obs.intrinsics)?;
+        self.reset_held();
+        let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
+        let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
+        let mut weights: Option<Weights> = None;
+        for first in (0..count).step_by(BATCH as usize) {
+            let end = (first + BATCH as usize).min(count);
+            let mut kp = [0.0; BATCH as usize];
+            for k in first..end {
+                let h = start(k);
+                self.model.check_joints(h.joints)?;
+                kp[k - first] = self.keypoint_cost(obs, h.joints, &h.camera_from_base)?;
+            }
+            let mut batch = Batch::default();
+            for k in first..end {
+                batch.push(start(k).with_held(&self.held));
+            }
+            self.renderer.render(
+                &cam,
+                batch.as_slice(),
+                &mut self.outputs[..end - first],
+                Readback::Silhouette,
+            )?;
+            for (k, kp_cost) in kp.iter().enumerate().take(end - first) {
+                let (s, n_c) = self.silhouette_cost(k);
+                let balance = self.config.keypoint_balance;
+                let w = *weights.get_or_insert_with(|| Weights::new(n_c, balance, n_kp));
+                out.push(w.objective(s, *kp_cost));
+            }
+        }
+        Ok(())
+    }
+
+    /// The gradient of the refinement objective at (`q`, `pose`) as `solver` sees it:
+    /// analytic (Gauss–Newton's `Jᵀ W r`) or by central differences; joints first, then the
+    /// camera twist `(ω, v)` when the camera is unknown. For checks and diagnostics: the two
+    /// agree where the analytic silhouette Jacobian is right.
+    pub fn objective_gradient(
+        &mut self,
+        obs: &Observation,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        solver: Solver,
+    ) -> Result<Vec<f64>, RefineError> {
+        self.model.check_joints(q)?;
+        self.check_observation(obs)?;
+        self.reset_held();
+        let mask = obs.mask.ok_or(RefineError::EmptyMask)?;
+        let Start {
+            cam,
+            w,
+            objective: f0,
+        } = self.begin(obs, mask, q, pose)?;
+        match solver {
+            Solver::GaussNewton => self.gn_system(obs, &cam, q, pose, w)?,
+            Solver::FiniteDifference => self.fd_system(obs, &cam, q, pose, w, f0)?,
+        };
+        // Joints and camera (the held joints' entries, which only Gauss–Newton has, left out).
+        let cols = q.len() + if obs.camera_known { 0 } else { 6 };
+        Ok(self.sys_g[usize::from(!obs.camera_known)]
+            .iter()
+            .take(cols)
+            .copied()
+            .collect())
+    }
+
+    /// Take the mask, render the start fully into slot 0 and fix the weights: keypoints
+    /// (full-resolution pixels) against the silhouette's mean cost, scaled by the start's
+    /// contour size.
+    fn begin(
+        &mut self,
+        obs: &Observation,
+        mask: &[bool],
+        q: &[f64],
+        pose: &Isometry3<f64>,
+    ) -> Result<Start, RefineError> {
+        self.set_mask(mask, obs.intrinsics)?;
+        let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
+        let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
+        let hyp = [Hypothesis::new(q, *pose).with_held(&self.held)];
+        self.renderer.render_checked(
+            &self.model,
+            &cam,
+            &hyp,
+            &mut self.outputs[..1],
+            Readback::All,
+        )?;
+        let (s0, n_c) = self.silhouette_cost(0);
+        let w = Weights::new(n_c, self.config.keypoint_balance, n_kp);
+        let objective = w.objective(s0, self.keypoint_cost(obs, q, pose)?);
+        Ok(Start { cam, w, objective })
+    }
+
+    /// Local refinement only (no global searches): for tracking, where the start is the
+    /// previous frame's estimate (joints, camera, and held joints `held0`: empty for their
+    /// defaults) and already in the right basin.
+    pub fn refine_local(
+        &mut self,
+        obs: &Observation,
+        q0: &[f64],
+        pose0: &Isometry3<f64>,
+        held0: &[f64],
+        iterations: usize,
+    ) -> Result<RefineReport, RefineError> {
+        let mut report = RefineReport::default();
+        self.refine_with(obs, q0, pose0, held0, iterations, false, &mut report)?;
+        Ok(report)
+    }
+
+    /// [`Self::refine_local`] into `report`, reusing its buffers (no allocation once warm).
+    pub fn refine_local_into(
+        &mut self,
+        obs: &Observation,
+        q0: &[f64],
+        pose0: &Isometry3<f64>,
+        held0: &[f64],
+        iterations: usize,
+        report: &mut RefineReport,
+    ) -> Result<(), RefineError> {
+        self.refine_with(obs, q0, pose0, held0, iterations, false, report)
+    }
+
+    /// The held joints at their start: the known values, the others at `held0` (empty: their
+    /// defaults).
+    fn reset_held_to(&mut self, held0: &[f64]) -> Result<(), RefineError> {
+        if !held0.is_empty() {
+            check_held(&self.model, held0)?;
+        }
+        for (k, h) in self.model.held_joints().iter().enumerate() {
+            self.held[k] = match self.held_known[k] {
+                Some(v) => v,
+                None if held0.is_empty() => h.default,
+                None => h.limits.clamp(held0[k]),
+            };
+        }
+        self.data.held.copy_from_slice(&self.held);
+        Ok(())
+    }
+
+    /// [`Self::reset_held_to`] the defaults.
+    fn reset_held(&mut self) {
+        self.reset_held_to(&[]).expect("no values to check");
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn refine_with(
+        &mut self,
+        obs: &Observation,
+        q0: &[f64],
+        pose0: &Isometry3<f64>,
+        held0: &[f64],
+        iterations: usize,
+        global: bool,
+        report: &mut RefineReport,
+    ) -> Result<(), RefineError> {
+        self.model.check_joints(q0)?;
+        self.check_observation(obs)?;
+        self.reset_held_to(held0)?;
+        // A start outside the limits (a perturbed or predicted configuration) is brought
+        // inside first: the refinement only visits configurations the robot can take.
+        let mut start = std::mem::take(&mut self.start_q);
+        start.clear();
+        start.extend(
+            q0.iter()
+                .zip(self.model.joints())
+                .map(|(v, j)| j.limits.clamp(*v)),
+        );
+        let out = self.refine_clamped(obs, &start, pose0, iterations, global, report);
+        self.start_q = start;
+        out
+    }
+
+    fn refine_clamped(
+        &mut self,
+        obs: &Observation,
+        q0: &[f64],
+        pose0: &Isometry3<f64>,
+        iterations: usize,
+        global: bool,
+        report: &mut RefineReport,
+    ) -> Result<(), RefineError> {
+        report.held.clear();
+        report.held.extend_from_slice(&self.held);
+        let Some(mask) = obs.mask else {
+            return self.keypoints_only(obs, q0, pose0, iterations, report);
+        };
+        let Start {
+            cam,
+            w,
+            objective: f0,
+        } = self.begin(obs, mask, q0, pose0)?;
+        let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
+        let iou_initial = self.iou(0);
+        let RefineReport {
+            joints: q,
+            objective,
+            ..
+        } = report;
+        q.clear();
+        q.extend_from_slice(q0);
+        let mut pose = *pose0;
+        let mut current = f0;
+        objective.clear();
+        objective.push(current);
+        let mut mu = 1e-2;
+        // Where the final state's silhouette is: slot 0, or the last accepted trial's slot.
+        let mut final_slot = 0;
+        let free_pose = !obs.camera_known;
+        let n = q.len();
+        // The global searches over what keypoints cannot tell (gauge, singular splits, aliases,
+        // unobserved joints) run first, before an alignment biases the comparison towards the
+        // start; the tip search after one alignment (its zoomed view is centred on the
+        // current tip, which must be in place), or first too when there is one iteration.
+        // A start whose keypoints are off (a perturbed or random start, not the initializer's
+        // fit) is aligned once before any search: raw candidates compare fairly only once the
+        // keypoints are in place.
+        let start_rms_px = (self.keypoint_cost(obs, q0, pose0)? / n_kp as f64).sqrt();
+        let first = usize::from(start_rms_px > SEARCH_START_RMS_PX && iterations >= 2);
+        let (restart_at, tip_at) = if global {
+            (first, (first + 1).min(iterations.saturating_sub(1)))
+        } else {
+            (usize::MAX, usize::MAX)
+        };
+        for it in 0..iterations {
+            if it == restart_at && !obs.camera_known && !self.gauges.is_empty() {
+                self.gauge_sweep(obs, &cam, q, &mut pose, w, &mut current)?;
+                self.gauge_fine(obs, mask, q, &mut pose, w, &mut current)?;
+            }
+            if it == restart_at {
+                self.singular_sweep(obs, &cam, q, &pose, w, &mut current)?;
+                self.multi_start(obs, &cam, q, &mut pose, w, &mut current)?;
+            }
+            if it == tip_at {
+                // The hand's turn is judged with the fingers as open as they look, and the
+                // opening again with the hand turned right.
+                self.held_search(obs, mask, q, &pose, w, &mut current)?;
+                self.tip_search(obs, mask, q, &pose, w, &mut current)?;
+                self.held_search(obs, mask, q, &pose, w, &mut current)?;
+            }
+            // Linearise at the current render (slot 0).
+            match self.config.solver {
+                Solver::GaussNewton => self.gn_system(obs, &cam, q, &pose, w)?,
+                Solver::FiniteDifference => self.fd_system(obs, &cam, q, &pose, w, current)?,
+            }
+            // Three damped steps, rendered in one batch.
+            let mus = [mu * 0.1, mu, mu * 10.0];
+            let mut trials = std::mem::take(&mut self.trials);
+            trials.reset(n);
+            self.trial_held.clear();
+            for m in mus {
+                let slot = usize::from(free_pose);
+                if !damped_step(
+                    &mut self.factor[slot],
+                    &self.sys_h[slot],
+                    &self.sys_g[slot],
+                    m,
+                    1e-6,
+                    &mut self.step[slot],
+                ) {
+                    self.step[slot].fill(0.0);
+                }
+                let t = trials.push(q, pose);
+                let p = apply_step_into(
+                    &self.model,
+                    q,
+                    &pose,
+                    &self.all_joints,
+                    free_pose,
+                    &self.step[slot],
+                    t,
+                );
+                *trials.pose_mut(trials.len() - 1) = p;
+                // The held joints' part of the step (after the pose's), inside their range.
+                let first_held = n + if free_pose { 6 } else { 0 };
+                let nh = self.held.len();
+                let base = self.trial_held.len();
+                self.trial_held.extend_from_slice(&self.held);
+                if self.step[slot].len() == first_held + self.held_free.len() {
+                    for (a, &k) in self.held_free.iter().enumerate() {
+                        let l = self.model.held_joints()[k].limits;
+                        self.trial_held[base + k] =
+                            l.clamp(self.held[k] + self.step[slot][first_held + a]);
+                    }
+                }
+                debug_assert_eq!(self.trial_held.len(), base + nh);
+            }
+            let nh = self.held.len();
+            let mut hyps = Batch::default();
+            for t in 0..3 {
+                hyps.push(
+                    Hypothesis::new(trials.joints(t), trials.pose(t))
+                        .with_held(&self.trial_held[t * nh..(t + 1) * nh]),
+                );
+            }
+            self.renderer.render_checked(
+                &self.model,
+                &cam,
+                hyps.as_slice(),
+                &mut self.outputs[1..4],
+                Readback::Silhouette,
+            )?;
+            let mut best: Option<(f64, usize)> = None;
+            for t in 0..3 {
+                let (s, _) = self.silhouette_cost(1 + t);
+                let f = w.objective(
+                    s,
+                    self.keypoint_cost(obs, trials.joints(t), &trials.pose(t))?,
+                );
+                if f < current && best.is_none_or(|(b, _)| f < b) {
+                    best = Some((f, t));
+                }
+            }
+            match best {
+                Some((f, t)) => {
+                    q.copy_from_slice(trials.joints(t));
+                    pose = trials.pose(t);
+                    self.held
+                        .copy_from_slice(&self.trial_held[t * nh..(t + 1) * nh]);
+                    self.data.held.copy_from_slice(&self.held);
+                    current = f;
+                    if it + 1 < iterations {
+                        // The next linearisation needs the surface points: render the step
+                        // fully.
+                        let accepted = [Hypothesis::new(q, pose).with_held(&self.held)];
+                        self.renderer.render_checked(
+                            &self.model,
+                            &cam,
+                            &accepted,
+                            &mut self.outputs[..1],
+                            Readback::All,
+                        )?;
+                    } else {
+                        // The last step: its silhouette (slot 1 + t) is all the IoU needs.
+                        final_slot = 1 + t;
+                    }
+                    mu = mus[t].clamp(1e-6, 1e6);
+                }
+                None => mu = (mu * 100.0).min(1e6),
+            }
+            self.trials = trials;
+            objective.push(current);
+        }
+        report.iou_final = self.iou(final_slot);
+        report.held.clear();
+        report.held.extend_from_slice(&self.held);
+        report.camera_from_base = pose;
+        report.iou_initial = iou_initial;
+        report.used_mask = true;
+        Ok(())
+    }
+
+    /// The observation fits this robot: one pixel slot per keypoint, finite pixels, a
+    /// usable pinhole.
+    fn check_observation(&self, obs: &Observation) -> Result<(), RefineError> {
+        if obs.pixels.len() != self.keypoint_links.len() {
+            return Err(RefineError::Input {
+                what: "keypoints".into(),
+                problem: format!(
+                    "{} given, the robot's keypoint map has {}",
+                    obs.pixels.len(),
+                    self.keypoint_links.len()
+                ),
+            });
+        }
+        if let Some(i) = obs
+            .pixels
+            .iter()
+            .position(|p| p.is_some_and(|p| !p.x.is_finite() || !p.y.is_finite()))
+        {
+            return Err(RefineError::Input {
+                what: format!("keypoint {i}"),
+                problem: "pixel is not finite".into(),
+            });
+        }
+        let k = obs.intrinsics;
+        let finite = [k.fx, k.fy, k.cx, k.cy].iter().all(|v| v.is_finite());
+        if !finite || k.fx <= 0.0 || k.fy <= 0.0 || k.width == 0 || k.height == 0 {
+            return Err(RefineError::Input {
+                what: "intrinsics".into(),
+                problem: format!(
+                    "fx {} fy {} cx {} cy {} {}×{} is not a pinhole camera",
+                    k.fx, k.fy, k.cx, k.cy, k.width, k.height
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    fn keypoints_only(
+        &mut self,
+        obs: &Observation,
+        q0: &[f64],
+        pose0: &Isometry3<f64>,
+        iterations: usize,
+        report: &mut RefineReport,
+    ) -> Result<(), RefineError> {
+        report.objective.clear();
+        report.objective.push(self.keypoint_cost(obs, q0, pose0)?);
+        report.joints.clear();
+        report.joints.extend_from_slice(q0);
+        let mut pose = *pose0;
+        self.kp_observed.free_pose = !obs.camera_known;
+        let slot = usize::from(!obs.camera_known);
+        for _ in 0..iterations {
+            let kobs = KeypointObservation {
+                keypoint_links: &self.keypoint_links,
+                pixels: obs.pixels,
+                intrinsics: obs.intrinsics,
+            };
+            let (p, _) = fit_keypoints_in(
+                &mut self.kp_fit_ws[slot],
+                &self.model,
+                &mut self.data,
+                &kobs,
+                &report.joints,
+                &pose,
+                &self.kp_observed,
+            )?;
+            report.joints.copy_from_slice(self.kp_fit_ws[slot].joints());
+            pose = p;
+            report
+                .objective
+                .push(self.keypoint_cost(obs, &report.joints, &pose)?);
+        }
+        report.camera_from_base = pose;
+        report.iou_initial = f64::NAN;
+        report.iou_final = f64::NAN;
+        report.used_mask = false;
+        Ok(())
+    }
+}

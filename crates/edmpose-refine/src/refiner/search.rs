@@ -1,0 +1,668 @@
+//! The global searches over what keypoints cannot tell, each a batched render of candidates
+//! kept only if the full objective drops: the camera gauge (coarse sweep, fine in the base's
+//! view), singular joint pairs, exact aliases with the unobserved joints over a grid, and in
+//! the tip's view the unobserved joints and the held joints. What each moves is what its
+//! candidates change; the CPU rasterizer draws the rest once per batch.
+
+use super::*;
+
+impl Refiner {
+    /// Choose the unobserved joints (the Panda's joint 7) in a magnified view of the tip link:
+    /// at the refinement's resolution a turn of the hand moves it by less than a pixel. The
+    /// candidates over each joint's range are scored on their silhouettes in the zoomed view;
+    /// the best is kept (written into `q`, `current`) if the full objective does not rise.
+    pub(super) fn tip_search(
+        &mut self,
+        obs: &Observation,
+        mask: &[bool],
+        q: &mut [f64],
+        pose: &Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+    ) -> Result<(), RefineError> {
+        if self.unobserved.is_empty() || self.config.tip_zoom <= 1.0 {
+            return Ok(());
+        }
+        forward_kinematics(&self.model, &mut self.data, q)?;
+        let tip = pose * self.data.link_origin(self.model.tip_link());
+        let Some(zoom) = self.zoom_on(obs, mask, &tip) else {
+            return Ok(());
+        };
+        let zsdt = std::mem::take(&mut self.zoom_sdt);
+        let zcontour = std::mem::take(&mut self.zoom_contour);
+        let mut cands = std::mem::take(&mut self.cands);
+        let mut chosen = std::mem::take(&mut self.chosen);
+        let unobserved = std::mem::take(&mut self.unobserved);
+        let result = self.tip_choose(
+            &zoom,
+            q,
+            pose,
+            &zsdt,
+            &zcontour,
+            &unobserved,
+            &mut cands,
+            &mut chosen,
+        );
+        self.zoom_sdt = zsdt;
+        self.zoom_contour = zcontour;
+        self.cands = cands;
+        self.unobserved = unobserved;
+        if let Err(e) = result {
+            self.chosen = chosen;
+            return Err(e);
+        }
+        // Back to the full view (the zoomed renders used slot 0).
+        let found = self.keep_if_better(obs, (q, pose), (&chosen, pose), w, *current);
+        if let Ok(Some(f)) = found {
+            *current = f;
+            q.copy_from_slice(&chosen);
+        }
+        self.chosen = chosen;
+        found.map(|_| ())
+    }
+
+    /// Choose the estimated held joints (the Panda's finger opening) in the magnified view of
+    /// the tip, one after the other: the current value and `BATCH − 1` bin centres of its
+    /// range, then ±1, 2, 3 quarter bins around the winner, scored on both directions of
+    /// contour alignment; the best is kept if the full objective does not rise. Gauss–Newton
+    /// then refines it with everything else.
+    pub(super) fn held_search(
+        &mut self,
+        obs: &Observation,
+        mask: &[bool],
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+    ) -> Result<(), RefineError> {
+        if self.held_free.is_empty() || self.config.tip_zoom <= 1.0 {
+            return Ok(());
+        }
+        self.data.held.copy_from_slice(&self.held);
+        forward_kinematics(&self.model, &mut self.data, q)?;
+        let tip = pose * self.data.link_origin(self.model.tip_link());
+        let Some(zoom) = self.zoom_on(obs, mask, &tip) else {
+            return Ok(());
+        };
+        let zsdt = std::mem::take(&mut self.zoom_sdt);
+        let zcontour = std::mem::take(&mut self.zoom_contour);
+        let mut best = std::mem::take(&mut self.held_best);
+        best.clear();
+        best.extend_from_slice(&self.held);
+        let k = BATCH as usize - 1;
+        let mut result = Ok(());
+        for fi in 0..self.held_free.len() {
+            let j = self.held_free[fi];
+            let l = self.model.held_joints()[j].limits;
+            let (lo, hi) = if l.is_bounded() {
+                (l.lower_rad, l.upper_rad)
+            } else {
+                (-std::f64::consts::PI, std::f64::consts::PI)
+            };
+            // Coarse: the current value and `k` bin centres of the range; fine: the winner and
+            // ±1, 2, 3 steps of a quarter bin around it (covering the winner's bin).
+            for pass in 0..2 {
+                self.held_cands.clear();
+                self.held_cands.extend_from_slice(&best);
+                let centre = best[j];
+                let bin = (hi - lo) / k as f64;
+                let values = if pass == 0 { k } else { 6 };
+                for v in 0..values {
+                    let base = self.held_cands.len();
+                    self.held_cands.extend_from_slice(&best);
+                    self.held_cands[base + j] = if pass == 0 {
+                        lo + bin * (v as f64 + 0.5)
+                    } else {
+                        let quarter = [-3.0, -2.0, -1.0, 1.0, 2.0, 3.0][v];
+                        (centre + quarter * 0.25 * bin).clamp(lo, hi)
+                    };
+                }
+                if let Err(e) = self.held_pass(&zoom, q, pose, &zsdt, &zcontour, &mut best) {
+                    result = Err(e);
+                    break;
+                }
+            }
+            if result.is_err() {
+                break;
+            }
+        }
+        self.zoom_sdt = zsdt;
+        self.zoom_contour = zcontour;
+        if result.is_ok() {
+            // Back to the full view (the zoomed renders used slot 0).
+            let held = std::mem::take(&mut self.held);
+            match self.keep_if_better_held(obs, (q, pose), (q, pose), (&held, &best), w, *current) {
+                Ok(Some(f)) => {
+                    *current = f;
+                    let mut held = held;
+                    held.copy_from_slice(&best);
+                    self.held = held;
+                }
+                Ok(None) => self.held = held,
+                Err(e) => {
+                    self.held = held;
+                    result = Err(e);
+                }
+            }
+            self.data.held.copy_from_slice(&self.held);
+        }
+        self.held_best = best;
+        result
+    }
+
+    /// Render the held-joint candidates in `held_cands` (one batch, joints `q`) through
+    /// `zoom` and write the best by [`Self::symmetric_cost`] into `best`.
+    pub(super) fn held_pass(
+        &mut self,
+        zoom: &PinholeIntrinsics,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        zsdt: &[f64],
+        zcontour: &[usize],
+        best: &mut [f64],
+    ) -> Result<(), RefineError> {
+        let nh = best.len();
+        let count = self.held_cands.len() / nh.max(1);
+        let mut batch = Batch::default();
+        for c in 0..count {
+            batch.push(Hypothesis::new(q, *pose).with_held(&self.held_cands[c * nh..(c + 1) * nh]));
+        }
+        self.renderer.render_checked(
+            &self.model,
+            zoom,
+            batch.as_slice(),
+            &mut self.outputs[..count],
+            Readback::Silhouette,
+        )?;
+        let mut win = (f64::INFINITY, 0usize);
+        for c in 0..count {
+            let cost = self.symmetric_cost(c, zsdt, zcontour, win.0);
+            if cost < win.0 {
+                win = (cost, c);
+            }
+        }
+        best.copy_from_slice(&self.held_cands[win.1 * nh..(win.1 + 1) * nh]);
+        Ok(())
+    }
+
+    /// The tip search in the zoomed view `zoom` (signed distances `zsdt`, contour
+    /// `zcontour`), from `q`: the choice into `chosen`.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn tip_choose(
+        &mut self,
+        zoom: &PinholeIntrinsics,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        zsdt: &[f64],
+        zcontour: &[usize],
+        unobserved: &[usize],
+        cands: &mut States,
+        chosen: &mut Vec<f64>,
+    ) -> Result<(), RefineError> {
+        // A 1D sweep per unobserved joint, in chain order (joints nearer the tip see the
+        // previous one's choice): the current value and `BATCH − 1` bin centres of a turn,
+        // in one batch.
+        let k = BATCH as usize - 1;
+        let n = q.len();
+        chosen.clear();
+        chosen.extend_from_slice(q);
+        for &i in unobserved {
+            cands.reset(n);
+            cands.push(chosen, *pose);
+            for v in 0..k {
+                let t = cands.push(chosen, *pose);
+                self.sweep_joint(t, i, v, k);
+            }
+            let best = self.best_in_view(zoom, cands, zsdt, zcontour)?;
+            chosen.copy_from_slice(cands.joints(best));
+            // Finer: around the winner and around its half turn (the hand's near-symmetry:
+            // the two must be compared at the same resolution, not one on the coarse grid).
+            let b = chosen[i];
+            let l = self.model.joints()[i].limits;
+            let d = FINE_STEP_RAD;
+            let flip = b + std::f64::consts::PI;
+            cands.reset(n);
+            cands.push(chosen, *pose);
+            for v in [
+                b - 2.0 * d,
+                b - d,
+                b + d,
+                b + 2.0 * d,
+                flip - d,
+                flip,
+                flip + d,
+            ] {
+                let c = cands.push(chosen, *pose);
+                c[i] = nearest_within_limits(v, &l);
+            }
+            let best = self.best_in_view(zoom, cands, zsdt, zcontour)?;
+            chosen.copy_from_slice(cands.joints(best));
+        }
+        // Polish the unobserved joints by Gauss–Newton in the zoomed view, where a degree of
+        // the hand is a few pixels (the search's grid is 8°).
+        let local_pixels: &[Option<Vector2<f64>>] = &[];
+        let local_intrinsics = *zoom;
+        let local = Observation {
+            mask: None,
+            pixels: local_pixels,
+            intrinsics: &local_intrinsics,
+            camera_known: true,
+        };
+        let m = unobserved.len();
+        let mut h = std::mem::take(&mut self.tip_h);
+        let mut g = std::mem::take(&mut self.tip_g);
+        for _ in 0..ZOOM_GN_ITERATIONS {
+            let hyp = [Hypothesis::new(chosen, *pose).with_held(&self.held)];
+            self.renderer.render_checked(
+                &self.model,
+                zoom,
+                &hyp,
+                &mut self.outputs[..1],
+                Readback::All,
+            )?;
+            let (c0, n_c) = self.silhouette_cost_on(0, zsdt);
+            if n_c == 0 {
+                break;
+            }
+            self.gn_system_on(
+                &local,
+                zoom,
+                zsdt,
+                chosen,
+                pose,
+                Weights {
+                    n_ref: n_c as f64,
+                    kp_weight: 0.0,
+                },
+                &mut h,
+                &mut g,
+            )?;
+            if self.sub_h.shape() != (m, m) {
+                self.sub_h = DMatrix::zeros(m, m);
+            }
+            if self.sub_g.len() != m {
+                self.sub_g = DVector::zeros(m);
+            }
+            for (a, &i) in unobserved.iter().enumerate() {
+                self.sub_g[a] = g[i];
+                for (b, &k) in unobserved.iter().enumerate() {
+                    self.sub_h[(a, b)] = h[(i, k)];
+                }
+            }
+            cands.reset(n);
+            for mu in [1e-3, 1e-2, 1e-1] {
+                if !damped_step(
+                    &mut self.sub_factor,
+                    &self.sub_h,
+                    &self.sub_g,
+                    mu,
+                    1e-6,
+                    &mut self.sub_step,
+                ) {
+                    continue;
+                }
+                let t = cands.push(chosen, *pose);
+                for (a, &i) in unobserved.iter().enumerate() {
+                    let l = self.model.joints()[i].limits;
+                    t[i] = l.clamp(chosen[i] + self.sub_step[a].clamp(-0.2, 0.2));
+                }
+            }
+            if cands.is_empty() {
+                break;
+            }
+            let hyps = hypotheses(cands, 0..cands.len(), &self.held);
+            self.renderer.render_checked(
+                &self.model,
+                zoom,
+                hyps.as_slice(),
+                &mut self.outputs[1..1 + cands.len()],
+                Readback::Silhouette,
+            )?;
+            let mut best = (c0, None);
+            for k in 0..cands.len() {
+                let (c, _) = self.silhouette_cost_on(1 + k, zsdt);
+                if c < best.0 {
+                    best = (c, Some(k));
+                }
+            }
+            match best.1 {
+                Some(k) => chosen.copy_from_slice(cands.joints(k)),
+                None => break,
+            }
+        }
+        self.tip_h = h;
+        self.tip_g = g;
+        Ok(())
+    }
+
+    /// The gauge, finer: only the base link's shape (which the gauge turn rotates in the
+    /// image, while everything after the gauge joint stays put) decides it, and at the
+    /// refinement's resolution the base is a few dozen pixels. So in a magnified view of the
+    /// base (centred between its origin and the first joint), try the current turn and
+    /// ±2.8°, ±5.6°, ±11.25° (camera turned back), scored on both directions of contour
+    /// alignment; the winner is kept (written into `q`, `pose`, `current`) if the full
+    /// objective does not rise.
+    pub(super) fn gauge_fine(
+        &mut self,
+        obs: &Observation,
+        mask: &[bool],
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+    ) -> Result<(), RefineError> {
+        if self.config.tip_zoom <= 1.0 {
+            return Ok(());
+        }
+        forward_kinematics(&self.model, &mut self.data, q)?;
+        let first = self.data.base_from_joint[0].translation.vector;
+        let centre = *pose * Point3::from(0.5 * first);
+        let Some(zoom) = self.zoom_on(obs, mask, &centre) else {
+            return Ok(());
+        };
+        let zsdt = std::mem::take(&mut self.zoom_sdt);
+        let zcontour = std::mem::take(&mut self.zoom_contour);
+        let mut cands = std::mem::take(&mut self.cands);
+        let mut best = std::mem::take(&mut self.chosen);
+        best.clear();
+        best.extend_from_slice(q);
+        let mut best_pose = *pose;
+        let n = q.len();
+        let mut result = Ok(());
+        for gi in 0..self.gauges.len() {
+            let g = self.gauges[gi];
+            let limits = self.model.joints()[g].limits;
+            let axis_frame = self.data.base_from_joint[g];
+            cands.reset(n);
+            cands.push(&best, best_pose);
+            for deg in [-11.25f64, -5.625, -2.8125, 2.8125, 5.625, 11.25] {
+                let turned = limits.clamp(best[g] + deg.to_radians());
+                let applied = turned - best[g];
+                let about_axis =
+                    axis_frame * edmpose_geometry::point_set::rz(applied) * axis_frame.inverse();
+                let t = cands.push(&best, best_pose * about_axis.inverse());
+                t[g] = turned;
+            }
+            let hyps = hypotheses(&cands, 0..cands.len(), &self.held);
+            if let Err(e) = self.renderer.render_checked(
+                &self.model,
+                &zoom,
+                hyps.as_slice(),
+                &mut self.outputs[..cands.len()],
+                Readback::Silhouette,
+            ) {
+                result = Err(e);
+                break;
+            }
+            let mut win = (f64::INFINITY, 0usize);
+            for c in 0..cands.len() {
+                let cost = self.symmetric_cost(c, &zsdt, &zcontour, win.0);
+                if cost < win.0 {
+                    win = (cost, c);
+                }
+            }
+            best.copy_from_slice(cands.joints(win.1));
+            best_pose = cands.pose(win.1);
+        }
+        self.zoom_sdt = zsdt;
+        self.zoom_contour = zcontour;
+        self.cands = cands;
+        if result.is_ok() {
+            // Back to the full view (the zoomed renders used slot 0).
+            match self.keep_if_better(obs, (q, pose), (&best, &best_pose), w, *current) {
+                Ok(Some(f)) => {
+                    *current = f;
+                    q.copy_from_slice(&best);
+                    *pose = best_pose;
+                }
+                Ok(None) => {}
+                Err(e) => result = Err(e),
+            }
+        }
+        self.chosen = best;
+        result
+    }
+
+    /// With an unknown camera, the keypoints leave each gauge joint free with the camera's turn
+    /// about its axis: sweep it over the full turn in 22.5° steps (for the estimate and each
+    /// of its exact aliases), the camera turned back so the keypoints stay put, and keep the
+    /// turn whose silhouette fits best (a global 1D search; only the base's shape decides).
+    pub(super) fn gauge_sweep(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+    ) -> Result<(), RefineError> {
+        let mut bases = std::mem::take(&mut self.bases);
+        let mut cands = std::mem::take(&mut self.cands);
+        let aliased = self.with_aliases(q, pose, obs.camera_known, &mut bases);
+        if let Err(e) = aliased {
+            self.bases = bases;
+            self.cands = cands;
+            return Err(e);
+        }
+        cands.reset(q.len());
+        for bi in 0..bases.len() {
+            let b = bases.joints(bi);
+            let base_pose = bases.pose(bi);
+            forward_kinematics(&self.model, &mut self.data, b)?;
+            for &g in &self.gauges {
+                let limits = self.model.joints()[g].limits;
+                let axis_frame = self.data.base_from_joint[g];
+                for v in 0..16 {
+                    let delta = v as f64 * std::f64::consts::PI / 8.0;
+                    if v == 0 && b == &*q {
+                        continue;
+                    }
+                    let turned = wrap_into_limits(b[g] + delta, &limits);
+                    if turned < limits.lower_rad || turned > limits.upper_rad {
+                        continue;
+                    }
+                    // The actual turn after wrapping into the limits.
+                    let applied = turned - b[g];
+                    let about_axis = axis_frame
+                        * edmpose_geometry::point_set::rz(applied)
+                        * axis_frame.inverse();
+                    let t = cands.push(b, base_pose * about_axis.inverse());
+                    t[g] = turned;
+                }
+            }
+        }
+        let found = self.best_of(obs, cam, &cands, w, *current)?;
+        if let Some((f, k)) = found {
+            *current = f;
+            q.copy_from_slice(cands.joints(k));
+            *pose = cands.pose(k);
+        }
+        self.bases = bases;
+        self.cands = cands;
+        Ok(())
+    }
+
+    /// At a singular configuration two joints' axes coincide (the Panda's joints 1 and 3 when
+    /// joint 2 is near zero): only the sum of their turns moves the keypoints, and the
+    /// split is free. Sweep it over a full turn in 22.5° steps (one joint turned by δ, the
+    /// other back by δ) and let the silhouette of the links between them decide.
+    pub(super) fn singular_sweep(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        q: &mut [f64],
+        pose: &Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+    ) -> Result<(), RefineError> {
+        forward_kinematics(&self.model, &mut self.data, q)?;
+        let n = q.len();
+        let mut cands = std::mem::take(&mut self.cands);
+        cands.reset(n);
+        let joints = self.model.joints();
+        for i in 0..n {
+            for k in i + 2..n {
+                let (a, b) = (self.data.base_from_joint[i], self.data.base_from_joint[k]);
+                let (za, zb) = (a.rotation * Vector3::z(), b.rotation * Vector3::z());
+                let offset = b.translation.vector - a.translation.vector;
+                let off_axis = (offset - za * za.dot(&offset)).norm();
+                if za.cross(&zb).norm() > SINGULAR_AXIS_SIN || off_axis > SINGULAR_OFFSET_M {
+                    continue;
+                }
+                let sign = za.dot(&zb).signum();
+                for v in 1..16 {
+                    let delta = v as f64 * std::f64::consts::PI / 8.0;
+                    let t = cands.push(q, *pose);
+                    t[i] = wrap_into_limits(q[i] + delta, &joints[i].limits);
+                    t[k] = wrap_into_limits(q[k] - sign * delta, &joints[k].limits);
+                    if !joints[i].limits.contains(t[i]) || !joints[k].limits.contains(t[k]) {
+                        cands.pop();
+                    }
+                }
+            }
+        }
+        // Only the links between the two joints tell the split: demand a clear win.
+        if !cands.is_empty() {
+            if let Some((f, k)) = self.best_of(obs, cam, &cands, w, *current * SINGULAR_MARGIN)? {
+                *current = f;
+                q.copy_from_slice(cands.joints(k));
+            }
+        }
+        self.cands = cands;
+        Ok(())
+    }
+
+    /// Render the variants of `q` in batches: the exact aliases and the unobserved joints
+    /// across their range. If the best beats `current`, it replaces `q`, `pose`, `current`,
+    /// fully rendered into slot 0 (otherwise slot 0 untouched).
+    pub(super) fn multi_start(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+    ) -> Result<(), RefineError> {
+        let mut bases = std::mem::take(&mut self.bases);
+        let mut cands = std::mem::take(&mut self.cands);
+        let aliased = self.with_aliases(q, pose, obs.camera_known, &mut bases);
+        if let Err(e) = aliased {
+            self.bases = bases;
+            self.cands = cands;
+            return Err(e);
+        }
+        cands.reset(q.len());
+        // `unobserved_starts` values per unobserved joint (a product grid).
+        let m = self.unobserved.len() as u32;
+        let k = self.config.unobserved_starts.pow(m);
+        for bi in 0..bases.len() {
+            let b = bases.joints(bi);
+            let base_pose = bases.pose(bi);
+            if b != &*q {
+                cands.push(b, base_pose);
+            }
+            for v in 0..self.grid_len(k) {
+                let t = cands.push(b, base_pose);
+                self.spread_unobserved(t, v, k);
+            }
+        }
+        let found = self.best_of(obs, cam, &cands, w, *current)?;
+        if let Some((f, idx)) = found {
+            *current = f;
+            q.copy_from_slice(cands.joints(idx));
+            *pose = cands.pose(idx);
+        }
+        self.bases = bases;
+        self.cands = cands;
+        Ok(())
+    }
+
+    /// `q` at `pose` followed by each of its exact aliases, into `out`, every one inside the
+    /// limits. An alias joint that leaves its range (the Panda's joint 1 at 0 aliases to
+    /// ±180°, against ±166°) is clamped onto it; when that joint is a gauge of an unknown
+    /// camera, the camera is turned back about its axis by the difference, so the keypoints
+    /// stay exactly where the alias put them.
+    pub(super) fn with_aliases(
+        &mut self,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        camera_known: bool,
+        out: &mut States,
+    ) -> Result<(), RefineError> {
+        out.reset(q.len());
+        out.push(q, *pose);
+        for ai in 0..self.aliases.len() {
+            let a = self.aliases[ai];
+            let k = out.len();
+            let t = out.push(q, *pose);
+            let aliased = apply_alias_into(self.model.joints(), q, a, t);
+            debug_assert!(
+                aliased,
+                "alias indices are checked where the aliases are found"
+            );
+            let mut p = *pose;
+            for i in a..a + 3 {
+                let limits = self.model.joints()[i].limits;
+                let inside = limits.clamp(out.joints(k)[i]);
+                let outside = out.joints(k)[i];
+                if inside == outside {
+                    continue;
+                }
+                if !camera_known && self.gauges.contains(&i) {
+                    forward_kinematics(&self.model, &mut self.data, out.joints(k))?;
+                    let axis = self.data.base_from_joint[i];
+                    let about =
+                        axis * edmpose_geometry::point_set::rz(inside - outside) * axis.inverse();
+                    p *= about.inverse();
+                }
+                out.joints_mut(k)[i] = inside;
+            }
+            *out.pose_mut(k) = p;
+        }
+        Ok(())
+    }
+
+    /// The unobserved joints of `t` at the `v`-th point of a grid of about `k` points:
+    /// `k` values for one unobserved joint, `⌈k^(1/m)⌉` values each (a product grid) for `m`
+    /// of them. Each joint's values are the bin centres of its range, or of one turn centred
+    /// on zero when the range is wider than a turn (the UR5's ±2π).
+    pub(super) fn spread_unobserved(&self, t: &mut [f64], v: usize, k: usize) {
+        let per = self.grid_per_joint(k);
+        let mut rest = v;
+        for &i in &self.unobserved {
+            let l = self.model.joints()[i].limits;
+            let (lo, hi) = l.search_range();
+            let idx = rest % per;
+            rest /= per;
+            t[i] = nearest_within_limits(lo + (hi - lo) * (idx as f64 + 0.5) / per as f64, &l);
+        }
+    }
+
+    /// Joint `i` of `t` at the `v`-th of `k` bin centres of its range (or of one turn
+    /// centred on zero when the range is wider).
+    pub(super) fn sweep_joint(&self, t: &mut [f64], i: usize, v: usize, k: usize) {
+        let l = self.model.joints()[i].limits;
+        let (lo, hi) = l.search_range();
+        t[i] = nearest_within_limits(lo + (hi - lo) * (v as f64 + 0.5) / k as f64, &l);
+    }
+
+    /// Values per unobserved joint in a grid of about `k` points.
+    pub(super) fn grid_per_joint(&self, k: usize) -> usize {
+        let m = self.observed.iter().filter(|&&o| !o).count().max(1) as u32;
+        let mut per = 1usize;
+        while per.pow(m) < k {
+            per += 1;
+        }
+        per.max(1)
+    }
+
+    /// Size of the grid [`Self::spread_unobserved`] spans for about `k` points.
+    pub(super) fn grid_len(&self, k: usize) -> usize {
+        let m = self.observed.iter().filter(|&&o| !o).count() as u32;
+        if m == 0 {
+            return 0;
+        }
+        self.grid_per_joint(k).pow(m)
+    }
+}

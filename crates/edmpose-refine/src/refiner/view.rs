@@ -1,0 +1,119 @@
+//! The observed evidence as the refiner reads it: the mask resampled to the refinement's
+//! resolution with its signed distance field, and magnified views (of the tip, of the base)
+//! with their own fields and contours.
+
+use super::*;
+
+impl Refiner {
+    /// Box-filter the image-resolution mask to the render resolution and take its signed
+    /// distance transform.
+    pub(super) fn set_mask(
+        &mut self,
+        mask: &[bool],
+        intr: &PinholeIntrinsics,
+    ) -> Result<(), RefineError> {
+        let (iw, ih) = (intr.width as usize, intr.height as usize);
+        if mask.len() != iw * ih {
+            return Err(RefineError::MaskSize {
+                got: mask.len(),
+                expected: iw * ih,
+                width: intr.width,
+                height: intr.height,
+            });
+        }
+        let robot = mask.iter().filter(|&&m| m).count();
+        if robot == 0 {
+            return Err(RefineError::EmptyMask);
+        }
+        if robot == mask.len() {
+            return Err(RefineError::FullMask);
+        }
+        // The same mask again (scoring starts, then refining): its distances are in place.
+        if self.last_mask.as_slice() == mask && self.last_mask_size == (intr.width, intr.height) {
+            return Ok(());
+        }
+        self.last_mask.clear();
+        self.last_mask.extend_from_slice(mask);
+        self.last_mask_size = (intr.width, intr.height);
+        self.zoom_key = None;
+        let (w, h) = (self.config.width as usize, self.config.height as usize);
+        for y in 0..h {
+            let (y0, y1) = (y * ih / h, ((y + 1) * ih / h).max(y * ih / h + 1));
+            for x in 0..w {
+                let (x0, x1) = (x * iw / w, ((x + 1) * iw / w).max(x * iw / w + 1));
+                let (mut on, mut all) = (0, 0);
+                for yy in y0..y1.min(ih) {
+                    for xx in x0..x1.min(iw) {
+                        on += mask[yy * iw + xx] as usize;
+                        all += 1;
+                    }
+                }
+                self.observed_mask[y * w + x] = 2 * on >= all.max(1);
+            }
+        }
+        signed_distance(&self.observed_mask, w, h, &mut self.ws, &mut self.sdt);
+        Ok(())
+    }
+
+    /// Set up the magnified view (`config.tip_zoom`) centred on the camera-frame point
+    /// `centre`: its pinhole, the observed mask resampled into it (`zoom_mask`), the mask's
+    /// signed distances (`zoom_sdt`) and its contour pixels (`zoom_contour`). `None` when
+    /// the point is behind the camera or the view shows no robot / only robot.
+    pub(super) fn zoom_on(
+        &mut self,
+        obs: &Observation,
+        mask: &[bool],
+        centre: &Point3<f64>,
+    ) -> Option<PinholeIntrinsics> {
+        let intr = obs.intrinsics;
+        if centre.z <= 1e-3 {
+            return None;
+        }
+        let centre = intr.project(centre);
+        let (w, h) = (self.config.width as usize, self.config.height as usize);
+        // Zoomed camera: render pixel = s·(image pixel − centre) + half the render size, with
+        // s the zoom over the image-to-render scale.
+        let s = self.config.tip_zoom * self.config.width as f64 / intr.width as f64;
+        let zoom = PinholeIntrinsics {
+            fx: intr.fx * s,
+            fy: intr.fy * s,
+            cx: s * (intr.cx - centre.x) + 0.5 * w as f64,
+            cy: s * (intr.cy - centre.y) + 0.5 * h as f64,
+            width: self.config.width,
+            height: self.config.height,
+        };
+        if self.zoom_key == Some(zoom) {
+            return Some(zoom);
+        }
+        self.zoom_key = None;
+        let (iw, ih) = (intr.width as i64, intr.height as i64);
+        for y in 0..h {
+            for x in 0..w {
+                let u = ((x as f64 - 0.5 * w as f64) / s + centre.x).round() as i64;
+                let v = ((y as f64 - 0.5 * h as f64) / s + centre.y).round() as i64;
+                self.zoom_mask[y * w + x] =
+                    u >= 0 && v >= 0 && u < iw && v < ih && mask[(v * iw + u) as usize];
+            }
+        }
+        if !self.zoom_mask.iter().any(|&m| m) || self.zoom_mask.iter().all(|&m| m) {
+            return None;
+        }
+        signed_distance(&self.zoom_mask, w, h, &mut self.ws, &mut self.zoom_sdt);
+        self.zoom_contour.clear();
+        for y in 1..h - 1 {
+            for x in 1..w - 1 {
+                let i = y * w + x;
+                if self.zoom_mask[i]
+                    && (!self.zoom_mask[i - 1]
+                        || !self.zoom_mask[i + 1]
+                        || !self.zoom_mask[i - w]
+                        || !self.zoom_mask[i + w])
+                {
+                    self.zoom_contour.push(i);
+                }
+            }
+        }
+        self.zoom_key = Some(zoom);
+        Some(zoom)
+    }
+}
