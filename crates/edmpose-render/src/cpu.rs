@@ -17,6 +17,7 @@ use std::sync::{Arc, Condvar, Mutex};
 
 use edmpose_geometry::PinholeIntrinsics;
 use edmpose_robot::{forward_kinematics, KinematicsData, LinkMesh, RobotModel};
+use glam::{Affine3A, Vec3A};
 
 use crate::renderer::{
     check_call, Hypothesis, MergedMesh, Readback, RenderOutput, RenderTally, FAR_M, NEAR_M,
@@ -30,8 +31,9 @@ struct ClipVertex {
     link: [f32; 3],
 }
 
-/// `camera_from_link` of one link, row-major 3×4, f32 (the GPU path's boundary).
-type Frame = [f32; 12];
+/// `camera_from_link` of one link in f32 (the GPU path's boundary), as glam's SIMD affine
+/// transform: a point is `x·c0 + y·c1 + z·c2 + t`, lane by lane, in that order.
+type Frame = Affine3A;
 
 /// What every thread reads: the merged mesh, grouped by link.
 #[derive(Debug)]
@@ -281,7 +283,7 @@ impl CpuRasterizer {
             data: KinematicsData::new(model),
             helpers,
             max_batch,
-            frames: vec![[0.0; 12]; max_batch as usize * num_links],
+            frames: vec![Affine3A::IDENTITY; max_batch as usize * num_links],
             still: vec![false; num_links],
             moving: vec![true; num_links],
             layer: Layer {
@@ -291,7 +293,7 @@ impl CpuRasterizer {
                 key: [0; 4],
                 readback: Readback::Silhouette,
                 still: vec![false; num_links],
-                frames: vec![[0.0; 12]; num_links],
+                frames: vec![Affine3A::IDENTITY; num_links],
             },
             tally: RenderTally::default(),
             mesh,
@@ -342,15 +344,16 @@ impl CpuRasterizer {
             // The same f64 → f32 boundary as the GPU path: camera_from_link in f32.
             for (l, t) in frames.iter_mut().enumerate() {
                 let m = (h.camera_from_base * self.data.base_from_link[l]).to_homogeneous();
-                for r in 0..3 {
-                    for c in 0..4 {
-                        t[r * 4 + c] = m[(r, c)] as f32;
-                    }
-                }
+                let col =
+                    |c: usize| Vec3A::new(m[(0, c)] as f32, m[(1, c)] as f32, m[(2, c)] as f32);
+                *t = Affine3A::from_cols(col(0), col(1), col(2), col(3));
             }
         }
         let frames = &self.frames[..n * nl];
-        let same = |a: &Frame, b: &Frame| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+        let same = |a: &Frame, b: &Frame| {
+            let (a, b) = (a.to_cols_array(), b.to_cols_array());
+            a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits())
+        };
         let whole = u64::from(self.mesh.width) * u64::from(self.mesh.height);
         let key = [k.fx, k.fy, k.cx, k.cy].map(f32::to_bits);
         for l in 0..nl {
@@ -608,11 +611,7 @@ impl Lane {
 /// A link-frame point in the camera frame.
 #[inline]
 fn transform(t: &Frame, p: &[f32; 3]) -> [f32; 3] {
-    [
-        t[0] * p[0] + t[1] * p[1] + t[2] * p[2] + t[3],
-        t[4] * p[0] + t[5] * p[1] + t[6] * p[2] + t[7],
-        t[8] * p[0] + t[9] * p[1] + t[10] * p[2] + t[11],
-    ]
+    t.transform_point3a(Vec3A::from_array(*p)).to_array()
 }
 
 /// A chunk of a batch handed to a helper: the caller's slices as raw pointers, valid until

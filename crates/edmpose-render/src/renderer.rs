@@ -588,15 +588,12 @@ impl GpuRenderer {
             ];
             self.staging[off..off + 32].copy_from_slice(bytemuck::cast_slice(&header));
             for l in 0..self.num_links {
+                // f64 → f32 here: the WGSL `mat4x4<f32>`, column-major, as glam's `Mat4`.
                 let m = (hyp.camera_from_base * self.data.base_from_link[l]).to_homogeneous();
-                let mut cols = [0f32; 16];
-                for c in 0..4 {
-                    for r in 0..4 {
-                        cols[c * 4 + r] = m[(r, c)] as f32;
-                    }
-                }
+                let cols =
+                    glam::Mat4::from_cols_array(&std::array::from_fn(|i| m[(i % 4, i / 4)] as f32));
                 let o = off + HEADER_BYTES as usize + 64 * l;
-                self.staging[o..o + 64].copy_from_slice(bytemuck::cast_slice(&cols));
+                self.staging[o..o + 64].copy_from_slice(bytemuck::bytes_of(&cols));
             }
         }
         let used = self.block as usize * hypotheses.len();
