@@ -382,19 +382,18 @@ fn the_gripper_opening_is_estimated_or_given() {
 
 /// What an estimate costs in renders is reported, and an estimate with the default 3
 /// iterations stays within its render budget at the refinement's 320×240. Calibrated camera:
-/// at most 90 hypotheses rendered, at most 15 of them whole-robot renders (the rest layered:
-/// only the links that move over a layer of the still ones) and at most 50 images' worth of
-/// pixels (measured 2026-12-15 on the fixtures: 76–82 hypotheses, 7–9 full, 29–43 images).
-/// Unknown camera (the gauge searches turn the base, so every link moves): 130 hypotheses,
-/// 30 full, 70 images (measured 117–121, 21–25, 51–60). The budgets are the README's and
-/// come down as renders are saved.
+/// at most 90 hypotheses rendered, at most 12 of them whole-robot renders (the rest layered:
+/// only the links that move over a layer of the still ones) and at most 45 images' worth of
+/// pixels (measured 2026-12-15 on the fixtures: 76–82 hypotheses, 7–9 full, 25–37 images).
+/// Unknown camera: 130 hypotheses, 28 full, 60 images (measured 117–121, 20–24, 46–52). The
+/// budgets are the README's and come down as renders are saved.
 #[test]
 fn estimates_stay_within_their_render_budget() {
     for name in ["000000", "000007", "000042"] {
         let frame = fixture(&format!("realsense/{name}.json"));
         for (extra, budget) in [
-            (&["--camera-pose", "truth"][..], [90, 15, 50]),
-            (&[][..], [130, 30, 70]),
+            (&["--camera-pose", "truth"][..], [90, 12, 45]),
+            (&[][..], [130, 28, 60]),
         ] {
             let mut args = vec![
                 "estimate",
