@@ -28,6 +28,11 @@ pub enum InitMode {
     /// observation's keypoints (the same input gives the same start); camera as for
     /// `MidRange`.
     Random { seed: u64 },
+    /// A diagnostic: the refinement starts where the caller says, the frame's ground truth in
+    /// `eval`/`estimate --init truth` ([`Estimator::estimate_from_at`]); whether it stays
+    /// there tells a wrong objective from a wrong search. [`Estimator::estimate_into`]
+    /// refuses it (it has no start to take).
+    Truth,
 }
 
 impl InitMode {
@@ -37,6 +42,7 @@ impl InitMode {
             "regressor" => Some(Self::Regressor),
             "mid-range" => Some(Self::MidRange),
             "random" => Some(Self::Random { seed: 0 }),
+            "truth" => Some(Self::Truth),
             _ => None,
         }
     }
@@ -46,6 +52,7 @@ impl InitMode {
             Self::Regressor => "regressor",
             Self::MidRange => "mid-range",
             Self::Random { .. } => "random",
+            Self::Truth => "truth",
         }
     }
 }
@@ -230,6 +237,8 @@ pub struct Estimator {
     report: RefineReport,
     scores: Vec<f64>,
     start_q: Vec<f64>,
+    /// A given start's held joints while [`Self::estimate_from_at`] runs (else empty).
+    start_held: Vec<f64>,
     prev_q: Vec<f64>,
     pnp_points: Vec<Point3<f64>>,
     pnp_pixels: Vec<Vector2<f64>>,
@@ -245,6 +254,17 @@ impl std::fmt::Debug for Estimator {
             .field("init", &self.config.init)
             .finish()
     }
+}
+
+/// A start the caller gives ([`Estimator::estimate_from_at`]): joints in chain order, the
+/// camera (used when the observation's camera is unknown; `None`: PnP of the joints'
+/// keypoints) and the held joints in [`edmpose_robot::RobotModel::held_joints`] order (empty:
+/// their defaults).
+#[derive(Debug, Clone, Copy)]
+pub struct GivenStart<'a> {
+    pub joints: &'a [f64],
+    pub camera_from_base: Option<Isometry3<f64>>,
+    pub held: &'a [f64],
 }
 
 /// The start of a refinement; its joints are in `Estimator::start_q`, and when it comes from
@@ -298,6 +318,7 @@ impl Estimator {
             report: RefineReport::default(),
             scores: Vec::with_capacity(8),
             start_q: Vec::with_capacity(dof),
+            start_held: Vec::new(),
             prev_q: Vec::with_capacity(dof),
             pnp_points: Vec::with_capacity(k),
             pnp_pixels: Vec::with_capacity(k),
@@ -390,6 +411,70 @@ impl Estimator {
         Ok(out)
     }
 
+    /// [`Self::estimate_at`] from `given` instead of `config.init` (a diagnostic, see
+    /// [`InitMode::Truth`]): the joints are brought inside their limits, the searches run as
+    /// from any start.
+    ///
+    /// # Errors
+    /// [`Error::Input`] for a start of the wrong length or with a non-finite value; what
+    /// [`Self::estimate_at`] returns otherwise.
+    pub fn estimate_from_at(
+        &mut self,
+        obs: &Observation,
+        given: &GivenStart,
+        iterations: &[usize],
+    ) -> Result<Vec<Estimate>, Error> {
+        self.validate(obs)?;
+        let model = &self.robot.model;
+        let (n, nh) = (model.dof(), model.held_joints().len());
+        if given.joints.len() != n || given.joints.iter().any(|v| !v.is_finite()) {
+            return Err(Error::Input(format!(
+                "the given start has {} joint values ({} finite); the robot has {n} joints",
+                given.joints.len(),
+                given.joints.iter().filter(|v| v.is_finite()).count()
+            )));
+        }
+        if !(given.held.is_empty() || given.held.len() == nh)
+            || given.held.iter().any(|v| !v.is_finite())
+        {
+            return Err(Error::Input(format!(
+                "the given start has {} held-joint values; the robot has {nh} held joints",
+                given.held.len()
+            )));
+        }
+        let t = Instant::now();
+        self.start_q.clear();
+        self.start_q.extend(
+            given
+                .joints
+                .iter()
+                .zip(model.joints())
+                .map(|(v, j)| j.limits.clamp(*v)),
+        );
+        let camera_from_base = match (obs.camera_from_base, given.camera_from_base) {
+            (Some(p), _) | (None, Some(p)) => p,
+            (None, None) => self.pnp_of_start(obs)?,
+        };
+        let start = Start {
+            camera_from_base,
+            from_initializer: false,
+            rms_px: f64::NAN,
+            hypotheses: 1,
+            ms: t.elapsed().as_secs_f64() * 1e3,
+        };
+        self.start_held.clear();
+        self.start_held.extend_from_slice(given.held);
+        let mut out = Vec::with_capacity(iterations.len());
+        let result = iterations.iter().try_for_each(|&k| {
+            let mut e = Estimate::default();
+            self.refine_from(obs, &start, k, &mut e)?;
+            out.push(e);
+            Ok::<(), Error>(())
+        });
+        self.start_held.clear();
+        result.map(|()| out)
+    }
+
     fn refine_from(
         &mut self,
         obs: &Observation,
@@ -401,6 +486,21 @@ impl Estimator {
         est.joints.clear();
         est.joints.extend_from_slice(&self.start_q);
         self.known_or_default_held(&mut est.held);
+        if !self.start_held.is_empty() {
+            // A given start's held joints; known ones keep their known values.
+            let model = &self.robot.model;
+            for (k, h) in model.held_joints().iter().enumerate() {
+                let known = self
+                    .config
+                    .refine
+                    .known_held
+                    .iter()
+                    .any(|(n, _)| model.held_index(n) == model.held_index(&h.name));
+                if !known {
+                    est.held[k] = h.limits.clamp(self.start_held[k]);
+                }
+            }
+        }
         est.camera_from_base = start.camera_from_base;
         est.observed.clear();
         est.observed
@@ -491,10 +591,11 @@ impl Estimator {
             }
         }
         let h0 = hypothesis(chosen);
-        refiner.refine_into(
+        refiner.refine_held_into(
             &robs,
             h0.joints,
             &h0.camera_from_base,
+            &self.start_held,
             iterations,
             &mut self.report,
         )?;
@@ -680,6 +781,11 @@ impl Estimator {
             camera_from_base: obs.camera_from_base,
         };
         self.start_q.clear();
+        if self.config.init == InitMode::Truth {
+            return Err(Error::Input(
+                "init mode `truth` takes its start from the caller: use estimate_from_at".into(),
+            ));
+        }
         if self.config.init == InitMode::Regressor {
             self.init.estimate_into(&input, &mut self.init_out)?;
             let e = &self.init_out;

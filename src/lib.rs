@@ -16,7 +16,8 @@ pub mod plot;
 pub mod sequence;
 
 pub use estimator::{
-    Estimate, Estimator, EstimatorConfig, InitMode, Observation, RefinedOn, Source, Timing,
+    Estimate, Estimator, EstimatorConfig, GivenStart, InitMode, Observation, RefinedOn, Source,
+    Timing,
 };
 
 pub use edmpose_dataset as dataset;

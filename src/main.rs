@@ -213,8 +213,10 @@ struct InitArgs {
     #[arg(long)]
     iterations: Option<String>,
     /// Where the refinement starts: `regressor` (the keypoint initializer), `mid-range`
-    /// (joints at the middle of their limits) or `random` (seeded by `--seed` and the
-    /// keypoints); eval takes a list (`regressor,random`).
+    /// (joints at the middle of their limits), `random` (seeded by `--seed` and the
+    /// keypoints) or `truth` (a diagnostic: the frame's ground-truth joints, finger opening
+    /// and, with an unknown camera, camera pose, which is still estimated); eval takes a list
+    /// (`regressor,truth`).
     #[arg(long, default_value = "regressor")]
     init: String,
     /// Seed of `--init random`.
@@ -269,7 +271,7 @@ impl InitArgs {
             .map(|s| {
                 let mode = edmpose::InitMode::parse(s.trim()).ok_or_else(|| {
                     edmpose::Error::Input(format!(
-                        "--init {s}: expected regressor, mid-range or random"
+                        "--init {s}: expected regressor, mid-range, random or truth"
                     ))
                 })?;
                 Ok(match mode {
@@ -795,6 +797,29 @@ fn observation<'a>(
     }
 }
 
+/// One estimate per iteration count of `frame`: from the estimator's start, or from the
+/// frame's ground truth for `--init truth` (an error naming the frame when it has none).
+fn estimate_frame(
+    robot: &Robot,
+    estimator: &mut edmpose::Estimator,
+    frame: &LoadedFrame,
+    obs: &edmpose::Observation,
+    iterations: &[usize],
+) -> Result<Vec<edmpose::Estimate>> {
+    if estimator.config().init != edmpose::InitMode::Truth {
+        return Ok(estimator.estimate_at(obs, iterations)?);
+    }
+    let joints = frame.true_joints(robot)?;
+    let held = frame.true_held(robot);
+    let camera_from_base = Some(frame.true_camera_from_base(robot)?);
+    let given = edmpose::GivenStart {
+        joints: &joints,
+        camera_from_base,
+        held: &held,
+    };
+    Ok(estimator.estimate_from_at(obs, &given, iterations)?)
+}
+
 struct EstimateRequest<'a> {
     frame: &'a std::path::Path,
     camera: Option<&'a std::path::Path>,
@@ -820,9 +845,11 @@ fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<()> 
     let frame = LoadedFrame::read(robot, req.frame, req.camera)?;
     let camera_from_base = args.camera_pose(robot, &frame)?;
     let mask = if n_iter > 0 { args.mask(&frame)? } else { None };
-    let est = estimator
-        .estimate(&observation(&frame, mask.as_deref(), camera_from_base))
-        .with_context(|| format!("estimating {}", req.frame.display()))?;
+    let obs = observation(&frame, mask.as_deref(), camera_from_base);
+    let est = estimate_frame(robot, &mut estimator, &frame, &obs, &iterations)
+        .with_context(|| format!("estimating {}", req.frame.display()))?
+        .pop()
+        .expect("one iteration count");
     let mut overlay_ms = 0.0;
     if let Some(path) = req.overlay {
         let t = std::time::Instant::now();
@@ -940,8 +967,13 @@ fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<()> 
                 est.reprojection_rms_px, est.hypotheses, est.timing.initializer_ms
             );
         } else {
+            let what = if init == edmpose::InitMode::Truth {
+                " (a diagnostic: the frame's ground truth)"
+            } else {
+                ""
+            };
             println!(
-                "start:       {} ({:.2} ms)",
+                "start:       {}{what} ({:.2} ms)",
                 init.as_str(),
                 est.timing.initializer_ms
             );
@@ -1041,11 +1073,8 @@ fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutputs)
                 } else {
                     None
                 };
-                let ests = estimator
-                    .estimate_at(
-                        &observation(&frame, mask.as_deref(), camera_from_base),
-                        &iterations,
-                    )
+                let obs = observation(&frame, mask.as_deref(), camera_from_base);
+                let ests = estimate_frame(robot, estimator, &frame, &obs, &iterations)
                     .with_context(|| format!("estimating {}", path.display()))?;
                 ests.iter()
                     .map(|e| {

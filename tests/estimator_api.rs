@@ -68,3 +68,56 @@ fn without_iterations_no_renderer_is_needed_and_keypoint_observability_is_report
     // Unknown camera: joint 1 is a gauge, joint 7 unseen by the keypoints.
     assert_eq!(e.observed, vec![false, true, true, true, true, true, false]);
 }
+
+/// The truth-start diagnostic through the library: `estimate_into` refuses `InitMode::Truth`
+/// (it has no start to take), `estimate_from_at` refuses a start of the wrong length or with
+/// a NaN, and from the truth with an unknown camera the camera is still estimated (it moves
+/// off the given pose) while the answer stays near the truth.
+#[test]
+fn a_given_start_is_checked_and_refined_from() {
+    use edmpose::{GivenStart, InitMode};
+    let mut config = EstimatorConfig::new(default_robot_urdf());
+    config.iterations = 1;
+    config.init = InitMode::Truth;
+    config.refine.renderer = edmpose::render::BackendKind::Cpu;
+    let mut est = Estimator::new(config).unwrap();
+    let robot = est.robot().clone();
+    let frame = LoadedFrame::read(&robot, &fixture("realsense/000000.json"), None).unwrap();
+    let mask = read_mask(&frame.frame.mask_path(), &frame.intrinsics).unwrap();
+    let obs = Observation {
+        pixels: &frame.pixels,
+        intrinsics: &frame.intrinsics,
+        mask: Some(&mask),
+        camera_from_base: None,
+    };
+    let err = est.estimate(&obs).unwrap_err();
+    assert!(err.to_string().contains("estimate_from_at"), "{err}");
+    let truth = frame.true_joints(&robot).unwrap();
+    let pose = frame.true_camera_from_base(&robot).unwrap();
+    let held = frame.true_held(&robot);
+    for bad in [&truth[..6], &[f64::NAN; 7][..]] {
+        let given = GivenStart {
+            joints: bad,
+            camera_from_base: Some(pose),
+            held: &held,
+        };
+        let err = est.estimate_from_at(&obs, &given, &[1]).unwrap_err();
+        assert!(err.to_string().contains("the given start"), "{err}");
+    }
+    let given = GivenStart {
+        joints: &truth,
+        camera_from_base: Some(pose),
+        held: &held,
+    };
+    let [at0, at1] = &est.estimate_from_at(&obs, &given, &[0, 1]).unwrap()[..] else {
+        panic!("two estimates")
+    };
+    assert_eq!(at0.joints, truth);
+    assert_eq!(at0.camera_from_base, pose);
+    assert_eq!(at0.held, held);
+    assert_ne!(at1.camera_from_base, pose, "the camera is refined");
+    let worst = (0..6)
+        .map(|i| angle_difference(at1.joints[i], truth[i]).abs().to_degrees())
+        .fold(0.0, f64::max);
+    assert!(worst < 1.0, "worst of joints 1-6 {worst}°");
+}

@@ -474,3 +474,65 @@ fn eval_in_parallel_gives_the_same_results() {
     assert_eq!(one["datasets"][0]["frames"], 3);
     assert_eq!(one, two);
 }
+
+/// `--init truth` (a diagnostic) starts from the frame's ground truth: at 0 iterations the
+/// answer is the truth itself, joints and finger opening (no initializer ran), and the JSON
+/// says where it started; refined with a known camera on a clean fixture it stays within
+/// 0.5° on joints 1–6. eval takes it in its list of starts.
+#[test]
+fn init_truth_starts_at_the_ground_truth() {
+    let frame = fixture("realsense/000007.json");
+    let truth = read_frame(&frame).unwrap();
+    let run = |iterations: &str| {
+        ok_json(&[
+            "estimate",
+            "--frame",
+            frame.to_str().unwrap(),
+            "--init",
+            "truth",
+            "--iterations",
+            iterations,
+            "--camera-pose",
+            "truth",
+            "--renderer",
+            "cpu",
+            "--json",
+        ])
+    };
+    let at0 = run("0");
+    assert_eq!(at0["init"], "truth");
+    for k in 1..=7 {
+        let name = format!("panda_joint{k}");
+        let (e, t) = (
+            at0["joints"][&name].as_f64().unwrap(),
+            truth.joint(&name).unwrap(),
+        );
+        assert!((e - t).abs() < 1e-12, "{name}: {e} vs {t}");
+    }
+    let opening = at0["held_joints"]["panda_finger_joint1"].as_f64().unwrap();
+    assert!((opening - truth.joint("panda_finger_joint1").unwrap()).abs() < 1e-12);
+    let refined = run("3");
+    assert!(worst_1_to_6(&refined, &frame) < 0.5, "{refined}");
+    let json = temp("init-truth").join("eval.json");
+    let out = edmpose(&[
+        "eval",
+        "--dataset",
+        fixture("realsense").to_str().unwrap(),
+        "--init",
+        "regressor,truth",
+        "--iterations",
+        "0",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let eval: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let sets = eval["datasets"].as_array().unwrap();
+    assert_eq!(sets[1]["init"], "truth");
+    assert!(sets[1]["results"][0]["mae_deg_all"].as_f64().unwrap() < 1e-9);
+}

@@ -334,6 +334,21 @@ impl Refiner {
         self.refine_with(obs, q0, pose0, &[], iterations, true, report)
     }
 
+    /// [`Self::refine_into`] with the held joints starting at `held0` (in
+    /// [`RobotModel::held_joints`] order; empty: their defaults) instead of their defaults;
+    /// known held joints stay at their known values.
+    pub fn refine_held_into(
+        &mut self,
+        obs: &Observation,
+        q0: &[f64],
+        pose0: &Isometry3<f64>,
+        held0: &[f64],
+        iterations: usize,
+        report: &mut RefineReport,
+    ) -> Result<(), RefineError> {
+        self.refine_with(obs, q0, pose0, held0, iterations, true, report)
+    }
+
     /// The refinement objective of each of the `count` starts `start(0..count)` against the
     /// observation, rendered in batches, with the weights the refinement of the first would
     /// use, into `out` (one per start): to choose where to refine from among the
