@@ -605,8 +605,12 @@ impl Refiner {
                 // The hand's turn is judged with the fingers as open as they look, and the
                 // opening again with the hand turned right.
                 self.held_search(obs, mask, q, &pose, w, &mut current)?;
+                let turned = current;
                 self.tip_search(obs, mask, q, &pose, w, &mut current)?;
-                self.held_search(obs, mask, q, &pose, w, &mut current)?;
+                // Again only if the hand turned (else the same view scores the same fingers).
+                if current != turned {
+                    self.held_search(obs, mask, q, &pose, w, &mut current)?;
+                }
             }
             // Linearise at the current render (slot 0).
             match self.config.solver {
