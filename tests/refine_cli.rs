@@ -536,3 +536,40 @@ fn init_truth_starts_at_the_ground_truth() {
     assert_eq!(sets[1]["init"], "truth");
     assert!(sets[1]["results"][0]["mae_deg_all"].as_f64().unwrap() < 1e-9);
 }
+
+/// Error per joint 1…7, degrees, of an `estimate --json` against `frame`'s ground truth.
+fn joint_errors(json: &serde_json::Value, frame: &Path) -> Vec<f64> {
+    let truth = read_frame(frame).unwrap();
+    (1..=7)
+        .map(|k| {
+            let name = format!("panda_joint{k}");
+            angle_difference(json["joints"][&name].as_f64().unwrap(), truth.joint(&name).unwrap())
+                .abs()
+                .to_degrees()
+        })
+        .collect()
+}
+
+/// The default product path — unknown camera, the initializer's start, 3 iterations, the
+/// default renderer — on shipped frames, against bounds near what it measures (2026-12-15):
+/// the example frame over all 7 joints (measured mean 0.26°, worst 1.1°: joint 1, the gauge),
+/// joint 7 on a clean fixture (0.22°), and a noisy frame (Kinect, ragged mask, keypoint noise:
+/// mean 1.95°, worst 5.2° on joint 1). A regression of the objective or of a search shows
+/// here first.
+#[test]
+fn the_default_path_holds_its_measured_accuracy() {
+    let run = |frame: &Path| {
+        ok_json(&["estimate", "--frame", frame.to_str().unwrap(), "--json"])
+    };
+    let example = common::asset("examples/000000.json");
+    let e = joint_errors(&run(&example), &example);
+    let mean = e.iter().sum::<f64>() / 7.0;
+    assert!(mean < 0.6 && e.iter().all(|&x| x < 2.0), "example: {e:?}");
+    let clean = fixture("realsense/000007.json");
+    let e = joint_errors(&run(&clean), &clean);
+    assert!(e[6] < 5.0, "clean fixture, joint 7: {e:?}");
+    let noisy = fixture("kinect-noisy/000000.json");
+    let e = joint_errors(&run(&noisy), &noisy);
+    let mean = e.iter().sum::<f64>() / 7.0;
+    assert!(mean < 3.0 && e.iter().all(|&x| x < 8.0), "noisy fixture: {e:?}");
+}
