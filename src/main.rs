@@ -252,6 +252,11 @@ struct InitArgs {
     /// least 16x16).
     #[arg(long, value_name = "WxH", default_value = "320x240", value_parser = parse_size)]
     refine_size: (u32, u32),
+    /// `on`: after the last iteration, decide the tip joint's twins (the Panda hand's half and
+    /// quarter turns) at the image's own resolution when the keypoints do not observe it;
+    /// `off` skips that (faster, less accurate on joint 7).
+    #[arg(long, default_value = "on", value_parser = ["on", "off"])]
+    native_twins: String,
 }
 
 impl InitArgs {
@@ -307,6 +312,7 @@ impl InitArgs {
         config.refine.renderer = self.backend();
         config.refine.known_held = self.held_joint.clone();
         (config.refine.width, config.refine.height) = self.refine_size;
+        config.refine.native_twins = self.native_twins == "on";
         Ok(edmpose::Estimator::with_robot(robot.clone(), config)?)
     }
 

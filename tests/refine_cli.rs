@@ -543,9 +543,12 @@ fn joint_errors(json: &serde_json::Value, frame: &Path) -> Vec<f64> {
     (1..=7)
         .map(|k| {
             let name = format!("panda_joint{k}");
-            angle_difference(json["joints"][&name].as_f64().unwrap(), truth.joint(&name).unwrap())
-                .abs()
-                .to_degrees()
+            angle_difference(
+                json["joints"][&name].as_f64().unwrap(),
+                truth.joint(&name).unwrap(),
+            )
+            .abs()
+            .to_degrees()
         })
         .collect()
 }
@@ -558,9 +561,7 @@ fn joint_errors(json: &serde_json::Value, frame: &Path) -> Vec<f64> {
 /// here first.
 #[test]
 fn the_default_path_holds_its_measured_accuracy() {
-    let run = |frame: &Path| {
-        ok_json(&["estimate", "--frame", frame.to_str().unwrap(), "--json"])
-    };
+    let run = |frame: &Path| ok_json(&["estimate", "--frame", frame.to_str().unwrap(), "--json"]);
     let example = common::asset("examples/000000.json");
     let e = joint_errors(&run(&example), &example);
     let mean = e.iter().sum::<f64>() / 7.0;
@@ -571,5 +572,38 @@ fn the_default_path_holds_its_measured_accuracy() {
     let noisy = fixture("kinect-noisy/000000.json");
     let e = joint_errors(&run(&noisy), &noisy);
     let mean = e.iter().sum::<f64>() / 7.0;
-    assert!(mean < 3.0 && e.iter().all(|&x| x < 8.0), "noisy fixture: {e:?}");
+    assert!(
+        mean < 3.0 && e.iter().all(|&x| x < 8.0),
+        "noisy fixture: {e:?}"
+    );
+}
+
+/// The tip joint's twins decided at the image's own resolution: on this clean frame the
+/// refinement at 320×240 ends with the hand a half turn off (joint 7 179.8° off with
+/// `--native-twins off`), and the decision in a native-resolution window around the hand
+/// turns it back (0.2°), the other joints untouched.
+#[test]
+fn the_hand_twin_is_decided_at_native_resolution() {
+    let frame = fixture("realsense-twin/000074.json");
+    let run = |twins: &str| {
+        ok_json(&[
+            "estimate",
+            "--frame",
+            frame.to_str().unwrap(),
+            "--camera-pose",
+            "truth",
+            "--renderer",
+            "cpu",
+            "--native-twins",
+            twins,
+            "--json",
+        ])
+    };
+    let (on, off) = (run("on"), run("off"));
+    let (e_on, e_off) = (joint_errors(&on, &frame), joint_errors(&off, &frame));
+    assert!(e_off[6] > 170.0, "without the decision: {e_off:?}");
+    assert!(e_on[6] < 5.0, "with it: {e_on:?}");
+    for k in 0..6 {
+        assert_eq!(e_on[k], e_off[k], "joint {}", k + 1);
+    }
 }

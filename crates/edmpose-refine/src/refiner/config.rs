@@ -30,6 +30,10 @@ pub struct RefineConfig {
     /// other held joint (the Panda's finger opening) is estimated: a search over its range in
     /// the tip view, then a parameter of the Gauss–Newton steps.
     pub known_held: Vec<(String, f64)>,
+    /// Decide the tip joint's twins (half and quarter turns) at the image's own resolution
+    /// after the last iteration, when the keypoints do not observe it (default on; off saves
+    /// a window render per twin, ~10 ms on two CPU cores).
+    pub native_twins: bool,
 }
 
 /// The refiner's linearisation of the objective; both run the same iterations, multi-starts
@@ -103,6 +107,7 @@ impl Default for RefineConfig {
             solver: Solver::GaussNewton,
             renderer: BackendKind::Auto,
             known_held: Vec::new(),
+            native_twins: true,
         }
     }
 }

@@ -263,7 +263,12 @@ impl Refiner {
                 iterations: 1,
             },
             all_joints: (0..dof).collect(),
-            renderer: CountingRenderer::new(renderer),
+            // The visual meshes as they are for decisions at the image's resolution (the
+            // given ones where the model's cannot be loaded, e.g. a robot built in memory).
+            renderer: CountingRenderer::new(
+                renderer,
+                edmpose_robot::load_visual_meshes(model).unwrap_or_else(|_| meshes.to_vec()),
+            ),
             data: KinematicsData::new(model),
             jac: vec![Vector3::zeros(); model.dof()],
             model: model.clone(),
@@ -714,6 +719,23 @@ impl Refiner {
             }
             self.trials = trials;
             objective.push(current);
+        }
+        // The unobserved joints' twins decided at the image's own resolution; the chosen
+        // state's silhouette at the refinement's then gives the final IoU.
+        if global
+            && iterations > 0
+            && self.config.native_twins
+            && self.native_twin_choice(obs, mask, q, &pose)?
+        {
+            let chosen = [Hypothesis::new(q, pose).with_held(&self.held)];
+            self.renderer.render_checked(
+                &self.model,
+                &cam,
+                &chosen,
+                &mut self.outputs[..1],
+                Readback::Silhouette,
+            )?;
+            final_slot = 0;
         }
         report.iou_final = self.iou(final_slot);
         report.held.clear();

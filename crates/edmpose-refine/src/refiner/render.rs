@@ -15,19 +15,32 @@ pub struct RenderCount {
     pub pixels: u64,
 }
 
-/// The refiner's renderer, counting what it renders.
+/// The refiner's renderers, counting what they render: the one at the refinement's
+/// resolution, and one at the observed image's own (CPU, full meshes, built at the first call
+/// for a window size) for the decisions taken there.
 #[derive(Debug)]
 pub(super) struct CountingRenderer {
     renderer: SilhouetteRenderer,
     /// The renderer's tally at the last reset.
     since: RenderTally,
+    native: Option<SilhouetteRenderer>,
+    native_since: RenderTally,
+    native_outputs: Vec<RenderOutput>,
+    /// The full meshes the native renderer is built from.
+    meshes: Vec<LinkMesh>,
 }
 
 impl CountingRenderer {
-    pub(super) fn new(renderer: SilhouetteRenderer) -> Self {
+    /// `full`: the visual meshes as they are, for the native renderer (at the image's
+    /// resolution the simplified ones are off by a pixel or two where the twins differ).
+    pub(super) fn new(renderer: SilhouetteRenderer, full: Vec<LinkMesh>) -> Self {
         Self {
             renderer,
             since: RenderTally::default(),
+            native: None,
+            native_since: RenderTally::default(),
+            native_outputs: Vec::new(),
+            meshes: full,
         }
     }
 
@@ -38,15 +51,58 @@ impl CountingRenderer {
     /// The renders since the last [`Self::reset`] (or since built).
     pub(super) fn count(&self) -> RenderCount {
         let (now, since) = (self.renderer.tally(), self.since);
+        let (nat, nat_since) = match &self.native {
+            Some(r) => (r.tally(), self.native_since),
+            None => (RenderTally::default(), RenderTally::default()),
+        };
         RenderCount {
-            full: (now.full - since.full) as usize,
-            partial: (now.partial - since.partial) as usize,
-            pixels: now.pixels - since.pixels,
+            full: (now.full - since.full + nat.full - nat_since.full) as usize,
+            partial: (now.partial - since.partial + nat.partial - nat_since.partial) as usize,
+            pixels: now.pixels - since.pixels + nat.pixels - nat_since.pixels,
         }
     }
 
     pub(super) fn reset(&mut self) {
         self.since = self.renderer.tally();
+        if let Some(r) = &self.native {
+            self.native_since = r.tally();
+        }
+    }
+
+    /// Render `hypotheses` (within the limits, as [`Self::render_checked`] checks) at the
+    /// image's own resolution, `intrinsics` unscaled, link only; the outputs are returned.
+    pub(super) fn render_native(
+        &mut self,
+        model: &RobotModel,
+        intrinsics: &PinholeIntrinsics,
+        hypotheses: &[Hypothesis],
+    ) -> Result<&[RenderOutput], RefineError> {
+        check_limits(model, hypotheses)?;
+        let size = (intrinsics.width, intrinsics.height);
+        if self.native.as_ref().is_none_or(|r| r.size() != size) {
+            let r = SilhouetteRenderer::with_backend(
+                RenderBackend::Cpu,
+                model,
+                &self.meshes,
+                size.0,
+                size.1,
+                BATCH,
+            )?;
+            self.native_since = r.tally();
+            self.native = Some(r);
+            self.native_outputs = (0..BATCH)
+                .map(|_| RenderOutput::new(size.0, size.1))
+                .collect();
+        }
+        let n = hypotheses.len();
+        let r = self.native.as_mut().expect("built above");
+        r.render(
+            intrinsics,
+            hypotheses,
+            &mut self.native_outputs[..n],
+            Readback::Silhouette,
+        )?;
+        Ok(&self.native_outputs[..n])
     }
 
     /// Render `hypotheses` after checking that each is a configuration the robot can take:
@@ -61,6 +117,15 @@ impl CountingRenderer {
         outputs: &mut [RenderOutput],
         readback: Readback,
     ) -> Result<(), RefineError> {
+        check_limits(model, hypotheses)?;
+        self.render(intrinsics, hypotheses, outputs, readback)
+    }
+}
+
+/// Every hypothesis a configuration the robot can take: each chain and held joint within its
+/// URDF limits.
+fn check_limits(model: &RobotModel, hypotheses: &[Hypothesis]) -> Result<(), RefineError> {
+    {
         for h in hypotheses {
             let chain = model
                 .joints()
@@ -83,9 +148,11 @@ impl CountingRenderer {
                 });
             }
         }
-        self.render(intrinsics, hypotheses, outputs, readback)
     }
+    Ok(())
+}
 
+impl CountingRenderer {
     /// Render `hypotheses` as given, counted.
     pub(super) fn render(
         &mut self,

@@ -666,3 +666,121 @@ impl Refiner {
         self.grid_per_joint(k).pow(m)
     }
 }
+
+/// The native-resolution window around the tip the twins are compared in (the image's own
+/// pixels; smaller images use all of theirs).
+const NATIVE_WINDOW: (u32, u32) = (320, 240);
+
+/// The share of the pixels where a twin and the current state differ that the twin must
+/// explain to replace it: a clear majority, not a coin flip (1/2) on near-identical
+/// silhouettes. Measured on the dev sets: 0.6 keeps the UR5's wrist 2 as it was (0.5 did not)
+/// while taking most of the Panda's joint-7 gain (0.7 halved it).
+const NATIVE_MAJORITY: f64 = 0.6;
+
+impl Refiner {
+    /// The last word on the tip joint's discrete twins (the Panda hand's half and quarter
+    /// turns; the UR5's wrist 3), when the keypoints do not observe it, taken at the observed
+    /// image's own resolution with the full meshes: at the refinement's, twins differ by a
+    /// few dozen pixels, which a ragged mask's resampled contour can outweigh. Candidates: `q`
+    /// and the tip joint turned by a half and a quarter turn either way (inside its limits);
+    /// each rendered in a window of the image around the tip (only the hand moves, so one
+    /// layer and the hand per candidate). Where a candidate and `q` differ, each pixel agrees
+    /// with the observed mask for one of them; the candidate replaces `q` if it takes
+    /// [`NATIVE_MAJORITY`] of those pixels (the best share wins). Returns whether one did.
+    pub(super) fn native_twin_choice(
+        &mut self,
+        obs: &Observation,
+        mask: &[bool],
+        q: &mut [f64],
+        pose: &Isometry3<f64>,
+    ) -> Result<bool, RefineError> {
+        if self.unobserved.is_empty() {
+            return Ok(false);
+        }
+        let n = q.len();
+        let mut cands = std::mem::take(&mut self.cands);
+        cands.reset(n);
+        cands.push(q, *pose);
+        let turns = [
+            std::f64::consts::PI,
+            std::f64::consts::FRAC_PI_2,
+            -std::f64::consts::FRAC_PI_2,
+        ];
+        // The tip joint only (the last of the chain: the Panda's joint 7, the UR5's wrist 3),
+        // whose turn changes only the tip link's silhouette.
+        let tip_joint = n - 1;
+        'fill: for &j in self.unobserved.iter().filter(|&&j| j == tip_joint) {
+            let limits = self.model.joints()[j].limits;
+            for turn in turns {
+                let v = wrap_into_limits(q[j] + turn, &limits);
+                if limits.contains(v) && (v - q[j]).abs() > 1e-9 {
+                    if cands.len() == BATCH as usize {
+                        break 'fill;
+                    }
+                    let t = cands.push(q, *pose);
+                    t[j] = v;
+                }
+            }
+        }
+        // A window of the image at its own resolution around the tip (the render's pixel
+        // (x, y) is the image's (x + ox, y + oy)): the twins differ only there, and the links
+        // outside it are culled.
+        let intr = obs.intrinsics;
+        let (ww, wh) = (
+            NATIVE_WINDOW.0.min(intr.width),
+            NATIVE_WINDOW.1.min(intr.height),
+        );
+        forward_kinematics(&self.model, &mut self.data, q)?;
+        let tip = intr.project(&(pose * self.data.link_origin(self.model.tip_link())));
+        let clampi = |v: f64, hi: u32| (v.round() as i64).clamp(0, i64::from(hi)) as u32;
+        let ox = clampi(tip.x - f64::from(ww) / 2.0, intr.width - ww);
+        let oy = clampi(tip.y - f64::from(wh) / 2.0, intr.height - wh);
+        let window = PinholeIntrinsics {
+            cx: intr.cx - f64::from(ox),
+            cy: intr.cy - f64::from(oy),
+            width: ww,
+            height: wh,
+            ..*intr
+        };
+        let hyps = hypotheses(&cands, 0..cands.len(), &self.held);
+        let outs = match self
+            .renderer
+            .render_native(&self.model, &window, hyps.as_slice())
+        {
+            Ok(o) => o,
+            Err(e) => {
+                self.cands = cands;
+                return Err(e);
+            }
+        };
+        // Where a candidate and the current state differ, each pixel agrees with the mask
+        // for exactly one of them: the candidate must win a clear majority of those.
+        let majority = NATIVE_MAJORITY;
+        let mut best = (0.0f64, 0usize);
+        for (k, o) in outs.iter().enumerate().skip(1) {
+            let (mut mine, mut theirs) = (0usize, 0usize);
+            for (i, (c, r)) in o.link.iter().zip(&outs[0].link).enumerate() {
+                let (c, r) = (*c != 0, *r != 0);
+                if c != r {
+                    let (x, y) = (i as u32 % ww + ox, i as u32 / ww + oy);
+                    let m = mask[(y * intr.width + x) as usize];
+                    if c == m {
+                        mine += 1;
+                    } else {
+                        theirs += 1;
+                    }
+                }
+            }
+            let share = mine as f64 / (mine + theirs).max(1) as f64;
+            if share >= majority && share > best.0 {
+                best = (share, k);
+            }
+        }
+        let changed = best.1 != 0;
+        if changed {
+            q.copy_from_slice(cands.joints(best.1));
+        }
+        self.cands = cands;
+        Ok(changed)
+    }
+}
