@@ -384,8 +384,8 @@ fn the_gripper_opening_is_estimated_or_given() {
 /// iterations stays within its render budget at the refinement's 320×240. Calibrated camera:
 /// at most 90 hypotheses rendered, at most 12 of them whole-robot renders (the rest layered:
 /// only the links that move over a layer of the still ones) and at most 45 images' worth of
-/// pixels (measured 2026-12-15 on the fixtures: 76–82 hypotheses, 7–9 full, 25–37 images).
-/// Unknown camera: 130 hypotheses, 28 full, 60 images (measured 117–121, 20–24, 46–52). The
+/// pixels (measured 2026-12-15 on the fixtures: 63–86 hypotheses, 6–9 full, 24–38 images).
+/// Unknown camera: 130 hypotheses, 28 full, 60 images (measured 104–125, 20–24, 44–53). The
 /// budgets are the README's and come down as renders are saved.
 #[test]
 fn estimates_stay_within_their_render_budget() {
