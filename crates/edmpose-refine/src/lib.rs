@@ -12,8 +12,9 @@
 //! alignment when the start's keypoints already fit (else after it): with an unknown camera the
 //! gauge (the Panda's joint 1), singular splits, the initializer's exact aliases and the
 //! unobserved joints; then, in a magnified view of the tip, the held joints, the unobserved
-//! joints (the Panda's joint 7) and the held joints again. Every candidate is inside the URDF
-//! limits. It owns its renderer and buffers ([`Refiner`]); with the CPU renderer,
+//! joints (the Panda's joint 7) and the held joints again; after the last iteration the tip
+//! joint's half- and quarter-turn twins are decided at the image's own resolution. Every
+//! candidate is inside the URDF limits. It owns its renderer and buffers ([`Refiner`]); with the CPU renderer,
 //! [`Refiner::refine_into`] and [`Refiner::refine_local_into`] allocate nothing once warm.
 
 pub mod dt;
