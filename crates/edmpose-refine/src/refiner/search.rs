@@ -436,50 +436,76 @@ impl Refiner {
         w: Weights,
         current: &mut f64,
     ) -> Result<(), RefineError> {
+        self.alias_search(
+            obs,
+            cam,
+            q,
+            pose,
+            w,
+            current,
+            |this, q_now, bases, cands| {
+                for bi in 0..bases.len() {
+                    let b = bases.joints(bi);
+                    let base_pose = bases.pose(bi);
+                    forward_kinematics(&this.model, &mut this.data, b)?;
+                    for &g in &this.gauges {
+                        let limits = this.model.joints()[g].limits;
+                        let axis_frame = this.data.base_from_joint[g];
+                        for v in 0..16 {
+                            let delta = v as f64 * std::f64::consts::PI / 8.0;
+                            if v == 0 && b == q_now {
+                                continue;
+                            }
+                            let turned = wrap_into_limits(b[g] + delta, &limits);
+                            if turned < limits.lower_rad || turned > limits.upper_rad {
+                                continue;
+                            }
+                            // The actual turn after wrapping into the limits.
+                            let applied = turned - b[g];
+                            let about_axis = axis_frame
+                                * edmpose_geometry::point_set::rz(applied)
+                                * axis_frame.inverse();
+                            let t = cands.push(b, base_pose * about_axis.inverse());
+                            t[g] = turned;
+                        }
+                    }
+                }
+                Ok(())
+            },
+        )
+    }
+
+    /// The shared frame of the searches over `q`'s exact aliases: `q` at `pose` and its
+    /// aliases into the alias buffer, `fill` builds the candidates from them (given `q`), and
+    /// the best of
+    /// those replaces `q`, `pose`, `current` (fully rendered into slot 0) if it beats
+    /// `current`. The buffers go back on every path, errors included.
+    #[allow(clippy::too_many_arguments)]
+    fn alias_search(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+        fill: impl FnOnce(&mut Self, &[f64], &States, &mut States) -> Result<(), RefineError>,
+    ) -> Result<(), RefineError> {
         let mut bases = std::mem::take(&mut self.bases);
         let mut cands = std::mem::take(&mut self.cands);
-        let aliased = self.with_aliases(q, pose, obs.camera_known, &mut bases);
-        if let Err(e) = aliased {
-            self.bases = bases;
-            self.cands = cands;
-            return Err(e);
-        }
         cands.reset(q.len());
-        for bi in 0..bases.len() {
-            let b = bases.joints(bi);
-            let base_pose = bases.pose(bi);
-            forward_kinematics(&self.model, &mut self.data, b)?;
-            for &g in &self.gauges {
-                let limits = self.model.joints()[g].limits;
-                let axis_frame = self.data.base_from_joint[g];
-                for v in 0..16 {
-                    let delta = v as f64 * std::f64::consts::PI / 8.0;
-                    if v == 0 && b == &*q {
-                        continue;
-                    }
-                    let turned = wrap_into_limits(b[g] + delta, &limits);
-                    if turned < limits.lower_rad || turned > limits.upper_rad {
-                        continue;
-                    }
-                    // The actual turn after wrapping into the limits.
-                    let applied = turned - b[g];
-                    let about_axis = axis_frame
-                        * edmpose_geometry::point_set::rz(applied)
-                        * axis_frame.inverse();
-                    let t = cands.push(b, base_pose * about_axis.inverse());
-                    t[g] = turned;
-                }
-            }
-        }
-        let found = self.best_of(obs, cam, &cands, w, *current)?;
-        if let Some((f, k)) = found {
+        let result = self
+            .with_aliases(q, pose, obs.camera_known, &mut bases)
+            .and_then(|()| fill(self, q, &bases, &mut cands))
+            .and_then(|()| self.best_of(obs, cam, &cands, w, *current));
+        if let Ok(Some((f, k))) = result {
             *current = f;
             q.copy_from_slice(cands.joints(k));
             *pose = cands.pose(k);
         }
         self.bases = bases;
         self.cands = cands;
-        Ok(())
+        result.map(|_| ())
     }
 
     /// At a singular configuration two joints' axes coincide (the Panda's joints 1 and 3 when
@@ -544,38 +570,31 @@ impl Refiner {
         w: Weights,
         current: &mut f64,
     ) -> Result<(), RefineError> {
-        let mut bases = std::mem::take(&mut self.bases);
-        let mut cands = std::mem::take(&mut self.cands);
-        let aliased = self.with_aliases(q, pose, obs.camera_known, &mut bases);
-        if let Err(e) = aliased {
-            self.bases = bases;
-            self.cands = cands;
-            return Err(e);
-        }
-        cands.reset(q.len());
-        // `unobserved_starts` values per unobserved joint (a product grid).
-        let m = self.unobserved.len() as u32;
-        let k = self.config.unobserved_starts.pow(m);
-        for bi in 0..bases.len() {
-            let b = bases.joints(bi);
-            let base_pose = bases.pose(bi);
-            if b != &*q {
-                cands.push(b, base_pose);
-            }
-            for v in 0..self.grid_len(k) {
-                let t = cands.push(b, base_pose);
-                self.spread_unobserved(t, v, k);
-            }
-        }
-        let found = self.best_of(obs, cam, &cands, w, *current)?;
-        if let Some((f, idx)) = found {
-            *current = f;
-            q.copy_from_slice(cands.joints(idx));
-            *pose = cands.pose(idx);
-        }
-        self.bases = bases;
-        self.cands = cands;
-        Ok(())
+        self.alias_search(
+            obs,
+            cam,
+            q,
+            pose,
+            w,
+            current,
+            |this, q_now, bases, cands| {
+                // `unobserved_starts` values per unobserved joint (a product grid).
+                let m = this.unobserved.len() as u32;
+                let k = this.config.unobserved_starts.pow(m);
+                for bi in 0..bases.len() {
+                    let b = bases.joints(bi);
+                    let base_pose = bases.pose(bi);
+                    if b != q_now {
+                        cands.push(b, base_pose);
+                    }
+                    for v in 0..this.grid_len(k) {
+                        let t = cands.push(b, base_pose);
+                        this.spread_unobserved(t, v, k);
+                    }
+                }
+                Ok(())
+            },
+        )
     }
 
     /// `q` at `pose` followed by each of its exact aliases, into `out`, every one inside the
