@@ -485,22 +485,7 @@ impl Estimator {
         let camera_known = obs.camera_from_base.is_some();
         est.joints.clear();
         est.joints.extend_from_slice(&self.start_q);
-        self.known_or_default_held(&mut est.held);
-        if !self.start_held.is_empty() {
-            // A given start's held joints; known ones keep their known values.
-            let model = &self.robot.model;
-            for (k, h) in model.held_joints().iter().enumerate() {
-                let known = self
-                    .config
-                    .refine
-                    .known_held
-                    .iter()
-                    .any(|(n, _)| model.held_index(n) == model.held_index(&h.name));
-                if !known {
-                    est.held[k] = h.limits.clamp(self.start_held[k]);
-                }
-            }
-        }
+        self.start_held_into(&mut est.held);
         est.camera_from_base = start.camera_from_base;
         est.observed.clear();
         est.observed
@@ -731,19 +716,21 @@ impl Estimator {
         Ok(())
     }
 
-    /// The held joints as known ([`RefineConfig::known_held`]) or at the model's defaults,
-    /// into `out`.
-    fn known_or_default_held(&self, out: &mut Vec<f64>) {
+    /// The held joints a refinement starts from, into `out`: as known
+    /// ([`RefineConfig::known_held`]), else a given start's value (inside the range), else the
+    /// model's default.
+    fn start_held_into(&self, out: &mut Vec<f64>) {
+        let model = &self.robot.model;
         out.clear();
-        out.extend(self.robot.model.held_joints().iter().map(|h| {
+        out.extend(model.held_joints().iter().enumerate().map(|(k, h)| {
             self.config
                 .refine
                 .known_held
                 .iter()
-                .find(|(n, _)| {
-                    self.robot.model.held_index(n) == self.robot.model.held_index(&h.name)
-                })
-                .map_or(h.default, |(_, v)| *v)
+                .find(|(n, _)| model.held_index(n) == model.held_index(&h.name))
+                .map(|(_, v)| *v)
+                .or_else(|| self.start_held.get(k).map(|v| h.limits.clamp(*v)))
+                .unwrap_or(h.default)
         }));
     }
 

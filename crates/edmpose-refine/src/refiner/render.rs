@@ -120,39 +120,7 @@ impl CountingRenderer {
         check_limits(model, hypotheses)?;
         self.render(intrinsics, hypotheses, outputs, readback)
     }
-}
 
-/// Every hypothesis a configuration the robot can take: each chain and held joint within its
-/// URDF limits.
-fn check_limits(model: &RobotModel, hypotheses: &[Hypothesis]) -> Result<(), RefineError> {
-    {
-        for h in hypotheses {
-            let chain = model
-                .joints()
-                .iter()
-                .zip(h.joints)
-                .map(|(j, v)| (&j.name, j.limits, *v));
-            let held = model
-                .held_joints()
-                .iter()
-                .zip(h.held)
-                .map(|(j, v)| (&j.name, j.limits, *v));
-            if let Some((joint, limits, value)) =
-                chain.chain(held).find(|(_, l, v)| !l.contains(*v))
-            {
-                return Err(RefineError::OutsideLimits {
-                    joint: joint.clone(),
-                    value,
-                    lower: limits.lower_rad,
-                    upper: limits.upper_rad,
-                });
-            }
-        }
-    }
-    Ok(())
-}
-
-impl CountingRenderer {
     /// Render `hypotheses` as given, counted.
     pub(super) fn render(
         &mut self,
@@ -165,6 +133,32 @@ impl CountingRenderer {
             .render(intrinsics, hypotheses, outputs, readback)?;
         Ok(())
     }
+}
+
+/// Every hypothesis a configuration the robot can take: each chain and held joint within its
+/// URDF limits.
+fn check_limits(model: &RobotModel, hypotheses: &[Hypothesis]) -> Result<(), RefineError> {
+    for h in hypotheses {
+        let chain = model
+            .joints()
+            .iter()
+            .zip(h.joints)
+            .map(|(j, v)| (&j.name, j.limits, *v));
+        let held = model
+            .held_joints()
+            .iter()
+            .zip(h.held)
+            .map(|(j, v)| (&j.name, j.limits, *v));
+        if let Some((joint, limits, value)) = chain.chain(held).find(|(_, l, v)| !l.contains(*v)) {
+            return Err(RefineError::OutsideLimits {
+                joint: joint.clone(),
+                value,
+                lower: limits.lower_rad,
+                upper: limits.upper_rad,
+            });
+        }
+    }
+    Ok(())
 }
 
 /// Entries `range` (at most [`BATCH`]) of `states` as render hypotheses, the held joints at
