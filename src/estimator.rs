@@ -7,7 +7,10 @@ use std::time::Instant;
 
 use edmpose_geometry::pose::solve_pnp;
 use edmpose_geometry::PinholeIntrinsics;
-use edmpose_refine::{RefineConfig, RefineReport, Refiner, RenderCount};
+use edmpose_geometry::keypoint_fit::KeypointObservation;
+use edmpose_refine::{
+    Ambiguity, Confidence, KeypointConfidence, RefineConfig, RefineReport, Refiner, RenderCount,
+};
 use edmpose_regress::{InitialEstimate, Initializer, InitializerConfig, KeypointInput};
 use edmpose_render::Hypothesis;
 use edmpose_robot::{forward_kinematics, KinematicsData};
@@ -80,6 +83,13 @@ pub struct EstimatorConfig {
     /// worse than `lost_keypoint_px` (RMS).
     pub lost_iou: f64,
     pub lost_keypoint_px: f64,
+    /// A joint counts as observed ([`Estimate::observed`]) when its 1σ is at most this
+    /// (degrees; millimetres for a prismatic joint) and no competitor within the noise
+    /// changes it.
+    pub observed_max_sigma_deg: f64,
+    /// How much a tracked joint's σ grows per frame while the frame does not determine it
+    /// (degrees; it then keeps its predicted value).
+    pub track_sigma_growth_deg: f64,
 }
 
 impl EstimatorConfig {
@@ -96,6 +106,8 @@ impl EstimatorConfig {
             track_iterations: 1,
             lost_iou: 0.75,
             lost_keypoint_px: 15.0,
+            observed_max_sigma_deg: OBSERVED_MAX_SIGMA_DEG,
+            track_sigma_growth_deg: 2.0,
         }
     }
 }
@@ -173,9 +185,23 @@ pub struct Estimate {
     /// [`RobotModel::held_joints`]: edmpose_robot::RobotModel::held_joints
     pub held: Vec<f64>,
     pub camera_from_base: Isometry3<f64>,
-    /// Per joint: whether the evidence used determines it (the keypoints' observable joints,
-    /// or every joint after refinement on a mask). Joints not observed keep a default.
+    /// Per joint: whether the evidence determines it: its 1σ ([`Self::joint_sigma`]) is at
+    /// most [`EstimatorConfig::observed_max_sigma_deg`] and no competitor in
+    /// [`Self::ambiguities`] changes it. A controller can act on an observed joint.
     pub observed: Vec<bool>,
+    /// 1σ per chain joint (radians; metres for prismatic): the Laplace approximation at the
+    /// estimate, or the σ of a uniform distribution over the joint's range where the evidence
+    /// does not determine it or a competitor within the noise changes it (at least the
+    /// spread of the estimate and its competitors).
+    pub joint_sigma: Vec<f64>,
+    /// 1σ per held joint (metres for prismatic; 0 when known).
+    pub held_sigma: Vec<f64>,
+    /// With an unknown camera: 1σ of its rotation (radians) and translation (metres).
+    pub camera_sigma: Option<(f64, f64)>,
+    /// Configurations that explain the evidence within [`edmpose_refine::AMBIGUOUS_SIGMAS`]
+    /// of the estimate (the hand's half or quarter turn, the shoulder's alias, the gauge's
+    /// other turn, a singular pair's other split), with their gap in noise σ's.
+    pub ambiguities: Vec<Ambiguity>,
     pub iterations: usize,
     /// The refinement's objective before the first iteration and after each (empty for 0).
     pub objective: Vec<f64>,
@@ -206,6 +232,10 @@ impl Default for Estimate {
             held: Vec::new(),
             camera_from_base: Isometry3::identity(),
             observed: Vec::new(),
+            joint_sigma: Vec::new(),
+            held_sigma: Vec::new(),
+            camera_sigma: None,
+            ambiguities: Vec::new(),
             iterations: 0,
             objective: Vec::new(),
             iou_initial: None,
@@ -244,6 +274,13 @@ pub struct Estimator {
     pnp_pixels: Vec<Vector2<f64>>,
     /// A re-initialization's estimate before it replaces the tracked state.
     fresh: Estimate,
+    /// The confidence of keypoint-only estimates, its result, and spare ambiguities (their
+    /// buffers reused).
+    kp_conf: KeypointConfidence,
+    conf: Confidence,
+    spare: Vec<Ambiguity>,
+    /// The tracked state's σ's before this frame's.
+    prev_sigma: Vec<f64>,
 }
 
 impl std::fmt::Debug for Estimator {
@@ -323,6 +360,10 @@ impl Estimator {
             pnp_points: Vec::with_capacity(k),
             pnp_pixels: Vec::with_capacity(k),
             fresh: Estimate::default(),
+            kp_conf: KeypointConfidence::default(),
+            conf: Confidence::default(),
+            spare: Vec::with_capacity(8),
+            prev_sigma: Vec::with_capacity(dof),
             robot,
             init,
             refiner: None,
@@ -508,6 +549,30 @@ impl Estimator {
         est.renders = RenderCount::default();
         if iterations > 0 {
             self.refine_start(obs, start, iterations, est)?;
+        } else {
+            let kobs = KeypointObservation {
+                keypoint_links: &self.robot.keypoint_links,
+                pixels: obs.pixels,
+                intrinsics: obs.intrinsics,
+            };
+            self.kp_conf.compute(
+                &self.robot.model,
+                &mut self.data,
+                &kobs,
+                self.init.observed_joints(camera_known),
+                camera_known,
+                &est.joints,
+                &est.camera_from_base,
+                &mut self.conf,
+                &mut self.spare,
+            )?;
+            apply_confidence(
+                &self.robot.model,
+                &self.conf,
+                self.config.observed_max_sigma_deg,
+                est,
+                &mut self.spare,
+            );
         }
         est.keypoint_rms_px = keypoint_rms(
             &self.robot,
@@ -593,9 +658,14 @@ impl Estimator {
         est.held.extend_from_slice(&report.held);
         est.camera_from_base = report.camera_from_base;
         est.objective.extend_from_slice(&report.objective);
+        apply_confidence(
+            &self.robot.model,
+            &report.confidence,
+            self.config.observed_max_sigma_deg,
+            est,
+            &mut self.spare,
+        );
         if report.used_mask {
-            // Every chain joint moves the silhouette.
-            est.observed.fill(true);
             est.iou_initial = Some(report.iou_initial);
             est.iou_final = Some(report.iou_final);
             est.refined_on = RefinedOn::MaskAndKeypoints;
@@ -685,12 +755,31 @@ impl Estimator {
                 .zip(&self.prev_q)
                 .map(|(a, b)| edmpose_robot::angle_difference(*a, *b)),
         );
-        if report.used_mask {
-            state.observed.clear();
-            state.observed.resize(report.joints.len(), true);
-        }
+        // A joint this frame does not determine keeps its predicted value, its σ growing
+        // from the last frame's.
+        let growth = self.config.track_sigma_growth_deg.to_radians();
+        self.prev_sigma.clear();
+        self.prev_sigma.extend_from_slice(&state.joint_sigma);
         state.joints.clear();
         state.joints.extend_from_slice(&report.joints);
+        apply_confidence(
+            &self.robot.model,
+            &report.confidence,
+            self.config.observed_max_sigma_deg,
+            state,
+            &mut self.spare,
+        );
+        let thr = self.config.observed_max_sigma_deg.to_radians();
+        for (i, j) in self.robot.model.joints().iter().enumerate() {
+            let ambiguous = state.ambiguities.iter().any(|a| a.joints.contains(&i));
+            if state.joint_sigma[i] > thr && !ambiguous {
+                state.joints[i] = self.start_q[i];
+                let prev = self.prev_sigma.get(i).copied().unwrap_or(0.0);
+                state.joint_sigma[i] = state.joint_sigma[i]
+                    .max(prev + growth)
+                    .min(edmpose_refine::uniform_sigma(&j.limits));
+            }
+        }
         state.held.clear();
         state.held.extend_from_slice(&report.held);
         state.camera_from_base = report.camera_from_base;
@@ -855,6 +944,49 @@ fn keypoint_rms(
     } else {
         (sum / n as f64).sqrt()
     })
+}
+
+/// The default of [`EstimatorConfig::observed_max_sigma_deg`].
+pub const OBSERVED_MAX_SIGMA_DEG: f64 = 3.0;
+
+/// A refinement's (or the keypoints') confidence into `est`: the σ's, the ambiguities
+/// (reusing `est`'s buffers and `spare`'s), each ambiguous joint's σ at least the spread of
+/// its competitors (a uniform distribution over the interval the estimate and its
+/// alternatives span either side: `max |Δ| / √3`, capped at the range's uniform σ), and
+/// `observed` for the joints with σ at most `max_sigma_deg` and no competitor.
+fn apply_confidence(
+    model: &edmpose_robot::RobotModel,
+    conf: &Confidence,
+    max_sigma_deg: f64,
+    est: &mut Estimate,
+    spare: &mut Vec<Ambiguity>,
+) {
+    est.joint_sigma.clear();
+    est.joint_sigma.extend_from_slice(&conf.joint_sigma);
+    est.held_sigma.clear();
+    est.held_sigma.extend_from_slice(&conf.held_sigma);
+    est.camera_sigma = conf.camera_sigma;
+    spare.append(&mut est.ambiguities);
+    for a in &conf.ambiguities {
+        let mut b = spare.pop().unwrap_or_default();
+        b.clone_from(a);
+        est.ambiguities.push(b);
+    }
+    let n = model.dof();
+    est.joint_sigma.resize(n, f64::INFINITY);
+    for (i, j) in model.joints().iter().enumerate() {
+        let cap = edmpose_refine::uniform_sigma(&j.limits);
+        for a in est.ambiguities.iter().filter(|a| a.joints.contains(&i)) {
+            let spread = edmpose_robot::angle_difference(a.alternative[i], est.joints[i]).abs()
+                / 3f64.sqrt();
+            est.joint_sigma[i] = est.joint_sigma[i].max(spread.min(cap));
+        }
+    }
+    let thr = max_sigma_deg.to_radians();
+    est.observed.clear();
+    est.observed.extend((0..n).map(|i| {
+        est.joint_sigma[i] <= thr && !est.ambiguities.iter().any(|a| a.joints.contains(&i))
+    }));
 }
 
 /// An initializer alternative replaces its best fit as the refinement's start only when its

@@ -22,6 +22,9 @@ pub struct FrameScore {
     /// revolute joints, where the frame lists the true value.
     pub held_error: Vec<Option<f64>>,
     pub ms: f64,
+    /// The estimate's 1σ per joint, degrees, and whether it reported the joint observed.
+    pub sigma_deg: Vec<f64>,
+    pub observed: Vec<bool>,
 }
 
 /// Score an estimate of one frame (`aliases`: the estimate's exact keypoint aliases; `ms`:
@@ -101,6 +104,8 @@ pub fn score_frame(
         add_mm,
         held_error,
         ms,
+        sigma_deg: estimate.joint_sigma.iter().map(|s| s.to_degrees()).collect(),
+        observed: observed.clone(),
     })
 }
 
@@ -119,7 +124,21 @@ pub struct ResultRow {
     /// (prismatic) or degrees (revolute).
     pub held_joint_mae: serde_json::Map<String, serde_json::Value>,
     pub ms_per_frame: f64,
+    /// Per joint: the fraction of frames whose error is within twice the reported σ (a
+    /// calibrated σ gives about 0.95).
+    pub calibration: serde_json::Map<String, serde_json::Value>,
+    /// The fraction of joint estimates reported observed.
+    pub observed_fraction: f64,
+    /// Mean error over the joint estimates reported not observed (degrees; NaN when none).
+    pub mae_deg_unobserved: f64,
+    /// Of the joint estimates more than [`WRONG_DEG`] off, the fraction reported not observed
+    /// (NaN when none is that far off).
+    pub wrong_flagged_fraction: f64,
 }
+
+/// A joint estimate this far off (degrees) is wrong, not merely imprecise: the confidence
+/// must flag it.
+pub const WRONG_DEG: f64 = 30.0;
 
 /// Aggregate frame scores into a result row.
 pub fn aggregate(robot: &Robot, iterations: usize, scores: &[FrameScore]) -> ResultRow {
@@ -146,7 +165,42 @@ pub fn aggregate(robot: &Robot, iterations: usize, scores: &[FrameScore]) -> Res
             held_joint_mae.insert(h.name.clone(), serde_json::json!(mean));
         }
     }
+    let mut calibration = serde_json::Map::new();
+    for (i, j) in robot.model.joints().iter().enumerate() {
+        let within = scores
+            .iter()
+            .filter(|s| s.joint_error_deg[i] <= 2.0 * s.sigma_deg[i])
+            .count();
+        calibration.insert(j.name.clone(), serde_json::json!(within as f64 / n));
+    }
+    let pairs = || {
+        scores
+            .iter()
+            .flat_map(|s| s.joint_error_deg.iter().zip(&s.observed))
+    };
+    let total = pairs().count().max(1) as f64;
+    let observed_count = pairs().filter(|(_, &o)| o).count();
+    let unobserved: Vec<f64> = pairs().filter(|(_, &o)| !o).map(|(e, _)| *e).collect();
+    let wrong: Vec<bool> = pairs()
+        .filter(|(e, _)| **e > WRONG_DEG)
+        .map(|(_, &o)| !o)
+        .collect();
+    let mean_or_nan = |v: &[f64]| {
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        }
+    };
     ResultRow {
+        calibration,
+        observed_fraction: observed_count as f64 / total,
+        mae_deg_unobserved: mean_or_nan(&unobserved),
+        wrong_flagged_fraction: if wrong.is_empty() {
+            f64::NAN
+        } else {
+            wrong.iter().filter(|&&f| f).count() as f64 / wrong.len() as f64
+        },
         iterations,
         mae_deg,
         mae_deg_observed: per_frame.iter().sum::<f64>() / n,

@@ -95,6 +95,10 @@ enum Command {
         /// Plot mean error vs iterations (one line per dataset and start) to this PNG.
         #[arg(long)]
         plot: Option<PathBuf>,
+        /// Plot each joint estimate's error against its reported σ (log–log, the last
+        /// iteration count, every dataset; one colour per joint) to this PNG.
+        #[arg(long)]
+        plot_calibration: Option<PathBuf>,
         /// Evaluate only the first N frames of each dataset (in name order).
         #[arg(long)]
         max_frames: Option<usize>,
@@ -510,6 +514,7 @@ fn run(cli: Cli) -> Result<()> {
             dataset,
             json,
             plot,
+            plot_calibration,
             max_frames,
             jobs,
         } => eval(
@@ -519,6 +524,7 @@ fn run(cli: Cli) -> Result<()> {
             EvalOutputs {
                 json: json.as_deref(),
                 plot: plot.as_deref(),
+                plot_calibration: plot_calibration.as_deref(),
                 max_frames,
                 jobs,
             },
@@ -887,11 +893,30 @@ fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<()> 
         for (h, v) in robot.model.held_joints().iter().zip(&est.held) {
             held.insert(h.name.clone(), serde_json::json!(v));
         }
+        let (unc_deg, unc_mm) = uncertainty_maps(robot, &est);
+        let ambiguities: Vec<_> = est
+            .ambiguities
+            .iter()
+            .map(|a| {
+                let mut alt = serde_json::Map::new();
+                for &i in &a.joints {
+                    alt.insert(names[i].to_string(), serde_json::json!(a.alternative[i]));
+                }
+                serde_json::json!({
+                    "joints": a.joints.iter().map(|&i| names[i]).collect::<Vec<_>>(),
+                    "alternative": alt,
+                    "objective_gap": a.objective_gap,
+                })
+            })
+            .collect();
         let mut out = serde_json::json!({
             "joints": jmap,
             "held_joints": held,
             "camera_from_base": matrix_rows(&est.camera_from_base),
             "observed_joints": observed,
+            "uncertainty_deg": unc_deg,
+            "uncertainty_mm": unc_mm,
+            "ambiguities": ambiguities,
             "iterations": n_iter,
             "init": init.as_str(),
             "solver": args.solver,
@@ -902,6 +927,12 @@ fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<()> 
                 "total": total_ms,
             },
         });
+        if let Some((r, t)) = est.camera_sigma {
+            out["camera_uncertainty"] = serde_json::json!({
+                "rotation_deg": r.to_degrees(),
+                "translation_mm": t * 1000.0,
+            });
+        }
         if n_iter > 0 {
             out["renders"] = serde_json::json!({
                 "full": est.renders.full,
@@ -926,16 +957,33 @@ fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<()> 
                 "unknown (estimated)"
             }
         );
-        println!("joint                      rad        deg   ");
-        for ((n, v), o) in names.iter().zip(&est.joints).zip(&est.observed) {
+        println!("joint                      rad        deg     ±1σ deg");
+        for (i, ((n, v), o)) in names.iter().zip(&est.joints).zip(&est.observed).enumerate() {
+            let sigma = est.joint_sigma.get(i).copied().unwrap_or(f64::NAN);
+            let ambiguous = est.ambiguities.iter().any(|a| a.joints.contains(&i));
             println!(
-                "  {n:<22} {v:+9.4} {:+9.2}   {}",
+                "  {n:<22} {v:+9.4} {:+9.2}  {:7.2}   {}",
                 v.to_degrees(),
+                sigma.to_degrees(),
                 if *o {
                     "observed"
+                } else if ambiguous {
+                    "ambiguous"
                 } else {
-                    "not observed (default)"
+                    "not determined"
                 }
+            );
+        }
+        for a in &est.ambiguities {
+            let alt: Vec<String> = a
+                .joints
+                .iter()
+                .map(|&i| format!("{} {:+.1}°", names[i], a.alternative[i].to_degrees()))
+                .collect();
+            println!(
+                "  ambiguous: {} ({:.2} noise σ worse)",
+                alt.join(", "),
+                a.objective_gap
             );
         }
         for (h, v) in robot.model.held_joints().iter().zip(&est.held) {
@@ -1006,6 +1054,29 @@ fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<()> 
     Ok(())
 }
 
+/// The estimate's 1σ's as the JSON's `uncertainty_deg` (chain joints and revolute held
+/// joints, degrees) and `uncertainty_mm` (prismatic held joints, millimetres).
+fn uncertainty_maps(
+    robot: &Robot,
+    est: &edmpose::Estimate,
+) -> (
+    serde_json::Map<String, serde_json::Value>,
+    serde_json::Map<String, serde_json::Value>,
+) {
+    let (mut deg, mut mm) = (serde_json::Map::new(), serde_json::Map::new());
+    for (j, s) in robot.model.joints().iter().zip(&est.joint_sigma) {
+        deg.insert(j.name.clone(), serde_json::json!(s.to_degrees()));
+    }
+    for (h, s) in robot.model.held_joints().iter().zip(&est.held_sigma) {
+        if h.prismatic {
+            mm.insert(h.name.clone(), serde_json::json!(s * 1000.0));
+        } else {
+            deg.insert(h.name.clone(), serde_json::json!(s.to_degrees()));
+        }
+    }
+    (deg, mm)
+}
+
 /// Render the estimate at the image's full resolution (full meshes) and draw its outline,
 /// the observed keypoints and the estimate's keypoints over the frame's RGB image.
 fn draw_estimate_overlay(
@@ -1046,11 +1117,14 @@ struct EvalRun {
     frames: usize,
     skipped: usize,
     rows: Vec<edmpose::eval::ResultRow>,
+    /// Per iteration count, the scored frames (name, score).
+    frame_scores: Vec<Vec<(String, edmpose::eval::FrameScore)>>,
 }
 
 struct EvalOutputs<'a> {
     json: Option<&'a std::path::Path>,
     plot: Option<&'a std::path::Path>,
+    plot_calibration: Option<&'a std::path::Path>,
     max_frames: Option<usize>,
     jobs: Option<usize>,
 }
@@ -1119,11 +1193,18 @@ fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutputs)
             });
             let mut scores: Vec<Vec<edmpose::eval::FrameScore>> =
                 vec![Vec::new(); iterations.len()];
+            let mut frame_scores: Vec<Vec<(String, edmpose::eval::FrameScore)>> =
+                vec![Vec::new(); iterations.len()];
             let mut skipped = 0;
             for (path, result) in frames.iter().zip(results) {
                 match result.expect("every frame was scored") {
                     Ok(s) => {
+                        let name = path
+                            .file_name()
+                            .map(|n| n.to_string_lossy().to_string())
+                            .unwrap_or_default();
                         for (k, sc) in s.into_iter().enumerate() {
+                            frame_scores[k].push((name.clone(), sc.clone()));
                             scores[k].push(sc);
                         }
                     }
@@ -1158,6 +1239,7 @@ fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutputs)
                 frames: scores[0].len(),
                 skipped,
                 rows,
+                frame_scores,
             });
         }
     }
@@ -1173,12 +1255,58 @@ fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutputs)
                     "frames": r.frames,
                     "skipped": r.skipped,
                     "results": r.rows,
+                    "per_frame": iterations.iter().zip(&r.frame_scores).map(|(k, fs)| {
+                        serde_json::json!({
+                            "iterations": k,
+                            "frames": fs.iter().map(|(name, s)| serde_json::json!({
+                                "frame": name,
+                                "error_deg": s.joint_error_deg,
+                                "sigma_deg": s.sigma_deg,
+                                "observed": s.observed,
+                            })).collect::<Vec<_>>(),
+                        })
+                    }).collect::<Vec<_>>(),
                 })
             })
             .collect();
         let doc = serde_json::json!({ "datasets": sets });
         std::fs::write(path, serde_json::to_string_pretty(&doc)? + "\n")
             .with_context(|| format!("writing {}", path.display()))?;
+    }
+    if let Some(path) = outs.plot_calibration {
+        let last = iterations.len() - 1;
+        let names = robot.model.joint_names();
+        let short = short_joint_names(&names);
+        let series: Vec<edmpose::plot::Series> = short
+            .iter()
+            .enumerate()
+            .map(|(i, label)| edmpose::plot::Series {
+                label: label.clone(),
+                points: runs
+                    .iter()
+                    .flat_map(|r| r.frame_scores[last].iter())
+                    .map(|(_, s)| (s.sigma_deg[i], s.joint_error_deg[i]))
+                    .collect(),
+            })
+            .collect();
+        let title = format!(
+            "error vs reported σ ({} iterations, camera {})",
+            iterations[last],
+            if args.camera_pose.is_some() {
+                "known"
+            } else {
+                "unknown"
+            }
+        );
+        edmpose::plot::calibration_plot(
+            path,
+            &title,
+            "reported 1σ (°)",
+            "absolute error (°)",
+            &series,
+            (0.01, 360.0),
+        )?;
+        eprintln!("wrote {}", path.display());
     }
     if let Some(path) = plot {
         let series: Vec<edmpose::plot::Series> = runs
@@ -1286,6 +1414,25 @@ fn print_table(
             r.alias_mae_deg_observed,
             r.add_mm,
             r.ms_per_frame
+        );
+    }
+    print!("{:>5}", "2σ");
+    for (n, w) in names.iter().zip(&width) {
+        let _ = n;
+        print!(" {:>w$}", "");
+    }
+    println!();
+    for r in rows {
+        print!("{:>5}", r.iterations);
+        for (n, w) in names.iter().zip(&width) {
+            print!(" {:>w$.2}", r.calibration[*n].as_f64().unwrap_or(f64::NAN));
+        }
+        println!(
+            "  observed {:.0} %, unobserved mean {:.1}°, >{:.0}° off flagged {:.0} %",
+            r.observed_fraction * 100.0,
+            r.mae_deg_unobserved,
+            edmpose::eval::WRONG_DEG,
+            r.wrong_flagged_fraction * 100.0
         );
     }
     for h in robot.model.held_joints() {

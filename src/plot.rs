@@ -116,3 +116,72 @@ pub fn line_plot(
     root.present().map_err(|e| fail(&e))?;
     Ok(())
 }
+
+/// Draw `series` as points on log–log axes into a 960×720 PNG at `path`, with the line
+/// `y = 2x` (error at twice the reported σ) dashed: a calibration plot of error against σ.
+/// Values are clamped into `[lo, hi]` on both axes.
+pub fn calibration_plot(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+    (lo, hi): (f64, f64),
+) -> Result<(), Error> {
+    ensure_font()?;
+    let fail = |e: &dyn std::fmt::Display| Error::Image {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    };
+    let root = BitMapBackend::new(path, (960, 720)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| fail(&e))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22))
+        .margin(16)
+        .x_label_area_size(44)
+        .y_label_area_size(60)
+        .build_cartesian_2d((lo..hi).log_scale(), (lo..hi).log_scale())
+        .map_err(|e| fail(&e))?;
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc(y_label)
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(|e| fail(&e))?;
+    let line: Vec<(f64, f64)> = (0..=64)
+        .map(|i| {
+            let x = lo * (hi / lo).powf(i as f64 / 64.0);
+            (x, (2.0 * x).min(hi))
+        })
+        .collect();
+    chart
+        .draw_series(DashedLineSeries::new(line, 8, 6, BLACK.stroke_width(2)))
+        .map_err(|e| fail(&e))?
+        .label("error = 2σ")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+    for (i, s) in series.iter().enumerate() {
+        let colour = Palette99::pick(i).to_rgba();
+        let points: Vec<(f64, f64)> = s
+            .points
+            .iter()
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+            .map(|&(x, y)| (x.clamp(lo, hi), y.clamp(lo, hi)))
+            .collect();
+        chart
+            .draw_series(points.iter().map(|&p| Circle::new(p, 3, colour.filled())))
+            .map_err(|e| fail(&e))?
+            .label(s.label.clone())
+            .legend(move |(x, y)| Circle::new((x + 10, y), 4, colour.filled()));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 15))
+        .draw()
+        .map_err(|e| fail(&e))?;
+    root.present().map_err(|e| fail(&e))?;
+    Ok(())
+}

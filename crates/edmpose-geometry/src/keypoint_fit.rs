@@ -19,7 +19,7 @@ pub struct KeypointObservation<'a> {
 }
 
 /// Which parameters move.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct FitOptions {
     /// Per chain joint: optimised or held at its start value.
     pub free_joints: Vec<bool>,

@@ -21,5 +21,7 @@ pub mod dt;
 mod refiner;
 
 pub use refiner::{
-    Observation, RefineConfig, RefineError, RefineReport, Refiner, RenderCount, Solver,
+    uniform_sigma, Ambiguity, Confidence, KeypointConfidence, NoiseModel, Observation, RefineConfig, RefineError, RefineReport,
+    Refiner, RenderCount, Solver, AMBIGUOUS_SIGMAS, KEYPOINT_NOISE_FLOOR_PX,
+    MAX_NEIGHBOUR_CORRELATION,
 };

@@ -170,6 +170,25 @@ pub struct RefineReport {
     pub iou_final: f64,
     /// False when there was no mask and only the keypoints were fitted.
     pub used_mask: bool,
+    /// How sure the refinement is of it (empty without a mask).
+    pub confidence: Confidence,
+}
+
+/// How sure a refinement is of its result.
+#[derive(Debug, Clone, Default)]
+pub struct Confidence {
+    /// 1σ per chain joint (radians; metres for prismatic), from the Laplace approximation at
+    /// the final state, capped at the σ of a uniform distribution over the joint's range.
+    pub joint_sigma: Vec<f64>,
+    /// 1σ per held joint ([`RobotModel::held_joints`] order; 0 for known ones).
+    pub held_sigma: Vec<f64>,
+    /// With an unknown camera: 1σ of the camera's rotation (radians, the rotation vector's
+    /// RMS length) and translation (metres, likewise).
+    pub camera_sigma: Option<(f64, f64)>,
+    /// The frame's noise the σ's and gaps are in units of.
+    pub noise: NoiseModel,
+    /// Competitors within [`AMBIGUOUS_SIGMAS`] of the estimate.
+    pub ambiguities: Vec<Ambiguity>,
 }
 
 impl Default for RefineReport {
@@ -183,6 +202,7 @@ impl Default for RefineReport {
             iou_initial: f64::NAN,
             iou_final: f64::NAN,
             used_mask: false,
+            confidence: Confidence::default(),
         }
     }
 }

@@ -6,11 +6,17 @@ mod cost;
 mod linearise;
 mod render;
 mod search;
+mod uncertainty;
 mod view;
 
 use config::*;
-pub use config::{Observation, RefineConfig, RefineError, RefineReport, Solver};
+pub use config::{Confidence, Observation, RefineConfig, RefineError, RefineReport, Solver};
 pub use render::RenderCount;
+pub use uncertainty::{
+    uniform_sigma, Ambiguity, KeypointConfidence, NoiseModel, AMBIGUOUS_SIGMAS, KEYPOINT_NOISE_FLOOR_PX,
+    MAX_NEIGHBOUR_CORRELATION,
+};
+use uncertainty::TWIN_TURNS;
 use render::*;
 
 use edmpose_geometry::keypoint_fit::{
@@ -108,6 +114,29 @@ pub struct Refiner {
     /// The zoomed view `zoom_mask`, `zoom_sdt` and `zoom_contour` hold (none after a new
     /// mask): the held and tip searches look at the same tip point and reuse them.
     zoom_key: Option<PinholeIntrinsics>,
+    /// The uncertainty's information matrix, gradient, factor, covariance diagonal and solve
+    /// column; the contour residuals as an image (NaN off the contour) and their magnitudes;
+    /// the competitors' (silhouette, keypoint) costs; spare ambiguities (their buffers
+    /// reused); the last twin decision's evidence against its winner (tip joint value,
+    /// pixels for the winner, pixels for that value).
+    unc_h: DMatrix<f64>,
+    unc_g: DVector<f64>,
+    unc_factor: DMatrix<f64>,
+    unc_diag: DVector<f64>,
+    unc_col: DVector<f64>,
+    res_img: Vec<f64>,
+    res_abs: Vec<f64>,
+    parts: Vec<(f64, f64)>,
+    spare_ambiguities: Vec<Ambiguity>,
+    twin_counts: Vec<(f64, usize, usize)>,
+    /// The confidence of a refinement without a mask.
+    kp_conf: KeypointConfidence,
+    /// While the confidence is computed: its tile size (0: off) and the per-tile gradients
+    /// (one row per tile); the inverse information and a product buffer.
+    tile_px: usize,
+    tile_g: DMatrix<f64>,
+    unc_inv: DMatrix<f64>,
+    unc_tmp: DMatrix<f64>,
 }
 
 impl std::fmt::Debug for Refiner {
@@ -232,6 +261,21 @@ impl Refiner {
             held_best: Vec::with_capacity(nh),
             start_q: Vec::with_capacity(dof),
             zoom_key: None,
+            unc_h: DMatrix::zeros(0, 0),
+            unc_g: DVector::zeros(0),
+            unc_factor: DMatrix::zeros(0, 0),
+            unc_diag: DVector::zeros(0),
+            unc_col: DVector::zeros(0),
+            res_img: Vec::with_capacity(n),
+            res_abs: Vec::with_capacity(n),
+            parts: Vec::with_capacity(32),
+            spare_ambiguities: Vec::with_capacity(8),
+            twin_counts: Vec::with_capacity(BATCH as usize),
+            kp_conf: KeypointConfidence::default(),
+            tile_px: 0,
+            tile_g: DMatrix::zeros(0, 0),
+            unc_inv: DMatrix::zeros(0, 0),
+            unc_tmp: DMatrix::zeros(0, 0),
             held_known,
             held_free,
             unobserved: (0..dof).filter(|&i| !observed[i]).collect(),
@@ -567,11 +611,14 @@ impl Refiner {
         } = self.begin(obs, mask, q0, pose0)?;
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
         let iou_initial = self.iou(0);
+        self.twin_counts.clear();
         let RefineReport {
             joints: q,
             objective,
+            confidence,
             ..
         } = report;
+        self.recycle_ambiguities(confidence);
         q.clear();
         q.extend_from_slice(q0);
         let mut pose = *pose0;
@@ -621,6 +668,11 @@ impl Refiner {
             match self.config.solver {
                 Solver::GaussNewton => self.gn_system(obs, &cam, q, &pose, w)?,
                 Solver::FiniteDifference => self.fd_system(obs, &cam, q, &pose, w, current)?,
+            }
+            if !global && it + 1 == iterations {
+                // Tracking: the confidence at the last linearisation (its full render is
+                // there; the step from it is small).
+                self.uncertainty_at_slot0(obs, &cam, q, &pose, confidence)?;
             }
             // Three damped steps, rendered in one batch.
             let mus = [mu * 0.1, mu, mu * 10.0];
@@ -720,24 +772,48 @@ impl Refiner {
             self.trials = trials;
             objective.push(current);
         }
-        // The unobserved joints' twins decided at the image's own resolution; the chosen
-        // state's silhouette at the refinement's then gives the final IoU.
-        if global
-            && iterations > 0
-            && self.config.native_twins
-            && self.native_twin_choice(obs, mask, q, &pose)?
-        {
+        if global {
+            // The unobserved joints' twins decided at the image's own resolution; then the
+            // chosen state rendered fully for the final IoU, the confidence and the
+            // competitors.
+            if iterations > 0 && self.config.native_twins {
+                self.native_twin_choice(obs, mask, q, &pose)?;
+            }
             let chosen = [Hypothesis::new(q, pose).with_held(&self.held)];
             self.renderer.render_checked(
                 &self.model,
                 &cam,
                 &chosen,
                 &mut self.outputs[..1],
-                Readback::Silhouette,
+                Readback::All,
             )?;
-            final_slot = 0;
+            report.iou_final = self.iou(0);
+            self.uncertainty_at_slot0(obs, &cam, q, &pose, confidence)?;
+            self.competitors(obs, &cam, q, &pose, 0, true, confidence)?;
+        } else {
+            if iterations == 0 {
+                self.uncertainty_at_slot0(obs, &cam, q, &pose, confidence)?;
+            }
+            report.iou_final = self.iou(final_slot);
+            // Tracking: the competitors but the gauge (tracked continuously); a tip twin
+            // within the noise is decided again at the image's resolution.
+            self.competitors(obs, &cam, q, &pose, final_slot, false, confidence)?;
+            let tip_joint = n - 1;
+            let twin_open = confidence.ambiguities.iter().any(|a| a.joints == [tip_joint]);
+            if twin_open && self.config.native_twins {
+                self.native_twin_choice(obs, mask, q, &pose)?;
+                let chosen = [Hypothesis::new(q, pose).with_held(&self.held)];
+                self.renderer.render_checked(
+                    &self.model,
+                    &cam,
+                    &chosen,
+                    &mut self.outputs[..1],
+                    Readback::Silhouette,
+                )?;
+                report.iou_final = self.iou(0);
+                self.competitors(obs, &cam, q, &pose, 0, false, confidence)?;
+            }
         }
-        report.iou_final = self.iou(final_slot);
         report.held.clear();
         report.held.extend_from_slice(&self.held);
         report.camera_from_base = pose;
@@ -819,6 +895,22 @@ impl Refiner {
                 .objective
                 .push(self.keypoint_cost(obs, &report.joints, &pose)?);
         }
+        let kobs = KeypointObservation {
+            keypoint_links: &self.keypoint_links,
+            pixels: obs.pixels,
+            intrinsics: obs.intrinsics,
+        };
+        self.kp_conf.compute(
+            &self.model,
+            &mut self.data,
+            &kobs,
+            &self.observed,
+            obs.camera_known,
+            &report.joints,
+            &pose,
+            &mut report.confidence,
+            &mut self.spare_ambiguities,
+        )?;
         report.camera_from_base = pose;
         report.iou_initial = f64::NAN;
         report.iou_final = f64::NAN;

@@ -720,11 +720,7 @@ impl Refiner {
         let mut cands = std::mem::take(&mut self.cands);
         cands.reset(n);
         cands.push(q, *pose);
-        let turns = [
-            std::f64::consts::PI,
-            std::f64::consts::FRAC_PI_2,
-            -std::f64::consts::FRAC_PI_2,
-        ];
+        let turns = TWIN_TURNS;
         // The tip joint only (the last of the chain: the Panda's joint 7, the UR5's wrist 3),
         // whose turn changes only the tip link's silhouette.
         let tip_joint = n - 1;
@@ -774,11 +770,9 @@ impl Refiner {
         };
         // Where a candidate and the current state differ, each pixel agrees with the mask
         // for exactly one of them: the candidate must win a clear majority of those.
-        let majority = NATIVE_MAJORITY;
-        let mut best = (0.0f64, 0usize);
-        for (k, o) in outs.iter().enumerate().skip(1) {
+        let count = |a: usize, b: usize| {
             let (mut mine, mut theirs) = (0usize, 0usize);
-            for (i, (c, r)) in o.link.iter().zip(&outs[0].link).enumerate() {
+            for (i, (c, r)) in outs[a].link.iter().zip(&outs[b].link).enumerate() {
                 let (c, r) = (*c != 0, *r != 0);
                 if c != r {
                     let (x, y) = (i as u32 % ww + ox, i as u32 / ww + oy);
@@ -790,10 +784,23 @@ impl Refiner {
                     }
                 }
             }
+            (mine, theirs)
+        };
+        let majority = NATIVE_MAJORITY;
+        let mut best = (0.0f64, 0usize);
+        for k in 1..outs.len() {
+            let (mine, theirs) = count(k, 0);
             let share = mine as f64 / (mine + theirs).max(1) as f64;
             if share >= majority && share > best.0 {
                 best = (share, k);
             }
+        }
+        // The evidence of every other candidate against the winner, for its confidence.
+        self.twin_counts.clear();
+        for k in (0..outs.len()).filter(|&k| k != best.1) {
+            let (mine, theirs) = count(best.1, k);
+            self.twin_counts
+                .push((cands.joints(k)[tip_joint], mine, theirs));
         }
         let changed = best.1 != 0;
         if changed {

@@ -1,0 +1,688 @@
+//! How sure the estimate is: the frame's noise from its own residuals, the Laplace covariance
+//! of the final Gauss–Newton normal equations (per joint, camera and held joint), and the
+//! competitors a search could not rule out (the tip joint's twins, the exact aliases, the
+//! gauge's other turns, a singular pair's other splits) with their objective gaps in units of
+//! that noise.
+
+use super::*;
+
+/// The frame's noise, estimated from its own residuals at the estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NoiseModel {
+    /// Robust scale of the contour residuals (1.4826 × their median magnitude, floored at a
+    /// pixel grid's quantisation, 1/√12), refinement pixels.
+    pub silhouette_px: f64,
+    /// Correlation of neighbouring contour residuals (0 … [`MAX_NEIGHBOUR_CORRELATION`]).
+    pub neighbour_correlation: f64,
+    /// The variance inflation that correlation implies for sums along the contour,
+    /// `(1 + ρ)/(1 − ρ)` (a first-order autoregressive contour): thousands of contour
+    /// residuals carry as much information as `contour_pixels / inflation` independent ones.
+    pub inflation: f64,
+    /// RMS keypoint residual at the estimate, floored at [`KEYPOINT_NOISE_FLOOR_PX`], image
+    /// pixels.
+    pub keypoint_px: f64,
+    /// Contour pixels the silhouette term was summed over.
+    pub contour_pixels: usize,
+}
+
+impl Default for NoiseModel {
+    fn default() -> Self {
+        Self {
+            silhouette_px: f64::NAN,
+            neighbour_correlation: f64::NAN,
+            inflation: f64::NAN,
+            keypoint_px: f64::NAN,
+            contour_pixels: 0,
+        }
+    }
+}
+
+/// A configuration the evidence does not clearly rule out against the estimate.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Ambiguity {
+    /// The chain joints (indices) where the alternative differs from the estimate.
+    pub joints: Vec<usize>,
+    /// The alternative: every chain joint, radians.
+    pub alternative: Vec<f64>,
+    /// Its camera (turned with a gauge joint when the camera is estimated).
+    pub camera_from_base: Isometry3<f64>,
+    /// How much worse the alternative explains the evidence, in standard deviations of the
+    /// frame's noise (negative: better). See [`Refiner`]'s README section on confidence.
+    pub objective_gap: f64,
+}
+
+/// Neighbouring contour residuals correlate at most this much in the noise model (an
+/// inflation of 39): beyond, a single offset explains the contour and no count of pixels
+/// makes it more certain.
+pub const MAX_NEIGHBOUR_CORRELATION: f64 = 0.95;
+/// Keypoint noise is at least this (image pixels): annotations and detectors are not better.
+pub const KEYPOINT_NOISE_FLOOR_PX: f64 = 0.5;
+/// An alternative within this many standard deviations of the noise is ambiguous.
+pub const AMBIGUOUS_SIGMAS: f64 = 2.0;
+/// A gauge turn or singular split counts as another configuration (not the continuous
+/// uncertainty around the estimate) from this far, radians (45°).
+const DISTINCT_TURN_RAD: f64 = std::f64::consts::FRAC_PI_4;
+
+/// σ of a uniform distribution over a joint's search range (one turn for wider ranges): what
+/// a joint the evidence does not determine gets.
+pub fn uniform_sigma(limits: &edmpose_robot::JointLimits) -> f64 {
+    let (lo, hi) = limits.search_range();
+    (hi - lo) / 12f64.sqrt()
+}
+
+/// σ of a uniform distribution over a held joint's range (1 without a finite range).
+fn held_uniform_sigma(h: &edmpose_robot::HeldJoint) -> f64 {
+    let range = h.limits.upper_rad - h.limits.lower_rad;
+    if range.is_finite() && range > 0.0 {
+        range / 12f64.sqrt()
+    } else {
+        1.0
+    }
+}
+
+impl Refiner {
+    /// The noise model and the covariance at the state whose full render is in slot 0 (`q`,
+    /// `pose`, the current held joints; `cam` the refinement's view), into `report`'s
+    /// `noise`, `joint_sigma`, `held_sigma` and `camera_sigma`.
+    ///
+    /// Two covariances, and per parameter the larger σ:
+    /// - **Laplace**: the inverse of the information `H = JᵀWJ / (σ_s² κ) + JₖᵀJₖ / σₖ² + P`
+    ///   (contour rows with their Huber weights `W`, robust scale `σ_s`, correlation
+    ///   inflation `κ`; keypoint rows; a weak prior `P`: each joint uniform over its range as
+    ///   a Gaussian of the same σ, the camera within a radian and a metre, the held joints
+    ///   uniform over theirs). What the noise alone allows.
+    /// - **Sandwich** (cluster-robust): `H⁻¹ (Σₜ gₜgₜᵀ + P) H⁻¹`, `gₜ` the weighted gradient of
+    ///   the residuals in one square tile of the contour (tiles about as long as the
+    ///   residuals stay correlated, `κ` pixels, 4 to 24) or of one keypoint. Where the
+    ///   evidence disagrees with itself (a mask eroded on one side, dilated on the other; an
+    ///   occluder), the tiles pull apart and the σ grows; the model's own error shows here.
+    ///
+    /// Each σ is capped at its uniform σ.
+    pub(super) fn uncertainty_at_slot0(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        report: &mut Confidence,
+    ) -> Result<(), RefineError> {
+        let noise = self.noise_at_slot0(obs, q, pose)?;
+        let free_pose = !obs.camera_known;
+        let n = q.len();
+        let first_held = n + if free_pose { 6 } else { 0 };
+        let cols = first_held + self.held_free.len();
+        let sdt = std::mem::take(&mut self.sdt);
+        let mut h = std::mem::take(&mut self.unc_h);
+        let mut g = std::mem::take(&mut self.unc_g);
+        // The silhouette part unscaled (n_ref = contour count: weight 1 per pixel), and the
+        // keypoints at the ratio of the two noise variances.
+        let sil_var = noise.silhouette_px.powi(2) * noise.inflation;
+        let kp_weight = sil_var / noise.keypoint_px.powi(2);
+        let (w, hh) = (self.config.width as usize, self.config.height as usize);
+        let tile = (noise.inflation.round() as usize).clamp(4, 24);
+        let tiles = w.div_ceil(tile) * hh.div_ceil(tile);
+        if self.tile_g.shape() != (tiles, cols) {
+            self.tile_g = DMatrix::zeros(tiles, cols);
+        }
+        self.tile_g.fill(0.0);
+        self.tile_px = tile;
+        let result = self.gn_system_on(
+            obs,
+            cam,
+            &sdt,
+            q,
+            pose,
+            Weights {
+                n_ref: noise.contour_pixels.max(1) as f64,
+                kp_weight,
+            },
+            &mut h,
+            &mut g,
+        );
+        self.tile_px = 0;
+        self.sdt = sdt;
+        if let Err(e) = result {
+            self.unc_h = h;
+            self.unc_g = g;
+            return Err(e);
+        }
+        // The meat: per-tile gradients, then per-keypoint ones (scaled like their rows).
+        let mut meat = std::mem::take(&mut self.unc_tmp);
+        if meat.shape() != (cols, cols) {
+            meat = DMatrix::zeros(cols, cols);
+        }
+        meat.gemm_tr(1.0, &self.tile_g, &self.tile_g, 0.0);
+        let kobs = KeypointObservation {
+            keypoint_links: &self.keypoint_links,
+            pixels: obs.pixels,
+            intrinsics: obs.intrinsics,
+        };
+        self.kp_all_free.free_pose = free_pose;
+        let (r, jk) = self.kp_ws[usize::from(free_pose)].residuals_and_jacobian(
+            &self.model,
+            &mut self.data,
+            &kobs,
+            q,
+            pose,
+            &self.kp_all_free,
+        )?;
+        for k in 0..r.len() / 2 {
+            for a in 0..first_held {
+                let ga = kp_weight * (jk[(2 * k, a)] * r[2 * k] + jk[(2 * k + 1, a)] * r[2 * k + 1]);
+                if ga == 0.0 {
+                    continue;
+                }
+                for b in 0..first_held {
+                    let gb =
+                        kp_weight * (jk[(2 * k, b)] * r[2 * k] + jk[(2 * k + 1, b)] * r[2 * k + 1]);
+                    meat[(a, b)] += ga * gb;
+                }
+            }
+        }
+        // Into the NLL's units, and the prior into both.
+        h.scale_mut(1.0 / sil_var);
+        meat.scale_mut(1.0 / (sil_var * sil_var));
+        let mut prior = |c: usize, sigma: f64, h: &mut DMatrix<f64>| {
+            h[(c, c)] += sigma.powi(-2);
+            meat[(c, c)] += sigma.powi(-2);
+        };
+        for (i, j) in self.model.joints().iter().enumerate() {
+            prior(i, uniform_sigma(&j.limits), &mut h);
+        }
+        if free_pose {
+            for c in n..n + 6 {
+                prior(c, 1.0, &mut h); // 1 rad, 1 m
+            }
+        }
+        for (a, &k) in self.held_free.iter().enumerate() {
+            prior(first_held + a, held_uniform_sigma(&self.model.held_joints()[k]), &mut h);
+        }
+        // H⁻¹ by Cholesky, column by column.
+        let mut factor = std::mem::take(&mut self.unc_factor);
+        if factor.shape() != (cols, cols) {
+            factor = DMatrix::zeros(cols, cols);
+        }
+        factor.copy_from(&h);
+        let mut inv = std::mem::take(&mut self.unc_inv);
+        if inv.shape() != (cols, cols) {
+            inv = DMatrix::zeros(cols, cols);
+        }
+        if self.unc_col.len() != cols {
+            self.unc_col = DVector::zeros(cols);
+        }
+        if self.unc_diag.len() != cols {
+            self.unc_diag = DVector::zeros(cols);
+        }
+        match factor.cholesky() {
+            Some(chol) => {
+                for c in 0..cols {
+                    self.unc_col.fill(0.0);
+                    self.unc_col[c] = 1.0;
+                    chol.solve_mut(&mut self.unc_col);
+                    inv.set_column(c, &self.unc_col);
+                }
+                self.unc_factor = chol.unpack();
+                // diag(H⁻¹ M H⁻¹) against diag(H⁻¹): the larger.
+                for c in 0..cols {
+                    let mut sandwich = 0.0;
+                    for a in 0..cols {
+                        let mut mb = 0.0;
+                        for b in 0..cols {
+                            mb += meat[(a, b)] * inv[(c, b)];
+                        }
+                        sandwich += inv[(c, a)] * mb;
+                    }
+                    self.unc_diag[c] = inv[(c, c)].max(sandwich).max(0.0);
+                }
+            }
+            None => {
+                // Not positive definite (the prior prevents it; kept total): the prior alone.
+                self.unc_diag.fill(f64::INFINITY);
+                self.unc_factor = DMatrix::zeros(cols, cols);
+            }
+        }
+        self.unc_inv = inv;
+        self.unc_tmp = meat;
+        self.unc_h = h;
+        self.unc_g = g;
+        report.joint_sigma.clear();
+        for (i, j) in self.model.joints().iter().enumerate() {
+            report
+                .joint_sigma
+                .push(self.unc_diag[i].sqrt().min(uniform_sigma(&j.limits)));
+        }
+        report.held_sigma.clear();
+        report.held_sigma.resize(self.held.len(), 0.0);
+        for (a, &k) in self.held_free.iter().enumerate() {
+            let cap = held_uniform_sigma(&self.model.held_joints()[k]);
+            report.held_sigma[k] = self.unc_diag[first_held + a].sqrt().min(cap);
+        }
+        report.camera_sigma = free_pose.then(|| {
+            let r = (n..n + 3).map(|c| self.unc_diag[c]).sum::<f64>().sqrt();
+            let t = (n + 3..n + 6).map(|c| self.unc_diag[c]).sum::<f64>().sqrt();
+            (r, t)
+        });
+        report.noise = noise;
+        Ok(())
+    }
+
+    /// The frame's noise at the state rendered in slot 0 (see [`NoiseModel`]).
+    fn noise_at_slot0(
+        &mut self,
+        obs: &Observation,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+    ) -> Result<NoiseModel, RefineError> {
+        let out = &self.outputs[0];
+        let (w, h) = (out.width as usize, out.height as usize);
+        let clip = self.config.clip_px;
+        self.res_img.clear();
+        self.res_img.resize(w * h, f64::NAN);
+        self.res_abs.clear();
+        for y in 0..h {
+            for x in 0..w {
+                if Self::contour(out, x, y) {
+                    let i = y * w + x;
+                    let s = (self.sdt[i] + CONTOUR_EDGE_PX).clamp(-clip, clip);
+                    self.res_img[i] = s;
+                    self.res_abs.push(s.abs());
+                }
+            }
+        }
+        let contour_pixels = self.res_abs.len();
+        let quantisation = 1.0 / 12f64.sqrt();
+        let silhouette_px = if contour_pixels == 0 {
+            clip
+        } else {
+            let mid = contour_pixels / 2;
+            let (_, m, _) = self.res_abs.select_nth_unstable_by(mid, f64::total_cmp);
+            (1.4826 * *m).max(quantisation)
+        };
+        // Uncentred correlation of 8-neighbour contour pairs (each pair once): a constant
+        // offset of the whole contour correlates fully.
+        let (mut cross, mut power) = (0.0, 0.0);
+        for y in 0..h {
+            for x in 0..w {
+                let a = self.res_img[y * w + x];
+                if a.is_nan() {
+                    continue;
+                }
+                let mut pair = |xb: usize, yb: usize| {
+                    let b = self.res_img[yb * w + xb];
+                    if !b.is_nan() {
+                        cross += a * b;
+                        power += 0.5 * (a * a + b * b);
+                    }
+                };
+                if x + 1 < w {
+                    pair(x + 1, y);
+                }
+                if y + 1 < h {
+                    pair(x, y + 1);
+                    if x + 1 < w {
+                        pair(x + 1, y + 1);
+                    }
+                    if x > 0 {
+                        pair(x - 1, y + 1);
+                    }
+                }
+            }
+        }
+        let rho = if power > 0.0 {
+            (cross / power).clamp(0.0, MAX_NEIGHBOUR_CORRELATION)
+        } else {
+            0.0
+        };
+        // Keypoints: RMS per coordinate over the present ones.
+        let kobs = KeypointObservation {
+            keypoint_links: &self.keypoint_links,
+            pixels: obs.pixels,
+            intrinsics: obs.intrinsics,
+        };
+        let r = self.kp_ws[usize::from(!obs.camera_known)].residuals(
+            &self.model,
+            &mut self.data,
+            &kobs,
+            q,
+            pose,
+            &self.kp_fixed,
+        )?;
+        let keypoint_px = if r.is_empty() {
+            KEYPOINT_NOISE_FLOOR_PX
+        } else {
+            (r.norm_squared() / r.len() as f64)
+                .sqrt()
+                .max(KEYPOINT_NOISE_FLOOR_PX)
+        };
+        Ok(NoiseModel {
+            silhouette_px,
+            neighbour_correlation: rho,
+            inflation: (1.0 + rho) / (1.0 - rho),
+            keypoint_px,
+            contour_pixels,
+        })
+    }
+
+    /// The objective gap of a candidate against the estimate in standard deviations of the
+    /// noise: the negative log-likelihood difference `Δ` under the noise model (silhouette:
+    /// the mean contour cost's change times the estimate's contour size over `σ_s² κ`;
+    /// keypoints: the squared-residual change over `σₖ²`), as `sign(Δ)·√(2|Δ|)` (for two
+    /// Gaussian hypotheses `d` noise σ's apart, `Δ = d²/2`).
+    fn gap_sigmas(noise: &NoiseModel, est: (f64, f64), cand: (f64, f64)) -> f64 {
+        let sil = (cand.0 - est.0) * noise.contour_pixels as f64
+            / (noise.silhouette_px.powi(2) * noise.inflation);
+        let kp = (cand.1 - est.1) / noise.keypoint_px.powi(2);
+        let d = sil + kp;
+        d.signum() * (2.0 * d.abs()).sqrt()
+    }
+
+    /// The silhouette mean cost and keypoint cost of each of `states` into `self.parts`
+    /// (rendered in batches into slots 1..=7; slot 0 untouched).
+    fn parts_of(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        states: &States,
+    ) -> Result<(), RefineError> {
+        self.parts.clear();
+        let per = BATCH as usize - 1;
+        for start in (0..states.len()).step_by(per) {
+            let end = (start + per).min(states.len());
+            let hyps = hypotheses(states, start..end, &self.held);
+            self.renderer.render_checked(
+                &self.model,
+                cam,
+                hyps.as_slice(),
+                &mut self.outputs[1..1 + end - start],
+                Readback::Silhouette,
+            )?;
+            for k in start..end {
+                let (s, _) = self.silhouette_cost(1 + k - start);
+                let kp = self.keypoint_cost(obs, states.joints(k), &states.pose(k))?;
+                self.parts.push((s, kp));
+            }
+        }
+        Ok(())
+    }
+
+    /// The competitors of the final state (`q`, `pose`, its silhouette in `est_slot`, `noise`
+    /// already in `report`): the exact aliases; with an unknown camera and `with_gauge`, each
+    /// gauge joint's
+    /// turns 45° or more away (camera turned back); at a singular pair, the other splits 45°
+    /// or more away; the tip joint's twins when the keypoints do not observe it (their gap
+    /// from `twin_shares`, the native-resolution evidence, when given). Each group's closest
+    /// competitor within [`AMBIGUOUS_SIGMAS`] goes into `report.ambiguities`.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn competitors(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        est_slot: usize,
+        with_gauge: bool,
+        report: &mut Confidence,
+    ) -> Result<(), RefineError> {
+        self.recycle_ambiguities(report);
+        let noise = report.noise;
+        let est = (
+            self.silhouette_cost(est_slot).0,
+            self.keypoint_cost(obs, q, pose)?,
+        );
+        let n = q.len();
+        let mut cands = std::mem::take(&mut self.cands);
+        let mut bases = std::mem::take(&mut self.bases);
+        // Group boundaries in `cands`: [start, end) per group.
+        let mut groups = [(0usize, 0usize); 4];
+        let result = (|| -> Result<(), RefineError> {
+            cands.reset(n);
+            // 1. Exact aliases.
+            self.with_aliases(q, pose, obs.camera_known, &mut bases)?;
+            for b in 1..bases.len() {
+                cands.push(bases.joints(b), bases.pose(b));
+            }
+            groups[0] = (0, cands.len());
+            // 2. Gauge turns (unknown camera).
+            let g0 = cands.len();
+            if with_gauge && !obs.camera_known {
+                forward_kinematics(&self.model, &mut self.data, q)?;
+                for gi in 0..self.gauges.len() {
+                    let g = self.gauges[gi];
+                    let limits = self.model.joints()[g].limits;
+                    let axis_frame = self.data.base_from_joint[g];
+                    for v in 2..15 {
+                        let turned =
+                            wrap_into_limits(q[g] + v as f64 * std::f64::consts::PI / 8.0, &limits);
+                        let applied = turned - q[g];
+                        if !limits.contains(turned)
+                            || edmpose_robot::angle_difference(turned, q[g]).abs()
+                                < DISTINCT_TURN_RAD - 1e-9
+                        {
+                            continue;
+                        }
+                        let about = axis_frame
+                            * edmpose_geometry::point_set::rz(applied)
+                            * axis_frame.inverse();
+                        let t = cands.push(q, pose * about.inverse());
+                        t[g] = turned;
+                    }
+                }
+            }
+            groups[1] = (g0, cands.len());
+            // 3. Singular splits.
+            let s0 = cands.len();
+            forward_kinematics(&self.model, &mut self.data, q)?;
+            let joints = self.model.joints();
+            for i in 0..n {
+                for k in i + 2..n {
+                    let (a, b) = (self.data.base_from_joint[i], self.data.base_from_joint[k]);
+                    let (za, zb) = (a.rotation * Vector3::z(), b.rotation * Vector3::z());
+                    let offset = b.translation.vector - a.translation.vector;
+                    let off_axis = (offset - za * za.dot(&offset)).norm();
+                    if za.cross(&zb).norm() > SINGULAR_AXIS_SIN || off_axis > SINGULAR_OFFSET_M
+                    {
+                        continue;
+                    }
+                    let sign = za.dot(&zb).signum();
+                    for v in 2..15 {
+                        let delta = v as f64 * std::f64::consts::PI / 8.0;
+                        let t = cands.push(q, *pose);
+                        t[i] = wrap_into_limits(q[i] + delta, &joints[i].limits);
+                        t[k] = wrap_into_limits(q[k] - sign * delta, &joints[k].limits);
+                        if !joints[i].limits.contains(t[i]) || !joints[k].limits.contains(t[k]) {
+                            cands.pop();
+                        }
+                    }
+                }
+            }
+            groups[2] = (s0, cands.len());
+            // 4. The tip joint's twins.
+            let t0 = cands.len();
+            let tip_joint = n - 1;
+            if self.unobserved.contains(&tip_joint) {
+                let limits = self.model.joints()[tip_joint].limits;
+                for turn in TWIN_TURNS {
+                    let v = wrap_into_limits(q[tip_joint] + turn, &limits);
+                    if limits.contains(v) && (v - q[tip_joint]).abs() > 1e-9 {
+                        let t = cands.push(q, *pose);
+                        t[tip_joint] = v;
+                    }
+                }
+            }
+            groups[3] = (t0, cands.len());
+            self.parts_of(obs, cam, &cands)?;
+            for (gi, &(a, b)) in groups.iter().enumerate() {
+                // The twins by the native-resolution evidence where the last decision saw
+                // them, else (and everything else) by the objective at this resolution.
+                let gap_of = |c: usize| {
+                    (gi == 3)
+                        .then(|| self.twin_gap(cands.joints(c)[tip_joint]))
+                        .flatten()
+                        .unwrap_or_else(|| Self::gap_sigmas(&noise, est, self.parts[c]))
+                };
+                let best = (a..b)
+                    .map(|c| (gap_of(c), c))
+                    .min_by(|x, y| x.0.total_cmp(&y.0));
+                let Some((gap, c)) = best else { continue };
+                if gap < AMBIGUOUS_SIGMAS {
+                    let mut amb = self.spare_ambiguities.pop().unwrap_or_default();
+                    amb.joints.clear();
+                    amb.joints
+                        .extend((0..n).filter(|&i| (cands.joints(c)[i] - q[i]).abs() > 1e-9));
+                    amb.alternative.clear();
+                    amb.alternative.extend_from_slice(cands.joints(c));
+                    amb.camera_from_base = cands.pose(c);
+                    amb.objective_gap = gap;
+                    report.ambiguities.push(amb);
+                }
+            }
+            Ok(())
+        })();
+        self.cands = cands;
+        self.bases = bases;
+        result
+    }
+
+    /// The gap of the tip twin at `value` from the native-resolution evidence of the last
+    /// twin decision, if it saw that value against this state: the pixels where twin and
+    /// estimate differ each agree with the mask for one of them; the estimate's excess in
+    /// standard deviations of a fair coin over those pixels, each run of [`TWIN_RUN_PX`]
+    /// pixels counted once (mask errors come in runs, not single pixels).
+    fn twin_gap(&self, value: f64) -> Option<f64> {
+        let &(_, mine, theirs) = self
+            .twin_counts
+            .iter()
+            .find(|(v, _, _)| (v - value).abs() < 1e-9)?;
+        let d = (mine + theirs) as f64;
+        if d == 0.0 {
+            return Some(0.0);
+        }
+        Some((mine as f64 - theirs as f64) / (d * TWIN_RUN_PX).sqrt())
+    }
+
+    /// `report`'s ambiguities back into the pool (their buffers are reused).
+    pub(super) fn recycle_ambiguities(&mut self, report: &mut Confidence) {
+        self.spare_ambiguities.append(&mut report.ambiguities);
+    }
+}
+
+/// The tip joint's twins: a half turn and a quarter turn either way.
+pub(super) const TWIN_TURNS: [f64; 3] = [
+    std::f64::consts::PI,
+    std::f64::consts::FRAC_PI_2,
+    -std::f64::consts::FRAC_PI_2,
+];
+
+/// Length of a run of mask errors at the image's resolution, pixels: the twin evidence counts
+/// each such run once.
+pub(super) const TWIN_RUN_PX: f64 = 4.0;
+
+/// The confidence of a keypoints-only estimate (the initializer's, or a refinement without a
+/// mask): the Laplace covariance of the keypoint reprojection over the joints the keypoints
+/// observe (and the camera when estimated), the noise the RMS residual corrected for the
+/// parameters fitted (floored at [`KEYPOINT_NOISE_FLOOR_PX`]); the other joints get the σ
+/// of a uniform distribution over their range. Owns its buffers (no allocation once warm).
+#[derive(Debug, Default)]
+pub struct KeypointConfidence {
+    ws: [FitWorkspace; 2],
+    options: [FitOptions; 2],
+    h: DMatrix<f64>,
+    col: DVector<f64>,
+}
+
+impl KeypointConfidence {
+    /// Into `out` (its ambiguities emptied into `spare`, which reuses their buffers), for
+    /// the estimate `q`, `pose` of a robot whose keypoints observe `observed`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn compute(
+        &mut self,
+        model: &RobotModel,
+        data: &mut KinematicsData,
+        obs: &KeypointObservation,
+        observed: &[bool],
+        camera_known: bool,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        out: &mut Confidence,
+        spare: &mut Vec<Ambiguity>,
+    ) -> Result<(), RobotError> {
+        spare.append(&mut out.ambiguities);
+        let slot = usize::from(!camera_known);
+        let opts = &mut self.options[slot];
+        opts.free_pose = !camera_known;
+        opts.iterations = 0;
+        opts.free_joints.clear();
+        opts.free_joints.extend_from_slice(observed);
+        let (r, j) = self.ws[slot].residuals_and_jacobian(model, data, obs, q, pose, opts)?;
+        let cols = j.ncols();
+        let free = observed.iter().filter(|&&o| o).count();
+        let m = r.len();
+        let dof = m.saturating_sub(cols);
+        let sigma = if dof == 0 {
+            KEYPOINT_NOISE_FLOOR_PX.max((r.norm_squared() / m.max(1) as f64).sqrt())
+        } else {
+            (r.norm_squared() / dof as f64)
+                .sqrt()
+                .max(KEYPOINT_NOISE_FLOOR_PX)
+        };
+        if self.h.shape() != (cols, cols) {
+            self.h = DMatrix::zeros(cols, cols);
+        }
+        self.h.gemm_tr(sigma.powi(-2), j, j, 0.0);
+        // The prior: observed joints uniform over their range, the camera within a radian and
+        // a metre.
+        let mut c = 0;
+        for (jt, &o) in model.joints().iter().zip(observed) {
+            if o {
+                self.h[(c, c)] += uniform_sigma(&jt.limits).powi(-2);
+                c += 1;
+            }
+        }
+        for k in free..cols {
+            self.h[(k, k)] += 1.0;
+        }
+        if self.col.len() != cols {
+            self.col = DVector::zeros(cols);
+        }
+        let h = std::mem::replace(&mut self.h, DMatrix::zeros(0, 0));
+        let chol = h.cholesky();
+        let mut diag = |k: usize| -> f64 {
+            match &chol {
+                Some(ch) => {
+                    self.col.fill(0.0);
+                    self.col[k] = 1.0;
+                    ch.solve_mut(&mut self.col);
+                    self.col[k].max(0.0)
+                }
+                None => f64::INFINITY,
+            }
+        };
+        out.joint_sigma.clear();
+        let mut c = 0;
+        for (jt, &o) in model.joints().iter().zip(observed) {
+            let cap = uniform_sigma(&jt.limits);
+            if o {
+                out.joint_sigma.push(diag(c).sqrt().min(cap));
+                c += 1;
+            } else {
+                out.joint_sigma.push(cap);
+            }
+        }
+        out.camera_sigma = (!camera_known).then(|| {
+            let r = (free..free + 3).map(&mut diag).sum::<f64>().sqrt();
+            let t = (free + 3..free + 6).map(&mut diag).sum::<f64>().sqrt();
+            (r, t)
+        });
+        self.h = match chol {
+            Some(ch) => ch.unpack(),
+            None => DMatrix::zeros(cols, cols),
+        };
+        out.held_sigma.clear();
+        out.held_sigma.resize(model.held_joints().len(), 0.0);
+        out.noise = NoiseModel {
+            keypoint_px: sigma,
+            ..NoiseModel::default()
+        };
+        Ok(())
+    }
+}
