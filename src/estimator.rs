@@ -202,6 +202,8 @@ pub struct Estimate {
     /// of the estimate (the hand's half or quarter turn, the shoulder's alias, the gauge's
     /// other turn, a singular pair's other split), with their gap in noise σ's.
     pub ambiguities: Vec<Ambiguity>,
+    /// The frame's noise the σ's and gaps are in units of, estimated from its residuals.
+    pub noise: edmpose_refine::NoiseModel,
     pub iterations: usize,
     /// The refinement's objective before the first iteration and after each (empty for 0).
     pub objective: Vec<f64>,
@@ -236,6 +238,7 @@ impl Default for Estimate {
             held_sigma: Vec::new(),
             camera_sigma: None,
             ambiguities: Vec::new(),
+            noise: edmpose_refine::NoiseModel::default(),
             iterations: 0,
             objective: Vec::new(),
             iou_initial: None,
@@ -947,7 +950,7 @@ fn keypoint_rms(
 }
 
 /// The default of [`EstimatorConfig::observed_max_sigma_deg`].
-pub const OBSERVED_MAX_SIGMA_DEG: f64 = 3.0;
+pub const OBSERVED_MAX_SIGMA_DEG: f64 = 2.0;
 
 /// A refinement's (or the keypoints') confidence into `est`: the σ's, the ambiguities
 /// (reusing `est`'s buffers and `spare`'s), each ambiguous joint's σ at least the spread of
@@ -966,6 +969,7 @@ fn apply_confidence(
     est.held_sigma.clear();
     est.held_sigma.extend_from_slice(&conf.held_sigma);
     est.camera_sigma = conf.camera_sigma;
+    est.noise = conf.noise;
     spare.append(&mut est.ambiguities);
     for a in &conf.ambiguities {
         let mut b = spare.pop().unwrap_or_default();

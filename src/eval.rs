@@ -25,6 +25,8 @@ pub struct FrameScore {
     /// The estimate's 1σ per joint, degrees, and whether it reported the joint observed.
     pub sigma_deg: Vec<f64>,
     pub observed: Vec<bool>,
+    /// The frame's noise as the estimate saw it.
+    pub noise: crate::refine::NoiseModel,
 }
 
 /// Score an estimate of one frame (`aliases`: the estimate's exact keypoint aliases; `ms`:
@@ -106,6 +108,7 @@ pub fn score_frame(
         ms,
         sigma_deg: estimate.joint_sigma.iter().map(|s| s.to_degrees()).collect(),
         observed: observed.clone(),
+        noise: estimate.noise,
     })
 }
 

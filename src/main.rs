@@ -1263,6 +1263,12 @@ fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutputs)
                                 "error_deg": s.joint_error_deg,
                                 "sigma_deg": s.sigma_deg,
                                 "observed": s.observed,
+                                "noise": {
+                                    "silhouette_px": s.noise.silhouette_px,
+                                    "inflation": s.noise.inflation,
+                                    "keypoint_px": s.noise.keypoint_px,
+                                    "contour_pixels": s.noise.contour_pixels,
+                                },
                             })).collect::<Vec<_>>(),
                         })
                     }).collect::<Vec<_>>(),

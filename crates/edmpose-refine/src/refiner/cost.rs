@@ -21,14 +21,13 @@ impl Refiner {
         if out.link[i] == 0 {
             return false;
         }
-        x == 0
-            || y == 0
-            || x + 1 == w
-            || y + 1 == h
-            || out.link[i - 1] == 0
-            || out.link[i + 1] == 0
-            || out.link[i - w] == 0
-            || out.link[i + w] == 0
+        // Only a background neighbour inside the image makes a contour: where the robot
+        // leaves the image, the silhouette's edge is the image's, not the robot's (the
+        // observed mask ends there too), and it has no residual.
+        (x > 0 && out.link[i - 1] == 0)
+            || (x + 1 < w && out.link[i + 1] == 0)
+            || (y > 0 && out.link[i - w] == 0)
+            || (y + 1 < h && out.link[i + w] == 0)
     }
 
     /// Mean silhouette cost over the rendered contour of output `k`, and the contour count.

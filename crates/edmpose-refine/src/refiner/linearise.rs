@@ -129,6 +129,7 @@ impl Refiner {
                     let t = (y / self.tile_px) * w.div_ceil(self.tile_px) + x / self.tile_px;
                     for c in 0..cols {
                         self.tile_g[(t, c)] += weight * s * row[c];
+                        self.offset_g[c] += weight * row[c];
                     }
                 }
             }

@@ -135,8 +135,15 @@ pub struct Refiner {
     /// (one row per tile); the inverse information and a product buffer.
     tile_px: usize,
     tile_g: DMatrix<f64>,
+    /// While the confidence is computed: the gradient's change per pixel of a uniform shift
+    /// of the observed boundary.
+    offset_g: DVector<f64>,
     unc_inv: DMatrix<f64>,
+    unc_inv2: DMatrix<f64>,
     unc_tmp: DMatrix<f64>,
+    /// The confidence's prior precisions and its variances (Laplace, then the larger).
+    unc_prior: Vec<f64>,
+    unc_laplace: DVector<f64>,
 }
 
 impl std::fmt::Debug for Refiner {
@@ -274,8 +281,12 @@ impl Refiner {
             kp_conf: KeypointConfidence::default(),
             tile_px: 0,
             tile_g: DMatrix::zeros(0, 0),
+            offset_g: DVector::zeros(0),
             unc_inv: DMatrix::zeros(0, 0),
             unc_tmp: DMatrix::zeros(0, 0),
+            unc_inv2: DMatrix::zeros(0, 0),
+            unc_prior: Vec::with_capacity(cols),
+            unc_laplace: DVector::zeros(0),
             held_known,
             held_free,
             unobserved: (0..dof).filter(|&i| !observed[i]).collect(),
@@ -672,7 +683,7 @@ impl Refiner {
             if !global && it + 1 == iterations {
                 // Tracking: the confidence at the last linearisation (its full render is
                 // there; the step from it is small).
-                self.uncertainty_at_slot0(obs, &cam, q, &pose, confidence)?;
+                self.uncertainty_at_slot0(obs, &cam, q, &pose, w, confidence)?;
             }
             // Three damped steps, rendered in one batch.
             let mus = [mu * 0.1, mu, mu * 10.0];
@@ -788,11 +799,11 @@ impl Refiner {
                 Readback::All,
             )?;
             report.iou_final = self.iou(0);
-            self.uncertainty_at_slot0(obs, &cam, q, &pose, confidence)?;
+            self.uncertainty_at_slot0(obs, &cam, q, &pose, w, confidence)?;
             self.competitors(obs, &cam, q, &pose, 0, true, confidence)?;
         } else {
             if iterations == 0 {
-                self.uncertainty_at_slot0(obs, &cam, q, &pose, confidence)?;
+                self.uncertainty_at_slot0(obs, &cam, q, &pose, w, confidence)?;
             }
             report.iou_final = self.iou(final_slot);
             // Tracking: the competitors but the gauge (tracked continuously); a tip twin

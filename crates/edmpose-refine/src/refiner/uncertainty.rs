@@ -9,8 +9,8 @@ use super::*;
 /// The frame's noise, estimated from its own residuals at the estimate.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NoiseModel {
-    /// Robust scale of the contour residuals (1.4826 × their median magnitude, floored at a
-    /// pixel grid's quantisation, 1/√12), refinement pixels.
+    /// Robust scale of the contour residuals (√(π/2) × their mean magnitude within three
+    /// Huber thresholds, floored at a pixel grid's quantisation, 1/√12), refinement pixels.
     pub silhouette_px: f64,
     /// Correlation of neighbouring contour residuals (0 … [`MAX_NEIGHBOUR_CORRELATION`]).
     pub neighbour_correlation: f64,
@@ -60,8 +60,8 @@ pub const KEYPOINT_NOISE_FLOOR_PX: f64 = 0.5;
 /// An alternative within this many standard deviations of the noise is ambiguous.
 pub const AMBIGUOUS_SIGMAS: f64 = 2.0;
 /// A gauge turn or singular split counts as another configuration (not the continuous
-/// uncertainty around the estimate) from this far, radians (45°).
-const DISTINCT_TURN_RAD: f64 = std::f64::consts::FRAC_PI_4;
+/// uncertainty around the estimate) from this far, radians (22.5°, the searches' grid).
+const DISTINCT_TURN_RAD: f64 = std::f64::consts::FRAC_PI_8;
 
 /// σ of a uniform distribution over a joint's search range (one turn for wider ranges): what
 /// a joint the evidence does not determine gets.
@@ -82,20 +82,25 @@ fn held_uniform_sigma(h: &edmpose_robot::HeldJoint) -> f64 {
 
 impl Refiner {
     /// The noise model and the covariance at the state whose full render is in slot 0 (`q`,
-    /// `pose`, the current held joints; `cam` the refinement's view), into `report`'s
-    /// `noise`, `joint_sigma`, `held_sigma` and `camera_sigma`.
+    /// `pose`, the current held joints; `cam` the refinement's view; `used` the objective's
+    /// weights), into `report`'s `noise`, `joint_sigma`, `held_sigma` and `camera_sigma`.
     ///
     /// Two covariances, and per parameter the larger σ:
-    /// - **Laplace**: the inverse of the information `H = JᵀWJ / (σ_s² κ) + JₖᵀJₖ / σₖ² + P`
-    ///   (contour rows with their Huber weights `W`, robust scale `σ_s`, correlation
-    ///   inflation `κ`; keypoint rows; a weak prior `P`: each joint uniform over its range as
-    ///   a Gaussian of the same σ, the camera within a radian and a metre, the held joints
-    ///   uniform over theirs). What the noise alone allows.
-    /// - **Sandwich** (cluster-robust): `H⁻¹ (Σₜ gₜgₜᵀ + P) H⁻¹`, `gₜ` the weighted gradient of
-    ///   the residuals in one square tile of the contour (tiles about as long as the
-    ///   residuals stay correlated, `κ` pixels, 4 to 24) or of one keypoint. Where the
-    ///   evidence disagrees with itself (a mask eroded on one side, dilated on the other; an
-    ///   occluder), the tiles pull apart and the σ grows; the model's own error shows here.
+    /// - **Laplace** under the frame's noise model: the inverse of the information
+    ///   `H = JᵀWJ / (σ_s² κ) + JₖᵀJₖ / σₖ² + P` (contour rows with their Huber weights `W`,
+    ///   robust scale `σ_s`, correlation inflation `κ`; keypoint rows; a weak prior `P`: each
+    ///   joint uniform over its range as a Gaussian of the same σ, the camera within a radian
+    ///   and a metre, the held joints uniform over theirs). What the noise alone allows.
+    /// - **Sandwich** (cluster-robust) of the estimator actually run, with the objective's
+    ///   own weights: `A⁻¹ (Σₜ gₜgₜᵀ + wₖ²σₖ² JₖᵀJₖ + c²P) A⁻¹`, `A` the objective's
+    ///   Gauss–Newton matrix (plus `cP`, the prior in its units), `gₜ` the weighted residual
+    ///   gradient of one square tile of the contour (tiles about as long as the residuals
+    ///   stay correlated: `κ` pixels, 4 to 24), the keypoints at their weight `wₖ` and their
+    ///   noise `σₖ` (the residuals' RMS over the degrees of freedom the fit left them: a
+    ///   fitted keypoint's residual understates its noise). Where the evidence
+    ///   disagrees with itself (noisy keypoints the objective weights heavily, a mask eroded
+    ///   on one side and dilated on the other, an occluder) the clusters pull apart and the
+    ///   σ grows: the objective's own error shows here, not in the Laplace.
     ///
     /// Each σ is capped at its uniform σ.
     pub(super) fn uncertainty_at_slot0(
@@ -104,6 +109,7 @@ impl Refiner {
         cam: &PinholeIntrinsics,
         q: &[f64],
         pose: &Isometry3<f64>,
+        used: Weights,
         report: &mut Confidence,
     ) -> Result<(), RefineError> {
         let noise = self.noise_at_slot0(obs, q, pose)?;
@@ -111,47 +117,86 @@ impl Refiner {
         let n = q.len();
         let first_held = n + if free_pose { 6 } else { 0 };
         let cols = first_held + self.held_free.len();
+        let sil_var = noise.silhouette_px.powi(2) * noise.inflation;
+        let n_c = noise.contour_pixels.max(1) as f64;
+        // The prior's precision per parameter.
+        self.unc_prior.clear();
+        for j in self.model.joints() {
+            self.unc_prior.push(uniform_sigma(&j.limits).powi(-2));
+        }
+        if free_pose {
+            self.unc_prior.extend([1.0; 6]); // 1 rad, 1 m
+        }
+        for &k in &self.held_free {
+            self.unc_prior
+                .push(held_uniform_sigma(&self.model.held_joints()[k]).powi(-2));
+        }
+        if self.unc_laplace.len() != cols {
+            self.unc_laplace = DVector::zeros(cols);
+        }
+        // A. Laplace: the silhouette unscaled (n_ref = contour count: weight 1 per pixel),
+        // the keypoints at the ratio of the two noise variances, in NLL units.
         let sdt = std::mem::take(&mut self.sdt);
         let mut h = std::mem::take(&mut self.unc_h);
         let mut g = std::mem::take(&mut self.unc_g);
-        // The silhouette part unscaled (n_ref = contour count: weight 1 per pixel), and the
-        // keypoints at the ratio of the two noise variances.
-        let sil_var = noise.silhouette_px.powi(2) * noise.inflation;
-        let kp_weight = sil_var / noise.keypoint_px.powi(2);
-        let (w, hh) = (self.config.width as usize, self.config.height as usize);
-        let tile = (noise.inflation.round() as usize).clamp(4, 24);
-        let tiles = w.div_ceil(tile) * hh.div_ceil(tile);
-        if self.tile_g.shape() != (tiles, cols) {
-            self.tile_g = DMatrix::zeros(tiles, cols);
+        let laplace_weights = Weights {
+            n_ref: n_c,
+            kp_weight: sil_var / noise.keypoint_px.powi(2),
+        };
+        let mut result = self.gn_system_on(obs, cam, &sdt, q, pose, laplace_weights, &mut h, &mut g);
+        if result.is_ok() {
+            h.scale_mut(1.0 / sil_var);
+            for c in 0..cols {
+                h[(c, c)] += self.unc_prior[c];
+            }
+            let mut laplace = std::mem::take(&mut self.unc_laplace);
+            self.inverse_into(&h, |inv, c| laplace[c] = inv[(c, c)]);
+            self.unc_laplace = laplace;
+            // B. The sandwich with the objective's weights; the tiles' gradients on the way.
+            let (w, hh) = (self.config.width as usize, self.config.height as usize);
+            let tile = ((TILE_SCALE * noise.inflation).round() as usize).clamp(4, 48);
+            let tiles = w.div_ceil(tile) * hh.div_ceil(tile);
+            if self.tile_g.shape() != (tiles, cols) {
+                self.tile_g = DMatrix::zeros(tiles, cols);
+            }
+            self.tile_g.fill(0.0);
+            if self.offset_g.len() != cols {
+                self.offset_g = DVector::zeros(cols);
+            }
+            self.offset_g.fill(0.0);
+            self.tile_px = tile;
+            result = self.gn_system_on(obs, cam, &sdt, q, pose, used, &mut h, &mut g);
+            self.tile_px = 0;
         }
-        self.tile_g.fill(0.0);
-        self.tile_px = tile;
-        let result = self.gn_system_on(
-            obs,
-            cam,
-            &sdt,
-            q,
-            pose,
-            Weights {
-                n_ref: noise.contour_pixels.max(1) as f64,
-                kp_weight,
-            },
-            &mut h,
-            &mut g,
-        );
-        self.tile_px = 0;
         self.sdt = sdt;
+        self.unc_g = g;
         if let Err(e) = result {
             self.unc_h = h;
-            self.unc_g = g;
             return Err(e);
         }
-        // The meat: per-tile gradients, then per-keypoint ones (scaled like their rows).
+        // The objective ≈ c · NLL on the silhouette: the prior in the objective's units.
+        let c_units = used.n_ref / n_c * sil_var;
+        for c in 0..cols {
+            h[(c, c)] += c_units * self.unc_prior[c];
+        }
+        let mut inv = std::mem::take(&mut self.unc_inv);
+        self.inverse_into(&h, |m, _| {
+            if inv.shape() != m.shape() {
+                inv = m.clone_owned();
+            } else {
+                inv.copy_from(m);
+            }
+        });
+        self.unc_h = h;
+        // The meat: tiles, keypoints (leverage-corrected), the prior.
         let mut meat = std::mem::take(&mut self.unc_tmp);
         if meat.shape() != (cols, cols) {
             meat = DMatrix::zeros(cols, cols);
         }
         meat.gemm_tr(1.0, &self.tile_g, &self.tile_g, 0.0);
+        for c in 0..cols {
+            meat[(c, c)] += c_units * c_units * self.unc_prior[c];
+        }
         let kobs = KeypointObservation {
             keypoint_links: &self.keypoint_links,
             pixels: obs.pixels,
@@ -166,52 +211,96 @@ impl Refiner {
             pose,
             &self.kp_all_free,
         )?;
-        for k in 0..r.len() / 2 {
+        let kw = used.kp_weight;
+        if self.unc_col.len() != cols {
+            self.unc_col = DVector::zeros(cols);
+        }
+        // The keypoints' noise from their residuals, corrected for what the fit absorbed
+        // (the rows' leverages kw·Jᵣ A⁻¹ Jᵣᵀ), and their part of the meat at that noise:
+        // kw² σₖ² JₖᵀJₖ (a handful of keypoints is too few clusters for an empirical meat).
+        let mut absorbed = 0.0;
+        for row in 0..r.len() {
+            let mut lev = 0.0;
             for a in 0..first_held {
-                let ga = kp_weight * (jk[(2 * k, a)] * r[2 * k] + jk[(2 * k + 1, a)] * r[2 * k + 1]);
-                if ga == 0.0 {
-                    continue;
-                }
+                let mut t = 0.0;
                 for b in 0..first_held {
-                    let gb =
-                        kp_weight * (jk[(2 * k, b)] * r[2 * k] + jk[(2 * k + 1, b)] * r[2 * k + 1]);
-                    meat[(a, b)] += ga * gb;
+                    t += inv[(a, b)] * jk[(row, b)];
                 }
+                lev += jk[(row, a)] * t;
             }
+            absorbed += (kw * lev).clamp(0.0, 0.9);
         }
-        // Into the NLL's units, and the prior into both.
-        h.scale_mut(1.0 / sil_var);
-        meat.scale_mut(1.0 / (sil_var * sil_var));
-        let mut prior = |c: usize, sigma: f64, h: &mut DMatrix<f64>| {
-            h[(c, c)] += sigma.powi(-2);
-            meat[(c, c)] += sigma.powi(-2);
+        let kp_var = if r.is_empty() {
+            0.0
+        } else {
+            (r.norm_squared() / (r.len() as f64 - absorbed).max(1.0))
+                .max(KEYPOINT_NOISE_FLOOR_PX.powi(2))
         };
-        for (i, j) in self.model.joints().iter().enumerate() {
-            prior(i, uniform_sigma(&j.limits), &mut h);
+        meat.view_mut((0, 0), (first_held, first_held))
+            .gemm_tr(kw * kw * kp_var, jk, jk, 1.0);
+        // A uniform shift of the observed boundary: its linear response A⁻¹ g_δ.
+        if self.unc_diag.len() != cols {
+            self.unc_diag = DVector::zeros(cols);
         }
-        if free_pose {
-            for c in n..n + 6 {
-                prior(c, 1.0, &mut h); // 1 rad, 1 m
+        self.unc_diag.gemv(1.0, &inv, &self.offset_g, 0.0);
+        // The step a next Gauss–Newton iteration would take, A⁻¹g: how far the estimate
+        // still is from the objective's optimum after its fixed iterations.
+        self.unc_col.gemv(1.0, &inv, &self.unc_g, 0.0);
+        // The boundary's offset is as uncertain as one contour pixel.
+        let offset_sd = noise.silhouette_px;
+        for c in 0..cols {
+            let mut sandwich = 0.0;
+            for a in 0..cols {
+                let mut mb = 0.0;
+                for b in 0..cols {
+                    mb += meat[(a, b)] * inv[(c, b)];
+                }
+                sandwich += inv[(c, a)] * mb;
             }
+            let offset = (offset_sd * self.unc_diag[c]).powi(2);
+            let laplace = self.unc_laplace[c];
+            let unconverged = self.unc_col[c].powi(2);
+            self.unc_laplace[c] = laplace.max(sandwich).max(0.0) + offset + unconverged;
         }
+        self.unc_inv = inv;
+        self.unc_tmp = meat;
+        let var = &self.unc_laplace;
+        report.joint_sigma.clear();
+        for (i, j) in self.model.joints().iter().enumerate() {
+            report
+                .joint_sigma
+                .push(var[i].sqrt().min(uniform_sigma(&j.limits)));
+        }
+        report.held_sigma.clear();
+        report.held_sigma.resize(self.held.len(), 0.0);
         for (a, &k) in self.held_free.iter().enumerate() {
-            prior(first_held + a, held_uniform_sigma(&self.model.held_joints()[k]), &mut h);
+            let cap = held_uniform_sigma(&self.model.held_joints()[k]);
+            report.held_sigma[k] = var[first_held + a].sqrt().min(cap);
         }
-        // H⁻¹ by Cholesky, column by column.
+        report.camera_sigma = free_pose.then(|| {
+            let r = (n..n + 3).map(|c| var[c]).sum::<f64>().sqrt();
+            let t = (n + 3..n + 6).map(|c| var[c]).sum::<f64>().sqrt();
+            (r, t)
+        });
+        report.noise = noise;
+        Ok(())
+    }
+
+    /// The inverse of the symmetric positive definite `h` by Cholesky (in `unc_factor`,
+    /// column by column through `unc_col` into `unc_inv2`), handed to `take` with each column
+    /// index; an indefinite `h` (the prior prevents it) gives infinities.
+    fn inverse_into(&mut self, h: &DMatrix<f64>, mut take: impl FnMut(&DMatrix<f64>, usize)) {
+        let cols = h.nrows();
         let mut factor = std::mem::take(&mut self.unc_factor);
         if factor.shape() != (cols, cols) {
             factor = DMatrix::zeros(cols, cols);
         }
-        factor.copy_from(&h);
-        let mut inv = std::mem::take(&mut self.unc_inv);
-        if inv.shape() != (cols, cols) {
-            inv = DMatrix::zeros(cols, cols);
+        factor.copy_from(h);
+        if self.unc_inv2.shape() != (cols, cols) {
+            self.unc_inv2 = DMatrix::zeros(cols, cols);
         }
         if self.unc_col.len() != cols {
             self.unc_col = DVector::zeros(cols);
-        }
-        if self.unc_diag.len() != cols {
-            self.unc_diag = DVector::zeros(cols);
         }
         match factor.cholesky() {
             Some(chol) => {
@@ -219,51 +308,18 @@ impl Refiner {
                     self.unc_col.fill(0.0);
                     self.unc_col[c] = 1.0;
                     chol.solve_mut(&mut self.unc_col);
-                    inv.set_column(c, &self.unc_col);
+                    self.unc_inv2.set_column(c, &self.unc_col);
                 }
                 self.unc_factor = chol.unpack();
-                // diag(H⁻¹ M H⁻¹) against diag(H⁻¹): the larger.
-                for c in 0..cols {
-                    let mut sandwich = 0.0;
-                    for a in 0..cols {
-                        let mut mb = 0.0;
-                        for b in 0..cols {
-                            mb += meat[(a, b)] * inv[(c, b)];
-                        }
-                        sandwich += inv[(c, a)] * mb;
-                    }
-                    self.unc_diag[c] = inv[(c, c)].max(sandwich).max(0.0);
-                }
             }
             None => {
-                // Not positive definite (the prior prevents it; kept total): the prior alone.
-                self.unc_diag.fill(f64::INFINITY);
+                self.unc_inv2.fill(f64::INFINITY);
                 self.unc_factor = DMatrix::zeros(cols, cols);
             }
         }
-        self.unc_inv = inv;
-        self.unc_tmp = meat;
-        self.unc_h = h;
-        self.unc_g = g;
-        report.joint_sigma.clear();
-        for (i, j) in self.model.joints().iter().enumerate() {
-            report
-                .joint_sigma
-                .push(self.unc_diag[i].sqrt().min(uniform_sigma(&j.limits)));
+        for c in 0..cols {
+            take(&self.unc_inv2, c);
         }
-        report.held_sigma.clear();
-        report.held_sigma.resize(self.held.len(), 0.0);
-        for (a, &k) in self.held_free.iter().enumerate() {
-            let cap = held_uniform_sigma(&self.model.held_joints()[k]);
-            report.held_sigma[k] = self.unc_diag[first_held + a].sqrt().min(cap);
-        }
-        report.camera_sigma = free_pose.then(|| {
-            let r = (n..n + 3).map(|c| self.unc_diag[c]).sum::<f64>().sqrt();
-            let t = (n + 3..n + 6).map(|c| self.unc_diag[c]).sum::<f64>().sqrt();
-            (r, t)
-        });
-        report.noise = noise;
-        Ok(())
     }
 
     /// The frame's noise at the state rendered in slot 0 (see [`NoiseModel`]).
@@ -291,12 +347,19 @@ impl Refiner {
         }
         let contour_pixels = self.res_abs.len();
         let quantisation = 1.0 / 12f64.sqrt();
-        let silhouette_px = if contour_pixels == 0 {
+        // The mean magnitude (×√(π/2): a Gaussian's σ) over the residuals within the Huber
+        // threshold's reach (three times it): the outliers an occluder makes do not set it,
+        // and unlike a median it does not jump with the pixel grid's discrete distances.
+        let reach = 3.0 * self.config.huber_px;
+        let (sum, count) = self
+            .res_abs
+            .iter()
+            .filter(|a| **a <= reach)
+            .fold((0.0, 0usize), |(s, c), a| (s + a, c + 1));
+        let silhouette_px = if count == 0 {
             clip
         } else {
-            let mid = contour_pixels / 2;
-            let (_, m, _) = self.res_abs.select_nth_unstable_by(mid, f64::total_cmp);
-            (1.4826 * *m).max(quantisation)
+            (std::f64::consts::FRAC_PI_2.sqrt() * sum / count as f64).max(quantisation)
         };
         // Uncentred correlation of 8-neighbour contour pairs (each pair once): a constant
         // offset of the whole contour correlates fully.
@@ -450,7 +513,7 @@ impl Refiner {
                     let g = self.gauges[gi];
                     let limits = self.model.joints()[g].limits;
                     let axis_frame = self.data.base_from_joint[g];
-                    for v in 2..15 {
+                    for v in 1..16 {
                         let turned =
                             wrap_into_limits(q[g] + v as f64 * std::f64::consts::PI / 8.0, &limits);
                         let applied = turned - q[g];
@@ -484,7 +547,7 @@ impl Refiner {
                         continue;
                     }
                     let sign = za.dot(&zb).signum();
-                    for v in 2..15 {
+                    for v in 1..16 {
                         let delta = v as f64 * std::f64::consts::PI / 8.0;
                         let t = cands.push(q, *pose);
                         t[i] = wrap_into_limits(q[i] + delta, &joints[i].limits);
@@ -686,3 +749,6 @@ impl KeypointConfidence {
         Ok(())
     }
 }
+
+/// The sandwich's tiles are this many correlation lengths (`κ` pixels) on a side.
+const TILE_SCALE: f64 = 2.0;
