@@ -86,6 +86,7 @@ fn bench(c: &mut Criterion) {
             start: truth,
             held: Vec::new(),
             camera_name: "bench".into(),
+            noise: None,
         },
         &dir,
     )

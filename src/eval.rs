@@ -27,6 +27,8 @@ pub struct FrameScore {
     pub observed: Vec<bool>,
     /// The frame's noise as the estimate saw it.
     pub noise: crate::refine::NoiseModel,
+    /// Per joint: whether a competitor within the noise changes it.
+    pub ambiguous: Vec<bool>,
 }
 
 /// Score an estimate of one frame (`aliases`: the estimate's exact keypoint aliases; `ms`:
@@ -109,6 +111,9 @@ pub fn score_frame(
         sigma_deg: estimate.joint_sigma.iter().map(|s| s.to_degrees()).collect(),
         observed: observed.clone(),
         noise: estimate.noise,
+        ambiguous: (0..joints.len())
+            .map(|i| estimate.ambiguities.iter().any(|a| a.joints.contains(&i)))
+            .collect(),
     })
 }
 

@@ -144,6 +144,14 @@ enum Command {
         /// Period of the swing, frames.
         #[arg(long, default_value_t = 60.0)]
         period: f64,
+        /// Corrupt the evidence like the noisy dev sets: keypoints with 2.5 px Gaussian
+        /// noise, mask boundaries eroded or dilated by up to 2 px with 30 % of their pixels
+        /// dropped, a box occluder in 20 % of the frames.
+        #[arg(long)]
+        noisy: bool,
+        /// Seed of the noise (`--noisy`).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
     },
     /// Render a silhouette mask: of a frame's ground truth (`--frame F --truth`), or of given
     /// joints, camera and pose (`--joints … --camera FILE --pose FILE`).
@@ -549,6 +557,8 @@ fn run(cli: Cli) -> Result<()> {
             frames,
             amplitude_deg,
             period,
+            noisy,
+            seed,
         } => {
             let robot = robot.load()?;
             let f = LoadedFrame::read(&robot, &like, None)?;
@@ -567,6 +577,10 @@ fn run(cli: Cli) -> Result<()> {
                 start: f.true_joints(&robot)?,
                 held: f.true_held(&robot),
                 camera_name: "synthetic".into(),
+                noise: noisy.then(|| edmpose::sequence::SequenceNoise {
+                    seed,
+                    ..Default::default()
+                }),
             };
             edmpose::sequence::write_sequence(&robot, &config, &out)?;
             eprintln!("wrote {frames} frames to {}", out.display());
@@ -871,6 +885,7 @@ fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<()> 
             &est.joints,
             &est.held,
             &est.camera_from_base,
+            &est.observed,
             path,
             args.backend(),
         )?;
@@ -1077,14 +1092,16 @@ fn uncertainty_maps(
     (deg, mm)
 }
 
-/// Render the estimate at the image's full resolution (full meshes) and draw its outline,
-/// the observed keypoints and the estimate's keypoints over the frame's RGB image.
+/// Render the estimate at the image's full resolution (full meshes) and draw its outline
+/// (links an unobserved joint moves in orange), the observed keypoints and the estimate's
+/// keypoints over the frame's RGB image.
 fn draw_estimate_overlay(
     robot: &Robot,
     frame: &LoadedFrame,
     q: &[f64],
     held: &[f64],
     camera_from_base: &nalgebra::Isometry3<f64>,
+    observed: &[bool],
     path: &std::path::Path,
     renderer: edmpose::render::BackendKind,
 ) -> Result<()> {
@@ -1105,7 +1122,8 @@ fn draw_estimate_overlay(
         renderer,
     )?;
     let model_px = edmpose::overlay::model_keypoints(robot, &intrinsics, q, camera_from_base)?;
-    edmpose::overlay::draw_overlay(&mut img, &out, &frame.pixels, &model_px);
+    let uncertain = edmpose::overlay::uncertain_links(&robot.model, observed);
+    edmpose::overlay::draw_overlay(&mut img, &out, &frame.pixels, &model_px, &uncertain);
     edmpose::overlay::save_png(&image::DynamicImage::ImageRgb8(img), path)?;
     Ok(())
 }
@@ -1263,6 +1281,7 @@ fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutputs)
                                 "error_deg": s.joint_error_deg,
                                 "sigma_deg": s.sigma_deg,
                                 "observed": s.observed,
+                                "ambiguous": s.ambiguous,
                                 "noise": {
                                     "silhouette_px": s.noise.silhouette_px,
                                     "inflation": s.noise.inflation,
@@ -1698,7 +1717,7 @@ fn render(robot: &Robot, req: RenderRequest) -> Result<()> {
         let mut img = edmpose::overlay::load_rgb(&rgb_path)?;
         let model_px =
             edmpose::overlay::model_keypoints(robot, &intrinsics, &q, &camera_from_base)?;
-        edmpose::overlay::draw_overlay(&mut img, &out, &frame.pixels, &model_px);
+        edmpose::overlay::draw_overlay(&mut img, &out, &frame.pixels, &model_px, &[]);
         edmpose::overlay::save_png(&image::DynamicImage::ImageRgb8(img), path)?;
         eprintln!("wrote {}", path.display());
     }

@@ -34,13 +34,34 @@ pub fn load_rgb(path: &Path) -> Result<RgbImage, Error> {
         .to_rgb8())
 }
 
+/// The outline colour of links an unobserved joint moves (orange).
+pub const UNCERTAIN_OUTLINE: Rgb<u8> = Rgb([255, 140, 0]);
+
+/// Per link (model order): whether a joint that moves it is not observed (its place in the
+/// image is then uncertain), for [`draw_overlay`].
+pub fn uncertain_links(model: &crate::robot::RobotModel, observed: &[bool]) -> Vec<bool> {
+    model
+        .links()
+        .iter()
+        .map(|l| {
+            observed
+                .iter()
+                .take(l.moved_by)
+                .any(|&o| !o)
+        })
+        .collect()
+}
+
 /// Draw the silhouette's outline (green) and keypoints: `observed` as red crosses, `model`
 /// (projected FK keypoints) as blue dots.
+/// Links marked in `uncertain` (model order; empty: none) are outlined in
+/// [`UNCERTAIN_OUTLINE`].
 pub fn draw_overlay(
     base: &mut RgbImage,
     out: &RenderOutput,
     observed: &[Option<Vector2<f64>>],
     model: &[Vector2<f64>],
+    uncertain: &[bool],
 ) {
     let (w, h) = (out.width.min(base.width()), out.height.min(base.height()));
     for y in 0..h {
@@ -59,7 +80,17 @@ pub fn draw_overlay(
                         || !out.is_robot(nx as u32, ny as u32)
                 });
             if edge {
-                base.put_pixel(x, y, Rgb([0, 255, 0]));
+                let link = out.link[(y * out.width + x) as usize] as usize;
+                let unsure = link > 0 && uncertain.get(link - 1).copied().unwrap_or(false);
+                base.put_pixel(
+                    x,
+                    y,
+                    if unsure {
+                        UNCERTAIN_OUTLINE
+                    } else {
+                        Rgb([0, 255, 0])
+                    },
+                );
             }
         }
     }

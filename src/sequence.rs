@@ -32,6 +32,140 @@ pub struct SequenceConfig {
     pub held: Vec<f64>,
     /// The camera settings' `name`.
     pub camera_name: String,
+    /// Corrupt the evidence like the noisy dev sets (`None`: exact keypoints and masks).
+    pub noise: Option<SequenceNoise>,
+}
+
+/// Evidence corruption like a real pipeline's (and the shared `*-noisy` sets'): keypoint
+/// pixels with Gaussian noise; each frame's mask boundary eroded or dilated by up to
+/// `boundary_px` with `dropped` of the remaining boundary pixels removed (ragged edges); a
+/// box occluder over part of the robot in `occluded` of the frames, cut from the mask and
+/// drawn into the image. Seeded: the same seed writes the same sequence.
+#[derive(Debug, Clone, Copy)]
+pub struct SequenceNoise {
+    pub seed: u64,
+    pub keypoint_px: f64,
+    pub boundary_px: u32,
+    pub dropped: f64,
+    pub occluded: f64,
+}
+
+impl Default for SequenceNoise {
+    /// The noisy dev sets' settings: σ 2.5 px, up to 2 px, 30 %, 20 %.
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            keypoint_px: 2.5,
+            boundary_px: 2,
+            dropped: 0.3,
+            occluded: 0.2,
+        }
+    }
+}
+
+/// SplitMix64 with a Box–Muller normal.
+struct Rng(u64);
+
+impl Rng {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [0, 1).
+    fn uniform(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn normal(&mut self) -> f64 {
+        let u = self.uniform().max(1e-300);
+        let v = self.uniform();
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+}
+
+/// One 4-neighbour erosion (`grow = false`) or dilation of a `w`×`h` mask.
+fn morph(mask: &mut [bool], scratch: &mut Vec<bool>, w: usize, h: usize, grow: bool) {
+    scratch.clear();
+    scratch.extend_from_slice(mask);
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            let n = [
+                (x > 0).then(|| scratch[i - 1]),
+                (x + 1 < w).then(|| scratch[i + 1]),
+                (y > 0).then(|| scratch[i - w]),
+                (y + 1 < h).then(|| scratch[i + w]),
+            ];
+            if grow {
+                mask[i] = scratch[i] || n.iter().flatten().any(|&v| v);
+            } else {
+                mask[i] = scratch[i] && n.iter().flatten().all(|&v| v);
+            }
+        }
+    }
+}
+
+/// Corrupt one frame's mask in place (see [`SequenceNoise`]); returns the occluder's box
+/// `(x0, y0, x1, y1)` when there is one.
+fn corrupt_mask(
+    mask: &mut [bool],
+    w: usize,
+    h: usize,
+    noise: &SequenceNoise,
+    rng: &mut Rng,
+) -> Option<(usize, usize, usize, usize)> {
+    let mut scratch = Vec::with_capacity(mask.len());
+    let r = (rng.next_u64() % (2 * u64::from(noise.boundary_px) + 1)) as i64
+        - i64::from(noise.boundary_px);
+    for _ in 0..r.unsigned_abs() {
+        morph(mask, &mut scratch, w, h, r > 0);
+    }
+    scratch.clear();
+    scratch.extend_from_slice(mask);
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            let edge = scratch[i]
+                && ((x > 0 && !scratch[i - 1])
+                    || (x + 1 < w && !scratch[i + 1])
+                    || (y > 0 && !scratch[i - w])
+                    || (y + 1 < h && !scratch[i + w]));
+            if edge && rng.uniform() < noise.dropped {
+                mask[i] = false;
+            }
+        }
+    }
+    if rng.uniform() >= noise.occluded {
+        return None;
+    }
+    // A box a fifth to two fifths of the robot's extent, somewhere over it.
+    let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0, 0);
+    for y in 0..h {
+        for x in 0..w {
+            if mask[y * w + x] {
+                (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+            }
+        }
+    }
+    if x1 < x0 || y1 < y0 {
+        return None;
+    }
+    let (bw, bh) = (x1 - x0 + 1, y1 - y0 + 1);
+    let (ow, oh) = (
+        ((0.2 + 0.2 * rng.uniform()) * bw as f64) as usize + 1,
+        ((0.2 + 0.2 * rng.uniform()) * bh as f64) as usize + 1,
+    );
+    let ox = x0 + (rng.uniform() * (bw.saturating_sub(ow) + 1) as f64) as usize;
+    let oy = y0 + (rng.uniform() * (bh.saturating_sub(oh) + 1) as f64) as usize;
+    let (ex, ey) = ((ox + ow).min(w), (oy + oh).min(h));
+    for y in oy..ey {
+        for x in ox..ex {
+            mask[y * w + x] = false;
+        }
+    }
+    Some((ox, oy, ex, ey))
 }
 
 /// The joints of frame `k`.
@@ -90,6 +224,7 @@ pub fn write_sequence(robot: &Robot, config: &SequenceConfig, out: &Path) -> Res
     let mut render = vec![RenderOutput::new(intr.width, intr.height)];
     let mut data = KinematicsData::new(&robot.model);
     let names = robot.model.joint_names();
+    let mut rng = Rng(config.noise.map_or(0, |n| n.seed) ^ 0x5eed_5e9e_0f00_0001);
     for k in 0..config.frames {
         let q = trajectory(robot, config, k);
         data.set_held(&robot.model, &config.held)?;
@@ -101,7 +236,11 @@ pub fn write_sequence(robot: &Robot, config: &SequenceConfig, out: &Path) -> Res
             .zip(&robot.keypoint_links)
             .map(|(kp, &l)| {
                 let c = config.camera_from_base * data.link_origin(l);
-                let px = intr.project(&c);
+                let mut px = intr.project(&c);
+                if let Some(n) = &config.noise {
+                    px.x += n.keypoint_px * rng.normal();
+                    px.y += n.keypoint_px * rng.normal();
+                }
                 serde_json::json!({
                     "name": kp.name,
                     "location": [c.x, c.y, c.z],
@@ -146,13 +285,26 @@ pub fn write_sequence(robot: &Robot, config: &SequenceConfig, out: &Path) -> Res
             &mut render,
             Readback::Silhouette,
         )?;
-        let mask = crate::overlay::mask_image(&render[0]);
+        let mut mask = crate::overlay::mask_image(&render[0]);
+        let mut occluder = None;
+        if let Some(n) = &config.noise {
+            let (w, h) = (intr.width as usize, intr.height as usize);
+            let mut m: Vec<bool> = mask.pixels().map(|p| p.0[0] != 0).collect();
+            occluder = corrupt_mask(&mut m, w, h, n, &mut rng);
+            mask = image::GrayImage::from_fn(intr.width, intr.height, |x, y| {
+                image::Luma([if m[y as usize * w + x as usize] { 255 } else { 0 }])
+            });
+        }
         crate::overlay::save_png(
             &image::DynamicImage::ImageLuma8(mask.clone()),
             &stem.with_extension("mask.png"),
         )?;
         let rgb = image::RgbImage::from_fn(intr.width, intr.height, |x, y| {
-            if mask.get_pixel(x, y).0[0] != 0 {
+            let (xu, yu) = (x as usize, y as usize);
+            if occluder.is_some_and(|(x0, y0, x1, y1)| xu >= x0 && xu < x1 && yu >= y0 && yu < y1)
+            {
+                image::Rgb([90, 60, 40])
+            } else if mask.get_pixel(x, y).0[0] != 0 {
                 image::Rgb([150, 150, 155])
             } else {
                 image::Rgb([255, 255, 255])

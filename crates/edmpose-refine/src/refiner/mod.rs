@@ -806,8 +806,10 @@ impl Refiner {
                 self.uncertainty_at_slot0(obs, &cam, q, &pose, w, confidence)?;
             }
             report.iou_final = self.iou(final_slot);
-            // Tracking: the competitors but the gauge (tracked continuously); a tip twin
-            // within the noise is decided again at the image's resolution.
+            // Tracking: the tip joint's twins only (the aliases, the gauge's turns and the
+            // singular splits are discrete jumps a tracked arm does not make between frames;
+            // they are checked when the estimate is (re)acquired); a twin within the noise
+            // is decided again at the image's resolution.
             self.competitors(obs, &cam, q, &pose, final_slot, false, confidence)?;
             let tip_joint = n - 1;
             let twin_open = confidence.ambiguities.iter().any(|a| a.joints == [tip_joint]);

@@ -439,18 +439,19 @@ impl Refiner {
         d.signum() * (2.0 * d.abs()).sqrt()
     }
 
-    /// The silhouette mean cost and keypoint cost of each of `states` into `self.parts`
-    /// (rendered in batches into slots 1..=7; slot 0 untouched).
+    /// The silhouette mean cost and keypoint cost of `states[range]` appended to `self.parts`
+    /// (rendered in batches into slots 1..=7; slot 0 untouched). One group per call: a batch
+    /// that moves only the hand (or only the base) draws the rest once.
     fn parts_of(
         &mut self,
         obs: &Observation,
         cam: &PinholeIntrinsics,
         states: &States,
+        range: std::ops::Range<usize>,
     ) -> Result<(), RefineError> {
-        self.parts.clear();
         let per = BATCH as usize - 1;
-        for start in (0..states.len()).step_by(per) {
-            let end = (start + per).min(states.len());
+        for start in range.clone().step_by(per) {
+            let end = (start + per).min(range.end);
             let hyps = hypotheses(states, start..end, &self.held);
             self.renderer.render_checked(
                 &self.model,
@@ -469,9 +470,9 @@ impl Refiner {
     }
 
     /// The competitors of the final state (`q`, `pose`, its silhouette in `est_slot`, `noise`
-    /// already in `report`): the exact aliases; with an unknown camera and `with_gauge`, each
-    /// gauge joint's
-    /// turns 45° or more away (camera turned back); at a singular pair, the other splits 45°
+    /// already in `report`), all of them or (`all` false, tracking) the tip twins only: the
+    /// exact aliases; with an unknown camera, each gauge joint's
+    /// turns 22.5° or more away (camera turned back); at a singular pair, the other splits 22.5°
     /// or more away; the tip joint's twins when the keypoints do not observe it (their gap
     /// from `twin_shares`, the native-resolution evidence, when given). Each group's closest
     /// competitor within [`AMBIGUOUS_SIGMAS`] goes into `report.ambiguities`.
@@ -483,7 +484,7 @@ impl Refiner {
         q: &[f64],
         pose: &Isometry3<f64>,
         est_slot: usize,
-        with_gauge: bool,
+        all: bool,
         report: &mut Confidence,
     ) -> Result<(), RefineError> {
         self.recycle_ambiguities(report);
@@ -500,14 +501,16 @@ impl Refiner {
         let result = (|| -> Result<(), RefineError> {
             cands.reset(n);
             // 1. Exact aliases.
-            self.with_aliases(q, pose, obs.camera_known, &mut bases)?;
-            for b in 1..bases.len() {
-                cands.push(bases.joints(b), bases.pose(b));
+            if all {
+                self.with_aliases(q, pose, obs.camera_known, &mut bases)?;
+                for b in 1..bases.len() {
+                    cands.push(bases.joints(b), bases.pose(b));
+                }
             }
             groups[0] = (0, cands.len());
             // 2. Gauge turns (unknown camera).
             let g0 = cands.len();
-            if with_gauge && !obs.camera_known {
+            if all && !obs.camera_known {
                 forward_kinematics(&self.model, &mut self.data, q)?;
                 for gi in 0..self.gauges.len() {
                     let g = self.gauges[gi];
@@ -536,7 +539,7 @@ impl Refiner {
             let s0 = cands.len();
             forward_kinematics(&self.model, &mut self.data, q)?;
             let joints = self.model.joints();
-            for i in 0..n {
+            for i in 0..if all { n } else { 0 } {
                 for k in i + 2..n {
                     let (a, b) = (self.data.base_from_joint[i], self.data.base_from_joint[k]);
                     let (za, zb) = (a.rotation * Vector3::z(), b.rotation * Vector3::z());
@@ -573,7 +576,10 @@ impl Refiner {
                 }
             }
             groups[3] = (t0, cands.len());
-            self.parts_of(obs, cam, &cands)?;
+            self.parts.clear();
+            for &(a, b) in &groups {
+                self.parts_of(obs, cam, &cands, a..b)?;
+            }
             for (gi, &(a, b)) in groups.iter().enumerate() {
                 // The twins by the native-resolution evidence where the last decision saw
                 // them, else (and everything else) by the objective at this resolution.
