@@ -5,9 +5,9 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
+use edmpose_geometry::keypoint_fit::KeypointObservation;
 use edmpose_geometry::pose::solve_pnp;
 use edmpose_geometry::PinholeIntrinsics;
-use edmpose_geometry::keypoint_fit::KeypointObservation;
 use edmpose_refine::{
     Ambiguity, Confidence, KeypointConfidence, RefineConfig, RefineReport, Refiner, RenderCount,
 };
@@ -88,7 +88,8 @@ pub struct EstimatorConfig {
     /// changes it.
     pub observed_max_sigma_deg: f64,
     /// How much a tracked joint's σ grows per frame while the frame does not determine it
-    /// (degrees; it then keeps its predicted value).
+    /// (its σ at least half its range's uniform σ; degrees): it then keeps its predicted
+    /// value.
     pub track_sigma_growth_deg: f64,
 }
 
@@ -284,6 +285,8 @@ pub struct Estimator {
     spare: Vec<Ambiguity>,
     /// The tracked state's σ's before this frame's.
     prev_sigma: Vec<f64>,
+    /// Tracked frames in a row whose hand twin explained the evidence clearly better.
+    twin_streak: usize,
 }
 
 impl std::fmt::Debug for Estimator {
@@ -367,6 +370,7 @@ impl Estimator {
             conf: Confidence::default(),
             spare: Vec::with_capacity(8),
             prev_sigma: Vec::with_capacity(dof),
+            twin_streak: 0,
             robot,
             init,
             refiner: None,
@@ -758,6 +762,19 @@ impl Estimator {
                 .zip(&self.prev_q)
                 .map(|(a, b)| edmpose_robot::angle_difference(*a, *b)),
         );
+        // The hand's twin: taken when it explains the evidence better by more than the noise
+        // in TWIN_PERSISTENCE frames running (one ragged or occluded frame does not turn the
+        // hand; a wrong choice is not carried forever either).
+        let tip = report.joints.len().saturating_sub(1);
+        let better_twin = report.confidence.ambiguities.iter().position(|a| {
+            a.joints == [tip] && a.objective_gap <= -edmpose_refine::AMBIGUOUS_SIGMAS
+        });
+        self.twin_streak = if better_twin.is_some() {
+            self.twin_streak + 1
+        } else {
+            0
+        };
+        let take_twin = better_twin.filter(|_| self.twin_streak >= TWIN_PERSISTENCE);
         // A joint this frame does not determine keeps its predicted value, its σ growing
         // from the last frame's.
         let growth = self.config.track_sigma_growth_deg.to_radians();
@@ -765,6 +782,10 @@ impl Estimator {
         self.prev_sigma.extend_from_slice(&state.joint_sigma);
         state.joints.clear();
         state.joints.extend_from_slice(&report.joints);
+        if let Some(k) = take_twin {
+            state.joints[tip] = report.confidence.ambiguities[k].alternative[tip];
+            self.twin_streak = 0;
+        }
         apply_confidence(
             &self.robot.model,
             &report.confidence,
@@ -772,15 +793,13 @@ impl Estimator {
             state,
             &mut self.spare,
         );
-        let thr = self.config.observed_max_sigma_deg.to_radians();
         for (i, j) in self.robot.model.joints().iter().enumerate() {
             let ambiguous = state.ambiguities.iter().any(|a| a.joints.contains(&i));
-            if state.joint_sigma[i] > thr && !ambiguous {
+            let uniform = edmpose_refine::uniform_sigma(&j.limits);
+            if state.joint_sigma[i] >= UNDETERMINED_FRACTION * uniform && !ambiguous {
                 state.joints[i] = self.start_q[i];
                 let prev = self.prev_sigma.get(i).copied().unwrap_or(0.0);
-                state.joint_sigma[i] = state.joint_sigma[i]
-                    .max(prev + growth)
-                    .min(edmpose_refine::uniform_sigma(&j.limits));
+                state.joint_sigma[i] = state.joint_sigma[i].max(prev + growth).min(uniform);
             }
         }
         state.held.clear();
@@ -948,6 +967,14 @@ fn keypoint_rms(
         (sum / n as f64).sqrt()
     })
 }
+
+/// Tracked frames in a row a hand twin must win by more than the noise to be taken.
+const TWIN_PERSISTENCE: usize = 3;
+
+/// A tracked joint whose σ is at least this fraction of its range's uniform σ is not
+/// determined by the frame (the evidence narrowed the prior by less than half): it keeps its
+/// predicted value.
+const UNDETERMINED_FRACTION: f64 = 0.5;
 
 /// The default of [`EstimatorConfig::observed_max_sigma_deg`].
 pub const OBSERVED_MAX_SIGMA_DEG: f64 = 2.0;

@@ -11,7 +11,7 @@ use crate::{Error, Estimate, Robot};
 pub struct FrameScore {
     /// Absolute wrapped joint errors, degrees, chain order.
     pub joint_error_deg: Vec<f64>,
-    /// Mean over the observed joints, degrees.
+    /// Mean over the joints the estimate reports observed, degrees (NaN when none is).
     pub observed_mae_deg: f64,
     /// The same, for the best of the estimate's exact keypoint aliases (the Panda's shoulder
     /// flip): what keypoints can determine at all. Diagnostic; the truth only picks the alias.
@@ -61,7 +61,11 @@ pub fn score_frame(
             .filter(|(_, &o)| o)
             .map(|(e, _)| *e)
             .collect();
-        obs.iter().sum::<f64>() / obs.len().max(1) as f64
+        if obs.is_empty() {
+            f64::NAN
+        } else {
+            obs.iter().sum::<f64>() / obs.len() as f64
+        }
     };
     let joint_error_deg = errors(joints);
     let observed_mae_deg = observed_mean(&joint_error_deg);
@@ -108,7 +112,11 @@ pub fn score_frame(
         add_mm,
         held_error,
         ms,
-        sigma_deg: estimate.joint_sigma.iter().map(|s| s.to_degrees()).collect(),
+        sigma_deg: estimate
+            .joint_sigma
+            .iter()
+            .map(|s| s.to_degrees())
+            .collect(),
         observed: observed.clone(),
         noise: estimate.noise,
         ambiguous: (0..joints.len())
@@ -122,6 +130,8 @@ pub fn score_frame(
 pub struct ResultRow {
     pub iterations: usize,
     pub mae_deg: serde_json::Map<String, serde_json::Value>,
+    /// Mean error over the joint estimates reported observed (σ within the threshold, no
+    /// competitor), degrees: what a controller acting on `observed` gets.
     pub mae_deg_observed: f64,
     pub mae_deg_all: f64,
     pub top50_mae_deg_observed: f64,
@@ -159,7 +169,12 @@ pub fn aggregate(robot: &Robot, iterations: usize, scores: &[FrameScore]) -> Res
         all += m;
         mae_deg.insert(j.name.clone(), serde_json::json!(m));
     }
-    let mut per_frame: Vec<f64> = scores.iter().map(|s| s.observed_mae_deg).collect();
+    // Frames with no observed joint have no observed error.
+    let mut per_frame: Vec<f64> = scores
+        .iter()
+        .map(|s| s.observed_mae_deg)
+        .filter(|e| e.is_finite())
+        .collect();
     per_frame.sort_by(f64::total_cmp);
     let half = per_frame.len().div_ceil(2).max(1);
     let mut held_joint_mae = serde_json::Map::new();
@@ -211,14 +226,18 @@ pub fn aggregate(robot: &Robot, iterations: usize, scores: &[FrameScore]) -> Res
         },
         iterations,
         mae_deg,
-        mae_deg_observed: per_frame.iter().sum::<f64>() / n,
+        mae_deg_observed: pairs().filter(|(_, &o)| o).map(|(e, _)| *e).sum::<f64>()
+            / observed_count.max(1) as f64,
         mae_deg_all: all / dof as f64,
         top50_mae_deg_observed: per_frame.iter().take(half).sum::<f64>() / half as f64,
-        alias_mae_deg_observed: scores
-            .iter()
-            .map(|s| s.observed_mae_deg_up_to_alias)
-            .sum::<f64>()
-            / n,
+        alias_mae_deg_observed: {
+            let v: Vec<f64> = scores
+                .iter()
+                .map(|s| s.observed_mae_deg_up_to_alias)
+                .filter(|e| e.is_finite())
+                .collect();
+            mean_or_nan(&v)
+        },
         add_mm: scores.iter().map(|s| s.add_mm).sum::<f64>() / n,
         held_joint_mae,
         ms_per_frame: scores.iter().map(|s| s.ms).sum::<f64>() / n,

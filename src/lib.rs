@@ -17,7 +17,7 @@ pub mod sequence;
 
 pub use estimator::{
     Estimate, Estimator, EstimatorConfig, GivenStart, InitMode, Observation, RefinedOn, Source,
-    Timing,
+    Timing, OBSERVED_MAX_SIGMA_DEG,
 };
 
 pub use edmpose_dataset as dataset;

@@ -879,16 +879,7 @@ fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<()> 
     let mut overlay_ms = 0.0;
     if let Some(path) = req.overlay {
         let t = std::time::Instant::now();
-        draw_estimate_overlay(
-            robot,
-            &frame,
-            &est.joints,
-            &est.held,
-            &est.camera_from_base,
-            &est.observed,
-            path,
-            args.backend(),
-        )?;
+        draw_estimate_overlay(robot, &frame, &est, path, args.backend())?;
         overlay_ms = t.elapsed().as_secs_f64() * 1e3;
     }
     let total_ms = started.elapsed().as_secs_f64() * 1e3;
@@ -1098,13 +1089,12 @@ fn uncertainty_maps(
 fn draw_estimate_overlay(
     robot: &Robot,
     frame: &LoadedFrame,
-    q: &[f64],
-    held: &[f64],
-    camera_from_base: &nalgebra::Isometry3<f64>,
-    observed: &[bool],
+    est: &edmpose::Estimate,
     path: &std::path::Path,
     renderer: edmpose::render::BackendKind,
 ) -> Result<()> {
+    let (q, held, camera_from_base, observed) =
+        (&est.joints, &est.held, &est.camera_from_base, &est.observed);
     let intrinsics = frame.intrinsics;
     let rgb_path = frame.frame.rgb_path().ok_or_else(|| {
         edmpose::Error::Input(format!(

@@ -43,12 +43,7 @@ pub fn uncertain_links(model: &crate::robot::RobotModel, observed: &[bool]) -> V
     model
         .links()
         .iter()
-        .map(|l| {
-            observed
-                .iter()
-                .take(l.moved_by)
-                .any(|&o| !o)
-        })
+        .map(|l| observed.iter().take(l.moved_by).any(|&o| !o))
         .collect()
 }
 

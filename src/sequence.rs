@@ -292,7 +292,11 @@ pub fn write_sequence(robot: &Robot, config: &SequenceConfig, out: &Path) -> Res
             let mut m: Vec<bool> = mask.pixels().map(|p| p.0[0] != 0).collect();
             occluder = corrupt_mask(&mut m, w, h, n, &mut rng);
             mask = image::GrayImage::from_fn(intr.width, intr.height, |x, y| {
-                image::Luma([if m[y as usize * w + x as usize] { 255 } else { 0 }])
+                image::Luma([if m[y as usize * w + x as usize] {
+                    255
+                } else {
+                    0
+                }])
             });
         }
         crate::overlay::save_png(
@@ -301,8 +305,7 @@ pub fn write_sequence(robot: &Robot, config: &SequenceConfig, out: &Path) -> Res
         )?;
         let rgb = image::RgbImage::from_fn(intr.width, intr.height, |x, y| {
             let (xu, yu) = (x as usize, y as usize);
-            if occluder.is_some_and(|(x0, y0, x1, y1)| xu >= x0 && xu < x1 && yu >= y0 && yu < y1)
-            {
+            if occluder.is_some_and(|(x0, y0, x1, y1)| xu >= x0 && xu < x1 && yu >= y0 && yu < y1) {
                 image::Rgb([90, 60, 40])
             } else if mask.get_pixel(x, y).0[0] != 0 {
                 image::Rgb([150, 150, 155])

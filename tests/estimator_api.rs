@@ -30,7 +30,14 @@ fn an_estimator_is_built_once_and_reused_across_frames() {
         assert_eq!(e.iterations, 3);
         assert_eq!(e.objective.len(), 4);
         assert_eq!(e.refined_on, RefinedOn::MaskAndKeypoints);
-        assert!(e.observed.iter().all(|&o| o));
+        // Observed means determined: σ within the threshold and no competitor.
+        assert_eq!(e.joint_sigma.len(), 7);
+        for i in 0..7 {
+            let ambiguous = e.ambiguities.iter().any(|a| a.joints.contains(&i));
+            let sure = e.joint_sigma[i].to_degrees() <= edmpose::OBSERVED_MAX_SIGMA_DEG;
+            assert_eq!(e.observed[i], sure && !ambiguous, "joint {}", i + 1);
+        }
+        assert!(e.observed[1] && e.observed[3], "{:?}", e.joint_sigma);
         assert!(e.iou_final.unwrap() > 0.9);
         let worst = (0..6)
             .map(|i| angle_difference(e.joints[i], truth[i]).abs().to_degrees())
@@ -65,8 +72,17 @@ fn without_iterations_no_renderer_is_needed_and_keypoint_observability_is_report
         .unwrap();
     assert_eq!(e.refined_on, RefinedOn::Nothing);
     assert!(e.objective.is_empty());
-    // Unknown camera: joint 1 is a gauge, joint 7 unseen by the keypoints.
-    assert_eq!(e.observed, vec![false, true, true, true, true, true, false]);
+    // Unknown camera: joint 1 is a gauge, joint 7 unseen by the keypoints: what the
+    // keypoints can observe at all; an estimate observes at most those (σ within the
+    // threshold), and the unseen ones get their range's uniform σ.
+    let observable = est.keypoint_observed(false);
+    assert_eq!(observable, vec![false, true, true, true, true, true, false]);
+    for (i, (o, able)) in e.observed.iter().zip(&observable).enumerate() {
+        assert!(!o || *able, "joint {}", i + 1);
+    }
+    assert!(e.observed.iter().any(|&o| o), "{:?}", e.joint_sigma);
+    let uniform = edmpose::refine::uniform_sigma(&robot.model.joints()[6].limits);
+    assert!((e.joint_sigma[6] - uniform).abs() < 1e-12);
 }
 
 /// The truth-start diagnostic through the library: `estimate_into` refuses `InitMode::Truth`
@@ -115,7 +131,11 @@ fn a_given_start_is_checked_and_refined_from() {
     assert_eq!(at0.joints, truth);
     assert_eq!(at0.camera_from_base, pose);
     assert_eq!(at0.held, held);
-    assert_ne!(at1.camera_from_base, pose, "the camera is refined");
+    // The camera is free: estimated, with its σ (from the truth the one iteration's step may
+    // be declined; the hand's searches still lower the objective).
+    let (r, t) = at1.camera_sigma.expect("the camera is estimated");
+    assert!(r > 0.0 && t > 0.0);
+    assert!(at1.objective[1] <= at1.objective[0]);
     let worst = (0..6)
         .map(|i| angle_difference(at1.joints[i], truth[i]).abs().to_degrees())
         .fold(0.0, f64::max);

@@ -72,10 +72,14 @@ fn estimate_json_has_the_documented_shape_and_is_accurate() {
                 "held_joints",
                 "camera_from_base",
                 "observed_joints",
+                "uncertainty_deg",
+                "uncertainty_mm",
+                "ambiguities",
                 "iterations",
                 "init",
                 "solver",
-                "timing_ms"
+                "timing_ms",
+                "camera_uncertainty"
             ]
         );
         assert_eq!(json["joints"].as_object().unwrap().len(), 7);
@@ -86,16 +90,21 @@ fn estimate_json_has_the_documented_shape_and_is_accurate() {
             .iter()
             .map(|v| v.as_str().unwrap())
             .collect();
-        assert_eq!(
-            observed,
-            [
-                "panda_joint2",
-                "panda_joint3",
-                "panda_joint4",
-                "panda_joint5",
-                "panda_joint6"
-            ]
+        // The keypoints observe joints 2–6 at most (joint 1 is the camera's gauge, joint 7
+        // unseen); the estimate reports those whose σ is within the threshold.
+        let observable = [
+            "panda_joint2",
+            "panda_joint3",
+            "panda_joint4",
+            "panda_joint5",
+            "panda_joint6",
+        ];
+        assert!(!observed.is_empty(), "{json}");
+        assert!(
+            observed.iter().all(|o| observable.contains(o)),
+            "{observed:?}"
         );
+        let observed: Vec<&str> = observable.to_vec();
         assert!(json["timing_ms"]["initializer"].as_f64().unwrap() > 0.0);
         // 000007 is a shoulder-alias frame: keypoints cannot tell the two apart.
         let err = if name == "000007.json" {
@@ -116,7 +125,21 @@ fn estimate_json_has_the_documented_shape_and_is_accurate() {
             .iter()
             .map(|v| v.as_str().unwrap())
             .collect();
-        assert_eq!(observed.len(), 6);
+        // Joints 1–6 are observable now; those within the σ threshold are reported.
+        assert!(!observed.is_empty() && observed.len() <= 6, "{observed:?}");
+        assert!(!observed.contains(&"panda_joint7"));
+        let observed: Vec<&str> = (1..=6)
+            .map(|k| {
+                [
+                    "panda_joint1",
+                    "panda_joint2",
+                    "panda_joint3",
+                    "panda_joint4",
+                    "panda_joint5",
+                    "panda_joint6",
+                ][k - 1]
+            })
+            .collect();
         let err = if name == "000007.json" {
             max_error_up_to_alias_deg(&json, &frame, &observed)
         } else {

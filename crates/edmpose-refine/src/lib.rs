@@ -14,14 +14,17 @@
 //! unobserved joints; then, in a magnified view of the tip, the held joints, the unobserved
 //! joints (the Panda's joint 7) and the held joints again; after the last iteration the tip
 //! joint's half- and quarter-turn twins are decided at the image's own resolution. Every
-//! candidate is inside the URDF limits. It owns its renderer and buffers ([`Refiner`]); with the CPU renderer,
+//! candidate is inside the URDF limits. Each refinement ends with its confidence
+//! ([`Confidence`]): per-joint σ's from the Laplace and sandwich covariances under the frame's
+//! own noise, and the competitors (aliases, gauge turns, singular splits, tip twins) within
+//! the noise. It owns its renderer and buffers ([`Refiner`]); with the CPU renderer,
 //! [`Refiner::refine_into`] and [`Refiner::refine_local_into`] allocate nothing once warm.
 
 pub mod dt;
 mod refiner;
 
 pub use refiner::{
-    uniform_sigma, Ambiguity, Confidence, KeypointConfidence, NoiseModel, Observation, RefineConfig, RefineError, RefineReport,
-    Refiner, RenderCount, Solver, AMBIGUOUS_SIGMAS, KEYPOINT_NOISE_FLOOR_PX,
-    MAX_NEIGHBOUR_CORRELATION,
+    uniform_sigma, Ambiguity, Confidence, KeypointConfidence, NoiseModel, Observation,
+    RefineConfig, RefineError, RefineReport, Refiner, RenderCount, Solver, AMBIGUOUS_SIGMAS,
+    KEYPOINT_NOISE_FLOOR_PX, MAX_NEIGHBOUR_CORRELATION,
 };

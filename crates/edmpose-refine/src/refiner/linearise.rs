@@ -124,9 +124,9 @@ impl Refiner {
                 let weight = scale * (self.config.huber_px / s.abs().max(1e-9)).min(1.0);
                 h.ger(weight, &row, &row, 1.0);
                 g.axpy(weight * s, &row, 1.0);
-                if self.tile_px > 0 {
+                if let Some(ty) = y.checked_div(self.tile_px) {
                     // The confidence's per-tile gradients (see `uncertainty_at_slot0`).
-                    let t = (y / self.tile_px) * w.div_ceil(self.tile_px) + x / self.tile_px;
+                    let t = ty * w.div_ceil(self.tile_px) + x / self.tile_px;
                     for c in 0..cols {
                         self.tile_g[(t, c)] += weight * s * row[c];
                         self.offset_g[c] += weight * row[c];

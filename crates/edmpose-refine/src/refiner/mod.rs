@@ -12,12 +12,12 @@ mod view;
 use config::*;
 pub use config::{Confidence, Observation, RefineConfig, RefineError, RefineReport, Solver};
 pub use render::RenderCount;
-pub use uncertainty::{
-    uniform_sigma, Ambiguity, KeypointConfidence, NoiseModel, AMBIGUOUS_SIGMAS, KEYPOINT_NOISE_FLOOR_PX,
-    MAX_NEIGHBOUR_CORRELATION,
-};
-use uncertainty::TWIN_TURNS;
 use render::*;
+pub use uncertainty::{
+    uniform_sigma, Ambiguity, KeypointConfidence, NoiseModel, AMBIGUOUS_SIGMAS,
+    KEYPOINT_NOISE_FLOOR_PX, MAX_NEIGHBOUR_CORRELATION,
+};
+use uncertainty::{UncBuffers, TWIN_TURNS};
 
 use edmpose_geometry::keypoint_fit::{
     apply_step_into, damped_step, fit_keypoints_in, FitOptions, FitWorkspace, KeypointObservation,
@@ -119,11 +119,7 @@ pub struct Refiner {
     /// the competitors' (silhouette, keypoint) costs; spare ambiguities (their buffers
     /// reused); the last twin decision's evidence against its winner (tip joint value,
     /// pixels for the winner, pixels for that value).
-    unc_h: DMatrix<f64>,
-    unc_g: DVector<f64>,
-    unc_factor: DMatrix<f64>,
-    unc_diag: DVector<f64>,
-    unc_col: DVector<f64>,
+    unc: [UncBuffers; 2],
     res_img: Vec<f64>,
     res_abs: Vec<f64>,
     parts: Vec<(f64, f64)>,
@@ -138,12 +134,8 @@ pub struct Refiner {
     /// While the confidence is computed: the gradient's change per pixel of a uniform shift
     /// of the observed boundary.
     offset_g: DVector<f64>,
-    unc_inv: DMatrix<f64>,
-    unc_inv2: DMatrix<f64>,
-    unc_tmp: DMatrix<f64>,
     /// The confidence's prior precisions and its variances (Laplace, then the larger).
     unc_prior: Vec<f64>,
-    unc_laplace: DVector<f64>,
 }
 
 impl std::fmt::Debug for Refiner {
@@ -268,11 +260,7 @@ impl Refiner {
             held_best: Vec::with_capacity(nh),
             start_q: Vec::with_capacity(dof),
             zoom_key: None,
-            unc_h: DMatrix::zeros(0, 0),
-            unc_g: DVector::zeros(0),
-            unc_factor: DMatrix::zeros(0, 0),
-            unc_diag: DVector::zeros(0),
-            unc_col: DVector::zeros(0),
+            unc: Default::default(),
             res_img: Vec::with_capacity(n),
             res_abs: Vec::with_capacity(n),
             parts: Vec::with_capacity(32),
@@ -282,11 +270,7 @@ impl Refiner {
             tile_px: 0,
             tile_g: DMatrix::zeros(0, 0),
             offset_g: DVector::zeros(0),
-            unc_inv: DMatrix::zeros(0, 0),
-            unc_tmp: DMatrix::zeros(0, 0),
-            unc_inv2: DMatrix::zeros(0, 0),
             unc_prior: Vec::with_capacity(cols),
-            unc_laplace: DVector::zeros(0),
             held_known,
             held_free,
             unobserved: (0..dof).filter(|&i| !observed[i]).collect(),
@@ -788,7 +772,7 @@ impl Refiner {
             // chosen state rendered fully for the final IoU, the confidence and the
             // competitors.
             if iterations > 0 && self.config.native_twins {
-                self.native_twin_choice(obs, mask, q, &pose)?;
+                self.native_twin_choice(obs, mask, q, &pose, false)?;
             }
             let chosen = [Hypothesis::new(q, pose).with_held(&self.held)];
             self.renderer.render_checked(
@@ -812,18 +796,22 @@ impl Refiner {
             // is decided again at the image's resolution.
             self.competitors(obs, &cam, q, &pose, final_slot, false, confidence)?;
             let tip_joint = n - 1;
-            let twin_open = confidence.ambiguities.iter().any(|a| a.joints == [tip_joint]);
+            let twin_open = confidence
+                .ambiguities
+                .iter()
+                .any(|a| a.joints == [tip_joint]);
             if twin_open && self.config.native_twins {
-                self.native_twin_choice(obs, mask, q, &pose)?;
-                let chosen = [Hypothesis::new(q, pose).with_held(&self.held)];
+                // Weighed at the image's resolution (not decided: the tracker does that over
+                // frames), then the twins' gaps again from that evidence.
+                self.native_twin_choice(obs, mask, q, &pose, true)?;
+                let current = [Hypothesis::new(q, pose).with_held(&self.held)];
                 self.renderer.render_checked(
                     &self.model,
                     &cam,
-                    &chosen,
+                    &current,
                     &mut self.outputs[..1],
                     Readback::Silhouette,
                 )?;
-                report.iou_final = self.iou(0);
                 self.competitors(obs, &cam, q, &pose, 0, false, confidence)?;
             }
         }

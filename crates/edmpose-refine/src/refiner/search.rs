@@ -705,13 +705,15 @@ impl Refiner {
     /// each rendered in a window of the image around the tip (only the hand moves, so one
     /// layer and the hand per candidate). Where a candidate and `q` differ, each pixel agrees
     /// with the observed mask for one of them; the candidate replaces `q` if it takes
-    /// [`NATIVE_MAJORITY`] of those pixels (the best share wins). Returns whether one did.
+    /// [`NATIVE_MAJORITY`] of those pixels (the best share wins); when `tracking`, none does
+    /// (the evidence is only recorded for the confidence). Returns whether one did.
     pub(super) fn native_twin_choice(
         &mut self,
         obs: &Observation,
         mask: &[bool],
         q: &mut [f64],
         pose: &Isometry3<f64>,
+        tracking: bool,
     ) -> Result<bool, RefineError> {
         if self.unobserved.is_empty() {
             return Ok(false);
@@ -791,7 +793,9 @@ impl Refiner {
         for k in 1..outs.len() {
             let (mine, theirs) = count(k, 0);
             let share = mine as f64 / (mine + theirs).max(1) as f64;
-            if share >= majority && share > best.0 {
+            // Tracking only weighs the twins (for the confidence): the tracker carries the
+            // last frame's hand, and replaces it when a twin wins frame after frame.
+            if share >= majority && share > best.0 && !tracking {
                 best = (share, k);
             }
         }

@@ -38,7 +38,7 @@ impl Default for NoiseModel {
 }
 
 /// A configuration the evidence does not clearly rule out against the estimate.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Default, PartialEq)]
 pub struct Ambiguity {
     /// The chain joints (indices) where the alternative differs from the estimate.
     pub joints: Vec<usize>,
@@ -49,6 +49,42 @@ pub struct Ambiguity {
     /// How much worse the alternative explains the evidence, in standard deviations of the
     /// frame's noise (negative: better). See [`Refiner`]'s README section on confidence.
     pub objective_gap: f64,
+}
+
+impl Clone for Ambiguity {
+    fn clone(&self) -> Self {
+        Self {
+            joints: self.joints.clone(),
+            alternative: self.alternative.clone(),
+            camera_from_base: self.camera_from_base,
+            objective_gap: self.objective_gap,
+        }
+    }
+
+    /// Into `self`'s buffers (no allocation when they are large enough).
+    fn clone_from(&mut self, source: &Self) {
+        self.joints.clear();
+        self.joints.extend_from_slice(&source.joints);
+        self.alternative.clear();
+        self.alternative.extend_from_slice(&source.alternative);
+        self.camera_from_base = source.camera_from_base;
+        self.objective_gap = source.objective_gap;
+    }
+}
+
+/// The confidence's matrices for one camera mode: information, gradient, factor, inverses,
+/// meat, variances, a solve column and a product vector.
+#[derive(Debug, Default)]
+pub(super) struct UncBuffers {
+    h: DMatrix<f64>,
+    g: DVector<f64>,
+    factor: DMatrix<f64>,
+    inv: DMatrix<f64>,
+    inv2: DMatrix<f64>,
+    tmp: DMatrix<f64>,
+    laplace: DVector<f64>,
+    col: DVector<f64>,
+    diag: DVector<f64>,
 }
 
 /// Neighbouring contour residuals correlate at most this much in the noise model (an
@@ -114,6 +150,8 @@ impl Refiner {
     ) -> Result<(), RefineError> {
         let noise = self.noise_at_slot0(obs, q, pose)?;
         let free_pose = !obs.camera_known;
+        // Buffers per camera mode: alternating modes resizes nothing.
+        let slot = usize::from(free_pose);
         let n = q.len();
         let first_held = n + if free_pose { 6 } else { 0 };
         let cols = first_held + self.held_free.len();
@@ -131,47 +169,49 @@ impl Refiner {
             self.unc_prior
                 .push(held_uniform_sigma(&self.model.held_joints()[k]).powi(-2));
         }
-        if self.unc_laplace.len() != cols {
-            self.unc_laplace = DVector::zeros(cols);
+        if self.unc[slot].laplace.len() != cols {
+            self.unc[slot].laplace = DVector::zeros(cols);
         }
         // A. Laplace: the silhouette unscaled (n_ref = contour count: weight 1 per pixel),
         // the keypoints at the ratio of the two noise variances, in NLL units.
         let sdt = std::mem::take(&mut self.sdt);
-        let mut h = std::mem::take(&mut self.unc_h);
-        let mut g = std::mem::take(&mut self.unc_g);
+        let mut h = std::mem::take(&mut self.unc[slot].h);
+        let mut g = std::mem::take(&mut self.unc[slot].g);
         let laplace_weights = Weights {
             n_ref: n_c,
             kp_weight: sil_var / noise.keypoint_px.powi(2),
         };
-        let mut result = self.gn_system_on(obs, cam, &sdt, q, pose, laplace_weights, &mut h, &mut g);
+        let mut result =
+            self.gn_system_on(obs, cam, &sdt, q, pose, laplace_weights, &mut h, &mut g);
         if result.is_ok() {
             h.scale_mut(1.0 / sil_var);
             for c in 0..cols {
                 h[(c, c)] += self.unc_prior[c];
             }
-            let mut laplace = std::mem::take(&mut self.unc_laplace);
-            self.inverse_into(&h, |inv, c| laplace[c] = inv[(c, c)]);
-            self.unc_laplace = laplace;
+            let mut laplace = std::mem::take(&mut self.unc[slot].laplace);
+            self.inverse_into(slot, &h, |inv, c| laplace[c] = inv[(c, c)]);
+            self.unc[slot].laplace = laplace;
             // B. The sandwich with the objective's weights; the tiles' gradients on the way.
             let (w, hh) = (self.config.width as usize, self.config.height as usize);
             let tile = ((TILE_SCALE * noise.inflation).round() as usize).clamp(4, 48);
-            let tiles = w.div_ceil(tile) * hh.div_ceil(tile);
-            if self.tile_g.shape() != (tiles, cols) {
-                self.tile_g = DMatrix::zeros(tiles, cols);
+            // Sized once for the smallest tiles and the most columns; the rows and columns
+            // past this frame's are zero.
+            let most = w.div_ceil(4) * hh.div_ceil(4);
+            let widest = n + 6 + self.held_free.len();
+            if self.tile_g.shape() != (most, widest) {
+                self.tile_g = DMatrix::zeros(most, widest);
+                self.offset_g = DVector::zeros(widest);
             }
             self.tile_g.fill(0.0);
-            if self.offset_g.len() != cols {
-                self.offset_g = DVector::zeros(cols);
-            }
             self.offset_g.fill(0.0);
             self.tile_px = tile;
             result = self.gn_system_on(obs, cam, &sdt, q, pose, used, &mut h, &mut g);
             self.tile_px = 0;
         }
         self.sdt = sdt;
-        self.unc_g = g;
+        self.unc[slot].g = g;
         if let Err(e) = result {
-            self.unc_h = h;
+            self.unc[slot].h = h;
             return Err(e);
         }
         // The objective ≈ c · NLL on the silhouette: the prior in the objective's units.
@@ -179,21 +219,22 @@ impl Refiner {
         for c in 0..cols {
             h[(c, c)] += c_units * self.unc_prior[c];
         }
-        let mut inv = std::mem::take(&mut self.unc_inv);
-        self.inverse_into(&h, |m, _| {
+        let mut inv = std::mem::take(&mut self.unc[slot].inv);
+        self.inverse_into(slot, &h, |m, _| {
             if inv.shape() != m.shape() {
                 inv = m.clone_owned();
             } else {
                 inv.copy_from(m);
             }
         });
-        self.unc_h = h;
+        self.unc[slot].h = h;
         // The meat: tiles, keypoints (leverage-corrected), the prior.
-        let mut meat = std::mem::take(&mut self.unc_tmp);
+        let mut meat = std::mem::take(&mut self.unc[slot].tmp);
         if meat.shape() != (cols, cols) {
             meat = DMatrix::zeros(cols, cols);
         }
-        meat.gemm_tr(1.0, &self.tile_g, &self.tile_g, 0.0);
+        let tiles = self.tile_g.columns(0, cols);
+        meat.gemm_tr(1.0, &tiles, &tiles, 0.0);
         for c in 0..cols {
             meat[(c, c)] += c_units * c_units * self.unc_prior[c];
         }
@@ -212,8 +253,8 @@ impl Refiner {
             &self.kp_all_free,
         )?;
         let kw = used.kp_weight;
-        if self.unc_col.len() != cols {
-            self.unc_col = DVector::zeros(cols);
+        if self.unc[slot].col.len() != cols {
+            self.unc[slot].col = DVector::zeros(cols);
         }
         // The keypoints' noise from their residuals, corrected for what the fit absorbed
         // (the rows' leverages kw·Jᵣ A⁻¹ Jᵣᵀ), and their part of the meat at that noise:
@@ -239,13 +280,15 @@ impl Refiner {
         meat.view_mut((0, 0), (first_held, first_held))
             .gemm_tr(kw * kw * kp_var, jk, jk, 1.0);
         // A uniform shift of the observed boundary: its linear response A⁻¹ g_δ.
-        if self.unc_diag.len() != cols {
-            self.unc_diag = DVector::zeros(cols);
+        if self.unc[slot].diag.len() != cols {
+            self.unc[slot].diag = DVector::zeros(cols);
         }
-        self.unc_diag.gemv(1.0, &inv, &self.offset_g, 0.0);
+        self.unc[slot]
+            .diag
+            .gemv(1.0, &inv, &self.offset_g.rows(0, cols), 0.0);
         // The step a next Gauss–Newton iteration would take, A⁻¹g: how far the estimate
         // still is from the objective's optimum after its fixed iterations.
-        self.unc_col.gemv(1.0, &inv, &self.unc_g, 0.0);
+        self.unc[slot].col.gemv(1.0, &inv, &self.unc[slot].g, 0.0);
         // The boundary's offset is as uncertain as one contour pixel.
         let offset_sd = noise.silhouette_px;
         for c in 0..cols {
@@ -257,14 +300,14 @@ impl Refiner {
                 }
                 sandwich += inv[(c, a)] * mb;
             }
-            let offset = (offset_sd * self.unc_diag[c]).powi(2);
-            let laplace = self.unc_laplace[c];
-            let unconverged = self.unc_col[c].powi(2);
-            self.unc_laplace[c] = laplace.max(sandwich).max(0.0) + offset + unconverged;
+            let offset = (offset_sd * self.unc[slot].diag[c]).powi(2);
+            let laplace = self.unc[slot].laplace[c];
+            let unconverged = self.unc[slot].col[c].powi(2);
+            self.unc[slot].laplace[c] = laplace.max(sandwich).max(0.0) + offset + unconverged;
         }
-        self.unc_inv = inv;
-        self.unc_tmp = meat;
-        let var = &self.unc_laplace;
+        self.unc[slot].inv = inv;
+        self.unc[slot].tmp = meat;
+        let var = &self.unc[slot].laplace;
         report.joint_sigma.clear();
         for (i, j) in self.model.joints().iter().enumerate() {
             report
@@ -289,36 +332,41 @@ impl Refiner {
     /// The inverse of the symmetric positive definite `h` by Cholesky (in `unc_factor`,
     /// column by column through `unc_col` into `unc_inv2`), handed to `take` with each column
     /// index; an indefinite `h` (the prior prevents it) gives infinities.
-    fn inverse_into(&mut self, h: &DMatrix<f64>, mut take: impl FnMut(&DMatrix<f64>, usize)) {
+    fn inverse_into(
+        &mut self,
+        slot: usize,
+        h: &DMatrix<f64>,
+        mut take: impl FnMut(&DMatrix<f64>, usize),
+    ) {
         let cols = h.nrows();
-        let mut factor = std::mem::take(&mut self.unc_factor);
+        let mut factor = std::mem::take(&mut self.unc[slot].factor);
         if factor.shape() != (cols, cols) {
             factor = DMatrix::zeros(cols, cols);
         }
         factor.copy_from(h);
-        if self.unc_inv2.shape() != (cols, cols) {
-            self.unc_inv2 = DMatrix::zeros(cols, cols);
+        if self.unc[slot].inv2.shape() != (cols, cols) {
+            self.unc[slot].inv2 = DMatrix::zeros(cols, cols);
         }
-        if self.unc_col.len() != cols {
-            self.unc_col = DVector::zeros(cols);
+        if self.unc[slot].col.len() != cols {
+            self.unc[slot].col = DVector::zeros(cols);
         }
         match factor.cholesky() {
             Some(chol) => {
                 for c in 0..cols {
-                    self.unc_col.fill(0.0);
-                    self.unc_col[c] = 1.0;
-                    chol.solve_mut(&mut self.unc_col);
-                    self.unc_inv2.set_column(c, &self.unc_col);
+                    self.unc[slot].col.fill(0.0);
+                    self.unc[slot].col[c] = 1.0;
+                    chol.solve_mut(&mut self.unc[slot].col);
+                    self.unc[slot].inv2.set_column(c, &self.unc[slot].col);
                 }
-                self.unc_factor = chol.unpack();
+                self.unc[slot].factor = chol.unpack();
             }
             None => {
-                self.unc_inv2.fill(f64::INFINITY);
-                self.unc_factor = DMatrix::zeros(cols, cols);
+                self.unc[slot].inv2.fill(f64::INFINITY);
+                self.unc[slot].factor = DMatrix::zeros(cols, cols);
             }
         }
         for c in 0..cols {
-            take(&self.unc_inv2, c);
+            take(&self.unc[slot].inv2, c);
         }
     }
 
@@ -545,8 +593,7 @@ impl Refiner {
                     let (za, zb) = (a.rotation * Vector3::z(), b.rotation * Vector3::z());
                     let offset = b.translation.vector - a.translation.vector;
                     let off_axis = (offset - za * za.dot(&offset)).norm();
-                    if za.cross(&zb).norm() > SINGULAR_AXIS_SIN || off_axis > SINGULAR_OFFSET_M
-                    {
+                    if za.cross(&zb).norm() > SINGULAR_AXIS_SIN || off_axis > SINGULAR_OFFSET_M {
                         continue;
                     }
                     let sign = za.dot(&zb).signum();
@@ -655,8 +702,8 @@ pub(super) const TWIN_RUN_PX: f64 = 4.0;
 pub struct KeypointConfidence {
     ws: [FitWorkspace; 2],
     options: [FitOptions; 2],
-    h: DMatrix<f64>,
-    col: DVector<f64>,
+    h: [DMatrix<f64>; 2],
+    col: [DVector<f64>; 2],
 }
 
 impl KeypointConfidence {
@@ -694,34 +741,34 @@ impl KeypointConfidence {
                 .sqrt()
                 .max(KEYPOINT_NOISE_FLOOR_PX)
         };
-        if self.h.shape() != (cols, cols) {
-            self.h = DMatrix::zeros(cols, cols);
+        if self.h[slot].shape() != (cols, cols) {
+            self.h[slot] = DMatrix::zeros(cols, cols);
         }
-        self.h.gemm_tr(sigma.powi(-2), j, j, 0.0);
+        self.h[slot].gemm_tr(sigma.powi(-2), j, j, 0.0);
         // The prior: observed joints uniform over their range, the camera within a radian and
         // a metre.
         let mut c = 0;
         for (jt, &o) in model.joints().iter().zip(observed) {
             if o {
-                self.h[(c, c)] += uniform_sigma(&jt.limits).powi(-2);
+                self.h[slot][(c, c)] += uniform_sigma(&jt.limits).powi(-2);
                 c += 1;
             }
         }
         for k in free..cols {
-            self.h[(k, k)] += 1.0;
+            self.h[slot][(k, k)] += 1.0;
         }
-        if self.col.len() != cols {
-            self.col = DVector::zeros(cols);
+        if self.col[slot].len() != cols {
+            self.col[slot] = DVector::zeros(cols);
         }
-        let h = std::mem::replace(&mut self.h, DMatrix::zeros(0, 0));
+        let h = std::mem::replace(&mut self.h[slot], DMatrix::zeros(0, 0));
         let chol = h.cholesky();
         let mut diag = |k: usize| -> f64 {
             match &chol {
                 Some(ch) => {
-                    self.col.fill(0.0);
-                    self.col[k] = 1.0;
-                    ch.solve_mut(&mut self.col);
-                    self.col[k].max(0.0)
+                    self.col[slot].fill(0.0);
+                    self.col[slot][k] = 1.0;
+                    ch.solve_mut(&mut self.col[slot]);
+                    self.col[slot][k].max(0.0)
                 }
                 None => f64::INFINITY,
             }
@@ -742,7 +789,7 @@ impl KeypointConfidence {
             let t = (free + 3..free + 6).map(&mut diag).sum::<f64>().sqrt();
             (r, t)
         });
-        self.h = match chol {
+        self.h[slot] = match chol {
             Some(ch) => ch.unpack(),
             None => DMatrix::zeros(cols, cols),
         };

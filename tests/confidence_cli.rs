@@ -1,0 +1,348 @@
+//! Per-joint confidence end to end: σ's that match the errors on shipped frames (and would
+//! not, scaled by ten either way), the nearly symmetric hand reported with its twin, the JSON
+//! fields, `eval`'s calibration columns and plot, the noisy sequence generator, and tracking
+//! that re-checks the hand instead of carrying a wrong twin.
+
+mod common;
+use common::{asset, edmpose, fixture, ok_json};
+
+use std::path::Path;
+
+use edmpose::dataset::read_frame;
+use edmpose::robot::angle_difference;
+
+/// Per joint of an `estimate --json`: (|error|, σ) in degrees, against the frame's truth.
+fn errors_and_sigmas(json: &serde_json::Value, frame: &Path) -> Vec<(f64, f64)> {
+    let truth = read_frame(frame).unwrap();
+    json["joints"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .map(|(name, v)| {
+            let e = angle_difference(v.as_f64().unwrap(), truth.joint(name).unwrap())
+                .abs()
+                .to_degrees();
+            let s = json["uncertainty_deg"][name].as_f64().unwrap();
+            (e, s)
+        })
+        .collect()
+}
+
+fn estimate(frame: &Path, robot: Option<&Path>, known_camera: bool) -> serde_json::Value {
+    let mut args = vec!["estimate", "--frame", frame.to_str().unwrap(), "--json"];
+    if known_camera {
+        args.extend(["--camera-pose", "truth"]);
+    }
+    if let Some(r) = robot {
+        args.extend(["--robot", r.to_str().unwrap()]);
+    }
+    ok_json(&args)
+}
+
+/// Over the shipped frames (Panda clean and noisy, the twin frame, the UR5), both camera
+/// modes, 108 joint estimates: measured 2026-12-15, every error within 2σ (1.00) and the
+/// median error 0.09 σ. With σ/10 the coverage would be 0.75, with σ×10 the median 0.009:
+/// both bounds below fail.
+#[test]
+fn sigma_matches_the_errors_on_the_fixtures() {
+    let ur5 = asset("ur5/ur5.urdf");
+    let frames: Vec<(std::path::PathBuf, Option<&Path>)> = vec![
+        (asset("examples/000000.json"), None),
+        (fixture("realsense/000000.json"), None),
+        (fixture("realsense/000007.json"), None),
+        (fixture("realsense/000042.json"), None),
+        (fixture("realsense-twin/000074.json"), None),
+        (fixture("kinect-noisy/000000.json"), None),
+        (fixture("ur5/000000.json"), Some(ur5.as_path())),
+        (fixture("ur5/000003.json"), Some(ur5.as_path())),
+    ];
+    let mut ratios = Vec::new();
+    for (frame, robot) in &frames {
+        for known in [false, true] {
+            let json = estimate(frame, *robot, known);
+            for (e, s) in errors_and_sigmas(&json, frame) {
+                assert!(s.is_finite() && s > 0.0, "{}: σ {s}", frame.display());
+                ratios.push(e / s);
+            }
+        }
+    }
+    let within = ratios.iter().filter(|&&r| r <= 2.0).count() as f64 / ratios.len() as f64;
+    ratios.sort_by(f64::total_cmp);
+    let median = ratios[ratios.len() / 2];
+    assert!(within >= 0.9, "fraction within 2σ {within:.3}");
+    assert!(
+        (0.03..0.5).contains(&median),
+        "median |error|/σ {median:.3} (σ too large or too small)"
+    );
+}
+
+/// The twin frame: the hand's half turn explains the clean mask nearly as well as the right
+/// answer (the native-resolution decision needs its majority). The estimate lists it, with a
+/// gap within the noise, and does not call joint 7 observed; its σ spans the twin.
+#[test]
+fn the_nearly_symmetric_hand_reports_its_twin() {
+    let frame = fixture("realsense-twin/000074.json");
+    for known in [false, true] {
+        let json = estimate(&frame, None, known);
+        let amb = json["ambiguities"].as_array().unwrap();
+        let twin = amb
+            .iter()
+            .find(|a| a["joints"] == serde_json::json!(["panda_joint7"]))
+            .unwrap_or_else(|| panic!("no joint-7 twin in {amb:?}"));
+        let alt = twin["alternative"]["panda_joint7"].as_f64().unwrap();
+        let est = json["joints"]["panda_joint7"].as_f64().unwrap();
+        let turn = angle_difference(alt, est).abs().to_degrees();
+        assert!(
+            (85.0..=180.0).contains(&turn),
+            "the twin is a quarter or half turn: {turn:.1}°"
+        );
+        let gap = twin["objective_gap"].as_f64().unwrap();
+        assert!(gap < edmpose::refine::AMBIGUOUS_SIGMAS, "gap {gap}");
+        let observed = json["observed_joints"].as_array().unwrap();
+        assert!(!observed.contains(&serde_json::json!("panda_joint7")));
+        assert!(observed.contains(&serde_json::json!("panda_joint2")));
+        let s7 = json["uncertainty_deg"]["panda_joint7"].as_f64().unwrap();
+        assert!(
+            2.0 * s7 >= turn,
+            "σ {s7:.1}° does not span the twin {turn:.1}°"
+        );
+    }
+}
+
+/// A clear frame lists no twin and observes joint 7 (the test above must not pass because
+/// every hand is called ambiguous).
+#[test]
+fn a_clear_hand_is_observed() {
+    let frame = fixture("realsense/000000.json");
+    let json = estimate(&frame, None, true);
+    let observed = json["observed_joints"].as_array().unwrap();
+    assert_eq!(observed.len(), 7, "{json}");
+    assert_eq!(json["ambiguities"], serde_json::json!([]));
+    for (e, s) in errors_and_sigmas(&json, &frame) {
+        assert!(s <= edmpose::OBSERVED_MAX_SIGMA_DEG, "σ {s}° error {e}°");
+    }
+}
+
+/// The JSON fields: σ for every joint (degrees) and the finger (mm); the camera's σ only
+/// when it is estimated; with the initializer alone (keypoints only), joint 7, which the
+/// keypoints do not see, gets the σ of a uniform distribution over its range and is not
+/// observed.
+#[test]
+fn estimate_json_reports_uncertainty_for_every_joint() {
+    let frame = asset("examples/000000.json");
+    let f = frame.to_str().unwrap();
+    let unknown = ok_json(&["estimate", "--frame", f, "--json"]);
+    let known = ok_json(&["estimate", "--frame", f, "--json", "--camera-pose", "truth"]);
+    for json in [&unknown, &known] {
+        let u = json["uncertainty_deg"].as_object().unwrap();
+        assert_eq!(u.len(), 7);
+        assert!(u.values().all(|v| v.as_f64().unwrap() > 0.0));
+        let mm = json["uncertainty_mm"]["panda_finger_joint1"]
+            .as_f64()
+            .unwrap();
+        assert!(mm > 0.0 && mm < 10.0, "finger σ {mm} mm");
+        assert!(json["ambiguities"].is_array());
+    }
+    assert!(
+        unknown["camera_uncertainty"]["rotation_deg"]
+            .as_f64()
+            .unwrap()
+            > 0.0
+    );
+    assert!(known.get("camera_uncertainty").is_none());
+    let init = ok_json(&["estimate", "--frame", f, "--json", "--iterations", "0"]);
+    let s7 = init["uncertainty_deg"]["panda_joint7"].as_f64().unwrap();
+    let range = 2.0 * 2.8973f64.to_degrees();
+    assert!((s7 - range / 12f64.sqrt()).abs() < 0.01, "σ7 {s7}");
+    let observed = init["observed_joints"].as_array().unwrap();
+    assert!(!observed.contains(&serde_json::json!("panda_joint7")));
+    let s2 = init["uncertainty_deg"]["panda_joint2"].as_f64().unwrap();
+    assert!(s2 < 10.0, "keypoints determine joint 2: σ {s2}");
+}
+
+/// `eval --json` carries the calibration columns and per-frame σ's; `--plot-calibration`
+/// writes the plot.
+#[test]
+fn eval_reports_calibration_and_plots_it() {
+    let dir = std::env::temp_dir().join(format!("edmpose-calib-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (json, png) = (dir.join("eval.json"), dir.join("calibration.png"));
+    let out = edmpose(&[
+        "eval",
+        "--dataset",
+        fixture("realsense").to_str().unwrap(),
+        "--iterations",
+        "3",
+        "--camera-pose",
+        "truth",
+        "--json",
+        json.to_str().unwrap(),
+        "--plot-calibration",
+        png.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let set = &doc["datasets"][0];
+    let row = &set["results"][0];
+    let cal = row["calibration"].as_object().unwrap();
+    assert_eq!(cal.len(), 7);
+    assert!(cal
+        .values()
+        .all(|v| (0.0..=1.0).contains(&v.as_f64().unwrap())));
+    let f = row["observed_fraction"].as_f64().unwrap();
+    assert!(f > 0.5 && f <= 1.0, "observed fraction {f}");
+    assert!(row.get("mae_deg_unobserved").is_some());
+    let frames = set["per_frame"][0]["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 3);
+    assert_eq!(frames[0]["sigma_deg"].as_array().unwrap().len(), 7);
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[1..4], b"PNG");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Read a generated frame's keypoint pixels and mask.
+fn keypoints_and_mask(dir: &Path, k: usize) -> (Vec<[f64; 2]>, image::GrayImage) {
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join(format!("{k:06}.json"))).unwrap())
+            .unwrap();
+    let kps = json["objects"][0]["keypoints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|k| {
+            let p = &k["projected_location"];
+            [p[0].as_f64().unwrap(), p[1].as_f64().unwrap()]
+        })
+        .collect();
+    let mask = image::open(dir.join(format!("{k:06}.mask.png")))
+        .unwrap()
+        .to_luma8();
+    (kps, mask)
+}
+
+fn synth(out: &Path, frames: usize, noisy: Option<u64>) {
+    let like = asset("examples/000000.json");
+    let frames = frames.to_string();
+    let mut args = vec![
+        "synth-sequence".to_string(),
+        "--like".into(),
+        like.to_str().unwrap().into(),
+        "--out".into(),
+        out.to_str().unwrap().into(),
+        "--frames".into(),
+        frames,
+    ];
+    if let Some(seed) = noisy {
+        args.extend(["--noisy".into(), "--seed".into(), seed.to_string()]);
+    }
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let o = edmpose(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// `synth-sequence --noisy`: keypoints off by about the noisy sets' 2.5 px (RMS per
+/// coordinate over 4 frames), masks with ragged, shifted boundaries (IoU with the clean
+/// mask well below 1 but the robot still there), the same seed the same files, another
+/// seed other noise.
+#[test]
+fn synth_sequence_noisy_corrupts_like_the_noisy_sets() {
+    let base = std::env::temp_dir().join(format!("edmpose-noisy-seq-{}", std::process::id()));
+    let (clean, a, b, c) = (
+        base.join("clean"),
+        base.join("a"),
+        base.join("b"),
+        base.join("c"),
+    );
+    synth(&clean, 4, None);
+    synth(&a, 4, Some(3));
+    synth(&b, 4, Some(3));
+    synth(&c, 4, Some(4));
+    let (mut sq, mut n) = (0.0, 0usize);
+    for k in 0..4 {
+        let (kc, mc) = keypoints_and_mask(&clean, k);
+        let (ka, ma) = keypoints_and_mask(&a, k);
+        for (p, q) in kc.iter().zip(&ka) {
+            sq += (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2);
+            n += 2;
+        }
+        let (mut inter, mut union) = (0usize, 0usize);
+        for (p, q) in mc.pixels().zip(ma.pixels()) {
+            let (p, q) = (p.0[0] != 0, q.0[0] != 0);
+            inter += (p && q) as usize;
+            union += (p || q) as usize;
+        }
+        let iou = inter as f64 / union as f64;
+        assert!((0.5..0.97).contains(&iou), "frame {k}: IoU {iou:.3}");
+        let (kb, mb) = keypoints_and_mask(&b, k);
+        assert_eq!(ka, kb, "same seed, same keypoints");
+        assert_eq!(ma, mb, "same seed, same mask");
+    }
+    let rms = (sq / n as f64).sqrt();
+    assert!((1.5..3.5).contains(&rms), "keypoint noise RMS {rms:.2} px");
+    let (ka, _) = keypoints_and_mask(&a, 0);
+    let (kc, _) = keypoints_and_mask(&c, 0);
+    assert_ne!(ka, kc, "another seed, other noise");
+    std::fs::remove_dir_all(&base).ok();
+}
+
+/// Tracking acts on the confidence: over a noisy generated video (80 frames like the noisy
+/// fixture, seed 7, calibrated camera) the hand's twin is weighed at the image's resolution
+/// in every frame where it is within the noise, and taken when it wins three frames running.
+/// Measured 2026-12-15: joint 7 wrong (> 30°) in 6 frames, at most 3 in a row (mean 13.6°);
+/// carrying the first choice, as before, it was wrong 21 frames in a row (mean 48.2°).
+#[test]
+fn tracking_does_not_carry_a_wrong_hand_twin() {
+    let dir = std::env::temp_dir().join(format!("edmpose-track-twin-{}", std::process::id()));
+    let like = fixture("kinect-noisy/000000.json");
+    let o = edmpose(&[
+        "synth-sequence",
+        "--like",
+        like.to_str().unwrap(),
+        "--out",
+        dir.to_str().unwrap(),
+        "--frames",
+        "80",
+        "--noisy",
+        "--seed",
+        "7",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let json = dir.join("track.json");
+    let o = edmpose(&[
+        "track",
+        "--dataset",
+        dir.to_str().unwrap(),
+        "--camera-pose",
+        "truth",
+        "--renderer",
+        "cpu",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let e7: Vec<f64> = doc["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["joint_error_deg"][6].as_f64().unwrap())
+        .collect();
+    let (mut run, mut longest) = (0, 0);
+    for &e in &e7 {
+        run = if e > 30.0 { run + 1 } else { 0 };
+        longest = longest.max(run);
+    }
+    let mean = e7.iter().sum::<f64>() / e7.len() as f64;
+    assert!(
+        longest <= 5,
+        "joint 7 wrong {longest} frames in a row: {e7:?}"
+    );
+    assert!(mean < 25.0, "joint 7 mean error {mean:.1}°");
+    std::fs::remove_dir_all(&dir).ok();
+}
