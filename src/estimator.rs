@@ -16,6 +16,7 @@ use edmpose_render::Hypothesis;
 use edmpose_robot::{forward_kinematics, KinematicsData};
 use nalgebra::{Isometry3, Point3, Vector2};
 
+use crate::rng::SplitMix64;
 use crate::{Error, Robot};
 
 /// Where the refinement starts.
@@ -1041,24 +1042,6 @@ fn hash_pixels(pixels: &[Option<Vector2<f64>>]) -> u64 {
         }
     }
     h
-}
-
-/// A tiny seeded generator (SplitMix64) for random starts.
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1).
-    fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
 }
 
 #[cfg(test)]

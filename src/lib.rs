@@ -13,6 +13,7 @@ pub mod eval;
 pub mod frame;
 pub mod overlay;
 pub mod plot;
+mod rng;
 pub mod sequence;
 
 pub use estimator::{

@@ -1125,8 +1125,9 @@ struct EvalRun {
     frames: usize,
     skipped: usize,
     rows: Vec<edmpose::eval::ResultRow>,
-    /// Per iteration count, the scored frames (name, score).
-    frame_scores: Vec<Vec<(String, edmpose::eval::FrameScore)>>,
+    /// The scored frames' names, and per iteration count their scores (same order).
+    frame_names: Vec<String>,
+    scores: Vec<Vec<edmpose::eval::FrameScore>>,
 }
 
 struct EvalOutputs<'a> {
@@ -1201,18 +1202,17 @@ fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutputs)
             });
             let mut scores: Vec<Vec<edmpose::eval::FrameScore>> =
                 vec![Vec::new(); iterations.len()];
-            let mut frame_scores: Vec<Vec<(String, edmpose::eval::FrameScore)>> =
-                vec![Vec::new(); iterations.len()];
+            let mut frame_names = Vec::new();
             let mut skipped = 0;
             for (path, result) in frames.iter().zip(results) {
                 match result.expect("every frame was scored") {
                     Ok(s) => {
-                        let name = path
-                            .file_name()
-                            .map(|n| n.to_string_lossy().to_string())
-                            .unwrap_or_default();
+                        frame_names.push(
+                            path.file_name()
+                                .map(|n| n.to_string_lossy().to_string())
+                                .unwrap_or_default(),
+                        );
                         for (k, sc) in s.into_iter().enumerate() {
-                            frame_scores[k].push((name.clone(), sc.clone()));
                             scores[k].push(sc);
                         }
                     }
@@ -1247,7 +1247,8 @@ fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutputs)
                 frames: scores[0].len(),
                 skipped,
                 rows,
-                frame_scores,
+                frame_names,
+                scores,
             });
         }
     }
@@ -1263,10 +1264,10 @@ fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutputs)
                     "frames": r.frames,
                     "skipped": r.skipped,
                     "results": r.rows,
-                    "per_frame": iterations.iter().zip(&r.frame_scores).map(|(k, fs)| {
+                    "per_frame": iterations.iter().zip(&r.scores).map(|(k, fs)| {
                         serde_json::json!({
                             "iterations": k,
-                            "frames": fs.iter().map(|(name, s)| serde_json::json!({
+                            "frames": r.frame_names.iter().zip(fs).map(|(name, s)| serde_json::json!({
                                 "frame": name,
                                 "error_deg": s.joint_error_deg,
                                 "sigma_deg": s.sigma_deg,
@@ -1299,8 +1300,8 @@ fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutputs)
                 label: label.clone(),
                 points: runs
                     .iter()
-                    .flat_map(|r| r.frame_scores[last].iter())
-                    .map(|(_, s)| (s.sigma_deg[i], s.joint_error_deg[i]))
+                    .flat_map(|r| r.scores[last].iter())
+                    .map(|s| (s.sigma_deg[i], s.joint_error_deg[i]))
                     .collect(),
             })
             .collect();
@@ -1431,12 +1432,7 @@ fn print_table(
             r.ms_per_frame
         );
     }
-    print!("{:>5}", "2σ");
-    for (n, w) in names.iter().zip(&width) {
-        let _ = n;
-        print!(" {:>w$}", "");
-    }
-    println!();
+    println!("(fraction of frames within 2σ per joint; the confidence's summary)");
     for r in rows {
         print!("{:>5}", r.iterations);
         for (n, w) in names.iter().zip(&width) {

@@ -13,6 +13,7 @@ use edmpose_robot::{forward_kinematics, load_visual_meshes, KinematicsData};
 use nalgebra::Isometry3;
 
 use crate::frame::matrix_rows;
+use crate::rng::SplitMix64;
 use crate::{Error, Robot};
 
 /// What to generate.
@@ -63,28 +64,6 @@ impl Default for SequenceNoise {
     }
 }
 
-/// SplitMix64 with a Box–Muller normal.
-struct Rng(u64);
-
-impl Rng {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let u = self.uniform().max(1e-300);
-        let v = self.uniform();
-        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-    }
-}
-
 /// One 4-neighbour erosion (`grow = false`) or dilation of a `w`×`h` mask.
 fn morph(mask: &mut [bool], scratch: &mut Vec<bool>, w: usize, h: usize, grow: bool) {
     scratch.clear();
@@ -114,7 +93,7 @@ fn corrupt_mask(
     w: usize,
     h: usize,
     noise: &SequenceNoise,
-    rng: &mut Rng,
+    rng: &mut SplitMix64,
 ) -> Option<(usize, usize, usize, usize)> {
     let mut scratch = Vec::with_capacity(mask.len());
     let r = (rng.next_u64() % (2 * u64::from(noise.boundary_px) + 1)) as i64
@@ -132,12 +111,12 @@ fn corrupt_mask(
                     || (x + 1 < w && !scratch[i + 1])
                     || (y > 0 && !scratch[i - w])
                     || (y + 1 < h && !scratch[i + w]));
-            if edge && rng.uniform() < noise.dropped {
+            if edge && rng.next_f64() < noise.dropped {
                 mask[i] = false;
             }
         }
     }
-    if rng.uniform() >= noise.occluded {
+    if rng.next_f64() >= noise.occluded {
         return None;
     }
     // A box a fifth to two fifths of the robot's extent, somewhere over it.
@@ -154,11 +133,11 @@ fn corrupt_mask(
     }
     let (bw, bh) = (x1 - x0 + 1, y1 - y0 + 1);
     let (ow, oh) = (
-        ((0.2 + 0.2 * rng.uniform()) * bw as f64) as usize + 1,
-        ((0.2 + 0.2 * rng.uniform()) * bh as f64) as usize + 1,
+        ((0.2 + 0.2 * rng.next_f64()) * bw as f64) as usize + 1,
+        ((0.2 + 0.2 * rng.next_f64()) * bh as f64) as usize + 1,
     );
-    let ox = x0 + (rng.uniform() * (bw.saturating_sub(ow) + 1) as f64) as usize;
-    let oy = y0 + (rng.uniform() * (bh.saturating_sub(oh) + 1) as f64) as usize;
+    let ox = x0 + (rng.next_f64() * (bw.saturating_sub(ow) + 1) as f64) as usize;
+    let oy = y0 + (rng.next_f64() * (bh.saturating_sub(oh) + 1) as f64) as usize;
     let (ex, ey) = ((ox + ow).min(w), (oy + oh).min(h));
     for y in oy..ey {
         for x in ox..ex {
@@ -224,7 +203,7 @@ pub fn write_sequence(robot: &Robot, config: &SequenceConfig, out: &Path) -> Res
     let mut render = vec![RenderOutput::new(intr.width, intr.height)];
     let mut data = KinematicsData::new(&robot.model);
     let names = robot.model.joint_names();
-    let mut rng = Rng(config.noise.map_or(0, |n| n.seed) ^ 0x5eed_5e9e_0f00_0001);
+    let mut rng = SplitMix64(config.noise.map_or(0, |n| n.seed) ^ 0x5eed_5e9e_0f00_0001);
     for k in 0..config.frames {
         let q = trajectory(robot, config, k);
         data.set_held(&robot.model, &config.held)?;

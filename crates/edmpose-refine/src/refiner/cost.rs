@@ -160,8 +160,7 @@ impl Refiner {
         Ok(0.5 * r.norm_squared())
     }
 
-    /// The objective of each of `states` into `values`, rendered in batches into slots 1..=7
-    /// (slot 0, the current state's full render, is left alone).
+    /// The objective of each of `states` into `values` (see [`Self::parts_of`]).
     pub(super) fn objectives_of(
         &mut self,
         obs: &Observation,
@@ -170,10 +169,26 @@ impl Refiner {
         w: Weights,
         values: &mut Vec<f64>,
     ) -> Result<(), RefineError> {
+        self.parts.clear();
+        self.parts_of(obs, cam, states, 0..states.len())?;
         values.clear();
+        values.extend(self.parts.iter().map(|&(s, kp)| w.objective(s, kp)));
+        Ok(())
+    }
+
+    /// The silhouette mean cost and keypoint cost of `states[range]` appended to `self.parts`
+    /// (rendered in batches into slots 1..=7; slot 0 untouched). One group per call: a batch
+    /// that moves only the hand (or only the base) draws the rest once.
+    pub(super) fn parts_of(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        states: &States,
+        range: std::ops::Range<usize>,
+    ) -> Result<(), RefineError> {
         let per = BATCH as usize - 1;
-        for start in (0..states.len()).step_by(per) {
-            let end = (start + per).min(states.len());
+        for start in range.clone().step_by(per) {
+            let end = (start + per).min(range.end);
             let hyps = hypotheses(states, start..end, &self.held);
             self.renderer.render_checked(
                 &self.model,
@@ -184,10 +199,8 @@ impl Refiner {
             )?;
             for k in start..end {
                 let (s, _) = self.silhouette_cost(1 + k - start);
-                values.push(w.objective(
-                    s,
-                    self.keypoint_cost(obs, states.joints(k), &states.pose(k))?,
-                ));
+                let kp = self.keypoint_cost(obs, states.joints(k), &states.pose(k))?;
+                self.parts.push((s, kp));
             }
         }
         Ok(())

@@ -127,6 +127,11 @@ pub struct Refiner {
     twin_counts: Vec<(f64, usize, usize)>,
     /// The confidence of a refinement without a mask.
     kp_conf: KeypointConfidence,
+    /// The last competitor check: its candidates, their groups (aliases, gauge turns,
+    /// singular splits, tip twins) and the estimate's (silhouette, keypoint) costs.
+    rivals: States,
+    rival_groups: [(usize, usize); 4],
+    rival_est: (f64, f64),
     /// While the confidence is computed: its tile size (0: off) and the per-tile gradients
     /// (one row per tile); the inverse information and a product buffer.
     tile_px: usize,
@@ -267,6 +272,9 @@ impl Refiner {
             spare_ambiguities: Vec::with_capacity(8),
             twin_counts: Vec::with_capacity(BATCH as usize),
             kp_conf: KeypointConfidence::default(),
+            rivals: States::default(),
+            rival_groups: [(0, 0); 4],
+            rival_est: (f64::NAN, f64::NAN),
             tile_px: 0,
             tile_g: DMatrix::zeros(0, 0),
             offset_g: DVector::zeros(0),
@@ -802,17 +810,9 @@ impl Refiner {
                 .any(|a| a.joints == [tip_joint]);
             if twin_open && self.config.native_twins {
                 // Weighed at the image's resolution (not decided: the tracker does that over
-                // frames), then the twins' gaps again from that evidence.
+                // frames; `q` stays), then the twins' gaps again from that evidence.
                 self.native_twin_choice(obs, mask, q, &pose, true)?;
-                let current = [Hypothesis::new(q, pose).with_held(&self.held)];
-                self.renderer.render_checked(
-                    &self.model,
-                    &cam,
-                    &current,
-                    &mut self.outputs[..1],
-                    Readback::Silhouette,
-                )?;
-                self.competitors(obs, &cam, q, &pose, 0, false, confidence)?;
+                self.select_ambiguities(q, confidence);
             }
         }
         report.held.clear();

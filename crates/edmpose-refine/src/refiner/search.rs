@@ -372,15 +372,12 @@ impl Refiner {
         for gi in 0..self.gauges.len() {
             let g = self.gauges[gi];
             let limits = self.model.joints()[g].limits;
-            let axis_frame = self.data.base_from_joint[g];
             cands.reset(n);
             cands.push(&best, best_pose);
             for deg in [-11.25f64, -5.625, -2.8125, 2.8125, 5.625, 11.25] {
                 let turned = limits.clamp(best[g] + deg.to_radians());
-                let applied = turned - best[g];
-                let about_axis =
-                    axis_frame * edmpose_geometry::point_set::rz(applied) * axis_frame.inverse();
-                let t = cands.push(&best, best_pose * about_axis.inverse());
+                let counter = self.gauge_counter_turn(g, turned - best[g]);
+                let t = cands.push(&best, best_pose * counter);
                 t[g] = turned;
             }
             let hyps = hypotheses(&cands, 0..cands.len(), &self.held);
@@ -450,7 +447,6 @@ impl Refiner {
                     forward_kinematics(&this.model, &mut this.data, b)?;
                     for &g in &this.gauges {
                         let limits = this.model.joints()[g].limits;
-                        let axis_frame = this.data.base_from_joint[g];
                         for v in 0..16 {
                             let delta = v as f64 * std::f64::consts::PI / 8.0;
                             if v == 0 && b == q_now {
@@ -461,11 +457,8 @@ impl Refiner {
                                 continue;
                             }
                             // The actual turn after wrapping into the limits.
-                            let applied = turned - b[g];
-                            let about_axis = axis_frame
-                                * edmpose_geometry::point_set::rz(applied)
-                                * axis_frame.inverse();
-                            let t = cands.push(b, base_pose * about_axis.inverse());
+                            let counter = this.gauge_counter_turn(g, turned - b[g]);
+                            let t = cands.push(b, base_pose * counter);
                             t[g] = turned;
                         }
                     }
@@ -521,10 +514,34 @@ impl Refiner {
         w: Weights,
         current: &mut f64,
     ) -> Result<(), RefineError> {
+        let mut cands = std::mem::take(&mut self.cands);
+        cands.reset(q.len());
+        if let Err(e) = self.push_singular_splits(q, pose, &mut cands) {
+            self.cands = cands;
+            return Err(e);
+        }
+        // Only the links between the two joints tell the split: demand a clear win.
+        if !cands.is_empty() {
+            if let Some((f, k)) = self.best_of(obs, cam, &cands, w, *current * SINGULAR_MARGIN)? {
+                *current = f;
+                q.copy_from_slice(cands.joints(k));
+            }
+        }
+        self.cands = cands;
+        Ok(())
+    }
+
+    /// Push onto `cands` every other split of each singular pair of `q` (two joints whose
+    /// axes coincide): one turned by δ, the other back by δ, δ over a full turn in 22.5°
+    /// steps, both inside their limits.
+    pub(super) fn push_singular_splits(
+        &mut self,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        cands: &mut States,
+    ) -> Result<(), RefineError> {
         forward_kinematics(&self.model, &mut self.data, q)?;
         let n = q.len();
-        let mut cands = std::mem::take(&mut self.cands);
-        cands.reset(n);
         let joints = self.model.joints();
         for i in 0..n {
             for k in i + 2..n {
@@ -547,15 +564,15 @@ impl Refiner {
                 }
             }
         }
-        // Only the links between the two joints tell the split: demand a clear win.
-        if !cands.is_empty() {
-            if let Some((f, k)) = self.best_of(obs, cam, &cands, w, *current * SINGULAR_MARGIN)? {
-                *current = f;
-                q.copy_from_slice(cands.joints(k));
-            }
-        }
-        self.cands = cands;
         Ok(())
+    }
+
+    /// The camera change that keeps the keypoints put when gauge joint `g` turns by
+    /// `applied` (the camera turned back about the joint's axis), from the forward kinematics
+    /// in `self.data`: the candidate's camera is `pose * counter_turn`.
+    pub(super) fn gauge_counter_turn(&self, g: usize, applied: f64) -> Isometry3<f64> {
+        let axis = self.data.base_from_joint[g];
+        (axis * edmpose_geometry::point_set::rz(applied) * axis.inverse()).inverse()
     }
 
     /// Render the variants of `q` in batches: the exact aliases and the unobserved joints
@@ -630,10 +647,7 @@ impl Refiner {
                 }
                 if !camera_known && self.gauges.contains(&i) {
                     forward_kinematics(&self.model, &mut self.data, out.joints(k))?;
-                    let axis = self.data.base_from_joint[i];
-                    let about =
-                        axis * edmpose_geometry::point_set::rz(inside - outside) * axis.inverse();
-                    p *= about.inverse();
+                    p *= self.gauge_counter_turn(i, inside - outside);
                 }
                 out.joints_mut(k)[i] = inside;
             }

@@ -72,19 +72,64 @@ impl Clone for Ambiguity {
     }
 }
 
-/// The confidence's matrices for one camera mode: information, gradient, factor, inverses,
-/// meat, variances, a solve column and a product vector.
+/// The confidence's matrices for one camera mode: the contour's Gauss–Newton matrix and
+/// gradient, the matrix being inverted, its factor and inverse, the meat, the variances, and
+/// two vectors.
 #[derive(Debug, Default)]
 pub(super) struct UncBuffers {
     h: DMatrix<f64>,
     g: DVector<f64>,
+    hb: DMatrix<f64>,
     factor: DMatrix<f64>,
     inv: DMatrix<f64>,
-    inv2: DMatrix<f64>,
-    tmp: DMatrix<f64>,
+    meat: DMatrix<f64>,
     laplace: DVector<f64>,
     col: DVector<f64>,
     diag: DVector<f64>,
+}
+
+impl UncBuffers {
+    /// Everything sized for `cols` parameters (allocating only when that changes).
+    fn ensure(&mut self, cols: usize) {
+        for m in [
+            &mut self.hb,
+            &mut self.factor,
+            &mut self.inv,
+            &mut self.meat,
+        ] {
+            if m.shape() != (cols, cols) {
+                *m = DMatrix::zeros(cols, cols);
+            }
+        }
+        for v in [&mut self.laplace, &mut self.col, &mut self.diag] {
+            if v.len() != cols {
+                *v = DVector::zeros(cols);
+            }
+        }
+    }
+
+    /// `inv ← hb⁻¹` by Cholesky (column by column through `col`); an indefinite `hb` (the
+    /// prior prevents it) gives infinities.
+    fn invert_hb(&mut self) {
+        let cols = self.hb.nrows();
+        let mut factor = std::mem::take(&mut self.factor);
+        factor.copy_from(&self.hb);
+        match factor.cholesky() {
+            Some(chol) => {
+                for c in 0..cols {
+                    self.col.fill(0.0);
+                    self.col[c] = 1.0;
+                    chol.solve_mut(&mut self.col);
+                    self.inv.set_column(c, &self.col);
+                }
+                self.factor = chol.unpack();
+            }
+            None => {
+                self.inv.fill(f64::INFINITY);
+                self.factor = DMatrix::zeros(cols, cols);
+            }
+        }
+    }
 }
 
 /// Neighbouring contour residuals correlate at most this much in the noise model (an
@@ -148,7 +193,7 @@ impl Refiner {
         used: Weights,
         report: &mut Confidence,
     ) -> Result<(), RefineError> {
-        let noise = self.noise_at_slot0(obs, q, pose)?;
+        let mut noise = self.contour_noise_at_slot0();
         let free_pose = !obs.camera_known;
         // Buffers per camera mode: alternating modes resizes nothing.
         let slot = usize::from(free_pose);
@@ -169,74 +214,34 @@ impl Refiner {
             self.unc_prior
                 .push(held_uniform_sigma(&self.model.held_joints()[k]).powi(-2));
         }
-        if self.unc[slot].laplace.len() != cols {
-            self.unc[slot].laplace = DVector::zeros(cols);
+        // One pass over the contour: its Gauss–Newton matrix and gradient at weight 1 per
+        // pixel (n_ref = contour count, no keypoints), the tiles' gradients on the way; the
+        // keypoints' residuals and Jacobian. Both covariances are sums of these.
+        let (w, hh) = (self.config.width as usize, self.config.height as usize);
+        let tile = ((TILE_SCALE * noise.inflation).round() as usize).clamp(4, 48);
+        // Sized once for the smallest tiles and the most columns; the rows and columns past
+        // this frame's are zero.
+        let most = w.div_ceil(4) * hh.div_ceil(4);
+        let widest = n + 6 + self.held_free.len();
+        if self.tile_g.shape() != (most, widest) {
+            self.tile_g = DMatrix::zeros(most, widest);
+            self.offset_g = DVector::zeros(widest);
         }
-        // A. Laplace: the silhouette unscaled (n_ref = contour count: weight 1 per pixel),
-        // the keypoints at the ratio of the two noise variances, in NLL units.
+        self.tile_g.fill(0.0);
+        self.offset_g.fill(0.0);
         let sdt = std::mem::take(&mut self.sdt);
-        let mut h = std::mem::take(&mut self.unc[slot].h);
-        let mut g = std::mem::take(&mut self.unc[slot].g);
-        let laplace_weights = Weights {
+        let mut b = std::mem::take(&mut self.unc[slot]);
+        self.tile_px = tile;
+        let pixel_weights = Weights {
             n_ref: n_c,
-            kp_weight: sil_var / noise.keypoint_px.powi(2),
+            kp_weight: 0.0,
         };
-        let mut result =
-            self.gn_system_on(obs, cam, &sdt, q, pose, laplace_weights, &mut h, &mut g);
-        if result.is_ok() {
-            h.scale_mut(1.0 / sil_var);
-            for c in 0..cols {
-                h[(c, c)] += self.unc_prior[c];
-            }
-            let mut laplace = std::mem::take(&mut self.unc[slot].laplace);
-            self.inverse_into(slot, &h, |inv, c| laplace[c] = inv[(c, c)]);
-            self.unc[slot].laplace = laplace;
-            // B. The sandwich with the objective's weights; the tiles' gradients on the way.
-            let (w, hh) = (self.config.width as usize, self.config.height as usize);
-            let tile = ((TILE_SCALE * noise.inflation).round() as usize).clamp(4, 48);
-            // Sized once for the smallest tiles and the most columns; the rows and columns
-            // past this frame's are zero.
-            let most = w.div_ceil(4) * hh.div_ceil(4);
-            let widest = n + 6 + self.held_free.len();
-            if self.tile_g.shape() != (most, widest) {
-                self.tile_g = DMatrix::zeros(most, widest);
-                self.offset_g = DVector::zeros(widest);
-            }
-            self.tile_g.fill(0.0);
-            self.offset_g.fill(0.0);
-            self.tile_px = tile;
-            result = self.gn_system_on(obs, cam, &sdt, q, pose, used, &mut h, &mut g);
-            self.tile_px = 0;
-        }
+        let result = self.gn_system_on(obs, cam, &sdt, q, pose, pixel_weights, &mut b.h, &mut b.g);
+        self.tile_px = 0;
         self.sdt = sdt;
-        self.unc[slot].g = g;
         if let Err(e) = result {
-            self.unc[slot].h = h;
+            self.unc[slot] = b;
             return Err(e);
-        }
-        // The objective ≈ c · NLL on the silhouette: the prior in the objective's units.
-        let c_units = used.n_ref / n_c * sil_var;
-        for c in 0..cols {
-            h[(c, c)] += c_units * self.unc_prior[c];
-        }
-        let mut inv = std::mem::take(&mut self.unc[slot].inv);
-        self.inverse_into(slot, &h, |m, _| {
-            if inv.shape() != m.shape() {
-                inv = m.clone_owned();
-            } else {
-                inv.copy_from(m);
-            }
-        });
-        self.unc[slot].h = h;
-        // The meat: tiles, keypoints (leverage-corrected), the prior.
-        let mut meat = std::mem::take(&mut self.unc[slot].tmp);
-        if meat.shape() != (cols, cols) {
-            meat = DMatrix::zeros(cols, cols);
-        }
-        let tiles = self.tile_g.columns(0, cols);
-        meat.gemm_tr(1.0, &tiles, &tiles, 0.0);
-        for c in 0..cols {
-            meat[(c, c)] += c_units * c_units * self.unc_prior[c];
         }
         let kobs = KeypointObservation {
             keypoint_links: &self.keypoint_links,
@@ -244,17 +249,65 @@ impl Refiner {
             intrinsics: obs.intrinsics,
         };
         self.kp_all_free.free_pose = free_pose;
-        let (r, jk) = self.kp_ws[usize::from(free_pose)].residuals_and_jacobian(
+        let (r, jk) = match self.kp_ws[slot].residuals_and_jacobian(
             &self.model,
             &mut self.data,
             &kobs,
             q,
             pose,
             &self.kp_all_free,
-        )?;
+        ) {
+            Ok(rj) => rj,
+            Err(e) => {
+                self.unc[slot] = b;
+                return Err(e.into());
+            }
+        };
+        // Keypoints: RMS per coordinate over the present ones, floored.
+        if !r.is_empty() {
+            noise.keypoint_px = (r.norm_squared() / r.len() as f64)
+                .sqrt()
+                .max(KEYPOINT_NOISE_FLOOR_PX);
+        }
+        b.ensure(cols);
+        // A. Laplace, in NLL units: H/(σ_s² κ) + JₖᵀJₖ/σₖ² + P.
+        b.hb.copy_from(&b.h);
+        b.hb.scale_mut(1.0 / sil_var);
+        b.hb.view_mut((0, 0), (first_held, first_held)).gemm_tr(
+            noise.keypoint_px.powi(-2),
+            jk,
+            jk,
+            1.0,
+        );
+        for c in 0..cols {
+            b.hb[(c, c)] += self.unc_prior[c];
+        }
+        b.invert_hb();
+        for c in 0..cols {
+            b.laplace[c] = b.inv[(c, c)];
+        }
+        // B. The objective's own Gauss–Newton matrix A = c_s H + w_k JₖᵀJₖ and gradient, the
+        // silhouette at its scale c_s = n_ref / contour pixels; the prior in its units (the
+        // objective ≈ c · NLL on the silhouette).
+        let c_s = used.n_ref / n_c;
+        let c_units = c_s * sil_var;
         let kw = used.kp_weight;
-        if self.unc[slot].col.len() != cols {
-            self.unc[slot].col = DVector::zeros(cols);
+        b.hb.copy_from(&b.h);
+        b.hb.scale_mut(c_s);
+        b.hb.view_mut((0, 0), (first_held, first_held))
+            .gemm_tr(kw, jk, jk, 1.0);
+        for c in 0..cols {
+            b.hb[(c, c)] += c_units * self.unc_prior[c];
+        }
+        b.g.scale_mut(c_s);
+        b.g.rows_mut(0, first_held).gemv_tr(kw, jk, r, 1.0);
+        b.invert_hb();
+        let inv = &b.inv;
+        // The meat: tiles (at the objective's scale), keypoints, the prior.
+        let tiles = self.tile_g.columns(0, cols);
+        b.meat.gemm_tr(c_s * c_s, &tiles, &tiles, 0.0);
+        for c in 0..cols {
+            b.meat[(c, c)] += c_units * c_units * self.unc_prior[c];
         }
         // The keypoints' noise from their residuals, corrected for what the fit absorbed
         // (the rows' leverages kw·Jᵣ A⁻¹ Jᵣᵀ), and their part of the meat at that noise:
@@ -264,8 +317,8 @@ impl Refiner {
             let mut lev = 0.0;
             for a in 0..first_held {
                 let mut t = 0.0;
-                for b in 0..first_held {
-                    t += inv[(a, b)] * jk[(row, b)];
+                for c in 0..first_held {
+                    t += inv[(a, c)] * jk[(row, c)];
                 }
                 lev += jk[(row, a)] * t;
             }
@@ -277,36 +330,31 @@ impl Refiner {
             (r.norm_squared() / (r.len() as f64 - absorbed).max(1.0))
                 .max(KEYPOINT_NOISE_FLOOR_PX.powi(2))
         };
-        meat.view_mut((0, 0), (first_held, first_held))
+        b.meat
+            .view_mut((0, 0), (first_held, first_held))
             .gemm_tr(kw * kw * kp_var, jk, jk, 1.0);
-        // A uniform shift of the observed boundary: its linear response A⁻¹ g_δ.
-        if self.unc[slot].diag.len() != cols {
-            self.unc[slot].diag = DVector::zeros(cols);
-        }
-        self.unc[slot]
-            .diag
-            .gemv(1.0, &inv, &self.offset_g.rows(0, cols), 0.0);
+        // A uniform shift of the observed boundary: its linear response A⁻¹ g_δ (g_δ at the
+        // objective's scale).
+        b.diag.gemv(c_s, &b.inv, &self.offset_g.rows(0, cols), 0.0);
         // The step a next Gauss–Newton iteration would take, A⁻¹g: how far the estimate
         // still is from the objective's optimum after its fixed iterations.
-        self.unc[slot].col.gemv(1.0, &inv, &self.unc[slot].g, 0.0);
+        b.col.gemv(1.0, &b.inv, &b.g, 0.0);
         // The boundary's offset is as uncertain as one contour pixel.
         let offset_sd = noise.silhouette_px;
         for c in 0..cols {
             let mut sandwich = 0.0;
             for a in 0..cols {
                 let mut mb = 0.0;
-                for b in 0..cols {
-                    mb += meat[(a, b)] * inv[(c, b)];
+                for k in 0..cols {
+                    mb += b.meat[(a, k)] * b.inv[(c, k)];
                 }
-                sandwich += inv[(c, a)] * mb;
+                sandwich += b.inv[(c, a)] * mb;
             }
-            let offset = (offset_sd * self.unc[slot].diag[c]).powi(2);
-            let laplace = self.unc[slot].laplace[c];
-            let unconverged = self.unc[slot].col[c].powi(2);
-            self.unc[slot].laplace[c] = laplace.max(sandwich).max(0.0) + offset + unconverged;
+            let offset = (offset_sd * b.diag[c]).powi(2);
+            let unconverged = b.col[c].powi(2);
+            b.laplace[c] = b.laplace[c].max(sandwich).max(0.0) + offset + unconverged;
         }
-        self.unc[slot].inv = inv;
-        self.unc[slot].tmp = meat;
+        self.unc[slot] = b;
         let var = &self.unc[slot].laplace;
         report.joint_sigma.clear();
         for (i, j) in self.model.joints().iter().enumerate() {
@@ -329,54 +377,9 @@ impl Refiner {
         Ok(())
     }
 
-    /// The inverse of the symmetric positive definite `h` by Cholesky (in `unc_factor`,
-    /// column by column through `unc_col` into `unc_inv2`), handed to `take` with each column
-    /// index; an indefinite `h` (the prior prevents it) gives infinities.
-    fn inverse_into(
-        &mut self,
-        slot: usize,
-        h: &DMatrix<f64>,
-        mut take: impl FnMut(&DMatrix<f64>, usize),
-    ) {
-        let cols = h.nrows();
-        let mut factor = std::mem::take(&mut self.unc[slot].factor);
-        if factor.shape() != (cols, cols) {
-            factor = DMatrix::zeros(cols, cols);
-        }
-        factor.copy_from(h);
-        if self.unc[slot].inv2.shape() != (cols, cols) {
-            self.unc[slot].inv2 = DMatrix::zeros(cols, cols);
-        }
-        if self.unc[slot].col.len() != cols {
-            self.unc[slot].col = DVector::zeros(cols);
-        }
-        match factor.cholesky() {
-            Some(chol) => {
-                for c in 0..cols {
-                    self.unc[slot].col.fill(0.0);
-                    self.unc[slot].col[c] = 1.0;
-                    chol.solve_mut(&mut self.unc[slot].col);
-                    self.unc[slot].inv2.set_column(c, &self.unc[slot].col);
-                }
-                self.unc[slot].factor = chol.unpack();
-            }
-            None => {
-                self.unc[slot].inv2.fill(f64::INFINITY);
-                self.unc[slot].factor = DMatrix::zeros(cols, cols);
-            }
-        }
-        for c in 0..cols {
-            take(&self.unc[slot].inv2, c);
-        }
-    }
-
-    /// The frame's noise at the state rendered in slot 0 (see [`NoiseModel`]).
-    fn noise_at_slot0(
-        &mut self,
-        obs: &Observation,
-        q: &[f64],
-        pose: &Isometry3<f64>,
-    ) -> Result<NoiseModel, RefineError> {
+    /// The contour's part of the frame's noise at the state rendered in slot 0 (see
+    /// [`NoiseModel`]; the keypoints' scale at its floor, for the caller to set).
+    fn contour_noise_at_slot0(&mut self) -> NoiseModel {
         let out = &self.outputs[0];
         let (w, h) = (out.width as usize, out.height as usize);
         let clip = self.config.clip_px;
@@ -444,34 +447,13 @@ impl Refiner {
         } else {
             0.0
         };
-        // Keypoints: RMS per coordinate over the present ones.
-        let kobs = KeypointObservation {
-            keypoint_links: &self.keypoint_links,
-            pixels: obs.pixels,
-            intrinsics: obs.intrinsics,
-        };
-        let r = self.kp_ws[usize::from(!obs.camera_known)].residuals(
-            &self.model,
-            &mut self.data,
-            &kobs,
-            q,
-            pose,
-            &self.kp_fixed,
-        )?;
-        let keypoint_px = if r.is_empty() {
-            KEYPOINT_NOISE_FLOOR_PX
-        } else {
-            (r.norm_squared() / r.len() as f64)
-                .sqrt()
-                .max(KEYPOINT_NOISE_FLOOR_PX)
-        };
-        Ok(NoiseModel {
+        NoiseModel {
             silhouette_px,
             neighbour_correlation: rho,
             inflation: (1.0 + rho) / (1.0 - rho),
-            keypoint_px,
+            keypoint_px: KEYPOINT_NOISE_FLOOR_PX,
             contour_pixels,
-        })
+        }
     }
 
     /// The objective gap of a candidate against the estimate in standard deviations of the
@@ -485,36 +467,6 @@ impl Refiner {
         let kp = (cand.1 - est.1) / noise.keypoint_px.powi(2);
         let d = sil + kp;
         d.signum() * (2.0 * d.abs()).sqrt()
-    }
-
-    /// The silhouette mean cost and keypoint cost of `states[range]` appended to `self.parts`
-    /// (rendered in batches into slots 1..=7; slot 0 untouched). One group per call: a batch
-    /// that moves only the hand (or only the base) draws the rest once.
-    fn parts_of(
-        &mut self,
-        obs: &Observation,
-        cam: &PinholeIntrinsics,
-        states: &States,
-        range: std::ops::Range<usize>,
-    ) -> Result<(), RefineError> {
-        let per = BATCH as usize - 1;
-        for start in range.clone().step_by(per) {
-            let end = (start + per).min(range.end);
-            let hyps = hypotheses(states, start..end, &self.held);
-            self.renderer.render_checked(
-                &self.model,
-                cam,
-                hyps.as_slice(),
-                &mut self.outputs[1..1 + end - start],
-                Readback::Silhouette,
-            )?;
-            for k in start..end {
-                let (s, _) = self.silhouette_cost(1 + k - start);
-                let kp = self.keypoint_cost(obs, states.joints(k), &states.pose(k))?;
-                self.parts.push((s, kp));
-            }
-        }
-        Ok(())
     }
 
     /// The competitors of the final state (`q`, `pose`, its silhouette in `est_slot`, `noise`
@@ -535,16 +487,29 @@ impl Refiner {
         all: bool,
         report: &mut Confidence,
     ) -> Result<(), RefineError> {
-        self.recycle_ambiguities(report);
-        let noise = report.noise;
-        let est = (
+        self.score_rivals(obs, cam, q, pose, est_slot, all)?;
+        self.select_ambiguities(q, report);
+        Ok(())
+    }
+
+    /// The scoring half of [`Self::competitors`]: the candidates into `rivals` (by group),
+    /// their costs into `parts`, the estimate's into `rival_est`.
+    fn score_rivals(
+        &mut self,
+        obs: &Observation,
+        cam: &PinholeIntrinsics,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        est_slot: usize,
+        all: bool,
+    ) -> Result<(), RefineError> {
+        self.rival_est = (
             self.silhouette_cost(est_slot).0,
             self.keypoint_cost(obs, q, pose)?,
         );
         let n = q.len();
-        let mut cands = std::mem::take(&mut self.cands);
+        let mut cands = std::mem::take(&mut self.rivals);
         let mut bases = std::mem::take(&mut self.bases);
-        // Group boundaries in `cands`: [start, end) per group.
         let mut groups = [(0usize, 0usize); 4];
         let result = (|| -> Result<(), RefineError> {
             cands.reset(n);
@@ -563,21 +528,17 @@ impl Refiner {
                 for gi in 0..self.gauges.len() {
                     let g = self.gauges[gi];
                     let limits = self.model.joints()[g].limits;
-                    let axis_frame = self.data.base_from_joint[g];
                     for v in 1..16 {
                         let turned =
                             wrap_into_limits(q[g] + v as f64 * std::f64::consts::PI / 8.0, &limits);
-                        let applied = turned - q[g];
                         if !limits.contains(turned)
                             || edmpose_robot::angle_difference(turned, q[g]).abs()
                                 < DISTINCT_TURN_RAD - 1e-9
                         {
                             continue;
                         }
-                        let about = axis_frame
-                            * edmpose_geometry::point_set::rz(applied)
-                            * axis_frame.inverse();
-                        let t = cands.push(q, pose * about.inverse());
+                        let counter = self.gauge_counter_turn(g, turned - q[g]);
+                        let t = cands.push(q, pose * counter);
                         t[g] = turned;
                     }
                 }
@@ -585,28 +546,8 @@ impl Refiner {
             groups[1] = (g0, cands.len());
             // 3. Singular splits.
             let s0 = cands.len();
-            forward_kinematics(&self.model, &mut self.data, q)?;
-            let joints = self.model.joints();
-            for i in 0..if all { n } else { 0 } {
-                for k in i + 2..n {
-                    let (a, b) = (self.data.base_from_joint[i], self.data.base_from_joint[k]);
-                    let (za, zb) = (a.rotation * Vector3::z(), b.rotation * Vector3::z());
-                    let offset = b.translation.vector - a.translation.vector;
-                    let off_axis = (offset - za * za.dot(&offset)).norm();
-                    if za.cross(&zb).norm() > SINGULAR_AXIS_SIN || off_axis > SINGULAR_OFFSET_M {
-                        continue;
-                    }
-                    let sign = za.dot(&zb).signum();
-                    for v in 1..16 {
-                        let delta = v as f64 * std::f64::consts::PI / 8.0;
-                        let t = cands.push(q, *pose);
-                        t[i] = wrap_into_limits(q[i] + delta, &joints[i].limits);
-                        t[k] = wrap_into_limits(q[k] - sign * delta, &joints[k].limits);
-                        if !joints[i].limits.contains(t[i]) || !joints[k].limits.contains(t[k]) {
-                            cands.pop();
-                        }
-                    }
-                }
+            if all {
+                self.push_singular_splits(q, pose, &mut cands)?;
             }
             groups[2] = (s0, cands.len());
             // 4. The tip joint's twins.
@@ -627,36 +568,47 @@ impl Refiner {
             for &(a, b) in &groups {
                 self.parts_of(obs, cam, &cands, a..b)?;
             }
-            for (gi, &(a, b)) in groups.iter().enumerate() {
-                // The twins by the native-resolution evidence where the last decision saw
-                // them, else (and everything else) by the objective at this resolution.
-                let gap_of = |c: usize| {
-                    (gi == 3)
-                        .then(|| self.twin_gap(cands.joints(c)[tip_joint]))
-                        .flatten()
-                        .unwrap_or_else(|| Self::gap_sigmas(&noise, est, self.parts[c]))
-                };
-                let best = (a..b)
-                    .map(|c| (gap_of(c), c))
-                    .min_by(|x, y| x.0.total_cmp(&y.0));
-                let Some((gap, c)) = best else { continue };
-                if gap < AMBIGUOUS_SIGMAS {
-                    let mut amb = self.spare_ambiguities.pop().unwrap_or_default();
-                    amb.joints.clear();
-                    amb.joints
-                        .extend((0..n).filter(|&i| (cands.joints(c)[i] - q[i]).abs() > 1e-9));
-                    amb.alternative.clear();
-                    amb.alternative.extend_from_slice(cands.joints(c));
-                    amb.camera_from_base = cands.pose(c);
-                    amb.objective_gap = gap;
-                    report.ambiguities.push(amb);
-                }
-            }
             Ok(())
         })();
-        self.cands = cands;
+        self.rivals = cands;
         self.bases = bases;
+        self.rival_groups = groups;
         result
+    }
+
+    /// The selection half of [`Self::competitors`], from the last scoring and the last twin
+    /// evidence (so new native-resolution evidence needs no new renders): each group's
+    /// closest rival within [`AMBIGUOUS_SIGMAS`] into `report.ambiguities`.
+    pub(super) fn select_ambiguities(&mut self, q: &[f64], report: &mut Confidence) {
+        self.recycle_ambiguities(report);
+        let (noise, est, n) = (report.noise, self.rival_est, q.len());
+        let tip_joint = n - 1;
+        for (gi, &(a, b)) in self.rival_groups.iter().enumerate() {
+            // The twins by the native-resolution evidence where the last decision saw them,
+            // else (and everything else) by the objective at this resolution.
+            let gap_of = |c: usize| {
+                (gi == 3)
+                    .then(|| self.twin_gap(self.rivals.joints(c)[tip_joint]))
+                    .flatten()
+                    .unwrap_or_else(|| Self::gap_sigmas(&noise, est, self.parts[c]))
+            };
+            let best = (a..b)
+                .map(|c| (gap_of(c), c))
+                .min_by(|x, y| x.0.total_cmp(&y.0));
+            let Some((gap, c)) = best else { continue };
+            if gap < AMBIGUOUS_SIGMAS {
+                let alt = self.rivals.joints(c);
+                let mut amb = self.spare_ambiguities.pop().unwrap_or_default();
+                amb.joints.clear();
+                amb.joints
+                    .extend((0..n).filter(|&i| (alt[i] - q[i]).abs() > 1e-9));
+                amb.alternative.clear();
+                amb.alternative.extend_from_slice(alt);
+                amb.camera_from_base = self.rivals.pose(c);
+                amb.objective_gap = gap;
+                report.ambiguities.push(amb);
+            }
+        }
     }
 
     /// The gap of the tip twin at `value` from the native-resolution evidence of the last
