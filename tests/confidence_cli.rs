@@ -4,7 +4,7 @@
 //! that re-checks the hand instead of carrying a wrong twin.
 
 mod common;
-use common::{asset, edmpose, fixture, ok_json};
+use common::{asset, fixture, ok_json, run_ok};
 
 use std::path::Path;
 
@@ -167,7 +167,7 @@ fn eval_reports_calibration_and_plots_it() {
     let dir = std::env::temp_dir().join(format!("edmpose-calib-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let (json, png) = (dir.join("eval.json"), dir.join("calibration.png"));
-    let out = edmpose(&[
+    run_ok(&[
         "eval",
         "--dataset",
         fixture("realsense").to_str().unwrap(),
@@ -180,11 +180,6 @@ fn eval_reports_calibration_and_plots_it() {
         "--plot-calibration",
         png.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let doc: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let set = &doc["datasets"][0];
@@ -241,8 +236,7 @@ fn synth(out: &Path, frames: usize, noisy: Option<u64>) {
         args.extend(["--noisy".into(), "--seed".into(), seed.to_string()]);
     }
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let o = edmpose(&args);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    run_ok(&args);
 }
 
 /// `synth-sequence --noisy`: keypoints off by about the noisy sets' 2.5 px (RMS per
@@ -299,7 +293,7 @@ fn synth_sequence_noisy_corrupts_like_the_noisy_sets() {
 fn tracking_does_not_carry_a_wrong_hand_twin() {
     let dir = std::env::temp_dir().join(format!("edmpose-track-twin-{}", std::process::id()));
     let like = fixture("kinect-noisy/000000.json");
-    let o = edmpose(&[
+    run_ok(&[
         "synth-sequence",
         "--like",
         like.to_str().unwrap(),
@@ -311,9 +305,8 @@ fn tracking_does_not_carry_a_wrong_hand_twin() {
         "--seed",
         "7",
     ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let json = dir.join("track.json");
-    let o = edmpose(&[
+    run_ok(&[
         "track",
         "--dataset",
         dir.to_str().unwrap(),
@@ -324,7 +317,6 @@ fn tracking_does_not_carry_a_wrong_hand_twin() {
         "--json",
         json.to_str().unwrap(),
     ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let doc: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let e7: Vec<f64> = doc["frames"]

@@ -26,14 +26,20 @@ pub fn edmpose(args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
-/// Run the CLI, expect success, and parse stdout as exactly one JSON object.
-pub fn ok_json(args: &[&str]) -> serde_json::Value {
+/// Run the CLI and expect success (the failure shows its stderr).
+pub fn run_ok(args: &[&str]) -> std::process::Output {
     let out = edmpose(args);
     assert!(
         out.status.success(),
         "{args:?}: {}",
         String::from_utf8_lossy(&out.stderr)
     );
+    out
+}
+
+/// Run the CLI, expect success, and parse stdout as exactly one JSON object.
+pub fn ok_json(args: &[&str]) -> serde_json::Value {
+    let out = run_ok(args);
     serde_json::from_slice(&out.stdout).expect("stdout is exactly one JSON object")
 }
 

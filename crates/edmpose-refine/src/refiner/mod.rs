@@ -114,11 +114,10 @@ pub struct Refiner {
     /// The zoomed view `zoom_mask`, `zoom_sdt` and `zoom_contour` hold (none after a new
     /// mask): the held and tip searches look at the same tip point and reuse them.
     zoom_key: Option<PinholeIntrinsics>,
-    /// The uncertainty's information matrix, gradient, factor, covariance diagonal and solve
-    /// column; the contour residuals as an image (NaN off the contour) and their magnitudes;
-    /// the competitors' (silhouette, keypoint) costs; spare ambiguities (their buffers
-    /// reused); the last twin decision's evidence against its winner (tip joint value,
-    /// pixels for the winner, pixels for that value).
+    /// The confidence's matrices per camera mode; the contour residuals as an image (NaN off
+    /// the contour) and their magnitudes; scored candidates' (silhouette, keypoint) costs;
+    /// spare ambiguities (their buffers reused); the last twin decision's evidence against
+    /// its winner (tip joint value, pixels for the winner, pixels for that value).
     unc: [UncBuffers; 2],
     res_img: Vec<f64>,
     res_abs: Vec<f64>,

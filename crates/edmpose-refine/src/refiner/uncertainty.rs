@@ -474,7 +474,7 @@ impl Refiner {
     /// exact aliases; with an unknown camera, each gauge joint's
     /// turns 22.5° or more away (camera turned back); at a singular pair, the other splits 22.5°
     /// or more away; the tip joint's twins when the keypoints do not observe it (their gap
-    /// from `twin_shares`, the native-resolution evidence, when given). Each group's closest
+    /// from `twin_counts`, the native-resolution evidence, when given). Each group's closest
     /// competitor within [`AMBIGUOUS_SIGMAS`] goes into `report.ambiguities`.
     #[allow(clippy::too_many_arguments)]
     pub(super) fn competitors(
