@@ -9,8 +9,8 @@ use std::time::Instant;
 use criterion::{criterion_group, criterion_main, Criterion};
 use edmpose::frame::{read_mask, LoadedFrame};
 use edmpose::render::BackendKind;
-use edmpose::sequence::{write_sequence, SequenceConfig};
 use edmpose::{assets_dir, default_robot_urdf, Estimate, Estimator, EstimatorConfig, Observation};
+use edmpose_cli::sequence::{write_sequence, SequenceConfig};
 
 const LATENCY_RUNS: usize = 40;
 

@@ -5,8 +5,8 @@ use std::path::Path;
 use image::{GrayImage, Luma, Rgb, RgbImage};
 use nalgebra::Vector2;
 
-use crate::render::RenderOutput;
-use crate::Error;
+use edmpose::render::RenderOutput;
+use edmpose::Error;
 
 /// The rendered silhouette as a binary mask (0 / 255).
 pub fn mask_image(out: &RenderOutput) -> GrayImage {
@@ -39,7 +39,7 @@ pub const UNCERTAIN_OUTLINE: Rgb<u8> = Rgb([255, 140, 0]);
 
 /// Per link (model order): whether a joint that moves it is not observed (its place in the
 /// image is then uncertain), for [`draw_overlay`].
-pub fn uncertain_links(model: &crate::robot::RobotModel, observed: &[bool]) -> Vec<bool> {
+pub fn uncertain_links(model: &edmpose::robot::RobotModel, observed: &[bool]) -> Vec<bool> {
     model
         .links()
         .iter()
@@ -114,16 +114,16 @@ pub fn draw_overlay(
 /// Render one configuration's silhouette at the camera's full resolution with the full
 /// meshes on `renderer` (for masks and overlays; builds a renderer, so not for loops).
 pub fn render_silhouette(
-    robot: &crate::Robot,
-    intrinsics: &edmpose_geometry::PinholeIntrinsics,
+    robot: &edmpose::Robot,
+    intrinsics: &edmpose::geometry::PinholeIntrinsics,
     q: &[f64],
     held: &[f64],
     camera_from_base: &nalgebra::Isometry3<f64>,
-    renderer: edmpose_render::BackendKind,
+    renderer: edmpose::render::BackendKind,
 ) -> Result<(RenderOutput, String), Error> {
-    let meshes = edmpose_robot::load_visual_meshes(&robot.model)?;
-    let mut renderer = edmpose_render::SilhouetteRenderer::with_backend(
-        edmpose_render::RenderBackend::open(renderer)?,
+    let meshes = edmpose::robot::load_visual_meshes(&robot.model)?;
+    let mut renderer = edmpose::render::SilhouetteRenderer::with_backend(
+        edmpose::render::RenderBackend::open(renderer)?,
         &robot.model,
         &meshes,
         intrinsics.width,
@@ -133,22 +133,22 @@ pub fn render_silhouette(
     let mut out = vec![RenderOutput::new(intrinsics.width, intrinsics.height)];
     renderer.render(
         intrinsics,
-        &[edmpose_render::Hypothesis::new(q, *camera_from_base).with_held(held)],
+        &[edmpose::render::Hypothesis::new(q, *camera_from_base).with_held(held)],
         &mut out,
-        edmpose_render::Readback::Silhouette,
+        edmpose::render::Readback::Silhouette,
     )?;
     Ok((out.pop().expect("one output"), renderer.adapter()))
 }
 
 /// The keypoints of configuration `q` projected into the image.
 pub fn model_keypoints(
-    robot: &crate::Robot,
-    intrinsics: &edmpose_geometry::PinholeIntrinsics,
+    robot: &edmpose::Robot,
+    intrinsics: &edmpose::geometry::PinholeIntrinsics,
     q: &[f64],
     camera_from_base: &nalgebra::Isometry3<f64>,
 ) -> Result<Vec<Vector2<f64>>, Error> {
-    let mut data = edmpose_robot::KinematicsData::new(&robot.model);
-    edmpose_robot::forward_kinematics(&robot.model, &mut data, q)?;
+    let mut data = edmpose::robot::KinematicsData::new(&robot.model);
+    edmpose::robot::forward_kinematics(&robot.model, &mut data, q)?;
     Ok(robot
         .keypoint_links
         .iter()

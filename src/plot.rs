@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
 
-use crate::Error;
+use edmpose::Error;
 
 /// One line: a label and its (x, y) points.
 #[derive(Debug, Clone)]

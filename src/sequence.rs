@@ -5,16 +5,16 @@
 
 use std::path::Path;
 
-use edmpose_geometry::PinholeIntrinsics;
-use edmpose_render::{
+use edmpose::geometry::PinholeIntrinsics;
+use edmpose::render::{
     BackendKind, Hypothesis, Readback, RenderBackend, RenderOutput, SilhouetteRenderer,
 };
-use edmpose_robot::{forward_kinematics, load_visual_meshes, KinematicsData};
+use edmpose::robot::{forward_kinematics, load_visual_meshes, KinematicsData};
 use nalgebra::Isometry3;
 
-use crate::frame::matrix_rows;
-use crate::rng::SplitMix64;
-use crate::{Error, Robot};
+use edmpose::frame::matrix_rows;
+use edmpose::rng::SplitMix64;
+use edmpose::{Error, Robot};
 
 /// What to generate.
 #[derive(Debug, Clone)]

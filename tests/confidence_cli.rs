@@ -180,8 +180,12 @@ fn eval_reports_calibration_and_plots_it() {
         "--plot-calibration",
         png.to_str().unwrap(),
     ]);
-    let doc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let text = std::fs::read_to_string(&json).unwrap();
+    let typed: edmpose_cli::output::EvalDoc =
+        serde_json::from_str(&text).expect("eval --json is an EvalDoc");
+    assert_eq!(typed.datasets[0].camera, "known");
+    assert_eq!(typed.datasets[0].per_frame[0].frames.len(), 3);
+    let doc: serde_json::Value = serde_json::from_str(&text).unwrap();
     let set = &doc["datasets"][0];
     let row = &set["results"][0];
     let cal = row["calibration"].as_object().unwrap();

@@ -75,13 +75,24 @@ fn estimate_json_has_the_documented_shape_and_is_accurate() {
                 "uncertainty_deg",
                 "uncertainty_mm",
                 "ambiguities",
+                "camera_uncertainty",
                 "iterations",
                 "init",
                 "solver",
-                "timing_ms",
-                "camera_uncertainty"
+                "source",
+                "timing_ms"
             ]
         );
+        // The schema is the library's type: the output reads back into it, field by field.
+        let record: edmpose::EstimateRecord =
+            serde_json::from_value(json.clone()).expect("estimate --json is an EstimateRecord");
+        assert_eq!(record.joints.len(), 7);
+        assert_eq!(record.source, "initialized");
+        assert_eq!(
+            record.joints["panda_joint2"],
+            json["joints"]["panda_joint2"].as_f64().unwrap()
+        );
+        assert_eq!(serde_json::to_value(&record).unwrap(), json);
         assert_eq!(json["joints"].as_object().unwrap().len(), 7);
         assert_eq!(json["camera_from_base"].as_array().unwrap().len(), 4);
         let observed: Vec<&str> = json["observed_joints"]

@@ -173,7 +173,8 @@ fn random_and_mid_range_starts_are_deterministic_and_worse_than_the_initializer(
     assert_eq!(objective(&refined).len(), 2);
     let out = edmpose(&args("zero", "0"));
     assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--init zero"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("'zero'") && err.contains("--init"), "{err}");
 }
 
 #[test]

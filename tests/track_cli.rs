@@ -51,8 +51,12 @@ fn track_follows_a_generated_sequence_and_skips_a_bad_frame() {
         err.contains("skipping") && err.contains("000004.json"),
         "{err}"
     );
-    let doc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let text = std::fs::read_to_string(&json).unwrap();
+    let typed: edmpose_cli::output::TrackDoc =
+        serde_json::from_str(&text).expect("track --json is a TrackDoc");
+    assert_eq!((typed.summary.frames, typed.summary.skipped), (7, 1));
+    assert!(typed.summary.tracked_ms_mean > 0.0);
+    let doc: serde_json::Value = serde_json::from_str(&text).unwrap();
     assert_eq!(doc["summary"]["frames"], 7);
     assert_eq!(doc["summary"]["skipped"], 1);
     let frames = doc["frames"].as_array().unwrap();

@@ -1,10 +1,10 @@
 //! Scoring estimates against ground truth, per frame and per dataset.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
-use crate::frame::LoadedFrame;
-use crate::robot::{angle_difference, forward_kinematics, KinematicsData};
-use crate::{Error, Estimate, Robot};
+use edmpose::frame::LoadedFrame;
+use edmpose::robot::{angle_difference, forward_kinematics, KinematicsData};
+use edmpose::{Error, Estimate, Robot};
 
 /// One frame's errors.
 #[derive(Debug, Clone)]
@@ -26,7 +26,7 @@ pub struct FrameScore {
     pub sigma_deg: Vec<f64>,
     pub observed: Vec<bool>,
     /// The frame's noise as the estimate saw it.
-    pub noise: crate::refine::NoiseModel,
+    pub noise: edmpose::refine::NoiseModel,
     /// Per joint: whether a competitor within the noise changes it.
     pub ambiguous: Vec<bool>,
 }
@@ -126,31 +126,40 @@ pub fn score_frame(
 }
 
 /// One row of a dataset's results (one iteration count).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ResultRow {
     pub iterations: usize,
     pub mae_deg: serde_json::Map<String, serde_json::Value>,
     /// Mean error over the joint estimates reported observed (σ within the threshold, no
     /// competitor), degrees: what a controller acting on `observed` gets.
+    #[serde(deserialize_with = "edmpose::record::f64_or_nan")]
     pub mae_deg_observed: f64,
+    #[serde(deserialize_with = "edmpose::record::f64_or_nan")]
     pub mae_deg_all: f64,
+    #[serde(deserialize_with = "edmpose::record::f64_or_nan")]
     pub top50_mae_deg_observed: f64,
     /// Mean over frames of [`FrameScore::observed_mae_deg_up_to_alias`].
+    #[serde(deserialize_with = "edmpose::record::f64_or_nan")]
     pub alias_mae_deg_observed: f64,
+    #[serde(deserialize_with = "edmpose::record::f64_or_nan")]
     pub add_mm: f64,
     /// Per held joint: mean absolute error over the frames that list its truth, mm
     /// (prismatic) or degrees (revolute).
     pub held_joint_mae: serde_json::Map<String, serde_json::Value>,
+    #[serde(deserialize_with = "edmpose::record::f64_or_nan")]
     pub ms_per_frame: f64,
     /// Per joint: the fraction of frames whose error is within twice the reported σ (a
     /// calibrated σ gives about 0.95).
     pub calibration: serde_json::Map<String, serde_json::Value>,
     /// The fraction of joint estimates reported observed.
+    #[serde(deserialize_with = "edmpose::record::f64_or_nan")]
     pub observed_fraction: f64,
     /// Mean error over the joint estimates reported not observed (degrees; NaN when none).
+    #[serde(deserialize_with = "edmpose::record::f64_or_nan")]
     pub mae_deg_unobserved: f64,
     /// Of the joint estimates more than [`WRONG_DEG`] off, the fraction reported not observed
     /// (NaN when none is that far off).
+    #[serde(deserialize_with = "edmpose::record::f64_or_nan")]
     pub wrong_flagged_fraction: f64,
 }
 

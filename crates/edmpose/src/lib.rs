@@ -1,0 +1,281 @@
+//! # edmpose
+//!
+//! Recover a serial robot arm's joint angles and the camera-to-robot pose from one RGB image.
+//! This crate is the library a robot controller links: the [`Estimator`] (estimate once, then
+//! track every frame), its evidence and result types, what every stage needs about a robot
+//! ([`Robot`]: model, keypoint map, point set) behind one loader with the shipped assets'
+//! lookup ([`assets_dir`]), and DREAM frames → observations ([`frame`]). It re-exports the
+//! stage crates. It has no command-line, plotting or training dependencies: the `edmpose`
+//! binary (crate `edmpose-cli`) is built on it.
+
+use std::path::{Path, PathBuf};
+
+pub mod background;
+pub mod estimator;
+pub mod frame;
+pub mod record;
+pub mod rng;
+
+pub use estimator::{
+    Estimate, Estimator, EstimatorConfig, GivenStart, InitMode, Observation, RefinedOn, Source,
+    Timing, OBSERVED_MAX_SIGMA_DEG,
+};
+pub use record::EstimateRecord;
+
+pub use edmpose_dataset as dataset;
+pub use edmpose_geometry as geometry;
+pub use edmpose_refine as refine;
+pub use edmpose_regress as regress;
+pub use edmpose_render as render;
+pub use edmpose_robot as robot;
+
+use edmpose_geometry::point_set::PointSetError;
+use edmpose_geometry::PointSetModel;
+use edmpose_robot::{KeypointMap, RobotError, RobotModel};
+
+/// Errors of the facade.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    #[error(transparent)]
+    PointSet(#[from] PointSetError),
+    #[error(transparent)]
+    Dataset(#[from] edmpose_dataset::DatasetError),
+    #[error(transparent)]
+    Pose(#[from] edmpose_geometry::PoseError),
+    #[error(transparent)]
+    Weights(#[from] edmpose_regress::MlpError),
+    #[error(transparent)]
+    Init(#[from] edmpose_regress::InitError),
+    #[error(transparent)]
+    Render(#[from] edmpose_render::RenderError),
+    #[error(transparent)]
+    Refine(#[from] edmpose_refine::RefineError),
+    #[error("{path}: {message}")]
+    Image { path: PathBuf, message: String },
+    /// A mask with no robot pixel, or no background pixel.
+    #[error("{path}: mask {problem}")]
+    DegenerateMask {
+        path: PathBuf,
+        problem: &'static str,
+    },
+    /// A keypoint pixel that is NaN or infinite.
+    #[error("keypoint `{name}` has a non-finite pixel ({u}, {v})")]
+    NonFiniteKeypoint { name: String, u: f64, v: f64 },
+    /// An observation's keypoint list does not match the robot's keypoint map.
+    #[error("{got} keypoints given, {robot}'s keypoint map has {expected}")]
+    KeypointCount {
+        got: usize,
+        expected: usize,
+        robot: String,
+    },
+    /// A frame names a keypoint the robot's keypoint map does not have.
+    #[error("{path}: keypoint `{name}` is not in {robot}'s keypoint map (it has {known})")]
+    UnknownKeypoint {
+        path: PathBuf,
+        name: String,
+        robot: String,
+        known: String,
+    },
+    #[error("{0}")]
+    Input(String),
+}
+
+/// Whose fault an error is: what a caller (and the CLI's exit code) does about it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ErrorClass {
+    /// The input is wrong (a file, a field, a value): fix the input. CLI exit code 2.
+    Input,
+    /// The machine lacks something (no usable GPU adapter): install it or choose the CPU
+    /// rasterizer. CLI exit code 3.
+    Environment,
+    /// edmpose failed on valid input (a render or solver failure, a bug). CLI exit code 3.
+    Internal,
+}
+
+impl Error {
+    /// Whose fault this error is.
+    pub fn class(&self) -> ErrorClass {
+        match self {
+            Self::Render(e) => render_error_class(e),
+            Self::Refine(e) => refine_error_class(e),
+            _ => ErrorClass::Input,
+        }
+    }
+}
+
+/// [`Error::class`] of a renderer error.
+pub fn render_error_class(e: &edmpose_render::RenderError) -> ErrorClass {
+    use edmpose_render::RenderError as R;
+    match e {
+        R::NoAdapter | R::UnsupportedAdapter { .. } | R::Device { .. } => ErrorClass::Environment,
+        R::TooManyLinks { .. } | R::NoGeometry | R::Robot(_) | R::EmptySize { .. } => {
+            ErrorClass::Input
+        }
+        _ => ErrorClass::Internal,
+    }
+}
+
+/// [`Error::class`] of a refiner error.
+pub fn refine_error_class(e: &edmpose_refine::RefineError) -> ErrorClass {
+    use edmpose_refine::RefineError as R;
+    match e {
+        R::Render(r) => render_error_class(r),
+        R::OutsideLimits { .. } => ErrorClass::Internal,
+        _ => ErrorClass::Input,
+    }
+}
+
+/// A robot as every stage sees it: the kinematic model, its keypoint map (keypoint → link
+/// index), and its distance-geometric point set.
+#[derive(Debug, Clone)]
+pub struct Robot {
+    pub model: RobotModel,
+    pub keypoints: KeypointMap,
+    /// Link index of each keypoint, in the map's order.
+    pub keypoint_links: Vec<usize>,
+    pub point_set: PointSetModel,
+}
+
+impl Robot {
+    /// Load a robot from its URDF; the keypoint map defaults to `<stem>.keypoints.json` beside
+    /// it.
+    pub fn load(urdf: &Path, keypoints: Option<&Path>) -> Result<Self, Error> {
+        if !urdf.is_file() {
+            return Err(RobotError::UrdfRead {
+                path: urdf.to_path_buf(),
+                message: "no such file".into(),
+            }
+            .into());
+        }
+        let map_path = keypoints
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| KeypointMap::default_path_for(urdf));
+        let keypoints = KeypointMap::read_file(&map_path)?;
+        let model = RobotModel::from_urdf_file(urdf, &keypoints.chain_spec())?;
+        let keypoint_links = keypoints.link_indices(&model)?;
+        let point_set = PointSetModel::new(&model, &keypoint_links)?;
+        Ok(Self {
+            model,
+            keypoints,
+            keypoint_links,
+            point_set,
+        })
+    }
+
+    /// The regressor weights beside the URDF by the naming convention
+    /// `<urdf stem>.<features>.safetensors` (e.g. `panda.chiral.safetensors`).
+    pub fn default_weights(&self, features: edmpose_regress::FeatureKind) -> Option<PathBuf> {
+        let urdf = self.model.source()?;
+        let stem = urdf.file_stem()?.to_str()?;
+        Some(urdf.with_file_name(format!("{stem}.{}.safetensors", features.as_str())))
+    }
+
+    /// The keypoint initializer with the given weights (default: the chiral model beside the
+    /// URDF).
+    pub fn initializer(
+        &self,
+        weights: Option<&Path>,
+        config: edmpose_regress::InitializerConfig,
+    ) -> Result<edmpose_regress::Initializer, Error> {
+        let path = match weights {
+            Some(p) => p.to_path_buf(),
+            None => self
+                .default_weights(edmpose_regress::FeatureKind::Chiral)
+                .ok_or_else(|| {
+                    Error::Input("no URDF path to find default weights beside".into())
+                })?,
+        };
+        let mlp = edmpose_regress::Mlp::load(&path)?;
+        let names = self.keypoint_names();
+        Ok(edmpose_regress::Initializer::new(
+            self.model.clone(),
+            &names,
+            self.keypoint_links.clone(),
+            self.point_set.clone(),
+            mlp,
+            config,
+        )?)
+    }
+
+    /// The render-and-compare refiner for this robot (simplified meshes, 15 % of the
+    /// triangles), with the initializer's aliases and observed joints.
+    pub fn refiner(
+        &self,
+        init: &edmpose_regress::Initializer,
+        config: edmpose_refine::RefineConfig,
+    ) -> Result<edmpose_refine::Refiner, Error> {
+        let meshes =
+            edmpose_render::simplify_meshes(&edmpose_robot::load_visual_meshes(&self.model)?, 0.15);
+        let backend = edmpose_render::RenderBackend::open(config.renderer)?;
+        Ok(edmpose_refine::Refiner::new(
+            backend,
+            &self.model,
+            &meshes,
+            self.keypoint_links.clone(),
+            init.aliases().to_vec(),
+            init.observed_joints(true).to_vec(),
+            init.gauge_joints().to_vec(),
+            config,
+        )?)
+    }
+
+    /// Keypoint names in the map's (the regressor's input) order.
+    pub fn keypoint_names(&self) -> Vec<String> {
+        self.keypoints
+            .keypoints
+            .iter()
+            .map(|k| k.name.clone())
+            .collect()
+    }
+
+    /// Names of the joints the keypoints determine.
+    pub fn observable_joint_names(&self) -> Vec<&str> {
+        self.model
+            .joints()
+            .iter()
+            .zip(self.point_set.observable())
+            .filter(|(_, &o)| o)
+            .map(|(j, _)| j.name.as_str())
+            .collect()
+    }
+}
+
+/// The folder of shipped assets (robots, regressor weights, the example frame), the first of:
+/// 1. `$EDMPOSE_ASSETS`, if set;
+/// 2. `./assets`, if it holds the default robot;
+/// 3. beside the running executable: `<exe dir>/../share/edmpose/assets` (the install layout
+///    `PREFIX/bin/edmpose` + `PREFIX/share/edmpose/assets`), then `<exe dir>/assets`, each if it
+///    holds the default robot;
+/// 4. the `assets/` of the source tree this crate was built from.
+pub fn assets_dir() -> PathBuf {
+    if let Some(dir) = std::env::var_os("EDMPOSE_ASSETS") {
+        return PathBuf::from(dir);
+    }
+    let holds_robot = |dir: &Path| dir.join("panda/panda.urdf").is_file();
+    let local = PathBuf::from("assets");
+    if holds_robot(&local) {
+        return local;
+    }
+    if let Some(exe_dir) = std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.parent().map(Path::to_path_buf))
+    {
+        for dir in [
+            exe_dir.join("../share/edmpose/assets"),
+            exe_dir.join("assets"),
+        ] {
+            if holds_robot(&dir) {
+                return dir;
+            }
+        }
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets")
+}
+
+/// The shipped default robot's URDF (the Franka Panda).
+pub fn default_robot_urdf() -> PathBuf {
+    assets_dir().join("panda/panda.urdf")
+}
