@@ -557,14 +557,18 @@ fn refiner_observation_and_set_up_are_validated() {
         ..Default::default()
     };
     let build = |aliases: Vec<usize>, observed: Vec<bool>, config: RefineConfig| {
+        let observability = edmpose::geometry::Observability {
+            observed_unknown: observed.clone(),
+            observed_known: observed,
+            gauge: vec![false; 7],
+            aliases,
+        };
         Refiner::new(
             RenderBackend::Cpu,
             &robot.model,
             &meshes,
             robot.keypoint_links.clone(),
-            aliases,
-            observed,
-            vec![false; 7],
+            &observability,
             config,
         )
     };

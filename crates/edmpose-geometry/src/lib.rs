@@ -7,7 +7,9 @@
 //! turns a point set back into joint angles whatever its rotation, reflection and translation
 //! ([`ik_layer()`]), the pinhole camera ([`PinholeIntrinsics`]), and pose recovery: PnP from 3D
 //! points and their pixels, and the rigid (Kabsch) fit of two point sets ([`pose`]); and the
-//! flat lists of configurations the searches above it fill ([`StateList`]). All f64, no
+//! flat lists of configurations the searches above it fill ([`StateList`]); and what a robot's
+//! keypoints can tell about each joint ([`Observability`]: observed joints, camera gauges,
+//! exact aliases). All f64, no
 //! allocation per call once its workspaces are warm; it depends only on the robot model.
 
 pub mod backward;
@@ -16,6 +18,7 @@ pub mod edm;
 pub mod ik_layer;
 pub mod keypoint_fit;
 pub mod mds;
+pub mod observability;
 pub mod point_set;
 pub mod pose;
 pub mod states;
@@ -26,6 +29,7 @@ pub use ik_layer::{
     wrap_into_limits,
 };
 pub use mds::classical_mds;
+pub use observability::Observability;
 pub use point_set::PointSetModel;
 pub use pose::{rigid_fit, solve_pnp, PoseError};
 pub use states::StateList;

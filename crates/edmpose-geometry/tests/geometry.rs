@@ -343,3 +343,69 @@ proptest! {
         }
     }
 }
+
+/// The Panda through its DREAM keypoints: joint 1 is the camera's gauge (every keypoint it
+/// does not move lies on its axis), joint 7 moves no keypoint, the shoulder triple (1, 2, 3)
+/// is an exact alias; the UR5 through its link origins: joint 1 the gauge, the two last wrist
+/// joints unseen, no alias. The Panda's alias and a non-alias are checked by moving the joints.
+#[test]
+fn observability_of_the_shipped_robots() {
+    use edmpose_geometry::Observability;
+    let (model, ps) = panda();
+    let urdf = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/panda/panda.urdf");
+    let map = KeypointMap::read_file(&KeypointMap::default_path_for(&urdf)).unwrap();
+    let links = map.link_indices(&model).unwrap();
+    let o = Observability::of(&model, &links, &ps).unwrap();
+    assert_eq!(o.gauge, [true, false, false, false, false, false, false]);
+    assert_eq!(o.aliases, [0]);
+    assert_eq!(
+        o.observed_unknown,
+        [false, true, true, true, true, true, false]
+    );
+    assert_eq!(
+        o.observed_known,
+        [true, true, true, true, true, true, false]
+    );
+    assert_eq!(o.observed(false), &o.observed_unknown[..]);
+    assert!(o.fits(7) && !o.fits(6));
+    // The alias moves no keypoint; a quarter turn of joint 2 does.
+    let mut data = edmpose_robot::KinematicsData::new(&model);
+    let q = [0.3, -0.4, 0.5, -1.9, 0.2, 1.6, 0.4];
+    let at = |data: &mut edmpose_robot::KinematicsData, q: &[f64]| {
+        edmpose_robot::forward_kinematics(&model, data, q).unwrap();
+        links
+            .iter()
+            .map(|&l| data.link_origin(l))
+            .collect::<Vec<_>>()
+    };
+    let before = at(&mut data, &q);
+    let mut alias = q;
+    alias[0] += std::f64::consts::PI;
+    alias[1] = -alias[1];
+    alias[2] += std::f64::consts::PI;
+    let after = at(&mut data, &alias);
+    assert!(before
+        .iter()
+        .zip(&after)
+        .all(|(a, b)| (a - b).norm() < 1e-9));
+    let mut turned = q;
+    turned[1] += 0.5;
+    let moved = at(&mut data, &turned);
+    assert!(before
+        .iter()
+        .zip(&moved)
+        .any(|(a, b)| (a - b).norm() > 1e-3));
+
+    let urdf = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/ur5/ur5.urdf");
+    let map = KeypointMap::read_file(&KeypointMap::default_path_for(&urdf)).unwrap();
+    let ur5 = RobotModel::from_urdf_file(&urdf, &map.chain_spec()).unwrap();
+    let links = map.link_indices(&ur5).unwrap();
+    let ps = PointSetModel::new(&ur5, &links).unwrap();
+    let o = Observability::of(&ur5, &links, &ps).unwrap();
+    assert_eq!(o.dof(), 6);
+    assert!(o.fits(6));
+    assert_eq!(o.gauge, [true, false, false, false, false, false]);
+    assert_eq!(o.aliases, Vec::<usize>::new());
+    assert_eq!(o.observed_unknown, [false, true, true, true, false, false]);
+    assert_eq!(o.observed_known, [true, true, true, true, false, false]);
+}

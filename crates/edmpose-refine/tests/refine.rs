@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use edmpose_dataset::{read_camera_settings, read_frame};
 use edmpose_geometry::pose::twist_exp;
-use edmpose_geometry::PinholeIntrinsics;
+use edmpose_geometry::{Observability, PinholeIntrinsics};
 use edmpose_refine::{Observation, RefineConfig, Refiner, Solver};
 use edmpose_render::{simplify_meshes, Hypothesis, RenderBackend};
 use edmpose_robot::{angle_difference, load_visual_meshes, KeypointMap, RobotModel};
@@ -34,14 +34,20 @@ fn setup_with(config: RefineConfig) -> Setup {
     observed[6] = false;
     let mut gauge = vec![false; 7];
     gauge[0] = true;
+    let mut observed_unknown = observed.clone();
+    observed_unknown[0] = false;
+    let observability = Observability {
+        observed_known: observed,
+        observed_unknown,
+        gauge,
+        aliases: vec![0],
+    };
     let refiner = Refiner::new(
         RenderBackend::open(config.renderer).unwrap(),
         &model,
         &meshes,
         links,
-        vec![0],
-        observed,
-        gauge,
+        &observability,
         config,
     )
     .unwrap();

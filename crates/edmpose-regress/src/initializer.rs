@@ -9,6 +9,7 @@ use edmpose_geometry::keypoint_fit::{
     damped_step, fit_keypoints_in, FitOptions, FitWorkspace, KeypointObservation,
 };
 use edmpose_geometry::mds::MdsWorkspace;
+use edmpose_geometry::Observability;
 use edmpose_geometry::{
     apply_alias_into, solve_pnp, wrap_into_limits, PinholeIntrinsics, PointSetModel, PoseError,
     StateList,
@@ -134,17 +135,11 @@ pub struct Initializer {
     /// The keypoint LM's buffers, reused by every hypothesis: one set per camera mode (the
     /// calibrated camera first) and one for the fixed fit, so no call resizes them.
     fit_ws: [FitWorkspace; 3],
-    /// Joints that are a gauge freedom of the camera pose (every keypoint they do not move
-    /// lies on their axis): unobservable without a calibrated camera.
-    gauge: Vec<bool>,
-    /// Exact keypoint aliases: triples `(i, i+1, i+2)` for which `(q_i + π, −q_{i+1},
-    /// q_{i+2} + π)` moves no keypoint (the Panda's shoulder flip). Keypoints cannot tell
-    /// these apart; the fit tries both and breaks the tie with the regressor's estimate.
-    aliases: Vec<usize>,
+    /// What keypoints can tell: observed joints with and without a calibrated camera, the
+    /// camera's gauge joints, the exact aliases (the fit tries both members of each and
+    /// breaks the tie with the regressor's estimate).
+    observability: Observability,
     config: InitializerConfig,
-    /// Which joints an input determines, with and without a calibrated camera.
-    observed_known: Vec<bool>,
-    observed_unknown: Vec<bool>,
     /// Every joint at its range midpoint.
     mid: Vec<f64>,
     /// The chain links the mirror fits (moved by a joint), by index.
@@ -229,47 +224,9 @@ impl Initializer {
                 point_set.num_points()
             )));
         }
-        // Gauge test at a generic configuration (at special ones, e.g. the Panda's q2 = 0, a
-        // later axis can line up with an earlier one).
-        let generic: Vec<f64> = model
-            .joints()
-            .iter()
-            .map(|j| {
-                if j.limits.is_bounded() {
-                    j.limits.lower_rad + 0.37 * (j.limits.upper_rad - j.limits.lower_rad)
-                } else {
-                    0.37
-                }
-            })
-            .collect();
-        let mut data = KinematicsData::new(&model);
-        forward_kinematics(&model, &mut data, &generic)?;
-        let gauge: Vec<bool> = (0..model.dof())
-            .map(|i| {
-                let frame = data.base_from_joint[i];
-                keypoint_links
-                    .iter()
-                    .filter(|&&l| model.links()[l].moved_by <= i)
-                    .all(|&l| {
-                        let local = frame.inverse() * data.link_origin(l);
-                        local.x.hypot(local.y) < 1e-9
-                    })
-            })
-            .collect();
-        let aliases = find_aliases(&model, &keypoint_links, &mut data)?;
+        let observability = Observability::of(&model, &keypoint_links, &point_set)?;
         let dof = model.dof();
-        let observed_for = |known: bool| -> Vec<bool> {
-            (0..dof)
-                .map(|i| {
-                    if gauge[i] {
-                        known
-                    } else {
-                        point_set.observable()[i]
-                    }
-                })
-                .collect()
-        };
-        let (observed_known, observed_unknown) = (observed_for(true), observed_for(false));
+        let data = KinematicsData::new(&model);
         let options = |free: &[bool], free_pose: bool| FitOptions {
             free_joints: free.to_vec(),
             free_pose,
@@ -289,26 +246,23 @@ impl Initializer {
             ..Default::default()
         };
         Ok(Self {
-            options_known: options(&observed_known, false),
-            options_unknown: options(&observed_unknown, true),
+            options_known: options(&observability.observed_known, false),
+            options_unknown: options(&observability.observed_unknown, true),
             fixed_options: FitOptions {
                 free_joints: vec![false; dof],
                 free_pose: false,
                 iterations: 0,
             },
-            observed_known,
-            observed_unknown,
             mid: model.mid_configuration(),
             mirror_links,
             buffers,
             scratch: Scratch::default(),
-            aliases,
             mlp_scratch: MlpScratch::new(&mlp),
             features: vec![0.0; info.input_len()],
             output: vec![0.0; info.output_len()],
             data,
             fit_ws: Default::default(),
-            gauge,
+            observability,
             model,
             keypoint_links: keypoint_links.into(),
             point_set,
@@ -331,12 +285,18 @@ impl Initializer {
 
     /// Joints that are a gauge freedom with an unknown camera (the Panda's joint 1).
     pub fn gauge_joints(&self) -> &[bool] {
-        &self.gauge
+        &self.observability.gauge
+    }
+
+    /// What the keypoints can tell about each joint (observed, gauges, aliases), as the
+    /// refiner takes it.
+    pub fn observability(&self) -> &Observability {
+        &self.observability
     }
 
     /// Joint triples `(i, i+1, i+2)` (by first index) that are exact keypoint aliases.
     pub fn aliases(&self) -> &[usize] {
-        &self.aliases
+        &self.observability.aliases
     }
 
     /// Apply alias `i`: `(q_i + π, −q_{i+1}, q_{i+2} + π)`, wrapped into the limits.
@@ -349,11 +309,7 @@ impl Initializer {
     /// even where the point set (whose distances no rotation about that axis changes) cannot
     /// see it: the keypoints' positions in the image show it.
     pub fn observed_joints(&self, camera_known: bool) -> &[bool] {
-        if camera_known {
-            &self.observed_known
-        } else {
-            &self.observed_unknown
-        }
+        self.observability.observed(camera_known)
     }
 
     /// An estimate to fill with [`Self::estimate_into`], its buffers sized for this robot.
@@ -691,7 +647,7 @@ impl Initializer {
             if close(a) {
                 return true;
             }
-            for &k in &self.aliases {
+            for &k in &self.observability.aliases {
                 tmp.resize(a.len(), 0.0);
                 let aliased = apply_alias_into(joints, a, k, tmp);
                 debug_assert!(
@@ -889,7 +845,7 @@ impl Initializer {
             }
         };
         let s0 = starts.push(q_reg, Isometry3::identity());
-        gauge_mid(s0, &self.gauge, &self.mid);
+        gauge_mid(s0, &self.observability.gauge, &self.mid);
         self.mirror_into(starts.joints(0), tmp);
         if tmp
             .iter()
@@ -898,8 +854,8 @@ impl Initializer {
         {
             starts.push(tmp, Isometry3::identity());
         }
-        for ai in 0..self.aliases.len() {
-            let a = self.aliases[ai];
+        for ai in 0..self.observability.aliases.len() {
+            let a = self.observability.aliases[ai];
             for k in 0..starts.len() {
                 tmp.copy_from_slice(starts.joints(k));
                 let t = starts.push(tmp, Isometry3::identity());
@@ -908,7 +864,7 @@ impl Initializer {
                     aliased,
                     "alias indices are checked where the aliases are found"
                 );
-                gauge_mid(t, &self.gauge, &self.mid);
+                gauge_mid(t, &self.observability.gauge, &self.mid);
             }
         }
         let free = &options.free_joints;
@@ -1063,60 +1019,4 @@ fn halton(mut i: usize, b: usize) -> f64 {
         i /= b;
     }
     r
-}
-
-/// Exact keypoint aliases of a chain (see [`Initializer::aliases`]), found numerically at a
-/// few configurations.
-fn find_aliases(
-    model: &RobotModel,
-    keypoint_links: &[usize],
-    data: &mut KinematicsData,
-) -> Result<Vec<usize>, InitError> {
-    let n = model.dof();
-    let configs: Vec<Vec<f64>> = [0.23, 0.61, 0.87]
-        .iter()
-        .map(|t| {
-            model
-                .joints()
-                .iter()
-                .enumerate()
-                .map(|(i, j)| {
-                    let f = (t + 0.13 * i as f64) % 1.0;
-                    if j.limits.is_bounded() {
-                        j.limits.lower_rad + f * (j.limits.upper_rad - j.limits.lower_rad)
-                    } else {
-                        f * 6.0 - 3.0
-                    }
-                })
-                .collect()
-        })
-        .collect();
-    let mut out = Vec::new();
-    for i in 0..n.saturating_sub(2) {
-        let mut exact = true;
-        for q in &configs {
-            forward_kinematics(model, data, q)?;
-            let before: Vec<Point3<f64>> = keypoint_links
-                .iter()
-                .map(|&l| data.link_origin(l))
-                .collect();
-            let mut a = q.clone();
-            a[i] += std::f64::consts::PI;
-            a[i + 1] = -a[i + 1];
-            a[i + 2] += std::f64::consts::PI;
-            forward_kinematics(model, data, &a)?;
-            if keypoint_links
-                .iter()
-                .zip(&before)
-                .any(|(&l, b)| (data.link_origin(l) - b).norm() > 1e-9)
-            {
-                exact = false;
-                break;
-            }
-        }
-        if exact {
-            out.push(i);
-        }
-    }
-    Ok(out)
 }

@@ -21,4 +21,4 @@ pub use features::{FeatureError, FeatureKind};
 pub use initializer::{
     Alternative, InitError, InitialEstimate, Initializer, InitializerConfig, KeypointInput,
 };
-pub use mlp::{Mlp, MlpError, MlpScratch, ModelInfo};
+pub use mlp::{Mlp, MlpError, MlpScratch, ModelInfo, HIDDEN};

@@ -19,7 +19,7 @@ use edmpose_geometry::PinholeIntrinsics;
 use edmpose_robot::{forward_kinematics, KinematicsData, LinkMesh, RobotModel};
 use glam::{Affine3A, Vec3A};
 
-use crate::renderer::{
+use crate::types::{
     check_call, Hypothesis, MergedMesh, Readback, RenderOutput, RenderTally, FAR_M, NEAR_M,
 };
 use crate::RenderError;

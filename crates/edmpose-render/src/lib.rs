@@ -15,17 +15,18 @@
 
 mod context;
 mod cpu;
+mod gpu;
 mod lod;
 pub mod metrics;
 mod renderer;
+mod types;
 
 pub use context::{GpuContext, RenderError};
 pub use cpu::CpuRasterizer;
+pub use gpu::GpuRenderer;
 pub use lod::simplify_meshes;
-pub use renderer::{
-    BackendKind, GpuRenderer, Hypothesis, Readback, RenderBackend, RenderOutput, RenderTally,
-    SilhouetteRenderer,
-};
+pub use renderer::{BackendKind, RenderBackend, SilhouetteRenderer};
+pub use types::{Hypothesis, Readback, RenderOutput, RenderTally};
 
 /// The WGSL source of the silhouette shader (`MAX_LINKS` not yet substituted).
 pub const SILHOUETTE_WGSL: &str = include_str!("../../../shaders/silhouette.wgsl");

@@ -31,7 +31,10 @@ pub enum InitMode {
     /// Joints drawn uniformly within their limits by a generator seeded from `seed` and the
     /// observation's keypoints (the same input gives the same start); camera as for
     /// `MidRange`.
-    Random { seed: u64 },
+    Random {
+        /// The generator's seed (mixed with the keypoints).
+        seed: u64,
+    },
     /// A diagnostic: the refinement starts where the caller says, the frame's ground truth in
     /// `eval`/`estimate --init truth` ([`Estimator::estimate_from_at`]); whether it stays
     /// there tells a wrong objective from a wrong search. [`Estimator::estimate_into`]
@@ -51,6 +54,7 @@ impl InitMode {
         }
     }
 
+    /// The name [`Self::parse`] takes (`random` without its seed).
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Regressor => "regressor",
@@ -72,6 +76,7 @@ pub struct EstimatorConfig {
     pub weights: Option<PathBuf>,
     /// Render-and-compare iterations of [`Estimator::estimate`] (0: the initializer only).
     pub iterations: usize,
+    /// Where the refinement starts.
     pub init: InitMode,
     /// The initializer's multi-hypothesis keypoint fit (off: the paper's regressor alone).
     pub keypoint_fit: bool,
@@ -83,6 +88,7 @@ pub struct EstimatorConfig {
     /// the final rendered-vs-observed IoU is below `lost_iou` or the keypoints reproject
     /// worse than `lost_keypoint_px` (RMS).
     pub lost_iou: f64,
+    /// See [`Self::lost_iou`] (pixels, RMS).
     pub lost_keypoint_px: f64,
     /// A joint counts as observed ([`Estimate::observed`]) when its 1σ is at most this
     /// (degrees; millimetres for a prismatic joint) and no competitor within the noise
@@ -126,6 +132,7 @@ pub enum Source {
 }
 
 impl Source {
+    /// `initialized`, `tracked` or `reinitialized`.
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Initialized => "initialized",
@@ -140,6 +147,7 @@ impl Source {
 pub struct Observation<'a> {
     /// Keypoint pixels in the robot's keypoint-map order; `None` = not detected.
     pub pixels: &'a [Option<Vector2<f64>>],
+    /// The camera's pinhole and image size (the mask's size).
     pub intrinsics: &'a PinholeIntrinsics,
     /// The robot mask at the image's resolution (row-major, `true` = robot); `None`: the
     /// refinement fits the keypoints alone.
@@ -155,10 +163,12 @@ pub enum RefinedOn {
     Nothing,
     /// No mask: the keypoint reprojection alone.
     KeypointsOnly,
+    /// The silhouette against the mask, and the keypoints.
     MaskAndKeypoints,
 }
 
 impl RefinedOn {
+    /// A short description, as the outputs print it.
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Nothing => "nothing (initializer only)",
@@ -171,7 +181,9 @@ impl RefinedOn {
 /// Milliseconds per stage.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Timing {
+    /// The start: the keypoint initializer (or the given start's PnP).
     pub initializer_ms: f64,
+    /// The render-and-compare refinement, confidence included.
     pub refine_ms: f64,
 }
 
@@ -186,6 +198,7 @@ pub struct Estimate {
     ///
     /// [`RobotModel::held_joints`]: edmpose_robot::RobotModel::held_joints
     pub held: Vec<f64>,
+    /// The camera pose: the given one when calibrated, else estimated.
     pub camera_from_base: Isometry3<f64>,
     /// Per joint: whether the evidence determines it: its 1σ ([`Self::joint_sigma`]) is at
     /// most [`EstimatorConfig::observed_max_sigma_deg`] and no competitor in
@@ -206,22 +219,28 @@ pub struct Estimate {
     pub ambiguities: Vec<Ambiguity>,
     /// The frame's noise the σ's and gaps are in units of, estimated from its residuals.
     pub noise: edmpose_refine::NoiseModel,
+    /// Render-and-compare iterations run (0: the start alone).
     pub iterations: usize,
     /// The refinement's objective before the first iteration and after each (empty for 0).
     pub objective: Vec<f64>,
     /// Rendered-vs-observed mask IoU before and after the refinement (mask refinements).
     pub iou_initial: Option<f64>,
+    /// See [`Self::iou_initial`].
     pub iou_final: Option<f64>,
+    /// What the refinement aligned.
     pub refined_on: RefinedOn,
     /// The initializer's keypoint reprojection RMS and how many hypotheses it tried.
     pub reprojection_rms_px: f64,
+    /// See [`Self::reprojection_rms_px`].
     pub hypotheses: usize,
     /// The final estimate's keypoint reprojection RMS over the present keypoints, pixels.
     pub keypoint_rms_px: f64,
+    /// How this estimate was made (estimated, tracked, re-initialized).
     pub source: Source,
     /// Joint change since the previous frame (radians per frame) when tracked, else zeros:
     /// [`Estimator::track`] predicts the next frame's start with it (constant velocity).
     pub joint_velocity: Vec<f64>,
+    /// Milliseconds per stage.
     pub timing: Timing,
     /// What the refinement rendered (zero without one): the cost of this estimate in renders
     /// and pixels.
@@ -306,8 +325,11 @@ impl std::fmt::Debug for Estimator {
 /// their defaults).
 #[derive(Debug, Clone, Copy)]
 pub struct GivenStart<'a> {
+    /// Chain joints, radians.
     pub joints: &'a [f64],
+    /// The camera to start from when the observation's is unknown (`None`: PnP).
     pub camera_from_base: Option<Isometry3<f64>>,
+    /// Held joints (empty: their defaults).
     pub held: &'a [f64],
 }
 
@@ -384,10 +406,12 @@ impl Estimator {
         Ok(est)
     }
 
+    /// The robot it estimates.
     pub fn robot(&self) -> &Robot {
         &self.robot
     }
 
+    /// The settings it was built with.
     pub fn config(&self) -> &EstimatorConfig {
         &self.config
     }

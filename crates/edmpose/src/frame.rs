@@ -86,7 +86,9 @@ pub type KeypointPairs = (Vec<Point3<f64>>, Vec<Point3<f64>>);
 /// A frame with everything the stages need.
 #[derive(Debug, Clone)]
 pub struct LoadedFrame {
+    /// The parsed frame file.
     pub frame: Frame,
+    /// The camera's pinhole and image size, from its camera settings.
     pub intrinsics: PinholeIntrinsics,
     /// Pixels in the robot's keypoint order; `None` where the frame lacks the keypoint or its
     /// pixel is null.

@@ -8,6 +8,8 @@
 //! stage crates. It has no command-line, plotting or training dependencies: the `edmpose`
 //! binary (crate `edmpose-cli`) is built on it.
 
+#![warn(missing_docs)]
+
 use std::path::{Path, PathBuf};
 
 pub mod background;
@@ -37,48 +39,79 @@ use edmpose_robot::{KeypointMap, RobotError, RobotModel};
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum Error {
+    /// The URDF, the keypoint map or the chain they describe.
     #[error(transparent)]
     Robot(#[from] RobotError),
+    /// The robot's point set (METHOD.md) cannot be built from its keypoints.
     #[error(transparent)]
     PointSet(#[from] PointSetError),
+    /// A DREAM frame, camera-settings or camera-pose file.
     #[error(transparent)]
     Dataset(#[from] edmpose_dataset::DatasetError),
+    /// PnP or a rigid fit failed on the given points.
     #[error(transparent)]
     Pose(#[from] edmpose_geometry::PoseError),
+    /// The regressor's weights file.
     #[error(transparent)]
     Weights(#[from] edmpose_regress::MlpError),
+    /// The keypoint initializer.
     #[error(transparent)]
     Init(#[from] edmpose_regress::InitError),
+    /// The renderer (no adapter, a device error, a bad size).
     #[error(transparent)]
     Render(#[from] edmpose_render::RenderError),
+    /// The refinement.
     #[error(transparent)]
     Refine(#[from] edmpose_refine::RefineError),
+    /// An image (RGB or mask) that cannot be read or has the wrong size.
     #[error("{path}: {message}")]
-    Image { path: PathBuf, message: String },
+    Image {
+        /// The image file.
+        path: PathBuf,
+        /// What is wrong with it.
+        message: String,
+    },
     /// A mask with no robot pixel, or no background pixel.
     #[error("{path}: mask {problem}")]
     DegenerateMask {
+        /// The mask file (empty for an in-memory mask).
         path: PathBuf,
+        /// `has no robot pixel` or `has no background pixel`.
         problem: &'static str,
     },
     /// A keypoint pixel that is NaN or infinite.
     #[error("keypoint `{name}` has a non-finite pixel ({u}, {v})")]
-    NonFiniteKeypoint { name: String, u: f64, v: f64 },
+    NonFiniteKeypoint {
+        /// The keypoint's name in the robot's keypoint map.
+        name: String,
+        /// Its column.
+        u: f64,
+        /// Its row.
+        v: f64,
+    },
     /// An observation's keypoint list does not match the robot's keypoint map.
     #[error("{got} keypoints given, {robot}'s keypoint map has {expected}")]
     KeypointCount {
+        /// How many were given.
         got: usize,
+        /// How many the map has.
         expected: usize,
+        /// The robot's name.
         robot: String,
     },
     /// A frame names a keypoint the robot's keypoint map does not have.
     #[error("{path}: keypoint `{name}` is not in {robot}'s keypoint map (it has {known})")]
     UnknownKeypoint {
+        /// The frame file.
         path: PathBuf,
+        /// The keypoint it names.
         name: String,
+        /// The robot's name.
         robot: String,
+        /// The map's keypoint names, comma-separated.
         known: String,
     },
+    /// Any other bad input, with a message naming it.
     #[error("{0}")]
     Input(String),
 }
@@ -132,10 +165,13 @@ pub fn refine_error_class(e: &edmpose_refine::RefineError) -> ErrorClass {
 /// index), and its distance-geometric point set.
 #[derive(Debug, Clone)]
 pub struct Robot {
+    /// The serial chain, its held joints and links.
     pub model: RobotModel,
+    /// Which link each keypoint sits on, in the order images list them.
     pub keypoints: KeypointMap,
     /// Link index of each keypoint, in the map's order.
     pub keypoint_links: Vec<usize>,
+    /// The distance-geometric point set the regressor predicts the EDM of.
     pub point_set: PointSetModel,
 }
 
@@ -215,9 +251,7 @@ impl Robot {
             &self.model,
             &meshes,
             self.keypoint_links.clone(),
-            init.aliases().to_vec(),
-            init.observed_joints(true).to_vec(),
-            init.gauge_joints().to_vec(),
+            init.observability(),
             config,
         )?)
     }

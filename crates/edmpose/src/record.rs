@@ -37,6 +37,7 @@ pub struct EstimateRecord {
     pub solver: String,
     /// How this estimate was made: `initialized`, `tracked` or `reinitialized`.
     pub source: String,
+    /// Stage timings.
     pub timing_ms: TimingRecord,
     /// What the refinement rendered (with iterations).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -70,14 +71,18 @@ pub struct AmbiguityRecord {
 /// 1σ of an estimated camera.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CameraUncertainty {
+    /// Rotation, degrees.
     pub rotation_deg: f64,
+    /// Translation, millimetres.
     pub translation_mm: f64,
 }
 
 /// Stage timings, milliseconds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TimingRecord {
+    /// The start (keypoint initializer).
     pub initializer: f64,
+    /// The refinement, confidence included.
     pub refine: f64,
     /// Drawing the overlay (the CLI's `--overlay`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -89,15 +94,20 @@ pub struct TimingRecord {
 /// Renders and pixels of one refinement.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RenderRecord {
+    /// Renders of every link.
     pub full: usize,
+    /// Renders of the moving links over a layer of the still ones.
     pub partial: usize,
+    /// Pixels those renders could touch.
     pub pixels: u64,
 }
 
 /// Mask IoU before and after.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct IouRecord {
+    /// Before the first iteration.
     pub initial: f64,
+    /// After the last.
     pub r#final: f64,
 }
 

@@ -23,7 +23,7 @@ use edmpose_geometry::keypoint_fit::{
     apply_step_into, damped_step, fit_keypoints_in, FitOptions, FitWorkspace, KeypointObservation,
 };
 use edmpose_geometry::{
-    apply_alias_into, nearest_within_limits, wrap_into_limits, PinholeIntrinsics,
+    apply_alias_into, nearest_within_limits, wrap_into_limits, Observability, PinholeIntrinsics,
     StateList as States,
 };
 use edmpose_render::{
@@ -184,16 +184,16 @@ struct Start {
 
 impl Refiner {
     /// Build a refiner over `meshes` (use simplified ones), for a robot whose keypoints are
-    /// `keypoint_links`, with the initializer's `aliases`, `observed` and `gauge` joints.
-    #[allow(clippy::too_many_arguments)]
+    /// `keypoint_links` and what they can tell about each joint, `observability` (the
+    /// initializer's: its aliases are tried at the start, its joints observed with a
+    /// calibrated camera are free in the keypoint fit, its gauges searched with an unknown
+    /// camera).
     pub fn new(
         backend: RenderBackend,
         model: &RobotModel,
         meshes: &[LinkMesh],
         keypoint_links: Vec<usize>,
-        aliases: Vec<usize>,
-        observed: Vec<bool>,
-        gauge: Vec<bool>,
+        observability: &Observability,
         config: RefineConfig,
     ) -> Result<Self, RefineError> {
         let n = (config.width * config.height) as usize;
@@ -207,23 +207,21 @@ impl Refiner {
             });
         }
         let dof = model.dof();
-        if keypoint_links.iter().any(|&l| l >= model.links().len())
-            || aliases.iter().any(|&a| a + 2 >= dof)
-            || observed.len() != dof
-            || gauge.len() != dof
-        {
+        if keypoint_links.iter().any(|&l| l >= model.links().len()) || !observability.fits(dof) {
             return Err(RefineError::Input {
                 what: "refiner set-up".into(),
                 problem: format!(
-                    "{} keypoint links, aliases {aliases:?}, {} observed and {} gauge flags do \
-                     not fit a {dof}-joint robot with {} links",
+                    "{} keypoint links and an observability of {} joints (aliases {:?}) do not \
+                     fit a {dof}-joint robot with {} links",
                     keypoint_links.len(),
-                    observed.len(),
-                    gauge.len(),
+                    observability.dof(),
+                    observability.aliases,
                     model.links().len()
                 ),
             });
         }
+        let observed = observability.observed_known.clone();
+        let (aliases, gauge) = (observability.aliases.clone(), &observability.gauge);
         let renderer = SilhouetteRenderer::with_backend(
             backend,
             model,
