@@ -545,7 +545,9 @@ fn zero_width_limits_train() {
 /// render).
 #[test]
 fn refiner_observation_and_set_up_are_validated() {
-    use edmpose::refine::{Observation as RefineObservation, RefineConfig, RefineError, Refiner};
+    use edmpose::refine::{
+        RefineConfig, RefineError, RefineEvidence as RefineObservation, Refiner,
+    };
     use edmpose::render::RenderBackend;
     let robot = Robot::load(&default_robot_urdf(), None).unwrap();
     let meshes = edmpose::render::simplify_meshes(

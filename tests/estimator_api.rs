@@ -141,3 +141,48 @@ fn a_given_start_is_checked_and_refined_from() {
         .fold(0.0, f64::max);
     assert!(worst < 1.0, "worst of joints 1-6 {worst}°");
 }
+
+/// `config_mut()` after the refiner exists: a changed refinement setting is applied at the
+/// next call (here the render resolution: each full render then covers the new size), and a
+/// change of what the estimator was loaded from is refused, naming the field.
+#[test]
+fn config_changes_are_applied_or_refused() {
+    let mut config = EstimatorConfig::new(default_robot_urdf());
+    config.iterations = 1;
+    config.refine.renderer = edmpose::render::BackendKind::Cpu;
+    let mut est = Estimator::new(config).unwrap();
+    let robot = est.robot().clone();
+    let frame = LoadedFrame::read(&robot, &fixture("realsense/000000.json"), None).unwrap();
+    let mask = read_mask(&frame.frame.mask_path(), &frame.intrinsics).unwrap();
+    let obs = Observation {
+        pixels: &frame.pixels,
+        intrinsics: &frame.intrinsics,
+        mask: Some(&mask),
+        camera_from_base: Some(frame.true_camera_from_base(&robot).unwrap()),
+    };
+    let at_default = est.estimate(&obs).unwrap();
+    est.config_mut().refine.width = 160;
+    est.config_mut().refine.height = 120;
+    let at_half = est.estimate(&obs).unwrap();
+    assert!(at_default.renders.full > 0 && at_half.renders.full > 0);
+    // Pixels a render could touch shrink with the resolution (partial renders and the
+    // native-resolution window are the same size both times, so compare the whole).
+    assert!(
+        at_half.renders.pixels < at_default.renders.pixels,
+        "{:?} vs {:?}",
+        at_half.renders,
+        at_default.renders
+    );
+    assert_ne!(
+        at_half.joints, at_default.joints,
+        "the new resolution was used"
+    );
+    // Back to the default: the same answer as the first call, bit for bit.
+    est.config_mut().refine.width = 320;
+    est.config_mut().refine.height = 240;
+    assert_eq!(est.estimate(&obs).unwrap().joints, at_default.joints);
+    est.config_mut().keypoint_fit = false;
+    let err = est.estimate(&obs).unwrap_err();
+    assert!(err.to_string().contains("keypoint_fit"), "{err}");
+    assert_eq!(err.class(), edmpose::ErrorClass::Input);
+}

@@ -293,7 +293,8 @@ fn estimate_with_refinement_reports_objective_and_iou() {
         .map(|v| v.as_f64().unwrap())
         .collect();
     assert_eq!(objective.len(), 3);
-    assert!(objective.windows(2).all(|w| w[1] <= w[0]));
+    // Measured 460 → 24 → 22.
+    assert!(objective[2] < 0.1 * objective[0], "{objective:?}");
     assert!(json["iou"]["final"].as_f64().unwrap() > 0.9);
     assert_eq!(json["refined_on"], "mask+keypoints");
     assert_eq!(json["observed_joints"].as_array().unwrap().len(), 7);

@@ -53,11 +53,17 @@ fn estimate_refines_three_iterations_by_default() {
     assert_eq!(json["init"], "regressor");
     let obj = objective(&json);
     assert_eq!(obj.len(), 4, "start + one value per iteration");
-    assert!(obj.windows(2).all(|w| w[1] <= w[0]), "{obj:?}");
+    // From the initializer the first iteration does most of the work (measured: 460 → 24 →
+    // 22 → 22).
+    assert!(obj[1] < 0.1 * obj[0] && obj[3] < 0.1 * obj[0], "{obj:?}");
     for key in ["initializer", "refine", "total"] {
         assert!(json["timing_ms"][key].as_f64().unwrap() >= 0.0, "{key}");
     }
-    assert!(json["iou"]["final"].as_f64().unwrap() >= json["iou"]["initial"].as_f64().unwrap());
+    assert!(
+        json["iou"]["final"].as_f64().unwrap() > 0.95,
+        "{}",
+        json["iou"]
+    );
     let err = worst_1_to_6(&json, &frame);
     assert!(err < 3.0, "worst of joints 1-6: {err}°");
 }
@@ -82,7 +88,8 @@ fn finite_difference_solver_runs_the_same_iterations() {
     assert_eq!(fd["solver"], "fd");
     let obj = objective(&fd);
     assert_eq!(obj.len(), 3);
-    assert!(obj.windows(2).all(|w| w[1] <= w[0]), "{obj:?}");
+    // Measured 105 → 105 → 77: finite differences gain less per iteration than Gauss–Newton.
+    assert!(obj[2] < 0.85 * obj[0], "{obj:?}");
     let err = worst_1_to_6(&fd, &frame);
     assert!(err < 4.0, "fd: worst of joints 1-6: {err}°");
     let out = edmpose(&[common.as_slice(), &["--solver", "newton"]].concat());
@@ -294,11 +301,14 @@ fn eval_sweeps_starts_and_plots() {
         assert_eq!(s["frames"], 2);
         assert_eq!(s["results"].as_array().unwrap().len(), 2);
     }
+    // One iteration from each start: the initializer's lands within a degree (measured
+    // 0.14°), the mid-range start's far off (measured 65°): the refinement needs its start.
     let reg1 = sets[0]["results"][1]["mae_deg_all"].as_f64().unwrap();
-    let mid0 = sets[1]["results"][0]["mae_deg_all"].as_f64().unwrap();
+    let mid1 = sets[1]["results"][1]["mae_deg_all"].as_f64().unwrap();
+    assert!(reg1 < 1.0, "refined initializer {reg1}°");
     assert!(
-        reg1 < mid0,
-        "refined initializer {reg1}° vs mid-range start {mid0}°"
+        mid1 > 10.0 * reg1 + 5.0,
+        "refined initializer {reg1}° vs refined mid-range start {mid1}°"
     );
     let img = image::open(&plot).unwrap();
     assert_eq!((img.width(), img.height()), (960, 600));

@@ -60,7 +60,7 @@ impl Observability {
                     })
             })
             .collect();
-        let aliases = find_aliases(model, &keypoint_links, &mut data)?;
+        let aliases = find_aliases(model, keypoint_links, &mut data)?;
         let dof = model.dof();
         let observed_for = |known: bool| -> Vec<bool> {
             (0..dof)

@@ -24,7 +24,7 @@ pub mod dt;
 mod refiner;
 
 pub use refiner::{
-    uniform_sigma, Ambiguity, Confidence, KeypointConfidence, NoiseModel, Observation,
-    RefineConfig, RefineError, RefineReport, Refiner, RenderCount, Solver, AMBIGUOUS_SIGMAS,
+    uniform_sigma, Ambiguity, Confidence, KeypointConfidence, NoiseModel, RefineConfig,
+    RefineError, RefineEvidence, RefineReport, Refiner, RenderCount, Solver, AMBIGUOUS_SIGMAS,
     KEYPOINT_NOISE_FLOOR_PX, MAX_NEIGHBOUR_CORRELATION,
 };

@@ -3,6 +3,7 @@
 //! [`Estimate`], reusing everything it built.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Instant;
 
 use edmpose_geometry::keypoint_fit::KeypointObservation;
@@ -245,6 +246,38 @@ pub struct Estimate {
     /// What the refinement rendered (zero without one): the cost of this estimate in renders
     /// and pixels.
     pub renders: RenderCount,
+    /// The chain joints' names (shared with the estimator, not copied per estimate): see
+    /// [`Self::joint`].
+    pub joint_names: Arc<[String]>,
+}
+
+impl Estimate {
+    /// A chain joint's angle by its URDF name (radians; `None` for a name not in the chain).
+    ///
+    /// ```
+    /// # use edmpose::{Estimator, EstimatorConfig, Observation};
+    /// # let mut config = EstimatorConfig::new(edmpose::default_robot_urdf());
+    /// # config.iterations = 0;
+    /// # let mut estimator = Estimator::new(config)?;
+    /// # let frame = edmpose::frame::LoadedFrame::read(
+    /// #     estimator.robot(), &edmpose::assets_dir().join("examples/000000.json"), None)?;
+    /// # let obs = Observation { pixels: &frame.pixels, intrinsics: &frame.intrinsics,
+    /// #     mask: None, camera_from_base: None };
+    /// let est = estimator.estimate(&obs)?;
+    /// assert_eq!(est.joint("panda_joint4"), Some(est.joints[3]));
+    /// assert_eq!(est.joint("no_such_joint"), None);
+    /// # Ok::<(), edmpose::Error>(())
+    /// ```
+    pub fn joint(&self, name: &str) -> Option<f64> {
+        let i = self.joint_names.iter().position(|n| n == name)?;
+        self.joints.get(i).copied()
+    }
+
+    /// A chain joint's 1σ by its URDF name (radians).
+    pub fn joint_sigma_of(&self, name: &str) -> Option<f64> {
+        let i = self.joint_names.iter().position(|n| n == name)?;
+        self.joint_sigma.get(i).copied()
+    }
 }
 
 impl Default for Estimate {
@@ -272,6 +305,7 @@ impl Default for Estimate {
             joint_velocity: Vec::new(),
             timing: Timing::default(),
             renders: RenderCount::default(),
+            joint_names: Arc::from(Vec::new()),
         }
     }
 }
@@ -307,6 +341,10 @@ pub struct Estimator {
     prev_sigma: Vec<f64>,
     /// Tracked frames in a row whose hand twin explained the evidence clearly better.
     twin_streak: usize,
+    /// What it was loaded from, to refuse later changes of it.
+    built_with: BuiltWith,
+    /// The chain joints' names, shared by every estimate.
+    joint_names: Arc<[String]>,
 }
 
 impl std::fmt::Debug for Estimator {
@@ -354,21 +392,7 @@ impl Estimator {
 
     /// [`Self::new`] for an already loaded robot (`config.urdf` and `keypoints` unused).
     pub fn with_robot(robot: Robot, config: EstimatorConfig) -> Result<Self, Error> {
-        for (name, value) in &config.refine.known_held {
-            let Some(k) = robot.model.held_index(name) else {
-                return Err(edmpose_robot::RobotError::UnknownHeldJoint {
-                    joint: name.clone(),
-                }
-                .into());
-            };
-            let limits = robot.model.held_joints()[k].limits;
-            if !value.is_finite() || !limits.contains(*value) {
-                return Err(Error::Input(format!(
-                    "held joint {name}={value}: outside its range [{}, {}]",
-                    limits.lower_rad, limits.upper_rad
-                )));
-            }
-        }
+        check_known_held(&robot, &config.refine)?;
         let init = robot.initializer(
             config.weights.as_deref(),
             InitializerConfig {
@@ -394,6 +418,13 @@ impl Estimator {
             spare: Vec::with_capacity(8),
             prev_sigma: Vec::with_capacity(dof),
             twin_streak: 0,
+            built_with: BuiltWith::of(&config),
+            joint_names: robot
+                .model
+                .joints()
+                .iter()
+                .map(|j| j.name.clone())
+                .collect(),
             robot,
             init,
             refiner: None,
@@ -416,8 +447,25 @@ impl Estimator {
         &self.config
     }
 
-    /// Settings that take effect at the next call (iterations, tracking thresholds). The
-    /// refiner's settings are fixed when it is built.
+    /// Settings to change between calls. Iterations, tracking thresholds and the observed
+    /// bound take effect at the next call; a changed `refine` rebuilds the refiner there
+    /// (its renderer and buffers: one allocating call). What the estimator was loaded from
+    /// (`urdf`, `keypoints`, `weights`, `keypoint_fit`) cannot change: the next call refuses
+    /// with [`Error::Input`] naming the field (build a new `Estimator`).
+    ///
+    /// ```
+    /// # use edmpose::{Estimator, EstimatorConfig};
+    /// let mut estimator = Estimator::new(EstimatorConfig::new(edmpose::default_robot_urdf()))?;
+    /// estimator.config_mut().iterations = 0; // the initializer alone from now on
+    /// estimator.config_mut().weights = Some("other.safetensors".into());
+    /// let (pixels, intrinsics) = (vec![None; 7], edmpose::geometry::PinholeIntrinsics {
+    ///     fx: 300.0, fy: 300.0, cx: 160.0, cy: 120.0, width: 320, height: 240 });
+    /// let obs = edmpose::Observation { pixels: &pixels, intrinsics: &intrinsics, mask: None,
+    ///     camera_from_base: None };
+    /// let err = estimator.estimate(&obs).unwrap_err();
+    /// assert!(err.to_string().contains("weights"), "{err}");
+    /// # Ok::<(), edmpose::Error>(())
+    /// ```
     pub fn config_mut(&mut self) -> &mut EstimatorConfig {
         &mut self.config
     }
@@ -443,6 +491,15 @@ impl Estimator {
     }
 
     fn ensure_refiner(&mut self) -> Result<&mut Refiner, Error> {
+        if self
+            .refiner
+            .as_ref()
+            .is_some_and(|r| r.config() != &self.config.refine)
+        {
+            // `config_mut().refine` changed since the refiner was built: apply it.
+            check_known_held(&self.robot, &self.config.refine)?;
+            self.refiner = None;
+        }
         if self.refiner.is_none() {
             self.refiner = Some(self.robot.refiner(&self.init, self.config.refine.clone())?);
         }
@@ -556,6 +613,7 @@ impl Estimator {
         est: &mut Estimate,
     ) -> Result<(), Error> {
         let camera_known = obs.camera_from_base.is_some();
+        est.joint_names.clone_from(&self.joint_names);
         est.joints.clear();
         est.joints.extend_from_slice(&self.start_q);
         self.start_held_into(&mut est.held);
@@ -630,7 +688,7 @@ impl Estimator {
         self.ensure_refiner()?;
         let refiner = self.refiner.as_mut().expect("built");
         refiner.reset_render_count();
-        let robs = edmpose_refine::Observation {
+        let robs = edmpose_refine::RefineEvidence {
             mask: obs.mask,
             pixels: obs.pixels,
             intrinsics: obs.intrinsics,
@@ -740,7 +798,7 @@ impl Estimator {
         let refiner = self.refiner.as_mut().expect("built");
         refiner.reset_render_count();
         refiner.refine_local_into(
-            &edmpose_refine::Observation {
+            &edmpose_refine::RefineEvidence {
                 mask: obs.mask,
                 pixels: obs.pixels,
                 intrinsics: obs.intrinsics,
@@ -805,6 +863,7 @@ impl Estimator {
         let growth = self.config.track_sigma_growth_deg.to_radians();
         self.prev_sigma.clear();
         self.prev_sigma.extend_from_slice(&state.joint_sigma);
+        state.joint_names.clone_from(&self.joint_names);
         state.joints.clear();
         state.joints.extend_from_slice(&report.joints);
         if let Some(k) = take_twin {
@@ -873,6 +932,7 @@ impl Estimator {
     /// Reject what no stage can use: a keypoint list of the wrong length, non-finite pixels.
     /// (Keypoints outside the image are allowed: a detector may extrapolate.)
     fn validate(&self, obs: &Observation) -> Result<(), Error> {
+        self.built_with.check(&self.config)?;
         let names = &self.robot.keypoints.keypoints;
         if obs.pixels.len() != names.len() {
             return Err(Error::KeypointCount {
@@ -1099,4 +1159,66 @@ mod tests {
         }
         assert!(InitMode::parse("zero").is_none());
     }
+}
+
+/// The settings an [`Estimator`] loads from at construction: fixed for its life.
+#[derive(Debug, Clone, PartialEq)]
+struct BuiltWith {
+    urdf: PathBuf,
+    keypoints: Option<PathBuf>,
+    weights: Option<PathBuf>,
+    keypoint_fit: bool,
+}
+
+impl BuiltWith {
+    fn of(config: &EstimatorConfig) -> Self {
+        Self {
+            urdf: config.urdf.clone(),
+            keypoints: config.keypoints.clone(),
+            weights: config.weights.clone(),
+            keypoint_fit: config.keypoint_fit,
+        }
+    }
+
+    /// An error naming the first of them `config` changes.
+    fn check(&self, config: &EstimatorConfig) -> Result<(), Error> {
+        let changed = if config.urdf != self.urdf {
+            Some("urdf")
+        } else if config.keypoints != self.keypoints {
+            Some("keypoints")
+        } else if config.weights != self.weights {
+            Some("weights")
+        } else if config.keypoint_fit != self.keypoint_fit {
+            Some("keypoint_fit")
+        } else {
+            None
+        };
+        match changed {
+            Some(field) => Err(Error::Input(format!(
+                "EstimatorConfig::{field} changed after the Estimator was built; it is read \
+                 only when building one: build a new Estimator"
+            ))),
+            None => Ok(()),
+        }
+    }
+}
+
+/// Every known held joint names one of the robot's and lies in its range.
+fn check_known_held(robot: &Robot, config: &RefineConfig) -> Result<(), Error> {
+    for (name, value) in &config.known_held {
+        let Some(k) = robot.model.held_index(name) else {
+            return Err(edmpose_robot::RobotError::UnknownHeldJoint {
+                joint: name.clone(),
+            }
+            .into());
+        };
+        let limits = robot.model.held_joints()[k].limits;
+        if !value.is_finite() || !limits.contains(*value) {
+            return Err(Error::Input(format!(
+                "held joint {name}={value}: outside its range [{}, {}]",
+                limits.lower_rad, limits.upper_rad
+            )));
+        }
+    }
+    Ok(())
 }

@@ -7,6 +7,32 @@
 //! lookup ([`assets_dir`]), and DREAM frames → observations ([`frame`]). It re-exports the
 //! stage crates. It has no command-line, plotting or training dependencies: the `edmpose`
 //! binary (crate `edmpose-cli`) is built on it.
+//!
+//! ```
+//! use edmpose::frame::{read_mask, LoadedFrame};
+//! use edmpose::{Estimator, EstimatorConfig, Observation};
+//!
+//! let mut config = EstimatorConfig::new(edmpose::default_robot_urdf()); // weights beside it
+//! config.iterations = 3;
+//! config.refine.renderer = edmpose::render::BackendKind::Cpu; // no GPU needed
+//! let mut estimator = Estimator::new(config)?;
+//! // The shipped DREAM frame: keypoints, camera and mask (a detector's output in real use).
+//! let path = edmpose::assets_dir().join("examples/000000.json");
+//! let frame = LoadedFrame::read(estimator.robot(), &path, None)?;
+//! let mask = read_mask(&frame.frame.mask_path(), &frame.intrinsics)?;
+//! let obs = Observation {
+//!     pixels: &frame.pixels,
+//!     intrinsics: &frame.intrinsics,
+//!     mask: Some(&mask),
+//!     camera_from_base: None, // unknown: estimated too
+//! };
+//! let est = estimator.estimate(&obs)?;
+//! let truth = frame.true_joints(estimator.robot())?; // scoring only
+//! let elbow = est.joint("panda_joint4").unwrap();
+//! assert!((elbow - truth[3]).abs().to_degrees() < 2.0);
+//! assert!(est.observed[3] && est.joint_sigma[3].to_degrees() < 2.0);
+//! # Ok::<(), edmpose::Error>(())
+//! ```
 
 #![warn(missing_docs)]
 
@@ -178,6 +204,14 @@ pub struct Robot {
 impl Robot {
     /// Load a robot from its URDF; the keypoint map defaults to `<stem>.keypoints.json` beside
     /// it.
+    ///
+    /// ```
+    /// let robot = edmpose::Robot::load(&edmpose::default_robot_urdf(), None)?;
+    /// assert_eq!(robot.model.dof(), 7);
+    /// assert_eq!(robot.keypoint_names()[0], "panda_link0");
+    /// assert!(edmpose::Robot::load(std::path::Path::new("no/such.urdf"), None).is_err());
+    /// # Ok::<(), edmpose::Error>(())
+    /// ```
     pub fn load(urdf: &Path, keypoints: Option<&Path>) -> Result<Self, Error> {
         if !urdf.is_file() {
             return Err(RobotError::UrdfRead {

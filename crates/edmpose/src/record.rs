@@ -114,6 +114,23 @@ pub struct IouRecord {
 impl EstimateRecord {
     /// The record of `est`, made by `estimator`; `timing_ms.total` is the estimator's own
     /// time (initializer + refinement) until the caller sets it.
+    ///
+    /// ```
+    /// # use edmpose::{Estimator, EstimatorConfig, Observation, EstimateRecord};
+    /// # let mut config = EstimatorConfig::new(edmpose::default_robot_urdf());
+    /// # config.iterations = 0;
+    /// # let mut estimator = Estimator::new(config)?;
+    /// # let frame = edmpose::frame::LoadedFrame::read(
+    /// #     estimator.robot(), &edmpose::assets_dir().join("examples/000000.json"), None)?;
+    /// # let obs = Observation { pixels: &frame.pixels, intrinsics: &frame.intrinsics,
+    /// #     mask: None, camera_from_base: None };
+    /// let est = estimator.estimate(&obs)?;
+    /// let record = EstimateRecord::new(&estimator, &est);
+    /// assert_eq!(record.joints["panda_joint2"], est.joints[1]);
+    /// assert_eq!(record.camera_from_base[3], [0.0, 0.0, 0.0, 1.0]);
+    /// assert!(record.renders.is_none()); // no refinement ran
+    /// # Ok::<(), edmpose::Error>(())
+    /// ```
     pub fn new(estimator: &Estimator, est: &Estimate) -> Self {
         let robot = estimator.robot();
         let model = &robot.model;

@@ -4,7 +4,7 @@
 use super::*;
 
 /// Settings of the refiner.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RefineConfig {
     /// Render resolution (the observed mask is box-filtered to it).
     pub width: u32,
@@ -147,7 +147,7 @@ pub enum RefineError {
 
 /// What the refiner compares against.
 #[derive(Debug, Clone, Copy)]
-pub struct Observation<'a> {
+pub struct RefineEvidence<'a> {
     /// Robot mask at the image's resolution (row-major); `None`: keypoints only.
     pub mask: Option<&'a [bool]>,
     /// Keypoint pixels in the keypoint map's order.

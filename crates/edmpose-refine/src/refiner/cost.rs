@@ -140,7 +140,7 @@ impl Refiner {
 
     pub(super) fn keypoint_cost(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         q: &[f64],
         pose: &Isometry3<f64>,
     ) -> Result<f64, RefineError> {
@@ -163,7 +163,7 @@ impl Refiner {
     /// The objective of each of `states` into `values` (see [`Self::parts_of`]).
     pub(super) fn objectives_of(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
         states: &States,
         w: Weights,
@@ -181,7 +181,7 @@ impl Refiner {
     /// that moves only the hand (or only the base) draws the rest once.
     pub(super) fn parts_of(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
         states: &States,
         range: std::ops::Range<usize>,
@@ -210,7 +210,7 @@ impl Refiner {
     /// `current`, render it fully into slot 0 and return its objective and index.
     pub(super) fn best_of(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
         candidates: &States,
         w: Weights,
@@ -248,7 +248,7 @@ impl Refiner {
     /// current state) leave slot 0 showing `current_state` and return `None`.
     pub(super) fn keep_if_better(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         current_state: (&[f64], &Isometry3<f64>),
         candidate: (&[f64], &Isometry3<f64>),
         w: Weights,
@@ -265,7 +265,7 @@ impl Refiner {
     /// current's and the candidate's).
     pub(super) fn keep_if_better_held(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         current_state: (&[f64], &Isometry3<f64>),
         candidate: (&[f64], &Isometry3<f64>),
         held: (&[f64], &[f64]),

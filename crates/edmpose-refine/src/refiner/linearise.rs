@@ -11,7 +11,7 @@ impl Refiner {
     /// residuals.
     pub(super) fn gn_system(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
         q: &[f64],
         pose: &Isometry3<f64>,
@@ -34,7 +34,7 @@ impl Refiner {
     #[allow(clippy::too_many_arguments)]
     pub(super) fn gn_system_on(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
         sdt: &[f64],
         q: &[f64],
@@ -167,7 +167,7 @@ impl Refiner {
     /// pixel-quantised objective shows none (a step of at most four probe widths).
     pub(super) fn fd_system(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
         q: &[f64],
         pose: &Isometry3<f64>,

@@ -10,7 +10,7 @@ mod uncertainty;
 mod view;
 
 use config::*;
-pub use config::{Confidence, Observation, RefineConfig, RefineError, RefineReport, Solver};
+pub use config::{Confidence, RefineConfig, RefineError, RefineEvidence, RefineReport, Solver};
 pub use render::RenderCount;
 use render::*;
 pub use uncertainty::{
@@ -346,6 +346,11 @@ impl Refiner {
         self.renderer.adapter()
     }
 
+    /// The settings it was built with.
+    pub fn config(&self) -> &RefineConfig {
+        &self.config
+    }
+
     /// The renders made since the last [`Self::reset_render_count`] (or since built).
     pub fn render_count(&self) -> RenderCount {
         self.renderer.count()
@@ -360,7 +365,7 @@ impl Refiner {
     /// searches (aliases, unobserved joints, the joint-1 gauge) after the first.
     pub fn refine(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         q0: &[f64],
         pose0: &Isometry3<f64>,
         iterations: usize,
@@ -374,7 +379,7 @@ impl Refiner {
     /// robot, image and camera mode, a refinement allocates nothing.
     pub fn refine_into(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         q0: &[f64],
         pose0: &Isometry3<f64>,
         iterations: usize,
@@ -388,7 +393,7 @@ impl Refiner {
     /// known held joints stay at their known values.
     pub fn refine_held_into(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         q0: &[f64],
         pose0: &Isometry3<f64>,
         held0: &[f64],
@@ -405,7 +410,7 @@ impl Refiner {
     /// scored as given (the refinement itself brings a start inside the limits).
     pub fn score_starts<'a>(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         count: usize,
         start: impl Fn(usize) -> Hypothesis<'a>,
         out: &mut Vec<f64>,
@@ -457,7 +462,7 @@ impl Refiner {
     /// agree where the analytic silhouette Jacobian is right.
     pub fn objective_gradient(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         q: &[f64],
         pose: &Isometry3<f64>,
         solver: Solver,
@@ -489,7 +494,7 @@ impl Refiner {
     /// contour size.
     fn begin(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         mask: &[bool],
         q: &[f64],
         pose: &Isometry3<f64>,
@@ -516,7 +521,7 @@ impl Refiner {
     /// defaults) and already in the right basin.
     pub fn refine_local(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         q0: &[f64],
         pose0: &Isometry3<f64>,
         held0: &[f64],
@@ -530,7 +535,7 @@ impl Refiner {
     /// [`Self::refine_local`] into `report`, reusing its buffers (no allocation once warm).
     pub fn refine_local_into(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         q0: &[f64],
         pose0: &Isometry3<f64>,
         held0: &[f64],
@@ -565,7 +570,7 @@ impl Refiner {
     #[allow(clippy::too_many_arguments)]
     fn refine_with(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         q0: &[f64],
         pose0: &Isometry3<f64>,
         held0: &[f64],
@@ -592,7 +597,7 @@ impl Refiner {
 
     fn refine_clamped(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         q0: &[f64],
         pose0: &Isometry3<f64>,
         iterations: usize,
@@ -822,7 +827,7 @@ impl Refiner {
 
     /// The observation fits this robot: one pixel slot per keypoint, finite pixels, a
     /// usable pinhole.
-    fn check_observation(&self, obs: &Observation) -> Result<(), RefineError> {
+    fn check_observation(&self, obs: &RefineEvidence) -> Result<(), RefineError> {
         if obs.pixels.len() != self.keypoint_links.len() {
             return Err(RefineError::Input {
                 what: "keypoints".into(),
@@ -859,7 +864,7 @@ impl Refiner {
 
     fn keypoints_only(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         q0: &[f64],
         pose0: &Isometry3<f64>,
         iterations: usize,

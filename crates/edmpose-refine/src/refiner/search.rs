@@ -13,7 +13,7 @@ impl Refiner {
     /// the best is kept (written into `q`, `current`) if the full objective does not rise.
     pub(super) fn tip_search(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         mask: &[bool],
         q: &mut [f64],
         pose: &Isometry3<f64>,
@@ -68,7 +68,7 @@ impl Refiner {
     /// then refines it with everything else.
     pub(super) fn held_search(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         mask: &[bool],
         q: &[f64],
         pose: &Isometry3<f64>,
@@ -242,7 +242,7 @@ impl Refiner {
         // the hand is a few pixels (the search's grid is 8°).
         let local_pixels: &[Option<Vector2<f64>>] = &[];
         let local_intrinsics = *zoom;
-        let local = Observation {
+        let local = RefineEvidence {
             mask: None,
             pixels: local_pixels,
             intrinsics: &local_intrinsics,
@@ -344,7 +344,7 @@ impl Refiner {
     /// objective does not rise.
     pub(super) fn gauge_fine(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         mask: &[bool],
         q: &mut [f64],
         pose: &mut Isometry3<f64>,
@@ -426,7 +426,7 @@ impl Refiner {
     /// turn whose silhouette fits best (a global 1D search; only the base's shape decides).
     pub(super) fn gauge_sweep(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
         q: &mut [f64],
         pose: &mut Isometry3<f64>,
@@ -476,7 +476,7 @@ impl Refiner {
     #[allow(clippy::too_many_arguments)]
     fn alias_search(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
         q: &mut [f64],
         pose: &mut Isometry3<f64>,
@@ -507,7 +507,7 @@ impl Refiner {
     /// other back by δ) and let the silhouette of the links between them decide.
     pub(super) fn singular_sweep(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
         q: &mut [f64],
         pose: &Isometry3<f64>,
@@ -580,7 +580,7 @@ impl Refiner {
     /// fully rendered into slot 0 (otherwise slot 0 untouched).
     pub(super) fn multi_start(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
         q: &mut [f64],
         pose: &mut Isometry3<f64>,
@@ -723,7 +723,7 @@ impl Refiner {
     /// (the evidence is only recorded for the confidence). Returns whether one did.
     pub(super) fn native_twin_choice(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         mask: &[bool],
         q: &mut [f64],
         pose: &Isometry3<f64>,

@@ -186,7 +186,7 @@ impl Refiner {
     /// Each σ is capped at its uniform σ.
     pub(super) fn uncertainty_at_slot0(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
         q: &[f64],
         pose: &Isometry3<f64>,
@@ -479,7 +479,7 @@ impl Refiner {
     #[allow(clippy::too_many_arguments)]
     pub(super) fn competitors(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
         q: &[f64],
         pose: &Isometry3<f64>,
@@ -496,7 +496,7 @@ impl Refiner {
     /// their costs into `parts`, the estimate's into `rival_est`.
     fn score_rivals(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
         q: &[f64],
         pose: &Isometry3<f64>,

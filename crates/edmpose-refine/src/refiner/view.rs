@@ -61,7 +61,7 @@ impl Refiner {
     /// the point is behind the camera or the view shows no robot / only robot.
     pub(super) fn zoom_on(
         &mut self,
-        obs: &Observation,
+        obs: &RefineEvidence,
         mask: &[bool],
         centre: &Point3<f64>,
     ) -> Option<PinholeIntrinsics> {
