@@ -16,8 +16,15 @@ if [ ${#missing[@]} -gt 0 ]; then
   $SUDO apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}"
 fi
+# Python 3 with venv and pip, for the Python package and its tests (Debian splits venv out).
+if ! python3 -c "import venv, ensurepip" >/dev/null 2>&1; then
+  SUDO=""
+  [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq python3 python3-venv python3-pip
+fi
 if ! command -v cargo >/dev/null 2>&1; then
   echo "setup: cargo not found; install Rust with rustup (https://rustup.rs) and re-run" >&2
   exit 1
 fi
-echo "setup: ok ($(cargo --version))"
+echo "setup: ok ($(cargo --version), $(python3 --version))"

@@ -15,6 +15,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
         "edmpose-refine",
         &["edmpose-robot", "edmpose-geometry", "edmpose-render"],
     ),
+    ("edmpose-python", &["edmpose"]),
     (
         "edmpose",
         &[
@@ -32,10 +33,17 @@ const ALLOWED: &[(&str, &[&str])] = &[
 fn internal_dependencies_point_down() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut seen = 0;
-    for entry in std::fs::read_dir(root.join("crates")).unwrap() {
-        let dir = entry.unwrap().path();
-        let name = dir.file_name().unwrap().to_str().unwrap().to_string();
+    let crates = std::fs::read_dir(root.join("crates"))
+        .unwrap()
+        .map(|e| e.unwrap().path());
+    for dir in crates.chain([root.join("python")]) {
         let manifest = std::fs::read_to_string(dir.join("Cargo.toml")).unwrap();
+        let name = manifest
+            .lines()
+            .find_map(|l| l.strip_prefix("name = \""))
+            .and_then(|l| l.strip_suffix('"'))
+            .unwrap()
+            .to_string();
         let allowed = ALLOWED
             .iter()
             .find(|(c, _)| *c == name)

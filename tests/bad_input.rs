@@ -318,7 +318,35 @@ fn bad_masks() {
             camera_from_base: None,
         })
         .unwrap_err();
-    assert!(matches!(e, Error::Refine(_)), "{e}");
+    assert!(
+        matches!(&e, Error::Input(m) if m.contains("mask has 100 pixels")),
+        "{e}"
+    );
+    // An empty mask buffer, and NaN intrinsics, are refused before any stage runs.
+    let empty_buffer = vec![false; (lf.intrinsics.width * lf.intrinsics.height) as usize];
+    let e = est
+        .estimate(&Observation {
+            pixels: &lf.pixels,
+            intrinsics: &lf.intrinsics,
+            mask: Some(&empty_buffer),
+            camera_from_base: None,
+        })
+        .unwrap_err();
+    assert!(e.to_string().contains("mask is empty"), "{e}");
+    let mut nan = lf.intrinsics;
+    nan.fx = f64::NAN;
+    let e = est
+        .estimate(&Observation {
+            pixels: &lf.pixels,
+            intrinsics: &nan,
+            mask: None,
+            camera_from_base: None,
+        })
+        .unwrap_err();
+    assert!(
+        e.to_string().contains("intrinsics fx=NaN") && e.class() == edmpose::ErrorClass::Input,
+        "{e}"
+    );
 }
 
 /// Copy the synthetic arm into `dir`, editing its URDF.

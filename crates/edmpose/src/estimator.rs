@@ -952,6 +952,50 @@ impl Estimator {
                 }
             }
         }
+        let k = obs.intrinsics;
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !positive(k.fx)
+            || !positive(k.fy)
+            || !k.cx.is_finite()
+            || !k.cy.is_finite()
+            || k.width == 0
+            || k.height == 0
+        {
+            return Err(Error::Input(format!(
+                "intrinsics fx={} fy={} cx={} cy={} for a {}×{} image: the focal lengths must \
+                 be positive and finite, the principal point finite, the image not empty",
+                k.fx, k.fy, k.cx, k.cy, k.width, k.height
+            )));
+        }
+        if let Some(mask) = obs.mask {
+            let pixels = k.width as usize * k.height as usize;
+            if mask.len() != pixels {
+                return Err(Error::Input(format!(
+                    "mask has {} pixels, the camera's {}×{} image {pixels}",
+                    mask.len(),
+                    k.width,
+                    k.height
+                )));
+            }
+            let robot = mask.iter().filter(|&&m| m).count();
+            if robot == 0 || robot == pixels {
+                return Err(Error::Input(format!(
+                    "mask {}",
+                    if robot == 0 {
+                        "is empty (no robot pixel)"
+                    } else {
+                        "is all robot (no background pixel)"
+                    }
+                )));
+            }
+        }
+        if let Some(c) = obs.camera_from_base {
+            let finite = c.translation.vector.iter().all(|v| v.is_finite())
+                && c.rotation.coords.iter().all(|v| v.is_finite());
+            if !finite {
+                return Err(Error::Input("camera_from_base is not finite".into()));
+            }
+        }
         Ok(())
     }
 
