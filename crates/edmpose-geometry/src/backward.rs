@@ -129,8 +129,8 @@ pub fn ik_forward(model: &PointSetModel, points: &[Point3<f64>], tape: &mut IkTa
     let mut o = Vector3::zeros();
     let mut angles = Vec::with_capacity(model.joints_in_set());
     for (i, t) in model.t_rel().iter().enumerate() {
-        let fp = tape.f[4 + 2 * i];
-        let d = tape.f[5 + 2 * i] - fp;
+        let fp = tape.f[PointSetModel::origin_index(i)];
+        let d = tape.f[PointSetModel::axis_index(i)] - fp;
         let qn = fp + d / d.norm();
         let a_p = r.transpose() * (fp - o);
         let a_q = r.transpose() * (qn - o);
@@ -218,13 +218,13 @@ pub fn ik_backward(
                 let dn = st.d.norm();
                 let u = st.d / dn;
                 let g_d = (g_x - u * u.dot(&g_x)) / dn;
-                g_f[5 + 2 * i] += g_d;
+                g_f[PointSetModel::axis_index(i)] += g_d;
                 g_fp -= g_d;
             } else {
                 g_fp += g_x;
             }
         }
-        g_f[4 + 2 * i] += g_fp;
+        g_f[PointSetModel::origin_index(i)] += g_fp;
         g_r = g_r_prev;
         g_o = g_o_prev;
     }

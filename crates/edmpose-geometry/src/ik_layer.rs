@@ -72,8 +72,8 @@ pub fn ik_layer_into(
     let to_f0 = |p: &Point3<f64>| Point3::from(r_bt * (p - p0));
     let mut frame = Isometry3::identity();
     for (i, t) in model.t_rel().iter().enumerate() {
-        let p_meas = to_f0(&points[4 + 2 * i]);
-        let q_dir = to_f0(&points[5 + 2 * i]) - p_meas;
+        let p_meas = to_f0(&points[PointSetModel::origin_index(i)]);
+        let q_dir = to_f0(&points[PointSetModel::axis_index(i)]) - p_meas;
         let q_meas = p_meas + q_dir.try_normalize(1e-12).unwrap_or_else(Vector3::z);
         // Into the frame of joint i (after F_{i−1}, before its rotation).
         let a_p = frame.inverse_transform_point(&p_meas);

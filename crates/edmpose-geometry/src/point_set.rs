@@ -137,6 +137,17 @@ impl PointSetModel {
         }
     }
 
+    /// Where joint `i`'s frame origin `F_i` is in the point list: after the four reference
+    /// points of `F_0` (origin, `+x`, `−y`, `+z`), two points per joint.
+    pub const fn origin_index(i: usize) -> usize {
+        4 + 2 * i
+    }
+
+    /// Where the point one unit along joint `i`'s axis (`F_i`'s `+z`) is in the point list.
+    pub const fn axis_index(i: usize) -> usize {
+        5 + 2 * i
+    }
+
     /// The points at configuration `q` (at least `m` values), in `F_0` coordinates, written
     /// into `points` (length [`Self::num_points`]).
     pub fn points(&self, q: &[f64], points: &mut [Point3<f64>]) {
@@ -149,8 +160,8 @@ impl PointSetModel {
         for (i, t) in self.t_rel.iter().enumerate() {
             f = f * rz(q[i]) * t;
             let p = Point3::from(f.translation.vector);
-            points[4 + 2 * i] = p;
-            points[5 + 2 * i] = p + f.rotation * Vector3::z();
+            points[Self::origin_index(i)] = p;
+            points[Self::axis_index(i)] = p + f.rotation * Vector3::z();
         }
     }
 

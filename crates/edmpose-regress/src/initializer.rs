@@ -409,12 +409,13 @@ impl Initializer {
             let b = &mut self.buffers;
             self.point_set.points(q, &mut b.mirror_points);
             for i in 0..self.point_set.joints_in_set() {
-                let p = b.mirror_points[4 + 2 * i].coords;
-                let axis = b.mirror_points[5 + 2 * i].coords - p;
+                let p = b.mirror_points[PointSetModel::origin_index(i)].coords;
+                let axis = b.mirror_points[PointSetModel::axis_index(i)].coords - p;
                 let sp = Vector3::new(p.x, -p.y, p.z);
                 let sa = Vector3::new(axis.x, -axis.y, axis.z);
-                b.mirror_points[4 + 2 * i] = Point3::from(sp);
-                b.mirror_points[5 + 2 * i] = Point3::from(if pseudo { sp - sa } else { sp + sa });
+                b.mirror_points[PointSetModel::origin_index(i)] = Point3::from(sp);
+                b.mirror_points[PointSetModel::axis_index(i)] =
+                    Point3::from(if pseudo { sp - sa } else { sp + sa });
             }
             ik_layer_into(&self.point_set, &b.mirror_points, true, &mut b.angles);
             b.mirror_start.clear();
