@@ -1,10 +1,14 @@
 //! Regressor tests: features, a tiny seeded training run, weights round trip, the initializer's
 //! mirror hypothesis.
 
+// Without the `train` feature only the feature tests run; the helpers serve the training test.
+#![cfg_attr(not(feature = "train"), allow(unused))]
+
 use std::path::{Path, PathBuf};
 
 use edmpose_geometry::PinholeIntrinsics;
 use edmpose_regress::features::compute_features;
+#[cfg(feature = "train")]
 use edmpose_regress::train::{train, TrainConfig};
 use edmpose_regress::{FeatureError, FeatureKind, Initializer, InitializerConfig, Mlp, MlpScratch};
 use edmpose_robot::{angle_difference, KeypointMap, RobotModel};
@@ -94,6 +98,8 @@ fn missing_keypoints_are_flagged_or_rejected() {
     );
 }
 
+// Training is behind the `train` feature (the CLI, and so `cargo test --workspace`, turns it on).
+#[cfg(feature = "train")]
 #[test]
 fn tiny_seeded_training_run_lowers_the_loss_and_round_trips() {
     let (model, map, links) = panda();

@@ -1,0 +1,354 @@
+//! The multi-hypothesis keypoint fit: each start posed by PnP and fitted, each joint's other
+//! 1D minimum (depth flip), basin hopping from the best, and the rescue starts (a Halton
+//! sequence over the free joints' ranges) when the best still reprojects badly.
+
+use super::*;
+
+impl Initializer {
+    /// The other local minimum, over joint `i` alone, of the image error of the first
+    /// keypoint it moves off its axis (the depth flip of the arm beyond joint `i`), written
+    /// into `out`; `false` when there is none.
+    pub(super) fn flip_joint(
+        &mut self,
+        q: &[f64],
+        i: usize,
+        camera_from_base: &Isometry3<f64>,
+        input: &KeypointInput,
+        out: &mut [f64],
+    ) -> bool {
+        let limits = self.model.joints()[i].limits;
+        let (lo, hi) = if limits.is_bounded() {
+            (limits.lower_rad, limits.upper_rad)
+        } else {
+            (-std::f64::consts::PI, std::f64::consts::PI)
+        };
+        // First keypoint moved by joint i and off its axis.
+        if forward_kinematics(&self.model, &mut self.data, q).is_err() {
+            return false;
+        }
+        let frame = self.data.base_from_joint[i];
+        let Some(k) = (0..self.keypoint_links.len()).find(|&k| {
+            let l = self.keypoint_links[k];
+            let local = frame.inverse() * self.data.link_origin(l);
+            self.model.links()[l].moved_by > i
+                && local.x.hypot(local.y) > 1e-6
+                && input.pixels[k].is_some()
+        }) else {
+            return false;
+        };
+        let Some(target) = input.pixels[k] else {
+            return false;
+        };
+        const SAMPLES: usize = 72;
+        let mut errs = [0.0f64; SAMPLES];
+        let qq = &mut self.buffers.flip_q;
+        qq.clear();
+        qq.extend_from_slice(q);
+        for (s, e) in errs.iter_mut().enumerate() {
+            qq[i] = lo + (hi - lo) * s as f64 / (SAMPLES - 1) as f64;
+            if forward_kinematics(&self.model, &mut self.data, qq).is_err() {
+                return false;
+            }
+            let p = camera_from_base * self.data.link_origin(self.keypoint_links[k]);
+            *e = if p.z > 1e-6 {
+                (input.intrinsics.project(&p) - target).norm_squared()
+            } else {
+                f64::INFINITY
+            };
+        }
+        let mut best: Option<(f64, f64)> = None;
+        for s in 0..SAMPLES {
+            let left = if s > 0 { errs[s - 1] } else { f64::INFINITY };
+            let right = if s + 1 < SAMPLES {
+                errs[s + 1]
+            } else {
+                f64::INFINITY
+            };
+            if errs[s] <= left && errs[s] <= right {
+                let theta = lo + (hi - lo) * s as f64 / (SAMPLES - 1) as f64;
+                if angle_difference(theta, q[i]).abs() > 15f64.to_radians()
+                    && best.is_none_or(|(e, _)| errs[s] < e)
+                {
+                    best = Some((errs[s], theta));
+                }
+            }
+        }
+        let Some((_, theta)) = best else {
+            return false;
+        };
+        out.copy_from_slice(q);
+        out[i] = theta;
+        true
+    }
+
+    pub(super) fn pose_for(
+        &mut self,
+        q: &[f64],
+        input: &KeypointInput,
+    ) -> Result<Isometry3<f64>, InitError> {
+        if let Some(p) = input.camera_from_base {
+            return Ok(p);
+        }
+        forward_kinematics(&self.model, &mut self.data, q)?;
+        let b = &mut self.buffers;
+        b.pnp_points.clear();
+        b.pnp_pixels.clear();
+        for (k, &l) in self.keypoint_links.iter().enumerate() {
+            if let Some(p) = input.pixels[k] {
+                b.pnp_points.push(self.data.link_origin(l));
+                b.pnp_pixels.push(p);
+            }
+        }
+        Ok(solve_pnp(&b.pnp_points, &b.pnp_pixels, input.intrinsics)?.camera_from_base)
+    }
+
+    /// Fit the keypoints from one start (in the reusable workspace: the joints are in
+    /// `fit_ws[slot].joints()`), record the fit in `pool` (the alternatives are chosen from
+    /// it) and return its pose and RMS.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn fit_start(
+        &mut self,
+        slot: usize,
+        obs: &KeypointObservation,
+        start: &[f64],
+        pose: &Isometry3<f64>,
+        options: &FitOptions,
+        pool: &mut StateList,
+    ) -> Result<(Isometry3<f64>, f64), InitError> {
+        let (fp, rms) = fit_keypoints_in(
+            &mut self.fit_ws[slot],
+            &self.model,
+            &mut self.data,
+            obs,
+            start,
+            pose,
+            options,
+        )?;
+        pool.push_scored(self.fit_ws[slot].joints(), fp, rms);
+        Ok((fp, rms))
+    }
+
+    /// The multi-hypothesis keypoint fit from the regressor's `q_reg`: starts (the estimate,
+    /// its mirror, their aliases, each joint's depth flip), basin hopping from the best fit,
+    /// rescue starts when it still misses, a polish; the best into `out`, with the
+    /// alternatives.
+    pub(super) fn fit_hypotheses(
+        &mut self,
+        obs: &KeypointObservation,
+        q_reg: &[f64],
+        input: &KeypointInput,
+        options: &mut FitOptions,
+        sc: &mut Scratch,
+        out: &mut InitialEstimate,
+    ) -> Result<(), InitError> {
+        let camera_known = input.camera_from_base.is_some();
+        let n = self.model.dof();
+        let slot = usize::from(!camera_known);
+        let pi = std::f64::consts::PI;
+        options.iterations = self.config.fit_iterations;
+        let Scratch {
+            starts,
+            posed,
+            pool,
+            fits,
+            cands,
+            best_q,
+            tmp,
+            order,
+        } = sc;
+        for l in [
+            &mut *starts,
+            &mut *posed,
+            &mut *pool,
+            &mut *fits,
+            &mut *cands,
+        ] {
+            l.reset(n);
+        }
+        tmp.clear();
+        tmp.resize(n, 0.0);
+        // Gauge joints (unknown camera) are held at their range midpoint: the camera pose
+        // absorbs the rotation, and the pair stays consistent.
+        let gauge_mid = |t: &mut [f64], gauge: &[bool], mid: &[f64]| {
+            for (i, v) in t.iter_mut().enumerate() {
+                if !camera_known && gauge[i] {
+                    *v = mid[i];
+                }
+            }
+        };
+        let s0 = starts.push(q_reg, Isometry3::identity());
+        gauge_mid(s0, &self.observability.gauge, &self.mid);
+        self.mirror_into(starts.joints(0), tmp);
+        if tmp
+            .iter()
+            .zip(starts.joints(0))
+            .any(|(a, b)| angle_difference(*a, *b).abs() > 1e-3)
+        {
+            starts.push(tmp, Isometry3::identity());
+        }
+        for ai in 0..self.observability.aliases.len() {
+            let a = self.observability.aliases[ai];
+            for k in 0..starts.len() {
+                tmp.copy_from_slice(starts.joints(k));
+                let t = starts.push(tmp, Isometry3::identity());
+                let aliased = apply_alias_into(self.model.joints(), tmp, a, t);
+                debug_assert!(
+                    aliased,
+                    "alias indices are checked where the aliases are found"
+                );
+                gauge_mid(t, &self.observability.gauge, &self.mid);
+            }
+        }
+        let free = &options.free_joints;
+        let mut last_err = None;
+        for k in 0..starts.len() {
+            // A hypothesis whose keypoints admit no pose is dropped, not fatal.
+            let pose = match self.pose_for(starts.joints(k), input) {
+                Ok(p) => p,
+                Err(e) => {
+                    last_err = Some(e);
+                    continue;
+                }
+            };
+            posed.push(starts.joints(k), pose);
+            if self.config.flip_hypotheses {
+                for i in (0..n).filter(|&i| free[i]) {
+                    if self.flip_joint(starts.joints(k), i, &pose, input, tmp) {
+                        if let Ok(fp) = self.pose_for(tmp, input) {
+                            posed.push(tmp, fp);
+                        }
+                    }
+                }
+            }
+        }
+        if posed.is_empty() {
+            return Err(last_err.expect("a start failed"));
+        }
+        let mut tried = 0;
+        for k in 0..posed.len() {
+            tried += 1;
+            let (fp, rms) =
+                self.fit_start(slot, obs, posed.joints(k), &posed.pose(k), options, pool)?;
+            fits.push_scored(self.fit_ws[slot].joints(), fp, rms);
+        }
+        // Fits as good as the best (aliases are exactly as good) are told apart by the
+        // regressor's estimate, the learned prior.
+        let best_rms = (0..fits.len())
+            .map(|k| fits.score(k))
+            .fold(f64::INFINITY, f64::min);
+        let prior_distance = |q: &[f64]| -> f64 {
+            (0..q.len())
+                .filter(|&i| free[i])
+                .map(|i| angle_difference(q[i], q_reg[i]).abs())
+                .sum()
+        };
+        let mut best: Option<usize> = None;
+        for k in 0..fits.len() {
+            if fits.score(k) > best_rms * 1.05 + 0.05 {
+                continue;
+            }
+            if best.is_none_or(|b| prior_distance(fits.joints(k)) < prior_distance(fits.joints(b)))
+            {
+                best = Some(k);
+            }
+        }
+        let bk = best.expect("at least one hypothesis");
+        best_q.clear();
+        best_q.extend_from_slice(fits.joints(bk));
+        let (mut bp, mut br) = (fits.pose(bk), fits.score(bk));
+        // Basin hopping: from the best fit, try the other side of each joint (and the
+        // mirror) and keep any that fits better, for a few rounds.
+        for _ in 0..self.config.hop_rounds {
+            let mut improved = false;
+            cands.reset(n);
+            if self.config.flip_hypotheses {
+                for i in (0..n).filter(|&i| free[i]) {
+                    if self.flip_joint(best_q, i, &bp, input, tmp) {
+                        cands.push(tmp, Isometry3::identity());
+                    }
+                }
+            }
+            self.mirror_into(best_q, tmp);
+            cands.push(tmp, Isometry3::identity());
+            // Half-aliases: (q_i + π, −q_{i+1}) turns a segment over its neighbour; with
+            // the rest refitted this reaches basins a single-joint flip cannot.
+            for i in 0..n.saturating_sub(1) {
+                if free[i] && free[i + 1] {
+                    let j = self.model.joints();
+                    let c = cands.push(best_q, Isometry3::identity());
+                    c[i] = wrap_into_limits(best_q[i] + pi, &j[i].limits);
+                    c[i + 1] = wrap_into_limits(-best_q[i + 1], &j[i + 1].limits);
+                }
+            }
+            for c in 0..cands.len() {
+                let starts_for_c = [Some(bp), self.pose_for(cands.joints(c), input).ok()];
+                for pose in starts_for_c.into_iter().flatten() {
+                    tried += 1;
+                    let (fp, rms) =
+                        self.fit_start(slot, obs, cands.joints(c), &pose, options, pool)?;
+                    if rms < br * 0.999 - 1e-9 {
+                        best_q.copy_from_slice(self.fit_ws[slot].joints());
+                        (bp, br) = (fp, rms);
+                        improved = true;
+                    }
+                }
+            }
+            if !improved {
+                break;
+            }
+        }
+        // Rescue: a fit that still misses the keypoints sits in a wrong basin (or the
+        // keypoints are noisy); spread-out starts over the free joints' ranges (a fixed
+        // low-discrepancy sequence: deterministic), kept only if clearly better.
+        if br > self.config.rescue_rms_px {
+            for r in 0..self.config.rescue_starts {
+                tmp.copy_from_slice(best_q);
+                for i in (0..n).filter(|&i| free[i]) {
+                    let (lo, hi) = self.model.joints()[i].limits.search_range();
+                    tmp[i] = lo + (hi - lo) * halton(r + 1, PRIMES[i % PRIMES.len()]);
+                }
+                let Ok(pose) = self.pose_for(tmp, input) else {
+                    continue;
+                };
+                tried += 1;
+                let (fp, rms) = self.fit_start(slot, obs, tmp, &pose, options, pool)?;
+                if rms < br * 0.8 {
+                    best_q.copy_from_slice(self.fit_ws[slot].joints());
+                    (bp, br) = (fp, rms);
+                }
+            }
+        }
+        options.iterations = self.config.polish_iterations;
+        let (pose, rms) = fit_keypoints_in(
+            &mut self.fit_ws[slot],
+            &self.model,
+            &mut self.data,
+            obs,
+            best_q,
+            &bp,
+            options,
+        )?;
+        options.iterations = self.config.fit_iterations;
+        out.joints.clear();
+        out.joints.extend_from_slice(self.fit_ws[slot].joints());
+        out.camera_from_base = pose;
+        out.reprojection_rms_px = rms;
+        out.hypotheses = tried;
+        self.distinct_alternatives(pool, rms, &options.free_joints, tmp, order, out);
+        Ok(())
+    }
+}
+
+const PRIMES: [usize; 8] = [2, 3, 5, 7, 11, 13, 17, 19];
+
+/// The `i`-th element of the van der Corput sequence in base `b` (one coordinate of a Halton
+/// sequence), in [0, 1).
+fn halton(mut i: usize, b: usize) -> f64 {
+    let (mut f, mut r) = (1.0, 0.0);
+    while i > 0 {
+        f /= b as f64;
+        r += f * (i % b) as f64;
+        i /= b;
+    }
+    r
+}
