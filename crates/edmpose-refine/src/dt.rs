@@ -45,6 +45,66 @@ fn edt_1d(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) {
     }
 }
 
+/// No seed in a column: the squared distance [`distance_to`]'s first pass reports there.
+const BIG: f64 = 1e12;
+
+/// The first pass of [`distance_to`]: each pixel's squared distance to the nearest seed in its
+/// own column (`BIG` where the column has none), by one sweep down and one up over the rows,
+/// all columns at once (contiguous memory). For a binary seed this is what the lower envelope
+/// of parabolas gives on 0/`BIG` values, bit for bit: the distances are small integers.
+fn column_distances(
+    seed: &[bool],
+    width: usize,
+    height: usize,
+    run: &mut Vec<u32>,
+    grid: &mut [f64],
+) {
+    const NONE: u32 = u32::MAX;
+    run.clear();
+    run.resize(width, NONE);
+    for y in 0..height {
+        let row = &seed[y * width..(y + 1) * width];
+        for ((r, &s), g) in run
+            .iter_mut()
+            .zip(row)
+            .zip(&mut grid[y * width..(y + 1) * width])
+        {
+            *r = if s {
+                0
+            } else if *r == NONE {
+                NONE
+            } else {
+                *r + 1
+            };
+            *g = if *r == NONE {
+                BIG
+            } else {
+                f64::from(*r) * f64::from(*r)
+            };
+        }
+    }
+    run.fill(NONE);
+    for y in (0..height).rev() {
+        let row = &seed[y * width..(y + 1) * width];
+        for ((r, &s), g) in run
+            .iter_mut()
+            .zip(row)
+            .zip(&mut grid[y * width..(y + 1) * width])
+        {
+            *r = if s {
+                0
+            } else if *r == NONE {
+                NONE
+            } else {
+                *r + 1
+            };
+            if *r != NONE {
+                *g = g.min(f64::from(*r) * f64::from(*r));
+            }
+        }
+    }
+}
+
 /// Reusable buffers for [`distance_to`].
 #[derive(Debug, Clone, Default)]
 pub struct DtWorkspace {
@@ -53,6 +113,8 @@ pub struct DtWorkspace {
     v: Vec<usize>,
     z: Vec<f64>,
     grid: Vec<f64>,
+    /// Per column: rows since the last seed above (then below) in the column sweep.
+    run: Vec<u32>,
     /// [`signed_distance`]'s inside distances and complement mask.
     inside: Vec<f64>,
     background: Vec<bool>,
@@ -67,26 +129,14 @@ pub fn distance_to(
     ws: &mut DtWorkspace,
     out: &mut [f64],
 ) {
-    const BIG: f64 = 1e12;
     let n = width.max(height);
     ws.f.resize(n, 0.0);
     ws.d.resize(n, 0.0);
     ws.v.resize(n, 0);
     ws.z.resize(n + 1, 0.0);
     ws.grid.resize(width * height, 0.0);
-    for (g, &s) in ws.grid.iter_mut().zip(seed) {
-        *g = if s { 0.0 } else { BIG };
-    }
-    // Columns, then rows.
-    for x in 0..width {
-        for y in 0..height {
-            ws.f[y] = ws.grid[y * width + x];
-        }
-        edt_1d(&ws.f[..height], &mut ws.d[..height], &mut ws.v, &mut ws.z);
-        for y in 0..height {
-            ws.grid[y * width + x] = ws.d[y];
-        }
-    }
+    column_distances(seed, width, height, &mut ws.run, &mut ws.grid);
+    // Then rows: the lower envelope of the columns' parabolas.
     for y in 0..height {
         ws.f[..width].copy_from_slice(&ws.grid[y * width..(y + 1) * width]);
         edt_1d(&ws.f[..width], &mut ws.d[..width], &mut ws.v, &mut ws.z);
@@ -256,6 +306,50 @@ mod tests {
             }
         }
         assert!(exact > w * h);
+    }
+
+    /// The two-sweep column pass gives the parabola envelope's values bit for bit (random
+    /// masks of several densities, columns without a seed, single rows and columns).
+    #[test]
+    fn the_column_sweep_equals_the_envelope() {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for (w, h, density) in [
+            (37, 23, 5),
+            (64, 48, 50),
+            (1, 17, 20),
+            (19, 1, 20),
+            (40, 30, 0),
+        ] {
+            let seed: Vec<bool> = (0..w * h).map(|_| next() % 100 < density).collect();
+            let mut run = Vec::new();
+            let mut fast = vec![0.0; w * h];
+            column_distances(&seed, w, h, &mut run, &mut fast);
+            let (mut f, mut d, mut v, mut z) = (
+                vec![0.0; h],
+                vec![0.0; h],
+                vec![0usize; h],
+                vec![0.0; h + 1],
+            );
+            for x in 0..w {
+                for y in 0..h {
+                    f[y] = if seed[y * w + x] { 0.0 } else { BIG };
+                }
+                edt_1d(&f, &mut d, &mut v, &mut z);
+                for y in 0..h {
+                    assert_eq!(
+                        fast[y * w + x].to_bits(),
+                        d[y].to_bits(),
+                        "{w}x{h} ({x}, {y})"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
