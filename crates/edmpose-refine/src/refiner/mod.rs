@@ -65,6 +65,8 @@ pub struct Refiner {
     /// The image-resolution mask `observed_mask`/`sdt` were computed from.
     last_mask: Vec<bool>,
     last_mask_size: (u32, u32),
+    /// Scratch: each render column's range of image columns in the mask's box filter.
+    box_cols: Vec<(usize, usize)>,
     /// Scratch: a render's rows as runs, for its distance field at the observed contour.
     runs: RowRuns,
     outputs: Vec<RenderOutput>,
@@ -334,6 +336,7 @@ impl Refiner {
             },
             last_mask: Vec::new(),
             last_mask_size: (0, 0),
+            box_cols: Vec::new(),
             runs: RowRuns::default(),
             outputs: (0..BATCH)
                 .map(|_| RenderOutput::new(config.width, config.height))

@@ -37,16 +37,20 @@ impl Refiner {
         self.last_mask_size = (intr.width, intr.height);
         self.zoom_key = None;
         let (w, h) = (self.config.width as usize, self.config.height as usize);
+        // Each render column's image columns, once per mask (not two divisions per pixel).
+        self.box_cols.clear();
+        self.box_cols.extend((0..w).map(|x| {
+            let x0 = x * iw / w;
+            (x0, ((x + 1) * iw / w).max(x0 + 1).min(iw))
+        }));
         for y in 0..h {
             let (y0, y1) = (y * ih / h, ((y + 1) * ih / h).max(y * ih / h + 1));
-            for x in 0..w {
-                let (x0, x1) = (x * iw / w, ((x + 1) * iw / w).max(x * iw / w + 1));
+            for (x, &(x0, x1)) in self.box_cols.iter().enumerate() {
                 let (mut on, mut all) = (0, 0);
                 for yy in y0..y1.min(ih) {
-                    for xx in x0..x1.min(iw) {
-                        on += mask[yy * iw + xx] as usize;
-                        all += 1;
-                    }
+                    let row = &mask[yy * iw..yy * iw + iw];
+                    on += row[x0..x1].iter().filter(|&&m| m).count();
+                    all += x1 - x0;
                 }
                 self.observed_mask[y * w + x] = 2 * on >= all.max(1);
             }
