@@ -221,6 +221,76 @@ impl FitWorkspace {
     }
 }
 
+/// The damping schedule every Levenberg–Marquardt loop of the project runs (the keypoint fit,
+/// the initializer's mirror fit, the refiner): `λ` times `shrink` after a step that lowered
+/// the cost, times `grow` after one that did not, kept within `[min, max]`; a loop that tries
+/// several damped steps at once (the refiner's batched trials) takes the winner's `λ` with
+/// [`Damping::set`]. The step itself is [`damped_step`].
+///
+/// ```
+/// use edmpose_geometry::keypoint_fit::Damping;
+/// let mut d = Damping::new(1e-3, 0.3, 10.0, 1e-9, 1e9);
+/// d.accepted();
+/// assert!((d.lambda - 3e-4).abs() < 1e-18);
+/// d.rejected();
+/// d.rejected();
+/// assert!((d.lambda - 3e-2).abs() < 1e-15);
+/// d.set(1e12); // clamped
+/// assert_eq!(d.lambda, 1e9);
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Damping {
+    /// The current damping.
+    pub lambda: f64,
+    shrink: f64,
+    grow: f64,
+    min: f64,
+    max: f64,
+}
+
+impl Damping {
+    /// A schedule starting at `initial`.
+    pub const fn new(initial: f64, shrink: f64, grow: f64, min: f64, max: f64) -> Self {
+        Self {
+            lambda: initial,
+            shrink,
+            grow,
+            min,
+            max,
+        }
+    }
+
+    /// A step lowered the cost: damp less.
+    pub fn accepted(&mut self) {
+        self.lambda = (self.lambda * self.shrink).max(self.min);
+    }
+
+    /// A step did not lower the cost, or the damped system had no solution: damp more.
+    pub fn rejected(&mut self) {
+        self.lambda = (self.lambda * self.grow).min(self.max);
+    }
+
+    /// The damping a winning trial step used (clamped into the bounds).
+    pub fn set(&mut self, lambda: f64) {
+        self.lambda = lambda.clamp(self.min, self.max);
+    }
+
+    /// [`damped_step`] at the current damping.
+    pub fn step(
+        &self,
+        buffer: &mut DMatrix<f64>,
+        h: &DMatrix<f64>,
+        g: &DVector<f64>,
+        floor: f64,
+        step: &mut DVector<f64>,
+    ) -> bool {
+        damped_step(buffer, h, g, self.lambda, floor, step)
+    }
+}
+
+/// The keypoint fit's schedule.
+const KEYPOINT_FIT_DAMPING: Damping = Damping::new(1e-3, 0.3, 10.0, 1e-9, 1e9);
+
 /// The damped Gauss–Newton / Levenberg–Marquardt step: `step = −(H + λ·(diag H + floor))⁻¹ g`
 /// by Cholesky, factoring in `buffer` (kept between calls: no allocation once it has `H`'s
 /// size). `false` (and `step` unspecified) when the damped matrix is not positive definite.
@@ -316,12 +386,12 @@ pub fn fit_keypoints_in(
         ws.step = DVector::zeros(cols);
     }
     let mut cost = ws.r.norm_squared();
-    let mut lambda = 1e-3;
+    let mut damping = KEYPOINT_FIT_DAMPING;
     for _ in 0..options.iterations {
         ws.h.gemm_tr(1.0, &ws.j, &ws.j, 0.0);
         ws.g.gemv_tr(1.0, &ws.j, &ws.r, 0.0);
-        if !damped_step(&mut ws.damped, &ws.h, &ws.g, lambda, 1e-6, &mut ws.step) {
-            lambda *= 10.0;
+        if !damping.step(&mut ws.damped, &ws.h, &ws.g, 1e-6, &mut ws.step) {
+            damping.rejected();
             continue;
         }
         let pose_try = apply_step_into(
@@ -349,7 +419,7 @@ pub fn fit_keypoints_in(
             ws.q.copy_from_slice(&ws.q_try);
             pose = pose_try;
             cost = c;
-            lambda = (lambda * 0.3).max(1e-9);
+            damping.accepted();
             residuals_with(
                 model,
                 data,
@@ -362,7 +432,7 @@ pub fn fit_keypoints_in(
                 Some(&mut ws.j),
             )?;
         } else {
-            lambda = (lambda * 10.0).min(1e9);
+            damping.rejected();
         }
     }
     let present = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);

@@ -20,7 +20,8 @@ pub use uncertainty::{
 use uncertainty::{UncBuffers, TWIN_TURNS};
 
 use edmpose_geometry::keypoint_fit::{
-    apply_step_into, damped_step, fit_keypoints_in, FitOptions, FitWorkspace, KeypointObservation,
+    apply_step_into, damped_step, fit_keypoints_in, Damping, FitOptions, FitWorkspace,
+    KeypointObservation,
 };
 use edmpose_geometry::{
     apply_alias_into, nearest_within_limits, wrap_into_limits, Observability, PinholeIntrinsics,
@@ -633,7 +634,9 @@ impl Refiner {
         let mut current = f0;
         objective.clear();
         objective.push(current);
-        let mut mu = 1e-2;
+        // Three damped steps per iteration, one render batch: λ/10, λ, 10λ; the winner's λ
+        // carries on, and a batch that lowers nothing damps 100× more.
+        let mut damping = Damping::new(1e-2, 1.0, 100.0, 1e-6, 1e6);
         // Where the final state's silhouette is: slot 0, or the last accepted trial's slot.
         let mut final_slot = 0;
         let free_pose = !obs.camera_known;
@@ -683,6 +686,7 @@ impl Refiner {
                 self.uncertainty_at_slot0(obs, &cam, q, &pose, w, confidence)?;
             }
             // Three damped steps, rendered in one batch.
+            let mu = damping.lambda;
             let mus = [mu * 0.1, mu, mu * 10.0];
             let mut trials = std::mem::take(&mut self.trials);
             trials.reset(n);
@@ -773,9 +777,9 @@ impl Refiner {
                         // The last step: its silhouette (slot 1 + t) is all the IoU needs.
                         final_slot = 1 + t;
                     }
-                    mu = mus[t].clamp(1e-6, 1e6);
+                    damping.set(mus[t]);
                 }
-                None => mu = (mu * 100.0).min(1e6),
+                None => damping.rejected(),
             }
             self.trials = trials;
             objective.push(current);

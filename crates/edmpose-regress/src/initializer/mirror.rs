@@ -83,7 +83,7 @@ impl Initializer {
                 .sum()
         };
         let mut cost = cost_at(data, &b.lm_q, &b.mirror_targets);
-        let mut lambda = 1e-3;
+        let mut damping = Damping::new(1e-3, 0.3, 10.0, 1e-12, f64::INFINITY);
         for _ in 0..20 {
             b.lm_h.fill(0.0);
             b.lm_g.fill(0.0);
@@ -102,14 +102,7 @@ impl Initializer {
                     }
                 }
             }
-            if !damped_step(
-                &mut b.lm_factor,
-                &b.lm_h,
-                &b.lm_g,
-                lambda,
-                1e-9,
-                &mut b.lm_step,
-            ) {
+            if !damping.step(&mut b.lm_factor, &b.lm_h, &b.lm_g, 1e-9, &mut b.lm_step) {
                 break;
             }
             b.lm_trial.copy_from_slice(&b.lm_q);
@@ -120,9 +113,9 @@ impl Initializer {
             if c < cost {
                 b.lm_q.copy_from_slice(&b.lm_trial);
                 cost = c;
-                lambda = (lambda * 0.3).max(1e-12);
+                damping.accepted();
             } else {
-                lambda *= 10.0;
+                damping.rejected();
             }
         }
         cost

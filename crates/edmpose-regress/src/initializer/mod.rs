@@ -10,7 +10,7 @@ use std::sync::Arc;
 
 use edmpose_geometry::ik_layer::ik_layer_into;
 use edmpose_geometry::keypoint_fit::{
-    damped_step, fit_keypoints_in, FitOptions, FitWorkspace, KeypointObservation,
+    fit_keypoints_in, Damping, FitOptions, FitWorkspace, KeypointObservation,
 };
 use edmpose_geometry::mds::MdsWorkspace;
 use edmpose_geometry::Observability;
