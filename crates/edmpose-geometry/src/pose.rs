@@ -147,7 +147,9 @@ pub fn refine_pnp(
     };
     let mut pose = initial;
     let mut current = cost(&pose);
-    let mut lambda = 1e-3;
+    // The project's damping schedule (uncapped growth: a rejected step damps 10× more until
+    // one lowers the cost); the 6×6 system is solved on the stack.
+    let mut damping = crate::keypoint_fit::Damping::new(1e-3, 0.3, 10.0, 1e-9, f64::INFINITY);
     for _ in 0..iterations {
         let mut h = Matrix6::<f64>::zeros();
         let mut g = Vector6::<f64>::zeros();
@@ -171,10 +173,10 @@ pub fn refine_pnp(
         for _ in 0..8 {
             let mut damped = h;
             for k in 0..6 {
-                damped[(k, k)] += lambda * (h[(k, k)] + 1e-9);
+                damped[(k, k)] += damping.lambda * (h[(k, k)] + 1e-9);
             }
             let Some(step) = damped.cholesky().map(|c| c.solve(&(-g))) else {
-                lambda *= 10.0;
+                damping.rejected();
                 continue;
             };
             let candidate = twist_exp(&step) * pose;
@@ -185,10 +187,10 @@ pub fn refine_pnp(
                 improved = step.norm() >= PNP_STEP_TOL && current - c > 1e-10 * current;
                 pose = candidate;
                 current = c;
-                lambda = (lambda * 0.3).max(1e-9);
+                damping.accepted();
                 break;
             }
-            lambda *= 10.0;
+            damping.rejected();
         }
         if !improved {
             break;
