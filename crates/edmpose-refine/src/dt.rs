@@ -60,47 +60,40 @@ fn column_distances(
     grid: &mut [f64],
 ) {
     const NONE: u32 = u32::MAX;
+    // Rows since the column's last seed, after this row.
+    let advance = |r: u32, s: bool| match (s, r) {
+        (true, _) => 0,
+        (false, NONE) => NONE,
+        (false, r) => r + 1,
+    };
+    let squared = |r: u32| {
+        if r == NONE {
+            BIG
+        } else {
+            f64::from(r) * f64::from(r)
+        }
+    };
     run.clear();
     run.resize(width, NONE);
     for y in 0..height {
-        let row = &seed[y * width..(y + 1) * width];
-        for ((r, &s), g) in run
-            .iter_mut()
-            .zip(row)
-            .zip(&mut grid[y * width..(y + 1) * width])
-        {
-            *r = if s {
-                0
-            } else if *r == NONE {
-                NONE
-            } else {
-                *r + 1
-            };
-            *g = if *r == NONE {
-                BIG
-            } else {
-                f64::from(*r) * f64::from(*r)
-            };
+        let (row, out) = (
+            &seed[y * width..(y + 1) * width],
+            &mut grid[y * width..(y + 1) * width],
+        );
+        for ((r, &s), g) in run.iter_mut().zip(row).zip(out) {
+            *r = advance(*r, s);
+            *g = squared(*r);
         }
     }
     run.fill(NONE);
     for y in (0..height).rev() {
-        let row = &seed[y * width..(y + 1) * width];
-        for ((r, &s), g) in run
-            .iter_mut()
-            .zip(row)
-            .zip(&mut grid[y * width..(y + 1) * width])
-        {
-            *r = if s {
-                0
-            } else if *r == NONE {
-                NONE
-            } else {
-                *r + 1
-            };
-            if *r != NONE {
-                *g = g.min(f64::from(*r) * f64::from(*r));
-            }
+        let (row, out) = (
+            &seed[y * width..(y + 1) * width],
+            &mut grid[y * width..(y + 1) * width],
+        );
+        for ((r, &s), g) in run.iter_mut().zip(row).zip(out) {
+            *r = advance(*r, s);
+            *g = g.min(squared(*r));
         }
     }
 }
