@@ -1,10 +1,9 @@
 #!/usr/bin/env bash
-# The test command (README, .ci/run): the Rust workspace in release mode (unit, integration
-# and doc tests), then the Python package built from ./python into a fresh virtual
-# environment and its pytest suite.
+# The Python half of the test command (README, .ci/run), after `cargo test --release
+# --workspace` (which builds the CLI the suite compares against): the package built from
+# ./python into a fresh virtual environment, then its pytest suite.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo test --release --workspace
 venv=target/pytest-venv
 rm -rf "$venv"
 python3 -m venv "$venv"
