@@ -463,12 +463,9 @@ pub enum SolverArg {
 }
 
 impl SolverArg {
-    /// The name on the command line (`gn`, `fd`), as the outputs print it.
+    /// The name on the command line (`gn`, `fd`), as the outputs print it: the library's.
     pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Gn => "gn",
-            Self::Fd => "fd",
-        }
+        edmpose::refine::Solver::from(self).as_str()
     }
 }
 

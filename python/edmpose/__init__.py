@@ -174,7 +174,7 @@ class Estimator:
             A dict with the fields of ``edmpose estimate --json`` (numpy 4×4
             ``camera_from_base``).
         """
-        return self._call(self._core.estimate, keypoints, intrinsics, mask, camera_from_base, image_size)
+        return self._call(False, keypoints, intrinsics, mask, camera_from_base, image_size)
 
     def track(
         self,
@@ -190,7 +190,7 @@ class Estimator:
         frame whose fit is lost is re-initialized (``source`` says which happened). Same
         arguments and result as ``estimate``.
         """
-        return self._call(self._core.track, keypoints, intrinsics, mask, camera_from_base, image_size)
+        return self._call(True, keypoints, intrinsics, mask, camera_from_base, image_size)
 
     def reset(self) -> None:
         """Forget the tracked state: the next ``track`` starts from the initializer."""
@@ -219,14 +219,10 @@ class Estimator:
             raise ValueError(f"keypoints must be a (K, 2) float array: {e}") from None
         if k.ndim != 2 or k.shape[1] != 2:
             raise ValueError(f"keypoints must have shape (K, 2), got {k.shape}")
-        if k.shape[0] != len(names):
-            raise ValueError(
-                f"{k.shape[0]} keypoints given, the robot's keypoint map has {len(names)} "
-                f"({', '.join(names)})"
-            )
+        # The count against the keypoint map is the library's check (its message).
         return np.ascontiguousarray(k)
 
-    def _call(self, fn, keypoints, intrinsics, mask, camera_from_base, image_size):
+    def _call(self, track, keypoints, intrinsics, mask, camera_from_base, image_size):
         kp = self._keypoint_array(keypoints)
         fx, fy, cx, cy = _intrinsics(intrinsics)
         m = None
@@ -261,7 +257,7 @@ class Estimator:
             pose = np.ascontiguousarray(np.asarray(camera_from_base, dtype=np.float64))
             if pose.shape != (4, 4):
                 raise ValueError(f"camera_from_base must be 4×4, got shape {pose.shape}")
-        text = fn(kp, (fx, fy, cx, cy), (w, h), m, pose)
+        text = self._core.estimate(kp, (fx, fy, cx, cy), (w, h), m, pose, track)
         return _result(text)
 
 

@@ -23,14 +23,7 @@ class Estimator:
         image_size: Tuple[int, int],
         mask: Optional[npt.NDArray[np.bool_]] = None,
         camera_from_base: Optional[npt.NDArray[np.float64]] = None,
-    ) -> str: ...
-    def track(
-        self,
-        keypoints: npt.NDArray[np.float64],
-        intrinsics: Tuple[float, float, float, float],
-        image_size: Tuple[int, int],
-        mask: Optional[npt.NDArray[np.bool_]] = None,
-        camera_from_base: Optional[npt.NDArray[np.float64]] = None,
+        track: bool = False,
     ) -> str: ...
     def reset(self) -> None: ...
     @property

@@ -158,7 +158,7 @@ impl Evidence {
     }
 }
 
-/// A rigid 4×4 (rotation orthonormal with determinant 1, last row `0 0 0 1`, finite).
+/// A rigid 4×4 (the pose files' check: finite, last row `0 0 0 1`, a rotation).
 fn pose_from(m: &numpy::ndarray::ArrayView2<'_, f64>) -> PyResult<Isometry3<f64>> {
     if m.shape() != [4, 4] {
         return Err(PyValueError::new_err(format!(
@@ -166,28 +166,11 @@ fn pose_from(m: &numpy::ndarray::ArrayView2<'_, f64>) -> PyResult<Isometry3<f64>
             m.shape()
         )));
     }
-    let mut rows = [[0.0; 4]; 4];
-    for (i, row) in rows.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = m[(i, j)];
-        }
+    let m = nalgebra::Matrix4::from_fn(|i, j| m[(i, j)]);
+    match edmpose::dataset::rigid_problem(&m) {
+        Some(problem) => Err(PyValueError::new_err(format!("camera_from_base {problem}"))),
+        None => Ok(isometry_from_matrix(&m)),
     }
-    if rows.iter().flatten().any(|v| !v.is_finite()) {
-        return Err(PyValueError::new_err(
-            "camera_from_base has a non-finite entry",
-        ));
-    }
-    let r = nalgebra::Matrix3::from_fn(|i, j| rows[i][j]);
-    let orthonormal = (r.transpose() * r - nalgebra::Matrix3::identity()).norm() < 1e-6;
-    if !orthonormal || r.determinant() < 0.0 || rows[3] != [0.0, 0.0, 0.0, 1.0] {
-        return Err(PyValueError::new_err(
-            "camera_from_base is not a rigid transform (rotation orthonormal with determinant \
-             +1, last row 0 0 0 1)",
-        ));
-    }
-    Ok(isometry_from_matrix(&nalgebra::Matrix4::from_fn(|i, j| {
-        rows[i][j]
-    })))
 }
 
 /// The record of `est` as JSON text, its total time the estimator's own.
@@ -236,8 +219,11 @@ impl CoreEstimator {
         })
     }
 
-    /// One estimate from the initializer (forgets the tracked state). JSON text.
-    #[pyo3(signature = (keypoints, intrinsics, image_size, mask=None, camera_from_base=None))]
+    /// One estimate, as JSON text: from the initializer (forgetting the tracked state), or
+    /// with `track` warm-started from the previous call's estimate (from the initializer when
+    /// there is none).
+    #[pyo3(signature = (keypoints, intrinsics, image_size, mask=None, camera_from_base=None, track=false))]
+    #[allow(clippy::too_many_arguments)]
     fn estimate(
         &self,
         py: Python<'_>,
@@ -246,25 +232,10 @@ impl CoreEstimator {
         image_size: (u32, u32),
         mask: Option<PyReadonlyArray2<'_, bool>>,
         camera_from_base: Option<PyReadonlyArray2<'_, f64>>,
+        track: bool,
     ) -> PyResult<String> {
         let evidence = Evidence::read(keypoints, intrinsics, image_size, mask, camera_from_base)?;
-        self.run(py, evidence, false)
-    }
-
-    /// The next frame, warm-started from the previous call's estimate (an estimate from the
-    /// initializer when there is none). JSON text.
-    #[pyo3(signature = (keypoints, intrinsics, image_size, mask=None, camera_from_base=None))]
-    fn track(
-        &self,
-        py: Python<'_>,
-        keypoints: PyReadonlyArray2<'_, f64>,
-        intrinsics: [f64; 4],
-        image_size: (u32, u32),
-        mask: Option<PyReadonlyArray2<'_, bool>>,
-        camera_from_base: Option<PyReadonlyArray2<'_, f64>>,
-    ) -> PyResult<String> {
-        let evidence = Evidence::read(keypoints, intrinsics, image_size, mask, camera_from_base)?;
-        self.run(py, evidence, true)
+        self.run(py, evidence, track)
     }
 
     /// Forget the tracked state: the next `track` starts from the initializer.

@@ -157,29 +157,6 @@ pub fn estimate(robot: &Robot, args: &InitArgs, req: EstimateRequest) -> Result<
     Ok(())
 }
 
-/// The estimate's 1σ's as the JSON's `uncertainty_deg` (chain joints and revolute held
-/// joints, degrees) and `uncertainty_mm` (prismatic held joints, millimetres).
-pub fn uncertainty_maps(
-    robot: &Robot,
-    est: &edmpose::Estimate,
-) -> (
-    serde_json::Map<String, serde_json::Value>,
-    serde_json::Map<String, serde_json::Value>,
-) {
-    let (mut deg, mut mm) = (serde_json::Map::new(), serde_json::Map::new());
-    for (j, s) in robot.model.joints().iter().zip(&est.joint_sigma) {
-        deg.insert(j.name.clone(), serde_json::json!(s.to_degrees()));
-    }
-    for (h, s) in robot.model.held_joints().iter().zip(&est.held_sigma) {
-        if h.prismatic {
-            mm.insert(h.name.clone(), serde_json::json!(s * 1000.0));
-        } else {
-            deg.insert(h.name.clone(), serde_json::json!(s.to_degrees()));
-        }
-    }
-    (deg, mm)
-}
-
 /// Render the estimate at the image's full resolution (full meshes) and draw its outline
 /// (links an unobserved joint moves in orange), the observed keypoints and the estimate's
 /// keypoints over the frame's RGB image.

@@ -207,24 +207,30 @@ fn matrix4(
             m[(i, j)] = r[j];
         }
     }
+    match rigid_problem(&m) {
+        Some(problem) => Err(DatasetError::invalid(path, field, problem)),
+        None => Ok(m),
+    }
+}
+
+/// What keeps a 4×4 from being a rigid transform (a pose such as `camera_from_base`), if
+/// anything: a non-finite entry, a last row other than `0 0 0 1`, or a rotation part that
+/// is not orthonormal with determinant +1 (to 1e-4). Shared by the pose files' parser and
+/// the callers that take a pose as numbers (the Python package).
+pub fn rigid_problem(m: &Matrix4<f64>) -> Option<&'static str> {
+    if m.iter().any(|v| !v.is_finite()) {
+        return Some("has a non-finite entry");
+    }
     let bottom = [m[(3, 0)], m[(3, 1)], m[(3, 2)], m[(3, 3)]];
     if bottom != [0.0, 0.0, 0.0, 1.0] {
-        return Err(DatasetError::invalid(
-            path,
-            field,
-            "last row must be [0, 0, 0, 1]",
-        ));
+        return Some("is not a rigid transform: its last row must be [0, 0, 0, 1]");
     }
     let r = m.fixed_view::<3, 3>(0, 0);
     let orth = (r.transpose() * r - nalgebra::Matrix3::identity()).norm();
     if orth > 1e-4 || r.determinant() < 0.0 {
-        return Err(DatasetError::invalid(
-            path,
-            field,
-            "rotation part is not a rotation matrix",
-        ));
+        return Some("is not a rigid transform: its rotation part is not a rotation matrix");
     }
-    Ok(m)
+    None
 }
 
 /// Read a DREAM frame JSON.

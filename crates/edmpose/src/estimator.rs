@@ -266,6 +266,7 @@ impl Estimate {
     /// let est = estimator.estimate(&obs)?;
     /// assert_eq!(est.joint("panda_joint4"), Some(est.joints[3]));
     /// assert_eq!(est.joint("no_such_joint"), None);
+    /// assert_eq!(est.joint_sigma_of("panda_joint4"), Some(est.joint_sigma[3]));
     /// # Ok::<(), edmpose::Error>(())
     /// ```
     pub fn joint(&self, name: &str) -> Option<f64> {
@@ -977,16 +978,8 @@ impl Estimator {
                     k.height
                 )));
             }
-            let robot = mask.iter().filter(|&&m| m).count();
-            if robot == 0 || robot == pixels {
-                return Err(Error::Input(format!(
-                    "mask {}",
-                    if robot == 0 {
-                        "is empty (no robot pixel)"
-                    } else {
-                        "is all robot (no background pixel)"
-                    }
-                )));
+            if let Some(problem) = crate::frame::mask_problem(mask) {
+                return Err(Error::Input(format!("mask {problem}")));
             }
         }
         if let Some(c) = obs.camera_from_base {

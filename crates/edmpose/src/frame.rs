@@ -54,18 +54,27 @@ pub fn read_mask(path: &Path, intrinsics: &PinholeIntrinsics) -> Result<Vec<bool
         });
     }
     let mask: Vec<bool> = img.pixels().map(|p| p.0[0] != 0).collect();
-    let robot = mask.iter().filter(|&&m| m).count();
-    if robot == 0 || robot == mask.len() {
+    if let Some(problem) = mask_problem(&mask) {
         return Err(Error::DegenerateMask {
             path: path.to_path_buf(),
-            problem: if robot == 0 {
-                "is empty (no robot pixel)"
-            } else {
-                "is all robot (no background pixel)"
-            },
+            problem,
         });
     }
     Ok(mask)
+}
+
+/// What makes a robot mask unusable, if anything: `is empty (no robot pixel)` or `is all
+/// robot (no background pixel)`. Checked for mask files ([`read_mask`]) and for the masks a
+/// caller hands the [`crate::Estimator`].
+pub fn mask_problem(mask: &[bool]) -> Option<&'static str> {
+    let robot = mask.iter().filter(|&&m| m).count();
+    if robot == 0 {
+        Some("is empty (no robot pixel)")
+    } else if robot == mask.len() {
+        Some("is all robot (no background pixel)")
+    } else {
+        None
+    }
 }
 
 /// Pinhole intrinsics from a DREAM camera-settings file's values.
