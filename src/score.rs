@@ -22,6 +22,9 @@ pub struct FrameScore {
     /// revolute joints, where the frame lists the true value.
     pub held_error: Vec<Option<f64>>,
     pub ms: f64,
+    /// Milliseconds by stage: the initializer, then each refinement stage that cost time
+    /// ([`edmpose::refine::Stage`] order).
+    pub stage_ms: Vec<(&'static str, f64)>,
     /// The estimate's 1σ per joint, degrees, and whether it reported the joint observed.
     pub sigma_deg: Vec<f64>,
     pub observed: Vec<bool>,
@@ -112,6 +115,9 @@ pub fn score_frame(
         add_mm,
         held_error,
         ms,
+        stage_ms: std::iter::once(("initializer", estimate.timing.initializer_ms))
+            .chain(estimate.stages.iter().map(|(s, c)| (s.name(), c.ms)))
+            .collect(),
         sigma_deg: estimate
             .joint_sigma
             .iter()
@@ -148,6 +154,10 @@ pub struct ResultRow {
     pub held_joint_mae: serde_json::Map<String, serde_json::Value>,
     #[serde(deserialize_with = "edmpose::record::f64_or_nan")]
     pub ms_per_frame: f64,
+    /// Mean milliseconds per frame by stage (`initializer`, then the refinement's stages
+    /// that ran: `starts`, `prepare`, `gauge`, …, `confidence`).
+    #[serde(default)]
+    pub ms_per_stage: serde_json::Map<String, serde_json::Value>,
     /// Per joint: the fraction of frames whose error is within twice the reported σ (a
     /// calibrated σ gives about 0.95).
     pub calibration: serde_json::Map<String, serde_json::Value>,
@@ -250,5 +260,17 @@ pub fn aggregate(robot: &Robot, iterations: usize, scores: &[FrameScore]) -> Res
         add_mm: scores.iter().map(|s| s.add_mm).sum::<f64>() / n,
         held_joint_mae,
         ms_per_frame: scores.iter().map(|s| s.ms).sum::<f64>() / n,
+        ms_per_stage: {
+            let mut m = serde_json::Map::new();
+            if let Some(first) = scores.first() {
+                for (k, (name, _)) in first.stage_ms.iter().enumerate() {
+                    let mean = scores.iter().map(|s| s.stage_ms[k].1).sum::<f64>() / n;
+                    if mean > 0.0 {
+                        m.insert(name.to_string(), serde_json::json!(mean));
+                    }
+                }
+            }
+            m
+        },
     }
 }

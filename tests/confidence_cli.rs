@@ -193,6 +193,18 @@ fn eval_reports_calibration_and_plots_it() {
     assert!(cal
         .values()
         .all(|v| (0.0..=1.0).contains(&v.as_f64().unwrap())));
+    // The milliseconds by stage: the initializer and the refinement's stages, which add up
+    // to the frame's milliseconds (less the report's assembly).
+    let stages = row["ms_per_stage"].as_object().unwrap();
+    for k in ["initializer", "prepare", "tip", "steps", "confidence"] {
+        assert!(stages.contains_key(k), "no {k} in {stages:?}");
+    }
+    let total: f64 = stages.values().map(|v| v.as_f64().unwrap()).sum();
+    let ms = row["ms_per_frame"].as_f64().unwrap();
+    assert!(
+        total <= ms && total >= 0.9 * ms,
+        "stages {total} of {ms} ms"
+    );
     let f = row["observed_fraction"].as_f64().unwrap();
     assert!(f > 0.5 && f <= 1.0, "observed fraction {f}");
     assert!(row.get("mae_deg_unobserved").is_some());

@@ -435,6 +435,30 @@ fn estimates_stay_within_their_render_budget() {
                 "{name} {extra:?}: {partial} layered renders"
             );
             assert!(images < full + partial, "{name}: {images} images");
+            // Every render is charged to a stage, and the stages account for the
+            // refinement's time (they are timed back to back; the rest is the report's
+            // assembly).
+            let stages = json["stages"].as_object().expect("stages");
+            let sum = |k: &str| stages.values().map(|s| s[k].as_u64().unwrap()).sum::<u64>();
+            assert_eq!(
+                (sum("full"), sum("partial")),
+                (full, partial),
+                "{name} {extra:?}: {stages:?}"
+            );
+            let ms: f64 = stages.values().map(|s| s["ms"].as_f64().unwrap()).sum();
+            let refine_ms = json["timing_ms"]["refine"].as_f64().unwrap();
+            assert!(
+                ms <= refine_ms && ms >= 0.9 * refine_ms,
+                "{name} {extra:?}: stages {ms} ms of {refine_ms} ms"
+            );
+            // The hand's searches ran, and the gauge only with an unknown camera.
+            for s in ["prepare", "held", "tip", "steps", "confidence"] {
+                assert!(
+                    stages.contains_key(s),
+                    "{name} {extra:?}: no {s} in {stages:?}"
+                );
+            }
+            assert_eq!(stages.contains_key("gauge"), extra.is_empty());
         }
     }
     // Without refinement nothing is rendered, and the key is absent.
@@ -447,6 +471,7 @@ fn estimates_stay_within_their_render_budget() {
         "--json",
     ]);
     assert!(json.get("renders").is_none());
+    assert!(json.get("stages").is_none());
 }
 
 /// `eval --jobs` spreads frames over workers (one estimator each) without changing a result.
@@ -479,6 +504,7 @@ fn eval_in_parallel_gives_the_same_results() {
             serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
         for r in v["datasets"][0]["results"].as_array_mut().unwrap() {
             r["ms_per_frame"] = serde_json::Value::Null;
+            r["ms_per_stage"] = serde_json::Value::Null;
         }
         v
     };

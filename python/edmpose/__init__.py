@@ -15,7 +15,7 @@ The result is a dict with the fields of ``edmpose estimate --json`` (see the pro
 "CLI"): ``joints`` and ``held_joints`` by name, ``camera_from_base`` as a 4×4 array,
 ``observed_joints``, ``uncertainty_deg``, ``uncertainty_mm``, ``ambiguities``,
 ``camera_uncertainty`` (unknown camera), ``iterations``, ``objective``, ``iou``, ``renders``,
-``timing_ms`` and ``source``.
+``stages`` (milliseconds and renders per refinement stage), ``timing_ms`` and ``source``.
 
 Errors: bad input raises ``ValueError`` with a message naming it; the environment (no usable
 GPU with ``renderer="gpu"``) and internal failures raise ``RuntimeError``.

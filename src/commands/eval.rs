@@ -326,6 +326,14 @@ pub fn print_table(
             r.ms_per_frame
         );
     }
+    for r in rows.iter().filter(|r| r.ms_per_stage.len() > 1) {
+        let parts: Vec<String> = r
+            .ms_per_stage
+            .iter()
+            .map(|(k, v)| format!("{k} {:.1}", v.as_f64().unwrap_or(f64::NAN)))
+            .collect();
+        println!("{:>5}  ms by stage: {}", r.iterations, parts.join(", "));
+    }
     println!("(fraction of frames within 2σ per joint; the confidence's summary)");
     for r in rows {
         print!("{:>5}", r.iterations);

@@ -25,6 +25,6 @@ mod refiner;
 
 pub use refiner::{
     uniform_sigma, Ambiguity, Confidence, KeypointConfidence, NoiseModel, RefineConfig,
-    RefineError, RefineEvidence, RefineReport, Refiner, RenderCount, Solver, AMBIGUOUS_SIGMAS,
-    KEYPOINT_NOISE_FLOOR_PX, MAX_NEIGHBOUR_CORRELATION,
+    RefineError, RefineEvidence, RefineReport, Refiner, RenderCount, Solver, Stage, StageCost,
+    StageProfile, AMBIGUOUS_SIGMAS, KEYPOINT_NOISE_FLOOR_PX, MAX_NEIGHBOUR_CORRELATION,
 };

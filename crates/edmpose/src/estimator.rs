@@ -11,6 +11,7 @@ use edmpose_geometry::pose::solve_pnp;
 use edmpose_geometry::PinholeIntrinsics;
 use edmpose_refine::{
     Ambiguity, Confidence, KeypointConfidence, RefineConfig, RefineReport, Refiner, RenderCount,
+    Stage, StageProfile,
 };
 use edmpose_regress::{InitialEstimate, Initializer, InitializerConfig, KeypointInput};
 use edmpose_render::Hypothesis;
@@ -246,6 +247,9 @@ pub struct Estimate {
     /// What the refinement rendered (zero without one): the cost of this estimate in renders
     /// and pixels.
     pub renders: RenderCount,
+    /// The refinement's time and renders stage by stage (zero without one): where
+    /// [`Self::renders`] and the refinement's milliseconds went.
+    pub stages: StageProfile,
     /// The chain joints' names (shared with the estimator, not copied per estimate): see
     /// [`Self::joint`].
     pub joint_names: Arc<[String]>,
@@ -306,6 +310,7 @@ impl Default for Estimate {
             joint_velocity: Vec::new(),
             timing: Timing::default(),
             renders: RenderCount::default(),
+            stages: StageProfile::default(),
             joint_names: Arc::from(Vec::new()),
         }
     }
@@ -638,6 +643,7 @@ impl Estimator {
             refine_ms: 0.0,
         };
         est.renders = RenderCount::default();
+        est.stages.clear();
         if iterations > 0 {
             self.refine_start(obs, start, iterations, est)?;
         } else {
@@ -718,6 +724,7 @@ impl Estimator {
             }
         };
         let mut chosen = 0;
+        let starts_at = Instant::now();
         if obs.mask.is_some() && !alternatives.is_empty() {
             refiner.score_starts(&robs, 1 + alternatives.len(), hypothesis, &mut self.scores)?;
             let scores = &self.scores;
@@ -731,6 +738,8 @@ impl Estimator {
                 chosen = best;
             }
         }
+        let starts_ms = starts_at.elapsed().as_secs_f64() * 1e3;
+        let starts_renders = refiner.render_count();
         let h0 = hypothesis(chosen);
         refiner.refine_held_into(
             &robs,
@@ -743,6 +752,8 @@ impl Estimator {
         est.timing.refine_ms = t.elapsed().as_secs_f64() * 1e3;
         est.renders = refiner.render_count();
         let report = &self.report;
+        est.stages = report.stages;
+        est.stages.charge(Stage::Starts, starts_ms, starts_renders);
         est.joints.clear();
         est.joints.extend_from_slice(&report.joints);
         est.held.clear();
@@ -813,6 +824,7 @@ impl Estimator {
         )?;
         let refine_ms = t.elapsed().as_secs_f64() * 1e3;
         let local_renders = refiner.render_count();
+        let local_stages = self.report.stages;
         let report = &self.report;
         let keypoint_rms_px = keypoint_rms(
             &self.robot,
@@ -834,6 +846,7 @@ impl Estimator {
                 state.renders.full += local_renders.full;
                 state.renders.partial += local_renders.partial;
                 state.renders.pixels += local_renders.pixels;
+                state.stages.add(&local_stages);
             }
             self.fresh = fresh;
             return result;
@@ -909,6 +922,7 @@ impl Estimator {
             refine_ms,
         };
         state.renders = local_renders;
+        state.stages = local_stages;
         Ok(())
     }
 

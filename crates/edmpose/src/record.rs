@@ -42,6 +42,11 @@ pub struct EstimateRecord {
     /// What the refinement rendered (with iterations).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub renders: Option<RenderRecord>,
+    /// Where the refinement's time and renders went, per stage that ran (with iterations):
+    /// `starts`, `prepare`, `gauge`, `singular`, `multi_start`, `held`, `tip`, `steps`,
+    /// `native_twins`, `confidence`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stages: Option<IndexMap<String, StageRecord>>,
     /// The renderer's adapter (with iterations).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub renderer: Option<String>,
@@ -100,6 +105,17 @@ pub struct RenderRecord {
     pub partial: usize,
     /// Pixels those renders could touch.
     pub pixels: u64,
+}
+
+/// One refinement stage's cost.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StageRecord {
+    /// Wall time, milliseconds.
+    pub ms: f64,
+    /// Renders of every link.
+    pub full: usize,
+    /// Layered renders.
+    pub partial: usize,
 }
 
 /// Mask IoU before and after.
@@ -207,6 +223,22 @@ impl EstimateRecord {
                 full: est.renders.full,
                 partial: est.renders.partial,
                 pixels: est.renders.pixels,
+            }),
+            stages: refined.then(|| {
+                est.stages
+                    .iter()
+                    .filter(|(_, c)| c.ms > 0.0 || c.renders.full + c.renders.partial > 0)
+                    .map(|(s, c)| {
+                        (
+                            s.name().to_string(),
+                            StageRecord {
+                                ms: c.ms,
+                                full: c.renders.full,
+                                partial: c.renders.partial,
+                            },
+                        )
+                    })
+                    .collect()
             }),
             renderer: if refined { estimator.adapter() } else { None },
             objective: refined.then(|| est.objective.clone()),

@@ -172,6 +172,126 @@ pub struct RefineReport {
     pub used_mask: bool,
     /// How sure the refinement is of it (empty without a mask).
     pub confidence: Confidence,
+    /// Where its time and renders went, stage by stage.
+    pub stages: StageProfile,
+}
+
+/// A stage of a refinement, in the order they run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    /// The initializer's alternative starts scored by their silhouettes (the estimator's).
+    Starts,
+    /// The observed mask resampled, its distance field, the start's full render.
+    Prepare,
+    /// The joint-1 gauge's sweep and fine pass (unknown camera).
+    Gauge,
+    /// The singular splits' sweep.
+    Singular,
+    /// The unobserved joints' and aliases' multi-start.
+    MultiStart,
+    /// The held joints (finger opening).
+    Held,
+    /// The tip joint's turn in its zoomed view.
+    Tip,
+    /// The Levenberg–Marquardt steps: linearisations and their trial renders.
+    Steps,
+    /// The twins decided at the image's own resolution.
+    NativeTwins,
+    /// The final render, the σ's and the competitors.
+    Confidence,
+}
+
+impl Stage {
+    /// Every stage, in order.
+    pub const ALL: [Stage; 10] = [
+        Stage::Starts,
+        Stage::Prepare,
+        Stage::Gauge,
+        Stage::Singular,
+        Stage::MultiStart,
+        Stage::Held,
+        Stage::Tip,
+        Stage::Steps,
+        Stage::NativeTwins,
+        Stage::Confidence,
+    ];
+
+    /// Its name in reports (`snake_case`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Starts => "starts",
+            Stage::Prepare => "prepare",
+            Stage::Gauge => "gauge",
+            Stage::Singular => "singular",
+            Stage::MultiStart => "multi_start",
+            Stage::Held => "held",
+            Stage::Tip => "tip",
+            Stage::Steps => "steps",
+            Stage::NativeTwins => "native_twins",
+            Stage::Confidence => "confidence",
+        }
+    }
+}
+
+/// What one stage cost: wall time and renders.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageCost {
+    /// Milliseconds of wall time.
+    pub ms: f64,
+    /// The renders it made.
+    pub renders: RenderCount,
+}
+
+/// Where a refinement's time and renders went: one [`StageCost`] per [`Stage`] (zero for
+/// the stages that did not run).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageProfile {
+    costs: [StageCost; Stage::ALL.len()],
+}
+
+impl StageProfile {
+    /// The cost of `stage`.
+    pub fn get(&self, stage: Stage) -> StageCost {
+        self.costs[stage as usize]
+    }
+
+    /// Every stage with its cost, in order.
+    pub fn iter(&self) -> impl Iterator<Item = (Stage, StageCost)> + '_ {
+        Stage::ALL.iter().map(|&s| (s, self.costs[s as usize]))
+    }
+
+    /// Add `ms` and `renders` to `stage`.
+    pub fn charge(&mut self, stage: Stage, ms: f64, renders: RenderCount) {
+        let c = &mut self.costs[stage as usize];
+        c.ms += ms;
+        c.renders.full += renders.full;
+        c.renders.partial += renders.partial;
+        c.renders.pixels += renders.pixels;
+    }
+
+    /// Add every stage of `other`.
+    pub fn add(&mut self, other: &StageProfile) {
+        for (stage, c) in other.iter() {
+            self.charge(stage, c.ms, c.renders);
+        }
+    }
+
+    /// The total over every stage.
+    pub fn total(&self) -> StageCost {
+        let mut t = StageCost::default();
+        for (_, c) in self.iter() {
+            t.ms += c.ms;
+            t.renders.full += c.renders.full;
+            t.renders.partial += c.renders.partial;
+            t.renders.pixels += c.renders.pixels;
+        }
+        t
+    }
+
+    /// Back to zero.
+    pub fn clear(&mut self) {
+        *self = Self::default();
+    }
 }
 
 /// How sure a refinement is of its result.
@@ -203,6 +323,7 @@ impl Default for RefineReport {
             iou_final: f64::NAN,
             used_mask: false,
             confidence: Confidence::default(),
+            stages: StageProfile::default(),
         }
     }
 }

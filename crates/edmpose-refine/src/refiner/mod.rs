@@ -10,7 +10,10 @@ mod uncertainty;
 mod view;
 
 use config::*;
-pub use config::{Confidence, RefineConfig, RefineError, RefineEvidence, RefineReport, Solver};
+pub use config::{
+    Confidence, RefineConfig, RefineError, RefineEvidence, RefineReport, Solver, Stage, StageCost,
+    StageProfile,
+};
 pub use render::RenderCount;
 use render::*;
 pub use uncertainty::{
@@ -610,14 +613,18 @@ impl Refiner {
     ) -> Result<(), RefineError> {
         report.held.clear();
         report.held.extend_from_slice(&self.held);
+        report.stages.clear();
         let Some(mask) = obs.mask else {
             return self.keypoints_only(obs, q0, pose0, iterations, report);
         };
+        let mut meter = Meter::start(&self.renderer);
+        let mut stages = StageProfile::default();
         let Start {
             cam,
             w,
             objective: f0,
         } = self.begin(obs, mask, q0, pose0)?;
+        meter.charge(&self.renderer, &mut stages, Stage::Prepare);
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
         let iou_initial = self.iou(0);
         self.twin_counts.clear();
@@ -659,20 +666,26 @@ impl Refiner {
             if it == restart_at && !obs.camera_known && !self.gauges.is_empty() {
                 self.gauge_sweep(obs, &cam, q, &mut pose, w, &mut current)?;
                 self.gauge_fine(obs, mask, q, &mut pose, w, &mut current)?;
+                meter.charge(&self.renderer, &mut stages, Stage::Gauge);
             }
             if it == restart_at {
                 self.singular_sweep(obs, &cam, q, &pose, w, &mut current)?;
+                meter.charge(&self.renderer, &mut stages, Stage::Singular);
                 self.multi_start(obs, &cam, q, &mut pose, w, &mut current)?;
+                meter.charge(&self.renderer, &mut stages, Stage::MultiStart);
             }
             if it == tip_at {
                 // The hand's turn is judged with the fingers as open as they look, and the
                 // opening again with the hand turned right.
                 self.held_search(obs, mask, q, &pose, w, &mut current)?;
+                meter.charge(&self.renderer, &mut stages, Stage::Held);
                 let turned = current;
                 self.tip_search(obs, mask, q, &pose, w, &mut current)?;
+                meter.charge(&self.renderer, &mut stages, Stage::Tip);
                 // Again only if the hand turned (else the same view scores the same fingers).
                 if current != turned {
                     self.held_search(obs, mask, q, &pose, w, &mut current)?;
+                    meter.charge(&self.renderer, &mut stages, Stage::Held);
                 }
             }
             // Linearise at the current render (slot 0).
@@ -783,6 +796,7 @@ impl Refiner {
             }
             self.trials = trials;
             objective.push(current);
+            meter.charge(&self.renderer, &mut stages, Stage::Steps);
         }
         if global {
             // The unobserved joints' twins decided at the image's own resolution; then the
@@ -790,6 +804,7 @@ impl Refiner {
             // competitors.
             if iterations > 0 && self.config.native_twins {
                 self.native_twin_choice(obs, mask, q, &pose, false)?;
+                meter.charge(&self.renderer, &mut stages, Stage::NativeTwins);
             }
             let chosen = [Hypothesis::new(q, pose).with_held(&self.held)];
             self.renderer.render_checked(
@@ -802,6 +817,7 @@ impl Refiner {
             report.iou_final = self.iou(0);
             self.uncertainty_at_slot0(obs, &cam, q, &pose, w, confidence)?;
             self.competitors(obs, &cam, q, &pose, 0, true, confidence)?;
+            meter.charge(&self.renderer, &mut stages, Stage::Confidence);
         } else {
             if iterations == 0 {
                 self.uncertainty_at_slot0(obs, &cam, q, &pose, w, confidence)?;
@@ -812,6 +828,7 @@ impl Refiner {
             // they are checked when the estimate is (re)acquired); a twin within the noise
             // is decided again at the image's resolution.
             self.competitors(obs, &cam, q, &pose, final_slot, false, confidence)?;
+            meter.charge(&self.renderer, &mut stages, Stage::Confidence);
             let tip_joint = n - 1;
             let twin_open = confidence
                 .ambiguities
@@ -822,8 +839,10 @@ impl Refiner {
                 // frames; `q` stays), then the twins' gaps again from that evidence.
                 self.native_twin_choice(obs, mask, q, &pose, true)?;
                 self.select_ambiguities(q, confidence);
+                meter.charge(&self.renderer, &mut stages, Stage::NativeTwins);
             }
         }
+        report.stages = stages;
         report.held.clear();
         report.held.extend_from_slice(&self.held);
         report.camera_from_base = pose;
@@ -926,5 +945,31 @@ impl Refiner {
         report.iou_final = f64::NAN;
         report.used_mask = false;
         Ok(())
+    }
+}
+
+/// Charges a refinement's stages with the time and renders since its last charge.
+struct Meter {
+    at: std::time::Instant,
+    renders: RenderCount,
+}
+
+impl Meter {
+    fn start(renderer: &CountingRenderer) -> Self {
+        Self {
+            at: std::time::Instant::now(),
+            renders: renderer.count(),
+        }
+    }
+
+    fn charge(&mut self, renderer: &CountingRenderer, stages: &mut StageProfile, stage: Stage) {
+        let (now, renders) = (std::time::Instant::now(), renderer.count());
+        stages.charge(
+            stage,
+            (now - self.at).as_secs_f64() * 1e3,
+            renders.since(self.renders),
+        );
+        self.at = now;
+        self.renders = renders;
     }
 }

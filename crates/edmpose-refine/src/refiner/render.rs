@@ -15,6 +15,17 @@ pub struct RenderCount {
     pub pixels: u64,
 }
 
+impl RenderCount {
+    /// The renders made between `earlier` and `self` (two readings of one counter).
+    pub fn since(self, earlier: RenderCount) -> RenderCount {
+        RenderCount {
+            full: self.full - earlier.full,
+            partial: self.partial - earlier.partial,
+            pixels: self.pixels - earlier.pixels,
+        }
+    }
+}
+
 /// The refiner's renderers, counting what they render: the one at the refinement's
 /// resolution, and one at the observed image's own (CPU, full meshes, built at the first call
 /// for a window size) for the decisions taken there.
