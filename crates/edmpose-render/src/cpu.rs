@@ -1017,11 +1017,12 @@ fn write_fragment(
 mod tests {
     use super::*;
 
-    /// Solving rows for their spans changes no pixel: random triangles (slivers, huge ones,
-    /// vertices far off the image, both windings) rasterized with and without it give the
-    /// same bits in every target.
+    /// Solving rows for their spans changes no pixel, and a silhouette readback keeps the
+    /// links and depths a full one keeps: random triangles (slivers, huge ones, vertices far
+    /// off the image, both windings, equal depths) rasterized with and without spans, as
+    /// silhouettes and with every target, give the same bits in every target they share.
     #[test]
-    fn row_spans_change_no_pixel() {
+    fn row_spans_and_readbacks_change_no_pixel() {
         let (w, h) = (64u32, 48u32);
         let mut seed = 0x2545_f491_4f6c_dd1du64;
         let mut rnd = move || {
@@ -1030,11 +1031,14 @@ mod tests {
             seed ^= seed << 17;
             (seed >> 11) as f32 / (1u64 << 53) as f32
         };
-        let mut outs = [RenderOutput::new(w, h), RenderOutput::new(w, h)];
-        let mut depth = [
-            vec![1.0 / FAR_M; (w * h) as usize],
-            vec![1.0 / FAR_M; (w * h) as usize],
+        let configs = [
+            (Readback::All, i64::MAX),
+            (Readback::All, 0),
+            (Readback::Silhouette, i64::MAX),
+            (Readback::Silhouette, 0),
         ];
+        let mut outs = configs.map(|_| RenderOutput::new(w, h));
+        let mut depth = configs.map(|_| vec![1.0 / FAR_M; (w * h) as usize]);
         let mut covered = 0;
         for t in 0..4000 {
             let spread = [2.0, 40.0, 400.0, 5000.0][t % 4];
@@ -1044,7 +1048,8 @@ mod tests {
                 *v = [
                     centre[0] + (rnd() - 0.5) * spread,
                     centre[1] + (rnd() - 0.5) * spread * if t % 3 == 0 { 0.01 } else { 1.0 },
-                    0.2 + rnd(),
+                    // Every seventh triangle at one depth: ties go to the earlier link.
+                    if t % 7 == 0 { 0.5 } else { 0.2 + rnd() },
                 ];
             }
             let in_link = [
@@ -1052,11 +1057,11 @@ mod tests {
                 [rnd(), rnd(), rnd()],
                 [rnd(), rnd(), rnd()],
             ];
-            for (k, narrow_above) in [i64::MAX, 0].into_iter().enumerate() {
+            for (k, &(readback, narrow_above)) in configs.iter().enumerate() {
                 let target = Target {
                     width: w as i64,
                     height: h as i64,
-                    readback: Readback::All,
+                    readback,
                     narrow_above,
                 };
                 raster(
@@ -1069,11 +1074,13 @@ mod tests {
                 );
             }
             covered += usize::from(outs[0].link.iter().any(|&l| l != 0));
-            assert_eq!(outs[0].link, outs[1].link, "triangle {t}");
-            assert!(depth[0]
-                .iter()
-                .zip(&depth[1])
-                .all(|(a, b)| a.to_bits() == b.to_bits()));
+            for k in 1..configs.len() {
+                assert_eq!(outs[0].link, outs[k].link, "triangle {t}, {:?}", configs[k]);
+                assert!(depth[0]
+                    .iter()
+                    .zip(&depth[k])
+                    .all(|(a, b)| a.to_bits() == b.to_bits()));
+            }
             let bits = |o: &RenderOutput| {
                 o.point_in_link
                     .iter()
