@@ -50,12 +50,15 @@ struct Mesh {
     link_box: Vec<Option<([f32; 3], [f32; 3])>>,
     /// Every link drawn (a full render's selection).
     every_link: Vec<bool>,
+    /// Per link: which triangles face away from the camera and are skipped — those whose
+    /// screen-space signed area has this sign (`0`: none skipped). See [`back_face_sign`].
+    link_cull: Vec<f32>,
     width: u32,
     height: u32,
 }
 
 impl Mesh {
-    fn new(num_links: usize, merged: MergedMesh, width: u32, height: u32) -> Self {
+    fn new(num_links: usize, merged: MergedMesh, width: u32, height: u32, cull: bool) -> Self {
         let MergedMesh {
             positions,
             links: vertex_link,
@@ -82,6 +85,16 @@ impl Mesh {
             }
             r.end = t + 1;
         }
+        let link_cull = link_triangles
+            .iter()
+            .map(|r| {
+                if cull {
+                    back_face_sign(&positions, &indices[r.start * 3..r.end * 3])
+                } else {
+                    0.0
+                }
+            })
+            .collect();
         Self {
             num_links,
             positions,
@@ -90,6 +103,7 @@ impl Mesh {
             link_triangles,
             link_box,
             every_link: vec![true; num_links],
+            link_cull,
             width,
             height,
         }
@@ -267,12 +281,30 @@ impl CpuRasterizer {
         max_batch: u32,
         threads: usize,
     ) -> Result<Self, RenderError> {
+        Self::with_options(model, meshes, width, height, max_batch, threads, true)
+    }
+
+    /// [`Self::with_threads`], choosing whether the closed links' back faces are skipped
+    /// (`back_face_culling`; the default): they are hidden behind the link's front faces, so
+    /// skipping them changes no link id (`tests/render.rs` renders the fixtures both ways; a
+    /// depth may change by rounding where a front and a back face meet at the silhouette) and
+    /// halves those links' triangles rasterized.
+    pub fn with_options(
+        model: &RobotModel,
+        meshes: &[LinkMesh],
+        width: u32,
+        height: u32,
+        max_batch: u32,
+        threads: usize,
+        back_face_culling: bool,
+    ) -> Result<Self, RenderError> {
         let num_links = model.links().len();
         let mesh = Arc::new(Mesh::new(
             num_links,
             MergedMesh::new(meshes)?,
             width,
             height,
+            back_face_culling,
         ));
         let helpers = (1..threads.clamp(1, 8).min(max_batch.max(1) as usize))
             .map(|k| Helper::spawn(Arc::clone(&mesh), k))
@@ -310,6 +342,12 @@ impl CpuRasterizer {
 
     pub fn triangle_count(&self) -> usize {
         self.mesh.indices.len() / 3
+    }
+
+    /// The links (model indices) whose meshes are closed and consistently oriented: their
+    /// back faces are skipped.
+    pub fn culled_link_indices(&self) -> impl Iterator<Item = usize> + '_ {
+        (0..self.mesh.num_links).filter(|&l| self.mesh.link_cull[l] != 0.0)
     }
 
     /// Threads a batch is spread over (the caller's included).
@@ -537,15 +575,17 @@ impl Lane {
                 }
             }
         }
-        let target = Target {
+        let mut target = Target {
             width: mesh.width as i64,
             height: mesh.height as i64,
             readback,
+            cull: 0.0,
             narrow_above: NARROW_ABOVE_PX,
         };
         let (w, h) = (mesh.width as f32, mesh.height as f32);
         for l in (0..mesh.num_links).filter(|&l| self.drawn[l]) {
             let link = l as u32 + 1;
+            target.cull = mesh.link_cull[l];
             let tris = mesh.link_triangles[l].clone();
             for tri in mesh.indices[tris.start * 3..tris.end * 3].chunks_exact(3) {
                 let v = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
@@ -605,6 +645,53 @@ impl Lane {
                 }
             }
         }
+    }
+}
+
+/// Which screen-space sign of a triangle's area (as [`raster`] computes it: pixels, y down)
+/// faces away from the camera, for one link's triangles (`indices` into `positions`): `1` or
+/// `−1` when they form closed surfaces (vertices welded where their positions are equal,
+/// every edge used equally often in both directions) with the enclosed volume on their
+/// outside or inside; `0` (nothing skipped) when they do not — an open or inconsistently
+/// wound mesh shows its back faces through its holes. For a closed surface every ray from
+/// the camera that meets it leaves through a back face only after entering through a front
+/// face, nearer, so the back faces never win the depth test.
+fn back_face_sign(positions: &[[f32; 3]], indices: &[u32]) -> f32 {
+    use std::collections::HashMap;
+    let mut weld: HashMap<[u32; 3], u32> = HashMap::new();
+    let id: Vec<u32> = indices
+        .iter()
+        .map(|&i| {
+            let key = positions[i as usize].map(f32::to_bits);
+            let next = weld.len() as u32;
+            *weld.entry(key).or_insert(next)
+        })
+        .collect();
+    // Net direction count per undirected edge, and the volume (divergence theorem).
+    let mut edges: HashMap<(u32, u32), i32> = HashMap::new();
+    let mut volume = 0.0f64;
+    for (t, tri) in id.chunks_exact(3).enumerate() {
+        if tri[0] == tri[1] || tri[1] == tri[2] || tri[2] == tri[0] {
+            continue; // degenerate: covers nothing either way
+        }
+        for (a, b) in [(tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])] {
+            *edges.entry((a.min(b), a.max(b))).or_insert(0) += if a < b { 1 } else { -1 };
+        }
+        let p = |k: usize| {
+            let v = positions[indices[t * 3 + k] as usize];
+            nalgebra::Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64)
+        };
+        volume += p(0).dot(&p(1).cross(&p(2))) / 6.0;
+    }
+    if edges.is_empty() || edges.values().any(|&n| n != 0) || volume == 0.0 {
+        return 0.0;
+    }
+    // Counter-clockwise seen from outside (positive volume) is clockwise on the screen's
+    // y-down pixels when seen from inside: the back faces' area is positive.
+    if volume > 0.0 {
+        1.0
+    } else {
+        -1.0
     }
 }
 
@@ -801,6 +888,8 @@ struct Target {
     width: i64,
     height: i64,
     readback: Readback,
+    /// Triangles whose signed area has this sign face away and are skipped (`0`: none).
+    cull: f32,
     /// Bounding boxes of more pixels than this solve each row for its span.
     narrow_above: i64,
 }
@@ -840,7 +929,7 @@ fn raster(
 ) {
     let area =
         (s[1][0] - s[0][0]) * (s[2][1] - s[0][1]) - (s[1][1] - s[0][1]) * (s[2][0] - s[0][0]);
-    if area.abs() < 1e-12 || !area.is_finite() {
+    if area.abs() < 1e-12 || !area.is_finite() || area * t.cull > 0.0 {
         return;
     }
     let (mut lo_x, mut hi_x, mut lo_y, mut hi_y) = (s[0][0], s[0][0], s[0][1], s[0][1]);
@@ -1062,6 +1151,7 @@ mod tests {
                     width: w as i64,
                     height: h as i64,
                     readback,
+                    cull: 0.0,
                     narrow_above,
                 };
                 raster(

@@ -520,3 +520,148 @@ fn layered_renders_equal_full_renders_pixel_for_pixel() {
     // The batches do move something on screen (the comparison is not of identical images).
     assert_eq!(changed, 3 * fixture_frames().len());
 }
+
+/// Skipping the closed links' back faces changes no link id: the fixtures' ground truth and
+/// perturbed poses rendered with and without it (the refinement's simplified meshes at
+/// 320×240, the full meshes at the image's 640×480, and 4.5× zoomed views of the hand and
+/// of the base) have the same link at every pixel; where a front and a back face meet (a
+/// silhouette edge) and tie in depth to rounding, either may win, so the depth and surface
+/// point may differ there by rounding (≤ 1e-4 of the depth, ≤ 1 mm), at no more than 0.1 %
+/// of the drawn pixels (measured: one pixel in some renders). And the culling happens where a mesh
+/// is closed: the Panda's links 1 and 2 and its fingers (its other visual meshes have holes
+/// up to 2 cm wide: their back faces are drawn), every UR5 link with a mesh.
+#[test]
+fn back_face_culling_changes_no_pixel() {
+    let (panda_model, _) = panda();
+    let panda_frames = fixture_frames();
+    let panda_closed = [
+        "panda_link1",
+        "panda_link2",
+        "panda_leftfinger",
+        "panda_rightfinger",
+    ];
+    assert_culling_changes_nothing(&panda_model, &panda_frames, &intrinsics(), &panda_closed);
+    let urdf = root().join("assets/ur5/ur5.urdf");
+    let map = KeypointMap::read_file(&KeypointMap::default_path_for(&urdf)).unwrap();
+    let ur5 = RobotModel::from_urdf_file(&urdf, &map.chain_spec()).unwrap();
+    let dir = root().join("tests/fixtures/ur5");
+    let c = read_camera_settings(&dir.join("_camera_settings.json")).unwrap();
+    let ur5_intrinsics = PinholeIntrinsics {
+        fx: c.fx,
+        fy: c.fy,
+        cx: c.cx,
+        cy: c.cy,
+        width: c.width,
+        height: c.height,
+    };
+    let ur5_frames: Vec<PathBuf> = edmpose_dataset::list_frames(&dir).unwrap();
+    let meshes = load_visual_meshes(&ur5).unwrap();
+    let with_mesh: Vec<&str> = ur5
+        .links()
+        .iter()
+        .enumerate()
+        .filter(|(l, _)| meshes.iter().any(|m| m.link == *l && !m.indices.is_empty()))
+        .map(|(_, link)| link.name.as_str())
+        .collect();
+    assert!(with_mesh.len() >= 6, "{with_mesh:?}");
+    assert_culling_changes_nothing(&ur5, &ur5_frames, &ur5_intrinsics, &with_mesh);
+}
+
+fn assert_culling_changes_nothing(
+    model: &RobotModel,
+    frames: &[PathBuf],
+    intrinsics: &PinholeIntrinsics,
+    closed: &[&str],
+) {
+    use edmpose_render::CpuRasterizer;
+    let full_meshes = load_visual_meshes(model).unwrap();
+    let lod = edmpose_render::simplify_meshes(&full_meshes, 0.15);
+    let mut data = KinematicsData::new(model);
+    let mut compared = 0;
+    assert!(!frames.is_empty());
+    for (meshes, w, h) in [(&lod, 320u32, 240u32), (&full_meshes, 640, 480)] {
+        let build = |cull| CpuRasterizer::with_options(model, meshes, w, h, 4, 1, cull).unwrap();
+        let (mut culled, mut plain) = (build(true), build(false));
+        let names: Vec<&str> = culled
+            .culled_link_indices()
+            .map(|l| model.links()[l].name.as_str())
+            .collect();
+        assert_eq!(names, closed, "the links culled");
+        assert_eq!(plain.culled_link_indices().count(), 0);
+        for path in frames {
+            let (q, pose) = truth(&read_frame(path).unwrap(), model);
+            let cam = intrinsics.scaled(w, h);
+            forward_kinematics(model, &mut data, &q).unwrap();
+            let zoom_on = |p: nalgebra::Point3<f64>| {
+                let c = cam.project(&(pose * p));
+                let s = 4.5;
+                PinholeIntrinsics {
+                    fx: cam.fx * s,
+                    fy: cam.fy * s,
+                    cx: s * (cam.cx - c.x) + 0.5 * w as f64,
+                    cy: s * (cam.cy - c.y) + 0.5 * h as f64,
+                    ..cam
+                }
+            };
+            let views = [
+                cam,
+                zoom_on(data.link_origin(model.tip_link())),
+                zoom_on(data.link_origin(0)),
+            ];
+            let poses: Vec<Vec<f64>> = (0..4)
+                .map(|k| {
+                    q.iter()
+                        .zip(model.joints())
+                        .map(|(v, j)| j.limits.clamp(v + 0.07 * k as f64))
+                        .collect()
+                })
+                .collect();
+            let held: Vec<f64> = model
+                .held_joints()
+                .iter()
+                .map(|h| 0.5 * (h.limits.lower_rad + h.limits.upper_rad))
+                .collect();
+            let hyps: Vec<Hypothesis> = poses
+                .iter()
+                .map(|t| Hypothesis::new(t, pose).with_held(&held))
+                .collect();
+            for view in &views {
+                for readback in [Readback::All, Readback::Silhouette] {
+                    let blank = || (0..4).map(|_| RenderOutput::new(w, h)).collect::<Vec<_>>();
+                    let (mut a, mut b) = (blank(), blank());
+                    culled.render(view, &hyps, &mut a, readback).unwrap();
+                    plain.render(view, &hyps, &mut b, readback).unwrap();
+                    for k in 0..4 {
+                        let what = format!(
+                            "{} {w}×{h} {readback:?} {view:?} hypothesis {k}",
+                            path.display()
+                        );
+                        assert!(a[k].area() > 200, "{what}: nothing drawn");
+                        assert_eq!(a[k].link, b[k].link, "{what}: culling changed a link");
+                        // Where a front and a back face meet (a silhouette edge) the two tie
+                        // in depth to rounding, and either may win: the same point.
+                        let mut ties = 0;
+                        for i in 0..a[k].link.len() {
+                            let (da, db) = (a[k].depth_m[i], b[k].depth_m[i]);
+                            let (pa, pb) = (a[k].point_in_link[i], b[k].point_in_link[i]);
+                            if da.to_bits() != db.to_bits() || pa != pb {
+                                ties += 1;
+                                assert!(
+                                    (da - db).abs() <= 1e-4 * da
+                                        && (0..3).all(|c| (pa[c] - pb[c]).abs() <= 1e-3),
+                                    "{what}: culling moved pixel {i}: {da} vs {db}, {pa:?} vs {pb:?}"
+                                );
+                            }
+                        }
+                        assert!(
+                            ties * 1000 <= a[k].area().max(1) as usize,
+                            "{what}: {ties} ties"
+                        );
+                        compared += 1;
+                    }
+                }
+            }
+        }
+    }
+    assert_eq!(compared, 2 * frames.len() * 3 * 2 * 4);
+}
