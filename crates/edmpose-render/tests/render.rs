@@ -653,10 +653,7 @@ fn assert_culling_changes_nothing(
                                 );
                             }
                         }
-                        assert!(
-                            ties * 1000 <= a[k].area().max(1) as usize,
-                            "{what}: {ties} ties"
-                        );
+                        assert!(ties * 1000 <= a[k].area().max(1), "{what}: {ties} ties");
                         compared += 1;
                     }
                 }
