@@ -267,6 +267,11 @@ pub struct InitArgs {
     /// `off` skips that (faster, less accurate on joint 7).
     #[arg(long, value_enum, default_value_t = Switch::On)]
     pub native_twins: Switch,
+    /// `on`: estimate per frame how far the observed mask's boundary is off all round (drawn
+    /// too wide or too thin, as a segmentation network does) and take that out of the
+    /// silhouette term when it is significant; `off` reads the mask as it is.
+    #[arg(long, value_enum, default_value_t = Switch::On)]
+    pub boundary_offset: Switch,
 }
 
 impl InitArgs {
@@ -304,6 +309,7 @@ impl InitArgs {
         config.refine.known_held = self.held_joint.clone();
         (config.refine.width, config.refine.height) = self.refine_size;
         config.refine.native_twins = self.native_twins.on();
+        config.refine.boundary_offset = self.boundary_offset.on();
         Ok(edmpose::Estimator::with_robot(robot.clone(), config)?)
     }
 

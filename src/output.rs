@@ -59,6 +59,9 @@ pub struct NoiseRecord {
     #[serde(deserialize_with = "f64_or_nan")]
     pub keypoint_px: f64,
     pub contour_pixels: usize,
+    /// The mask's boundary offset taken out, refinement pixels (0: none significant).
+    #[serde(default)]
+    pub boundary_offset_px: f64,
 }
 
 impl From<edmpose::refine::NoiseModel> for NoiseRecord {
@@ -68,6 +71,7 @@ impl From<edmpose::refine::NoiseModel> for NoiseRecord {
             inflation: n.inflation,
             keypoint_px: n.keypoint_px,
             contour_pixels: n.contour_pixels,
+            boundary_offset_px: n.boundary_offset_px,
         }
     }
 }

@@ -442,3 +442,90 @@ fn gauss_newton_moves_the_finger_opening() {
     let report = known.refiner.refine_local(&obs, &q, &pose, &[], 3).unwrap();
     assert_eq!(report.held, vec![start]);
 }
+
+/// `mask` grown (`grow`) or shrunk by `px` pixels all round (4-neighbour steps: a diamond).
+fn morph(mask: &[bool], w: usize, h: usize, px: usize, grow: bool) -> Vec<bool> {
+    let mut m = mask.to_vec();
+    for _ in 0..px {
+        let prev = m.clone();
+        for y in 0..h {
+            for x in 0..w {
+                let n = [
+                    (x > 0).then(|| prev[y * w + x - 1]),
+                    (x + 1 < w).then(|| prev[y * w + x + 1]),
+                    (y > 0).then(|| prev[(y - 1) * w + x]),
+                    (y + 1 < h).then(|| prev[(y + 1) * w + x]),
+                ];
+                let i = y * w + x;
+                m[i] = if grow {
+                    prev[i] || n.contains(&Some(true))
+                } else {
+                    prev[i] && n.iter().all(|v| *v != Some(false))
+                };
+            }
+        }
+    }
+    m
+}
+
+/// A mask drawn two image pixels too wide or too thin all round (as a segmentation network
+/// draws it) reads as a boundary offset of about one refinement pixel (320×240 of 640×480)
+/// with the right sign, and the clean mask as none (measured: −0.93 … −1.0, +1.0, 0). From the
+/// truth, known camera, the offset keeps joints 1–6 nearer the truth on the grown mask than
+/// reading it as it is (`boundary_offset: false`): measured 0.02–0.06° against 0.05–0.86°
+/// per frame (mean over joints 1–6), 0.11 against 1.48 summed; the test asks for a third.
+#[test]
+fn a_mask_drawn_too_wide_or_thin_reads_as_a_boundary_offset() {
+    let mut on = setup();
+    let mut off = setup_with(RefineConfig {
+        boundary_offset: false,
+        ..RefineConfig::default()
+    });
+    let (w, h) = (on.intr.width as usize, on.intr.height as usize);
+    let (mut err_on, mut err_off) = (0.0, 0.0);
+    for name in ["000000", "000007", "000042"] {
+        let (frame, clean, px) = fixture_frame(name);
+        let (q, pose) = truth(&frame, &on.model);
+        for (what, mask, expect) in [
+            ("clean", clean.clone(), 0.0),
+            ("grown", morph(&clean, w, h, 2, true), -1.0),
+            ("shrunk", morph(&clean, w, h, 2, false), 1.0),
+        ] {
+            let obs = RefineEvidence {
+                mask: Some(&mask),
+                pixels: &px,
+                intrinsics: &on.intr,
+                camera_known: true,
+            };
+            let report = on.refiner.refine(&obs, &q, &pose, 3).unwrap();
+            let offset = report.confidence.noise.boundary_offset_px;
+            eprintln!("{name} {what}: offset {offset:.3}");
+            if expect == 0.0 {
+                assert_eq!(offset, 0.0, "{name} {what}");
+            } else {
+                assert!(
+                    (offset - expect).abs() < 0.35,
+                    "{name} {what}: offset {offset}"
+                );
+            }
+            if what == "grown" {
+                let plain = off.refiner.refine(&obs, &q, &pose, 3).unwrap();
+                assert_eq!(plain.confidence.noise.boundary_offset_px, 0.0);
+                let mean6 = |r: &edmpose_refine::RefineReport| {
+                    errors_deg(&r.joints, &q)[..6].iter().sum::<f64>() / 6.0
+                };
+                err_on += mean6(&report);
+                err_off += mean6(&plain);
+                eprintln!(
+                    "{name} grown: joints 1–6 {:.3}° with, {:.3}° without",
+                    mean6(&report),
+                    mean6(&plain)
+                );
+            }
+        }
+    }
+    assert!(
+        err_on < err_off / 3.0,
+        "with the offset {err_on:.3}, without {err_off:.3}"
+    );
+}

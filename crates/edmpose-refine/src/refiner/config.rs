@@ -34,6 +34,10 @@ pub struct RefineConfig {
     /// after the last iteration, when the keypoints do not observe it (default on; off saves
     /// a window render per twin, ~10 ms on two CPU cores).
     pub native_twins: bool,
+    /// Estimate the observed mask's boundary offset per frame (a mask drawn too wide or too
+    /// thin all round, as segmentation gives) and take it out of the silhouette term when it
+    /// is significant (default on; see `boundary.rs`).
+    pub boundary_offset: bool,
 }
 
 /// The refiner's linearisation of the objective; both run the same iterations, multi-starts
@@ -108,6 +112,7 @@ impl Default for RefineConfig {
             renderer: BackendKind::Auto,
             known_held: Vec::new(),
             native_twins: true,
+            boundary_offset: true,
         }
     }
 }

@@ -93,7 +93,7 @@ impl Refiner {
         let mut sum = 0.0;
         for (c, &i) in observed_contour.iter().enumerate() {
             let d = self.runs.signed_distance_at(i % w, i / w, reach);
-            sum += self.huber(d + CONTOUR_EDGE_PX);
+            sum += self.huber(d + CONTOUR_EDGE_PX + self.zoom_shift);
             // The terms are not negative: once the partial sum is clearly past `bound`
             // (a relative margin far above rounding), the whole is too; stop.
             if c % 32 == 31 && m2i + sum / n > bound * (1.0 + 1e-12) {

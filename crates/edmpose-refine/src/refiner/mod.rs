@@ -1,6 +1,7 @@
 //! The refiner: its settings, errors and report, the `Refiner` with its buffers and renderer,
 //! the public refinement calls and the Levenberg–Marquardt loop that schedules the searches.
 
+mod boundary;
 mod config;
 mod cost;
 mod linearise;
@@ -55,10 +56,22 @@ pub struct Refiner {
     data: KinematicsData,
     ws: DtWorkspace,
     observed_mask: Vec<bool>,
+    /// The observed mask's signed distances as the objective reads them: `sdt_raw` less the
+    /// frame's boundary offset (see `boundary.rs`).
     sdt: Vec<f64>,
+    /// The observed mask's signed distances (refinement pixels; negative inside).
+    sdt_raw: Vec<f64>,
     /// The observed mask and its signed distances in the zoomed view of the tip.
     zoom_mask: Vec<bool>,
     zoom_sdt: Vec<f64>,
+    /// The zoomed view's mask's own signed distances; `zoom_sdt` is them less `zoom_shift`,
+    /// the boundary offset in the zoomed view's pixels.
+    zoom_sdt_raw: Vec<f64>,
+    zoom_shift: f64,
+    /// The frame's boundary offset in use, refinement pixels: the mean contour residual where
+    /// the fit is right (positive: the rendered contour lies outside the observed mask, which
+    /// is drawn too thin; negative: too wide).
+    boundary_px: f64,
     zoom_contour: Vec<usize>,
     /// Keypoint residual buffers and the all-fixed options of [`Self::keypoint_cost`].
     /// Per camera mode (index `usize::from(free pose)`), so alternating calibrated and
@@ -328,8 +341,12 @@ impl Refiner {
             ws: DtWorkspace::default(),
             observed_mask: vec![false; n],
             sdt: vec![0.0; n],
+            sdt_raw: vec![0.0; n],
             zoom_mask: vec![false; n],
             zoom_sdt: vec![0.0; n],
+            zoom_sdt_raw: vec![0.0; n],
+            zoom_shift: 0.0,
+            boundary_px: 0.0,
             zoom_contour: Vec::new(),
             kp_ws: Default::default(),
             kp_fit_ws: Default::default(),
@@ -517,6 +534,10 @@ impl Refiner {
             &mut self.outputs[..1],
             Readback::All,
         )?;
+        // The mask's boundary offset, first at the start (the searches compare candidates
+        // with it), again at each linearisation.
+        let m = self.boundary_offset_at(0);
+        self.set_boundary_offset(m);
         let (s0, n_c) = self.silhouette_cost(0);
         let w = Weights::new(n_c, self.config.keypoint_balance, n_kp);
         let objective = w.objective(s0, self.keypoint_cost(obs, q, pose)?);
@@ -686,6 +707,17 @@ impl Refiner {
                 if current != turned {
                     self.held_search(obs, mask, q, &pose, w, &mut current)?;
                     meter.charge(&self.renderer, &mut stages, Stage::Held);
+                }
+            }
+            // The boundary offset again where the state now is (the start's was read where
+            // the fit may still be off), and the current objective under it.
+            let m = self.boundary_offset_at(0);
+            if m != self.boundary_px {
+                self.set_boundary_offset(m);
+                let (s, _) = self.silhouette_cost(0);
+                current = w.objective(s, self.keypoint_cost(obs, q, &pose)?);
+                if let Some(last) = objective.last_mut() {
+                    *last = current;
                 }
             }
             // Linearise at the current render (slot 0).

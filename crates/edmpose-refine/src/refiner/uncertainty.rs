@@ -23,6 +23,10 @@ pub struct NoiseModel {
     pub keypoint_px: f64,
     /// Contour pixels the silhouette term was summed over.
     pub contour_pixels: usize,
+    /// The observed mask's boundary offset taken out of the silhouette term, refinement
+    /// pixels: the mean contour residual where the fit is right (positive: the mask is drawn
+    /// too thin, negative: too wide; 0 when not significant).
+    pub boundary_offset_px: f64,
 }
 
 impl Default for NoiseModel {
@@ -33,6 +37,7 @@ impl Default for NoiseModel {
             inflation: f64::NAN,
             keypoint_px: f64::NAN,
             contour_pixels: 0,
+            boundary_offset_px: 0.0,
         }
     }
 }
@@ -453,6 +458,7 @@ impl Refiner {
             inflation: (1.0 + rho) / (1.0 - rho),
             keypoint_px: KEYPOINT_NOISE_FLOOR_PX,
             contour_pixels,
+            boundary_offset_px: self.boundary_px,
         }
     }
 

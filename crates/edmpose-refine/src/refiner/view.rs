@@ -55,7 +55,8 @@ impl Refiner {
                 self.observed_mask[y * w + x] = 2 * on >= all.max(1);
             }
         }
-        signed_distance(&self.observed_mask, w, h, &mut self.ws, &mut self.sdt);
+        signed_distance(&self.observed_mask, w, h, &mut self.ws, &mut self.sdt_raw);
+        self.set_boundary_offset(0.0);
         Ok(())
     }
 
@@ -86,7 +87,13 @@ impl Refiner {
             width: self.config.width,
             height: self.config.height,
         };
+        // The frame's boundary offset in this view's pixels (it magnifies the refinement's
+        // by `tip_zoom`).
+        let shift = self.boundary_px * self.config.tip_zoom;
         if self.zoom_key == Some(zoom) {
+            if self.zoom_shift != shift {
+                self.shift_zoom_field(shift);
+            }
             return Some(zoom);
         }
         self.zoom_key = None;
@@ -102,7 +109,8 @@ impl Refiner {
         if !self.zoom_mask.iter().any(|&m| m) || self.zoom_mask.iter().all(|&m| m) {
             return None;
         }
-        signed_distance(&self.zoom_mask, w, h, &mut self.ws, &mut self.zoom_sdt);
+        signed_distance(&self.zoom_mask, w, h, &mut self.ws, &mut self.zoom_sdt_raw);
+        self.shift_zoom_field(shift);
         self.zoom_contour.clear();
         for y in 1..h - 1 {
             for x in 1..w - 1 {
