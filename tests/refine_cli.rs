@@ -396,16 +396,17 @@ fn the_gripper_opening_is_estimated_or_given() {
 /// at most 100 hypotheses rendered, at most 12 of them whole-robot renders (the rest layered:
 /// only the links that move over a layer of the still ones) and at most 45 images' worth of
 /// pixels (measured 2026-12-15 on the fixtures, the confidence's competitors included: 67–91
-/// hypotheses, 7–10 full, 25–40 images). Unknown camera: 160 hypotheses, 30 full, 70 images
-/// (measured 122–144, 23–26, 48–58). The budgets are the README's and come down as renders
-/// are saved.
+/// hypotheses, 7–10 full, 25–40 images). Unknown camera: 240 hypotheses, 30 full, 70 images
+/// (measured 141–214, 19–23, 51–58: the starts are compared at 16 turns of the gauge each,
+/// 75 layered renders of the base where a frame has alternatives). The budgets are the
+/// README's and come down as renders are saved.
 #[test]
 fn estimates_stay_within_their_render_budget() {
     for name in ["000000", "000007", "000042"] {
         let frame = fixture(&format!("realsense/{name}.json"));
         for (extra, budget) in [
             (&["--camera-pose", "truth"][..], [100, 12, 45]),
-            (&[][..], [160, 30, 70]),
+            (&[][..], [240, 30, 70]),
         ] {
             let mut args = vec![
                 "estimate",

@@ -529,3 +529,62 @@ fn a_mask_drawn_too_wide_or_thin_reads_as_a_boundary_offset() {
         "with the offset {err_on:.3}, without {err_off:.3}"
     );
 }
+
+/// With an unknown camera, a start's score does not depend on its gauge: the truth, and the
+/// truth with joint 1 turned by five sixteenths of a turn and the camera turned back (the
+/// same keypoints, the base seen from elsewhere), score alike, because each is scored at its
+/// best turn of the gauge. Read at its own gauge the turned start's objective is far worse
+/// (measured 23× the truth's), which is what made a wrong start win before.
+#[test]
+fn unknown_camera_starts_are_scored_at_their_best_gauge() {
+    let mut s = setup();
+    let (frame, m, px) = fixture_frame("000000");
+    let (q, pose) = truth(&frame, &s.model);
+    let mut data = edmpose_robot::KinematicsData::new(&s.model);
+    edmpose_robot::forward_kinematics(&s.model, &mut data, &q).unwrap();
+    // Five sixteenths of a turn, whichever way stays inside joint 1's range.
+    let limits = s.model.joints()[0].limits;
+    let delta = 5.0 * std::f64::consts::TAU / 16.0;
+    let mut turned_q = q.clone();
+    turned_q[0] = [q[0] + delta, q[0] - delta]
+        .into_iter()
+        .map(|v| edmpose_geometry::wrap_into_limits(v, &limits))
+        .find(|v| *v >= limits.lower_rad && *v <= limits.upper_rad)
+        .unwrap();
+    let applied = turned_q[0] - q[0];
+    let axis = data.base_from_joint[0];
+    let counter = (axis * edmpose_geometry::point_set::rz(applied) * axis.inverse()).inverse();
+    let turned_pose = pose * counter;
+    let intr = s.intr;
+    let obs = RefineEvidence {
+        mask: Some(&m),
+        pixels: &px,
+        intrinsics: &intr,
+        camera_known: false,
+    };
+    let starts = [(q.as_slice(), pose), (turned_q.as_slice(), turned_pose)];
+    let mut scores = Vec::new();
+    s.refiner
+        .score_starts(
+            &obs,
+            2,
+            |k| Hypothesis::new(starts[k].0, starts[k].1),
+            &mut scores,
+        )
+        .unwrap();
+    let at_own = |s: &mut Setup, k: usize| {
+        let (jq, jp) = starts[k];
+        s.refiner.refine(&obs, jq, &jp, 0).unwrap().objective[0]
+    };
+    let (own_truth, own_turned) = (at_own(&mut s, 0), at_own(&mut s, 1));
+    eprintln!("scores {scores:?}; at their own gauge {own_truth:.2} / {own_turned:.2}");
+    assert!(own_turned > 1.5 * own_truth, "{own_turned} vs {own_truth}");
+    assert!(
+        (scores[1] - scores[0]).abs() <= 0.02 * scores[0],
+        "{scores:?}"
+    );
+    assert!(
+        scores[0] <= own_truth * (1.0 + 1e-9),
+        "{scores:?} vs {own_truth}"
+    );
+}

@@ -87,6 +87,10 @@ pub(super) const SINGULAR_OFFSET_M: f64 = 0.02;
 /// A split along a singular pair must lower the objective by 5 % to be taken.
 pub(super) const SINGULAR_MARGIN: f64 = 0.95;
 
+/// With an unknown camera the starts are compared at this many turns of the gauge each (the
+/// gauge sweep's spacing; in batches that draw only the base over a layer of the rest).
+pub(super) const STARTS_GAUGE_TURNS: usize = 16;
+
 /// Gauss–Newton iterations on the unobserved joints in the zoomed view of the tip.
 pub(super) const ZOOM_GN_ITERATIONS: usize = 2;
 

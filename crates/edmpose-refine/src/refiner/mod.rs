@@ -452,6 +452,9 @@ impl Refiner {
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
         let mut weights: Option<Weights> = None;
+        if !obs.camera_known && !self.gauges.is_empty() {
+            return self.score_starts_over_gauge(obs, &cam, count, start, out);
+        }
         for first in (0..count).step_by(BATCH as usize) {
             let end = (first + BATCH as usize).min(count);
             let mut kp = [0.0; BATCH as usize];
@@ -478,6 +481,71 @@ impl Refiner {
             }
         }
         Ok(())
+    }
+
+    /// [`Self::score_starts`] with an unknown camera: each start's best over
+    /// [`STARTS_GAUGE_TURNS`] turns of the gauge (the camera turned back, so only the base's
+    /// look changes). The keypoints cannot tell the gauge, so a start's gauge is arbitrary;
+    /// compared at one gauge, the starts' silhouettes differ by the base's wrong look as much
+    /// as by their own shapes, and a start that explains the image better once its base is
+    /// turned right loses to one that happens to fit the wrong base.
+    fn score_starts_over_gauge<'a>(
+        &mut self,
+        obs: &RefineEvidence,
+        cam: &PinholeIntrinsics,
+        count: usize,
+        start: impl Fn(usize) -> Hypothesis<'a>,
+        out: &mut Vec<f64>,
+    ) -> Result<(), RefineError> {
+        let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
+        let mut weights: Option<Weights> = None;
+        let mut cands = std::mem::take(&mut self.cands);
+        let result = (|| {
+            for k in 0..count {
+                let h = start(k);
+                self.model.check_joints(h.joints)?;
+                let kp = self.keypoint_cost(obs, h.joints, &h.camera_from_base)?;
+                forward_kinematics(&self.model, &mut self.data, h.joints)?;
+                let g = self.gauges[0];
+                let limits = self.model.joints()[g].limits;
+                let mut best = f64::INFINITY;
+                for chunk in (0..STARTS_GAUGE_TURNS).step_by(BATCH as usize) {
+                    cands.reset(h.joints.len());
+                    for v in chunk..(chunk + BATCH as usize).min(STARTS_GAUGE_TURNS) {
+                        if v == 0 {
+                            cands.push(h.joints, h.camera_from_base);
+                            continue;
+                        }
+                        let delta = v as f64 * std::f64::consts::TAU / STARTS_GAUGE_TURNS as f64;
+                        let turned = wrap_into_limits(h.joints[g] + delta, &limits);
+                        if turned < limits.lower_rad || turned > limits.upper_rad {
+                            continue;
+                        }
+                        let counter = self.gauge_counter_turn(g, turned - h.joints[g]);
+                        let t = cands.push(h.joints, h.camera_from_base * counter);
+                        t[g] = turned;
+                    }
+                    let hyps = hypotheses(&cands, 0..cands.len(), &self.held);
+                    self.renderer.render_checked(
+                        &self.model,
+                        cam,
+                        hyps.as_slice(),
+                        &mut self.outputs[..cands.len()],
+                        Readback::Silhouette,
+                    )?;
+                    for c in 0..cands.len() {
+                        let (s, n_c) = self.silhouette_cost(c);
+                        let balance = self.config.keypoint_balance;
+                        let w = *weights.get_or_insert_with(|| Weights::new(n_c, balance, n_kp));
+                        best = best.min(w.objective(s, kp));
+                    }
+                }
+                out.push(best);
+            }
+            Ok(())
+        })();
+        self.cands = cands;
+        result
     }
 
     /// The gradient of the refinement objective at (`q`, `pose`) as `solver` sees it:
