@@ -143,6 +143,10 @@ pub struct Refiner {
     parts: Vec<(f64, f64)>,
     spare_ambiguities: Vec<Ambiguity>,
     twin_counts: Vec<(f64, usize, usize)>,
+    /// The twin decision's silhouettes (one window per candidate), its boundary moved by the
+    /// frame's boundary offset, and a scratch window.
+    twin_sil: Vec<bool>,
+    twin_tmp: Vec<bool>,
     /// The confidence of a refinement without a mask.
     kp_conf: KeypointConfidence,
     /// The last competitor check: its candidates, their groups (aliases, gauge turns,
@@ -287,6 +291,8 @@ impl Refiner {
             parts: Vec::with_capacity(32),
             spare_ambiguities: Vec::with_capacity(8),
             twin_counts: Vec::with_capacity(BATCH as usize),
+            twin_sil: Vec::new(),
+            twin_tmp: Vec::new(),
             kp_conf: KeypointConfidence::default(),
             rivals: States::default(),
             rival_groups: [(0, 0); 4],

@@ -784,12 +784,35 @@ impl Refiner {
                 return Err(e);
             }
         };
+        // The silhouettes as the mask would draw them: grown or shrunk by the frame's
+        // boundary offset (in the image's pixels; none when it is under half a pixel), so a
+        // mask drawn too wide does not count a twin's extra pixels in its margin as evidence.
+        let area = (ww * wh) as usize;
+        let mut sil = std::mem::take(&mut self.twin_sil);
+        let mut tmp = std::mem::take(&mut self.twin_tmp);
+        sil.clear();
+        for o in outs {
+            sil.extend(o.link.iter().map(|&l| l != 0));
+        }
+        let grow = (-self.boundary_px * f64::from(intr.width) / f64::from(self.config.width))
+            .round() as i64;
+        for k in 0..outs.len() {
+            morph_window(
+                &mut sil[k * area..(k + 1) * area],
+                &mut tmp,
+                ww as usize,
+                grow,
+            );
+        }
         // Where a candidate and the current state differ, each pixel agrees with the mask
         // for exactly one of them: the candidate must win a clear majority of those.
         let count = |a: usize, b: usize| {
             let (mut mine, mut theirs) = (0usize, 0usize);
-            for (i, (c, r)) in outs[a].link.iter().zip(&outs[b].link).enumerate() {
-                let (c, r) = (*c != 0, *r != 0);
+            let (sa, sb) = (
+                &sil[a * area..(a + 1) * area],
+                &sil[b * area..(b + 1) * area],
+            );
+            for (i, (&c, &r)) in sa.iter().zip(sb).enumerate() {
                 if c != r {
                     let (x, y) = (i as u32 % ww + ox, i as u32 / ww + oy);
                     let m = mask[(y * intr.width + x) as usize];
@@ -824,7 +847,84 @@ impl Refiner {
         if changed {
             q.copy_from_slice(cands.joints(best.1));
         }
+        self.twin_sil = sil;
+        self.twin_tmp = tmp;
         self.cands = cands;
         Ok(changed)
+    }
+}
+
+/// Grow (`steps > 0`) or shrink (`steps < 0`) the silhouette `window` (row-major, `width`
+/// wide) by `|steps|` pixels, one 4-neighbour step at a time (`tmp`: scratch). Outside the
+/// window counts as the pixel itself: its border neither grows nor erodes it.
+fn morph_window(window: &mut [bool], tmp: &mut Vec<bool>, width: usize, steps: i64) {
+    let height = window.len() / width.max(1);
+    for _ in 0..steps.unsigned_abs() {
+        tmp.clear();
+        tmp.extend_from_slice(window);
+        let grow = steps > 0;
+        for y in 0..height {
+            for x in 0..width {
+                let i = y * width + x;
+                let me = tmp[i];
+                let n = [
+                    if x > 0 { tmp[i - 1] } else { me },
+                    if x + 1 < width { tmp[i + 1] } else { me },
+                    if y > 0 { tmp[i - width] } else { me },
+                    if y + 1 < height { tmp[i + width] } else { me },
+                ];
+                window[i] = if grow {
+                    me || n.contains(&true)
+                } else {
+                    me && !n.contains(&false)
+                };
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::morph_window;
+
+    fn block(w: usize, h: usize, x0: usize, y0: usize, side: usize) -> Vec<bool> {
+        (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                (x0..x0 + side).contains(&x) && (y0..y0 + side).contains(&y)
+            })
+            .collect()
+    }
+
+    /// One 4-neighbour step grows a 3×3 block into a 5×5 less its corners (21 pixels) and
+    /// shrinks it to its centre; zero steps change nothing; the window's border neither grows
+    /// nor erodes a block that touches it.
+    #[test]
+    fn windows_grow_and_shrink_by_whole_pixels() {
+        let mut tmp = Vec::new();
+        let b = block(9, 9, 3, 3, 3);
+        let mut g = b.clone();
+        morph_window(&mut g, &mut tmp, 9, 1);
+        assert_eq!(g.iter().filter(|&&v| v).count(), 21);
+        assert!(g[2 * 9 + 4] && !g[2 * 9 + 2]);
+        let mut s = b.clone();
+        morph_window(&mut s, &mut tmp, 9, -1);
+        assert_eq!(s.iter().filter(|&&v| v).count(), 1);
+        assert!(s[4 * 9 + 4]);
+        let mut z = b.clone();
+        morph_window(&mut z, &mut tmp, 9, 0);
+        assert_eq!(z, b);
+        // A 3×3 block in the corner: shrunk, only its inner corner pixel stays.
+        let c = block(9, 9, 0, 0, 3);
+        let mut cs = c.clone();
+        morph_window(&mut cs, &mut tmp, 9, -1);
+        assert_eq!(cs.iter().filter(|&&v| v).count(), 4);
+        assert!(cs[0] && cs[1] && cs[9] && cs[10]);
+        // Two steps are two single steps.
+        let (mut two, mut once) = (b.clone(), b.clone());
+        morph_window(&mut two, &mut tmp, 9, 2);
+        morph_window(&mut once, &mut tmp, 9, 1);
+        morph_window(&mut once, &mut tmp, 9, 1);
+        assert_eq!(two, once);
     }
 }
