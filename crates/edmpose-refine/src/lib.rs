@@ -13,8 +13,10 @@
 //! gauge (the Panda's joint 1), singular splits, the initializer's exact aliases and the
 //! unobserved joints; then, in a magnified view of the tip, the held joints, the unobserved
 //! joints (the Panda's joint 7) and the held joints again; after the last iteration the tip
-//! joint's half- and quarter-turn twins are decided at the image's own resolution. Every
-//! candidate is inside the URDF limits. Each refinement ends with its confidence
+//! joint's half- and quarter-turn twins are decided at the image's own resolution. The
+//! observed mask's boundary offset (drawn too wide or too thin all round) is estimated per
+//! frame and taken out of every comparison when significant. Every candidate is inside the
+//! URDF limits; every stage's time and renders are reported ([`StageProfile`]). Each refinement ends with its confidence
 //! ([`Confidence`]): per-joint σ's from the Laplace and sandwich covariances under the frame's
 //! own noise, and the competitors (aliases, gauge turns, singular splits, tip twins) within
 //! the noise. It owns its renderer and buffers ([`Refiner`]); with the CPU renderer,
