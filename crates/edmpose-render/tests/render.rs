@@ -54,8 +54,18 @@ fn fixture_frames() -> Vec<PathBuf> {
 }
 
 fn intrinsics() -> PinholeIntrinsics {
-    let c = read_camera_settings(&root().join("tests/fixtures/realsense/_camera_settings.json"))
-        .unwrap();
+    intrinsics_of("realsense")
+}
+
+/// The camera of the fixture folder `tests/fixtures/<set>`.
+fn intrinsics_of(set: &str) -> PinholeIntrinsics {
+    let c = read_camera_settings(
+        &root()
+            .join("tests/fixtures")
+            .join(set)
+            .join("_camera_settings.json"),
+    )
+    .unwrap();
     PinholeIntrinsics {
         fx: c.fx,
         fy: c.fy,
@@ -545,15 +555,7 @@ fn back_face_culling_changes_no_pixel() {
     let map = KeypointMap::read_file(&KeypointMap::default_path_for(&urdf)).unwrap();
     let ur5 = RobotModel::from_urdf_file(&urdf, &map.chain_spec()).unwrap();
     let dir = root().join("tests/fixtures/ur5");
-    let c = read_camera_settings(&dir.join("_camera_settings.json")).unwrap();
-    let ur5_intrinsics = PinholeIntrinsics {
-        fx: c.fx,
-        fy: c.fy,
-        cx: c.cx,
-        cy: c.cy,
-        width: c.width,
-        height: c.height,
-    };
+    let ur5_intrinsics = intrinsics_of("ur5");
     let ur5_frames: Vec<PathBuf> = edmpose_dataset::list_frames(&dir).unwrap();
     let meshes = load_visual_meshes(&ur5).unwrap();
     let with_mesh: Vec<&str> = ur5

@@ -10,6 +10,7 @@
 //! is: on the clean dev sets the offset is 0 at every iteration but a few ±0.01 px estimates
 //! at a start, which the test rejects.
 
+use super::uncertainty::neighbour_correlation;
 use super::*;
 
 /// The offset is applied when it exceeds this many standard errors of its estimate. At the
@@ -30,22 +31,7 @@ impl Refiner {
         if !self.config.boundary_offset {
             return 0.0;
         }
-        let out = &self.outputs[k];
-        let (w, h) = (out.width as usize, out.height as usize);
-        let clip = self.config.clip_px;
-        self.res_img.clear();
-        self.res_img.resize(w * h, f64::NAN);
-        self.res_abs.clear();
-        for y in 0..h {
-            for x in 0..w {
-                if Self::contour(out, x, y) {
-                    let i = y * w + x;
-                    let r = (self.sdt_raw[i] + CONTOUR_EDGE_PX).clamp(-clip, clip);
-                    self.res_img[i] = r;
-                    self.res_abs.push(r);
-                }
-            }
-        }
+        let (w, h) = self.contour_residuals(k, true);
         let n = self.res_abs.len();
         if n < 8 {
             return 0.0;
@@ -68,41 +54,7 @@ impl Refiner {
             }
         }
         let sigma = (ss / count.max(1) as f64).sqrt().max(1.0 / 12f64.sqrt());
-        let (mut cross, mut power) = (0.0, 0.0);
-        for y in 0..h {
-            for x in 0..w {
-                let a = self.res_img[y * w + x];
-                if a.is_nan() {
-                    continue;
-                }
-                let a = a - m;
-                let mut pair = |xb: usize, yb: usize| {
-                    let b = self.res_img[yb * w + xb];
-                    if !b.is_nan() {
-                        let b = b - m;
-                        cross += a * b;
-                        power += 0.5 * (a * a + b * b);
-                    }
-                };
-                if x + 1 < w {
-                    pair(x + 1, y);
-                }
-                if y + 1 < h {
-                    pair(x, y + 1);
-                    if x + 1 < w {
-                        pair(x + 1, y + 1);
-                    }
-                    if x > 0 {
-                        pair(x - 1, y + 1);
-                    }
-                }
-            }
-        }
-        let rho = if power > 0.0 {
-            (cross / power).clamp(0.0, MAX_NEIGHBOUR_CORRELATION)
-        } else {
-            0.0
-        };
+        let rho = neighbour_correlation(&self.res_img, w, h, m);
         let se = sigma * ((1.0 + rho) / (1.0 - rho) / n as f64).sqrt();
         if m.abs() > OFFSET_SIGNIFICANCE * se {
             m.clamp(-MAX_OFFSET_PX, MAX_OFFSET_PX)

@@ -385,21 +385,10 @@ impl Refiner {
     /// The contour's part of the frame's noise at the state rendered in slot 0 (see
     /// [`NoiseModel`]; the keypoints' scale at its floor, for the caller to set).
     fn contour_noise_at_slot0(&mut self) -> NoiseModel {
-        let out = &self.outputs[0];
-        let (w, h) = (out.width as usize, out.height as usize);
+        let (w, h) = self.contour_residuals(0, false);
         let clip = self.config.clip_px;
-        self.res_img.clear();
-        self.res_img.resize(w * h, f64::NAN);
-        self.res_abs.clear();
-        for y in 0..h {
-            for x in 0..w {
-                if Self::contour(out, x, y) {
-                    let i = y * w + x;
-                    let s = (self.sdt[i] + CONTOUR_EDGE_PX).clamp(-clip, clip);
-                    self.res_img[i] = s;
-                    self.res_abs.push(s.abs());
-                }
-            }
+        for r in self.res_abs.iter_mut() {
+            *r = r.abs();
         }
         let contour_pixels = self.res_abs.len();
         let quantisation = 1.0 / 12f64.sqrt();
@@ -417,41 +406,8 @@ impl Refiner {
         } else {
             (std::f64::consts::FRAC_PI_2.sqrt() * sum / count as f64).max(quantisation)
         };
-        // Uncentred correlation of 8-neighbour contour pairs (each pair once): a constant
-        // offset of the whole contour correlates fully.
-        let (mut cross, mut power) = (0.0, 0.0);
-        for y in 0..h {
-            for x in 0..w {
-                let a = self.res_img[y * w + x];
-                if a.is_nan() {
-                    continue;
-                }
-                let mut pair = |xb: usize, yb: usize| {
-                    let b = self.res_img[yb * w + xb];
-                    if !b.is_nan() {
-                        cross += a * b;
-                        power += 0.5 * (a * a + b * b);
-                    }
-                };
-                if x + 1 < w {
-                    pair(x + 1, y);
-                }
-                if y + 1 < h {
-                    pair(x, y + 1);
-                    if x + 1 < w {
-                        pair(x + 1, y + 1);
-                    }
-                    if x > 0 {
-                        pair(x - 1, y + 1);
-                    }
-                }
-            }
-        }
-        let rho = if power > 0.0 {
-            (cross / power).clamp(0.0, MAX_NEIGHBOUR_CORRELATION)
-        } else {
-            0.0
-        };
+        // Uncentred: a constant offset of the whole contour correlates fully.
+        let rho = neighbour_correlation(&self.res_img, w, h, 0.0);
         NoiseModel {
             silhouette_px,
             neighbour_correlation: rho,
@@ -763,3 +719,69 @@ impl KeypointConfidence {
 
 /// The sandwich's tiles are this many correlation lengths (`κ` pixels) on a side.
 const TILE_SCALE: f64 = 2.0;
+
+impl Refiner {
+    /// The clipped contour residuals of render `k` (signed, refinement pixels) against the
+    /// observed field (`raw`: without the boundary offset): in image layout into `res_img`
+    /// (NaN off the contour) and as a list into `res_abs`; returns the render's size.
+    pub(super) fn contour_residuals(&mut self, k: usize, raw: bool) -> (usize, usize) {
+        let out = &self.outputs[k];
+        let (w, h) = (out.width as usize, out.height as usize);
+        let clip = self.config.clip_px;
+        let field = if raw { &self.sdt_raw } else { &self.sdt };
+        self.res_img.clear();
+        self.res_img.resize(w * h, f64::NAN);
+        self.res_abs.clear();
+        for y in 0..h {
+            for x in 0..w {
+                if Self::contour(out, x, y) {
+                    let i = y * w + x;
+                    let r = (field[i] + CONTOUR_EDGE_PX).clamp(-clip, clip);
+                    self.res_img[i] = r;
+                    self.res_abs.push(r);
+                }
+            }
+        }
+        (w, h)
+    }
+}
+
+/// The correlation of 8-neighbour contour residuals (each pair once) about `centre`, in
+/// 0 … [`MAX_NEIGHBOUR_CORRELATION`]: `res` in image layout, NaN off the contour.
+pub(super) fn neighbour_correlation(res: &[f64], w: usize, h: usize, centre: f64) -> f64 {
+    let (mut cross, mut power) = (0.0, 0.0);
+    for y in 0..h {
+        for x in 0..w {
+            let a = res[y * w + x];
+            if a.is_nan() {
+                continue;
+            }
+            let a = a - centre;
+            let mut pair = |xb: usize, yb: usize| {
+                let b = res[yb * w + xb];
+                if !b.is_nan() {
+                    let b = b - centre;
+                    cross += a * b;
+                    power += 0.5 * (a * a + b * b);
+                }
+            };
+            if x + 1 < w {
+                pair(x + 1, y);
+            }
+            if y + 1 < h {
+                pair(x, y + 1);
+                if x + 1 < w {
+                    pair(x + 1, y + 1);
+                }
+                if x > 0 {
+                    pair(x - 1, y + 1);
+                }
+            }
+        }
+    }
+    if power > 0.0 {
+        (cross / power).clamp(0.0, MAX_NEIGHBOUR_CORRELATION)
+    } else {
+        0.0
+    }
+}
