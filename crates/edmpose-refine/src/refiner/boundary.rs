@@ -54,7 +54,7 @@ impl Refiner {
             }
         }
         let sigma = (ss / count.max(1) as f64).sqrt().max(1.0 / 12f64.sqrt());
-        let rho = neighbour_correlation(&self.res_img, w, h, m);
+        let rho = neighbour_correlation(&self.res_img, &self.res_idx, w, h, m);
         let se = sigma * ((1.0 + rho) / (1.0 - rho) / n as f64).sqrt();
         if m.abs() > OFFSET_SIGNIFICANCE * se {
             m.clamp(-MAX_OFFSET_PX, MAX_OFFSET_PX)

@@ -140,6 +140,8 @@ pub struct Refiner {
     unc: [UncBuffers; 2],
     res_img: Vec<f64>,
     res_abs: Vec<f64>,
+    /// The contour pixels' indices, in raster order, beside `res_img`.
+    res_idx: Vec<usize>,
     parts: Vec<(f64, f64)>,
     spare_ambiguities: Vec<Ambiguity>,
     twin_counts: Vec<(f64, usize, usize)>,
@@ -288,6 +290,7 @@ impl Refiner {
             unc: Default::default(),
             res_img: Vec::with_capacity(n),
             res_abs: Vec::with_capacity(n),
+            res_idx: Vec::with_capacity(n),
             parts: Vec::with_capacity(32),
             spare_ambiguities: Vec::with_capacity(8),
             twin_counts: Vec::with_capacity(BATCH as usize),

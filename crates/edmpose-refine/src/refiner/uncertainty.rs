@@ -407,7 +407,7 @@ impl Refiner {
             (std::f64::consts::FRAC_PI_2.sqrt() * sum / count as f64).max(quantisation)
         };
         // Uncentred: a constant offset of the whole contour correlates fully.
-        let rho = neighbour_correlation(&self.res_img, w, h, 0.0);
+        let rho = neighbour_correlation(&self.res_img, &self.res_idx, w, h, 0.0);
         NoiseModel {
             silhouette_px,
             neighbour_correlation: rho,
@@ -723,7 +723,8 @@ const TILE_SCALE: f64 = 2.0;
 impl Refiner {
     /// The clipped contour residuals of render `k` (signed, refinement pixels) against the
     /// observed field (`raw`: without the boundary offset): in image layout into `res_img`
-    /// (NaN off the contour) and as a list into `res_abs`; returns the render's size.
+    /// (NaN off the contour), as a list into `res_abs` and their pixels (raster order) into
+    /// `res_idx`; returns the render's size.
     pub(super) fn contour_residuals(&mut self, k: usize, raw: bool) -> (usize, usize) {
         let out = &self.outputs[k];
         let (w, h) = (out.width as usize, out.height as usize);
@@ -732,6 +733,7 @@ impl Refiner {
         self.res_img.clear();
         self.res_img.resize(w * h, f64::NAN);
         self.res_abs.clear();
+        self.res_idx.clear();
         for y in 0..h {
             for x in 0..w {
                 if Self::contour(out, x, y) {
@@ -739,6 +741,7 @@ impl Refiner {
                     let r = (field[i] + CONTOUR_EDGE_PX).clamp(-clip, clip);
                     self.res_img[i] = r;
                     self.res_abs.push(r);
+                    self.res_idx.push(i);
                 }
             }
         }
@@ -747,35 +750,38 @@ impl Refiner {
 }
 
 /// The correlation of 8-neighbour contour residuals (each pair once) about `centre`, in
-/// 0 … [`MAX_NEIGHBOUR_CORRELATION`]: `res` in image layout, NaN off the contour.
-pub(super) fn neighbour_correlation(res: &[f64], w: usize, h: usize, centre: f64) -> f64 {
+/// 0 … [`MAX_NEIGHBOUR_CORRELATION`]: `res` in image layout, NaN off the contour, `contour`
+/// its contour pixels in raster order (visited in that order: the sums are those of a scan
+/// of the whole image).
+pub(super) fn neighbour_correlation(
+    res: &[f64],
+    contour: &[usize],
+    w: usize,
+    h: usize,
+    centre: f64,
+) -> f64 {
     let (mut cross, mut power) = (0.0, 0.0);
-    for y in 0..h {
-        for x in 0..w {
-            let a = res[y * w + x];
-            if a.is_nan() {
-                continue;
+    for &i in contour {
+        let (x, y) = (i % w, i / w);
+        let a = res[i] - centre;
+        let mut pair = |xb: usize, yb: usize| {
+            let b = res[yb * w + xb];
+            if !b.is_nan() {
+                let b = b - centre;
+                cross += a * b;
+                power += 0.5 * (a * a + b * b);
             }
-            let a = a - centre;
-            let mut pair = |xb: usize, yb: usize| {
-                let b = res[yb * w + xb];
-                if !b.is_nan() {
-                    let b = b - centre;
-                    cross += a * b;
-                    power += 0.5 * (a * a + b * b);
-                }
-            };
+        };
+        if x + 1 < w {
+            pair(x + 1, y);
+        }
+        if y + 1 < h {
+            pair(x, y + 1);
             if x + 1 < w {
-                pair(x + 1, y);
+                pair(x + 1, y + 1);
             }
-            if y + 1 < h {
-                pair(x, y + 1);
-                if x + 1 < w {
-                    pair(x + 1, y + 1);
-                }
-                if x > 0 {
-                    pair(x - 1, y + 1);
-                }
+            if x > 0 {
+                pair(x - 1, y + 1);
             }
         }
     }
