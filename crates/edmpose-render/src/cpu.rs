@@ -268,27 +268,15 @@ impl CpuRasterizer {
         max_batch: u32,
     ) -> Result<Self, RenderError> {
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        Self::with_threads(model, meshes, width, height, max_batch, cores)
+        Self::with_options(model, meshes, width, height, max_batch, cores, true)
     }
 
     /// [`Self::new`] on exactly `threads` threads (the caller's and `threads − 1` helpers;
-    /// capped at `max_batch`): 1 renders everything on the calling thread.
-    pub fn with_threads(
-        model: &RobotModel,
-        meshes: &[LinkMesh],
-        width: u32,
-        height: u32,
-        max_batch: u32,
-        threads: usize,
-    ) -> Result<Self, RenderError> {
-        Self::with_options(model, meshes, width, height, max_batch, threads, true)
-    }
-
-    /// [`Self::with_threads`], choosing whether the closed links' back faces are skipped
-    /// (`back_face_culling`; the default): they are hidden behind the link's front faces, so
-    /// skipping them changes no link id (`tests/render.rs` renders the fixtures both ways; a
-    /// depth may change by rounding where a front and a back face meet at the silhouette) and
-    /// halves those links' triangles rasterized.
+    /// capped at `max_batch`: 1 renders everything on the calling thread), choosing whether
+    /// the closed links' back faces are skipped (`back_face_culling`; `new` does). They are
+    /// hidden behind the link's front faces, so skipping them changes no link id
+    /// (`tests/render.rs` renders the fixtures both ways; a depth may change by rounding where
+    /// a front and a back face meet at the silhouette) and halves those links' triangles.
     pub fn with_options(
         model: &RobotModel,
         meshes: &[LinkMesh],

@@ -843,9 +843,7 @@ impl Estimator {
                 std::mem::swap(state, &mut fresh);
                 state.source = Source::Reinitialized;
                 state.timing.refine_ms += refine_ms;
-                state.renders.full += local_renders.full;
-                state.renders.partial += local_renders.partial;
-                state.renders.pixels += local_renders.pixels;
+                state.renders += local_renders;
                 state.stages.add(&local_stages);
             }
             self.fresh = fresh;

@@ -273,9 +273,7 @@ impl StageProfile {
     pub fn charge(&mut self, stage: Stage, ms: f64, renders: RenderCount) {
         let c = &mut self.costs[stage as usize];
         c.ms += ms;
-        c.renders.full += renders.full;
-        c.renders.partial += renders.partial;
-        c.renders.pixels += renders.pixels;
+        c.renders += renders;
     }
 
     /// Add every stage of `other`.
@@ -283,18 +281,6 @@ impl StageProfile {
         for (stage, c) in other.iter() {
             self.charge(stage, c.ms, c.renders);
         }
-    }
-
-    /// The total over every stage.
-    pub fn total(&self) -> StageCost {
-        let mut t = StageCost::default();
-        for (_, c) in self.iter() {
-            t.ms += c.ms;
-            t.renders.full += c.renders.full;
-            t.renders.partial += c.renders.partial;
-            t.renders.pixels += c.renders.pixels;
-        }
-        t
     }
 
     /// Back to zero.

@@ -142,6 +142,9 @@ pub struct Refiner {
     res_abs: Vec<f64>,
     /// The contour pixels' indices, in raster order, beside `res_img`.
     res_idx: Vec<usize>,
+    /// `score_starts`'s candidates' starts, and each start's best objective.
+    start_owner: Vec<usize>,
+    start_best: Vec<f64>,
     parts: Vec<(f64, f64)>,
     spare_ambiguities: Vec<Ambiguity>,
     twin_counts: Vec<(f64, usize, usize)>,
@@ -291,6 +294,8 @@ impl Refiner {
             res_img: Vec::with_capacity(n),
             res_abs: Vec::with_capacity(n),
             res_idx: Vec::with_capacity(n),
+            start_owner: Vec::new(),
+            start_best: Vec::new(),
             parts: Vec::with_capacity(32),
             spare_ambiguities: Vec::with_capacity(8),
             twin_counts: Vec::with_capacity(BATCH as usize),
@@ -441,6 +446,13 @@ impl Refiner {
     /// use, into `out` (one per start): to choose where to refine from among the
     /// initializer's hypotheses. Without a mask, the keypoint term alone. The states are
     /// scored as given (the refinement itself brings a start inside the limits).
+    ///
+    /// With an unknown camera each start is scored at its best of [`STARTS_GAUGE_TURNS`]
+    /// turns of the gauge (the camera turned back, so only the base's look changes): the
+    /// keypoints cannot tell the gauge, so a start's own gauge is arbitrary, and compared at
+    /// it the starts' silhouettes differ by the base's wrong look as much as by their own
+    /// shapes (a start that explains the image once its base is turned right lost to one
+    /// that happened to fit the wrong base).
     pub fn score_starts<'a>(
         &mut self,
         obs: &RefineEvidence,
@@ -460,100 +472,73 @@ impl Refiner {
         self.reset_held();
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
-        let mut weights: Option<Weights> = None;
-        if !obs.camera_known && !self.gauges.is_empty() {
-            return self.score_starts_over_gauge(obs, &cam, count, start, out);
-        }
-        for first in (0..count).step_by(BATCH as usize) {
-            let end = (first + BATCH as usize).min(count);
-            let mut kp = [0.0; BATCH as usize];
-            for k in first..end {
-                let h = start(k);
-                self.model.check_joints(h.joints)?;
-                kp[k - first] = self.keypoint_cost(obs, h.joints, &h.camera_from_base)?;
-            }
-            let mut batch = Batch::default();
-            for k in first..end {
-                batch.push(start(k).with_held(&self.held));
-            }
-            self.renderer.render(
-                &cam,
-                batch.as_slice(),
-                &mut self.outputs[..end - first],
-                Readback::Silhouette,
-            )?;
-            for (k, kp_cost) in kp.iter().enumerate().take(end - first) {
-                let (s, n_c) = self.silhouette_cost(k);
-                let balance = self.config.keypoint_balance;
-                let w = *weights.get_or_insert_with(|| Weights::new(n_c, balance, n_kp));
-                out.push(w.objective(s, *kp_cost));
-            }
-        }
-        Ok(())
-    }
-
-    /// [`Self::score_starts`] with an unknown camera: each start's best over
-    /// [`STARTS_GAUGE_TURNS`] turns of the gauge (the camera turned back, so only the base's
-    /// look changes). The keypoints cannot tell the gauge, so a start's gauge is arbitrary;
-    /// compared at one gauge, the starts' silhouettes differ by the base's wrong look as much
-    /// as by their own shapes, and a start that explains the image better once its base is
-    /// turned right loses to one that happens to fit the wrong base.
-    fn score_starts_over_gauge<'a>(
-        &mut self,
-        obs: &RefineEvidence,
-        cam: &PinholeIntrinsics,
-        count: usize,
-        start: impl Fn(usize) -> Hypothesis<'a>,
-        out: &mut Vec<f64>,
-    ) -> Result<(), RefineError> {
-        let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
-        let mut weights: Option<Weights> = None;
+        // Every start's candidates (itself, then its gauge's turns), each with its start; the
+        // keypoint term is the start's (a gauge turn with the camera turned back keeps every
+        // keypoint where it was).
         let mut cands = std::mem::take(&mut self.cands);
+        let mut owner = std::mem::take(&mut self.start_owner);
         let result = (|| {
+            let n = self.model.dof();
+            cands.reset(n);
+            owner.clear();
             for k in 0..count {
                 let h = start(k);
                 self.model.check_joints(h.joints)?;
-                let kp = self.keypoint_cost(obs, h.joints, &h.camera_from_base)?;
+                out.push(self.keypoint_cost(obs, h.joints, &h.camera_from_base)?);
+                cands.push(h.joints, h.camera_from_base);
+                owner.push(k);
+                let Some(&g) = self.gauges.first().filter(|_| !obs.camera_known) else {
+                    continue;
+                };
                 forward_kinematics(&self.model, &mut self.data, h.joints)?;
-                let g = self.gauges[0];
                 let limits = self.model.joints()[g].limits;
-                let mut best = f64::INFINITY;
-                for chunk in (0..STARTS_GAUGE_TURNS).step_by(BATCH as usize) {
-                    cands.reset(h.joints.len());
-                    for v in chunk..(chunk + BATCH as usize).min(STARTS_GAUGE_TURNS) {
-                        if v == 0 {
-                            cands.push(h.joints, h.camera_from_base);
-                            continue;
-                        }
-                        let delta = v as f64 * std::f64::consts::TAU / STARTS_GAUGE_TURNS as f64;
-                        let turned = wrap_into_limits(h.joints[g] + delta, &limits);
-                        if turned < limits.lower_rad || turned > limits.upper_rad {
-                            continue;
-                        }
-                        let counter = self.gauge_counter_turn(g, turned - h.joints[g]);
-                        let t = cands.push(h.joints, h.camera_from_base * counter);
-                        t[g] = turned;
+                for v in 1..STARTS_GAUGE_TURNS {
+                    let delta = v as f64 * std::f64::consts::TAU / STARTS_GAUGE_TURNS as f64;
+                    let turned = wrap_into_limits(h.joints[g] + delta, &limits);
+                    if turned < limits.lower_rad || turned > limits.upper_rad {
+                        continue;
                     }
-                    let hyps = hypotheses(&cands, 0..cands.len(), &self.held);
-                    self.renderer.render_checked(
-                        &self.model,
-                        cam,
-                        hyps.as_slice(),
-                        &mut self.outputs[..cands.len()],
-                        Readback::Silhouette,
-                    )?;
-                    for c in 0..cands.len() {
-                        let (s, n_c) = self.silhouette_cost(c);
-                        let balance = self.config.keypoint_balance;
-                        let w = *weights.get_or_insert_with(|| Weights::new(n_c, balance, n_kp));
-                        best = best.min(w.objective(s, kp));
-                    }
+                    let counter = self.gauge_counter_turn(g, turned - h.joints[g]);
+                    let t = cands.push(h.joints, h.camera_from_base * counter);
+                    t[g] = turned;
+                    owner.push(k);
                 }
-                out.push(best);
             }
+            // `out` holds the keypoint terms; the best objective per start replaces each.
+            self.start_best.clear();
+            self.start_best.resize(count, f64::INFINITY);
+            let mut weights: Option<Weights> = None;
+            let mut first = 0;
+            while first < cands.len() {
+                // A batch is full at BATCH; with gauge turns it holds one start's (they share
+                // every link but the base, which the renderer then draws alone over a layer).
+                let mut end = first + 1;
+                while end < cands.len()
+                    && end - first < BATCH as usize
+                    && (obs.camera_known || owner[end] == owner[first])
+                {
+                    end += 1;
+                }
+                let hyps = hypotheses(&cands, first..end, &self.held);
+                self.renderer.render(
+                    &cam,
+                    hyps.as_slice(),
+                    &mut self.outputs[..end - first],
+                    Readback::Silhouette,
+                )?;
+                for (slot, &k) in owner[first..end].iter().enumerate() {
+                    let (s, n_c) = self.silhouette_cost(slot);
+                    let balance = self.config.keypoint_balance;
+                    let w = *weights.get_or_insert_with(|| Weights::new(n_c, balance, n_kp));
+                    self.start_best[k] = self.start_best[k].min(w.objective(s, out[k]));
+                }
+                first = end;
+            }
+            out.copy_from_slice(&self.start_best);
             Ok(())
         })();
         self.cands = cands;
+        self.start_owner = owner;
         result
     }
 

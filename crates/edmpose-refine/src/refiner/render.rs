@@ -15,6 +15,14 @@ pub struct RenderCount {
     pub pixels: u64,
 }
 
+impl std::ops::AddAssign for RenderCount {
+    fn add_assign(&mut self, other: RenderCount) {
+        self.full += other.full;
+        self.partial += other.partial;
+        self.pixels += other.pixels;
+    }
+}
+
 impl RenderCount {
     /// The renders made between `earlier` and `self` (two readings of one counter).
     pub fn since(self, earlier: RenderCount) -> RenderCount {
