@@ -50,9 +50,11 @@ struct Mesh {
     link_box: Vec<Option<([f32; 3], [f32; 3])>>,
     /// Every link drawn (a full render's selection).
     every_link: Vec<bool>,
-    /// Per link: which triangles face away from the camera and are skipped — those whose
-    /// screen-space signed area has this sign (`0`: none skipped). See [`back_face_sign`].
-    link_cull: Vec<f32>,
+    /// Per link: how many of its triangles, from the start of its range, belong to closed
+    /// surfaces wound counter-clockwise seen from outside, whose back faces (positive
+    /// screen-space signed area) are skipped; the rest are drawn both ways. See
+    /// [`closed_first`].
+    link_culled: Vec<usize>,
     width: u32,
     height: u32,
 }
@@ -62,7 +64,7 @@ impl Mesh {
         let MergedMesh {
             positions,
             links: vertex_link,
-            indices,
+            mut indices,
         } = merged;
         let mut link_vertices = vec![0..0; num_links];
         let mut link_triangles = vec![0..0; num_links];
@@ -85,13 +87,13 @@ impl Mesh {
             }
             r.end = t + 1;
         }
-        let link_cull = link_triangles
+        let link_culled = link_triangles
             .iter()
             .map(|r| {
                 if cull {
-                    back_face_sign(&positions, &indices[r.start * 3..r.end * 3])
+                    closed_first(&positions, &mut indices[r.start * 3..r.end * 3])
                 } else {
-                    0.0
+                    0
                 }
             })
             .collect();
@@ -103,7 +105,7 @@ impl Mesh {
             link_triangles,
             link_box,
             every_link: vec![true; num_links],
-            link_cull,
+            link_culled,
             width,
             height,
         }
@@ -273,8 +275,8 @@ impl CpuRasterizer {
 
     /// [`Self::new`] on exactly `threads` threads (the caller's and `threads − 1` helpers;
     /// capped at `max_batch`: 1 renders everything on the calling thread), choosing whether
-    /// the closed links' back faces are skipped (`back_face_culling`; `new` does). They are
-    /// hidden behind the link's front faces, so skipping them changes no link id
+    /// the back faces of the links' closed parts are skipped (`back_face_culling`; `new` does).
+    /// They are hidden behind the part's front faces, so skipping them changes no link id
     /// (`tests/render.rs` renders the fixtures both ways; a depth may change by rounding where
     /// a front and a back face meet at the silhouette) and halves those links' triangles.
     pub fn with_options(
@@ -332,10 +334,13 @@ impl CpuRasterizer {
         self.mesh.indices.len() / 3
     }
 
-    /// The links (model indices) whose meshes are closed and consistently oriented: their
-    /// back faces are skipped.
-    pub fn culled_link_indices(&self) -> impl Iterator<Item = usize> + '_ {
-        (0..self.mesh.num_links).filter(|&l| self.mesh.link_cull[l] != 0.0)
+    /// The links (model indices) with closed, consistently oriented parts, whose back faces
+    /// are skipped, and the fraction of each link's triangles in them.
+    pub fn culled_links(&self) -> impl Iterator<Item = (usize, f64)> + '_ {
+        (0..self.mesh.num_links).filter_map(|l| {
+            let culled = self.mesh.link_culled[l];
+            (culled > 0).then(|| (l, culled as f64 / self.mesh.link_triangles[l].len() as f64))
+        })
     }
 
     /// Threads a batch is spread over (the caller's included).
@@ -573,9 +578,14 @@ impl Lane {
         let (w, h) = (mesh.width as f32, mesh.height as f32);
         for l in (0..mesh.num_links).filter(|&l| self.drawn[l]) {
             let link = l as u32 + 1;
-            target.cull = mesh.link_cull[l];
+            let culled = mesh.link_culled[l];
             let tris = mesh.link_triangles[l].clone();
-            for tri in mesh.indices[tris.start * 3..tris.end * 3].chunks_exact(3) {
+            for (i, tri) in mesh.indices[tris.start * 3..tris.end * 3]
+                .chunks_exact(3)
+                .enumerate()
+            {
+                // Closed parts first, wound so that their back faces' area is positive.
+                target.cull = if i < culled { 1.0 } else { 0.0 };
                 let v = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
                 let behind = v.iter().filter(|&&i| self.camera[i][2] < NEAR_M).count();
                 if behind == 0 {
@@ -636,15 +646,17 @@ impl Lane {
     }
 }
 
-/// Which screen-space sign of a triangle's area (as [`raster`] computes it: pixels, y down)
-/// faces away from the camera, for one link's triangles (`indices` into `positions`): `1` or
-/// `−1` when they form closed surfaces (vertices welded where their positions are equal,
-/// every edge used equally often in both directions) with the enclosed volume on their
-/// outside or inside; `0` (nothing skipped) when they do not — an open or inconsistently
-/// wound mesh shows its back faces through its holes. For a closed surface every ray from
-/// the camera that meets it leaves through a back face only after entering through a front
-/// face, nearer, so the back faces never win the depth test.
-fn back_face_sign(positions: &[[f32; 3]], indices: &[u32]) -> f32 {
+/// Order one link's triangles (`indices` into `positions`) closed surfaces first and return
+/// how many triangles those are: the connected parts (vertices welded where their positions
+/// are equal) whose every edge is used equally often in both directions, each rewound if
+/// needed so that it runs counter-clockwise seen from outside (positive enclosed volume),
+/// which is clockwise on the screen's y-down pixels, a positive signed area in [`raster`],
+/// seen from inside. For a closed surface every ray from the camera that meets it leaves
+/// through a back face only after entering through a front face, nearer, so its back faces
+/// never win the depth test and are skipped; an open part (a hole, an unmatched seam) shows
+/// its back faces through its holes and keeps them. A link is often a few closed shells and a
+/// few open ones (the Panda's visual meshes): each part decides for itself.
+fn closed_first(positions: &[[f32; 3]], indices: &mut [u32]) -> usize {
     use std::collections::HashMap;
     let mut weld: HashMap<[u32; 3], u32> = HashMap::new();
     let id: Vec<u32> = indices
@@ -655,9 +667,32 @@ fn back_face_sign(positions: &[[f32; 3]], indices: &[u32]) -> f32 {
             *weld.entry(key).or_insert(next)
         })
         .collect();
-    // Net direction count per undirected edge, and the volume (divergence theorem).
+    // Connected parts: union–find over welded vertices.
+    let mut parent: Vec<u32> = (0..weld.len() as u32).collect();
+    fn root(parent: &mut [u32], mut a: u32) -> u32 {
+        while parent[a as usize] != a {
+            let up = parent[parent[a as usize] as usize];
+            parent[a as usize] = up;
+            a = up;
+        }
+        a
+    }
+    for tri in id.chunks_exact(3) {
+        for k in 1..3 {
+            let (a, b) = (root(&mut parent, tri[0]), root(&mut parent, tri[k]));
+            if a != b {
+                parent[a.max(b) as usize] = a.min(b);
+            }
+        }
+    }
+    let part: Vec<u32> = id
+        .chunks_exact(3)
+        .map(|tri| root(&mut parent, tri[0]))
+        .collect();
+    // Per part: the net direction count of each undirected edge, and the enclosed volume
+    // (divergence theorem).
     let mut edges: HashMap<(u32, u32), i32> = HashMap::new();
-    let mut volume = 0.0f64;
+    let mut volume: HashMap<u32, f64> = HashMap::new();
     for (t, tri) in id.chunks_exact(3).enumerate() {
         if tri[0] == tri[1] || tri[1] == tri[2] || tri[2] == tri[0] {
             continue; // degenerate: covers nothing either way
@@ -669,18 +704,35 @@ fn back_face_sign(positions: &[[f32; 3]], indices: &[u32]) -> f32 {
             let v = positions[indices[t * 3 + k] as usize];
             nalgebra::Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64)
         };
-        volume += p(0).dot(&p(1).cross(&p(2))) / 6.0;
+        *volume.entry(part[t]).or_insert(0.0) += p(0).dot(&p(1).cross(&p(2))) / 6.0;
     }
-    if edges.is_empty() || edges.values().any(|&n| n != 0) || volume == 0.0 {
-        return 0.0;
+    let mut open: HashMap<u32, bool> = HashMap::new();
+    for (&(a, _), &n) in &edges {
+        if n != 0 {
+            open.insert(root(&mut parent, a), true);
+        }
     }
-    // Counter-clockwise seen from outside (positive volume) is clockwise on the screen's
-    // y-down pixels when seen from inside: the back faces' area is positive.
-    if volume > 0.0 {
-        1.0
-    } else {
-        -1.0
+    // +1: closed, wound outward; −1: closed, wound inward (rewound below); 0: open.
+    let sign = |p: u32| match volume.get(&p) {
+        Some(&v) if v != 0.0 && !open.contains_key(&p) => v.signum(),
+        _ => 0.0,
+    };
+    let mut order: Vec<(bool, usize)> =
+        (0..part.len()).map(|t| (sign(part[t]) == 0.0, t)).collect();
+    order.sort_by_key(|&(is_open, t)| (is_open, t));
+    let old = indices.to_vec();
+    let mut culled = 0;
+    for (k, &(is_open, t)) in order.iter().enumerate() {
+        let tri = &old[t * 3..t * 3 + 3];
+        let out = &mut indices[k * 3..k * 3 + 3];
+        if !is_open && sign(part[t]) < 0.0 {
+            out.copy_from_slice(&[tri[0], tri[2], tri[1]]);
+        } else {
+            out.copy_from_slice(tri);
+        }
+        culled += usize::from(!is_open);
     }
+    culled
 }
 
 /// A link-frame point in the camera frame.
@@ -1093,6 +1145,63 @@ fn write_fragment(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A cube wound outward, a cube wound inward and an open box (a cube less one face) in one
+    /// link: both cubes are culled, the inward one rewound to face out, the box kept whole.
+    #[test]
+    fn closed_parts_go_first_wound_outward() {
+        // A unit cube's 12 triangles, counter-clockwise seen from outside, offset by `o`.
+        let cube = |o: f32, positions: &mut Vec<[f32; 3]>| -> Vec<u32> {
+            let base = positions.len() as u32;
+            for c in 0..8u32 {
+                let b = |k: u32| if c >> k & 1 == 1 { 1.0 } else { 0.0 };
+                positions.push([o + b(0), b(1), b(2)]);
+            }
+            let faces = [
+                [0, 2, 3, 1], // z = 0, seen from −z
+                [4, 5, 7, 6], // z = 1
+                [0, 1, 5, 4], // y = 0
+                [2, 6, 7, 3], // y = 1
+                [0, 4, 6, 2], // x = 0
+                [1, 3, 7, 5], // x = 1
+            ];
+            faces
+                .iter()
+                .flat_map(|f| [f[0], f[1], f[2], f[0], f[2], f[3]])
+                .map(|i| base + i)
+                .collect()
+        };
+        let mut positions = Vec::new();
+        let outward = cube(0.0, &mut positions);
+        let inward: Vec<u32> = cube(3.0, &mut positions)
+            .chunks_exact(3)
+            .flat_map(|t| [t[0], t[2], t[1]])
+            .collect();
+        let open_box: Vec<u32> = cube(6.0, &mut positions)[6..].to_vec();
+        let volume = |tris: &[u32]| -> f32 {
+            tris.chunks_exact(3)
+                .map(|t| {
+                    let p = |k: usize| Vec3A::from_array(positions[t[k] as usize]);
+                    p(0).dot(p(1).cross(p(2))) / 6.0
+                })
+                .sum()
+        };
+        assert!(volume(&outward) > 0.9 && volume(&inward) < -0.9);
+        let mut indices: Vec<u32> = [open_box.clone(), inward.clone(), outward.clone()].concat();
+        let culled = closed_first(&positions, &mut indices);
+        assert_eq!(culled, 24, "both cubes, not the open box");
+        let (closed, open) = indices.split_at(culled * 3);
+        assert_eq!(open, &open_box[..], "the open box as it was");
+        assert!(
+            (volume(&closed[..36]) - 1.0).abs() < 1e-5,
+            "the inward cube, rewound"
+        );
+        assert!(
+            (volume(&closed[36..]) - 1.0).abs() < 1e-5,
+            "the outward cube, as it was"
+        );
+        assert_eq!(&closed[36..], &outward[..]);
+    }
 
     /// Solving rows for their spans changes no pixel, and a silhouette readback keeps the
     /// links and depths a full one keeps: random triangles (slivers, huge ones, vertices far

@@ -531,26 +531,56 @@ fn layered_renders_equal_full_renders_pixel_for_pixel() {
     assert_eq!(changed, 3 * fixture_frames().len());
 }
 
-/// Skipping the closed links' back faces changes no link id: the fixtures' ground truth and
-/// perturbed poses rendered with and without it (the refinement's simplified meshes at
+/// Skipping the back faces of closed parts changes no link id: the fixtures' ground truth
+/// and perturbed poses rendered with and without it (the refinement's simplified meshes at
 /// 320×240, the full meshes at the image's 640×480, and 4.5× zoomed views of the hand and
 /// of the base) have the same link at every pixel; where a front and a back face meet (a
 /// silhouette edge) and tie in depth to rounding, either may win, so the depth and surface
 /// point may differ there by rounding (≤ 1e-4 of the depth, ≤ 1 mm), at no more than 0.1 %
-/// of the drawn pixels (measured: one pixel in some renders). And the culling happens where a mesh
-/// is closed: the Panda's links 1 and 2 and its fingers (its other visual meshes have holes
-/// up to 2 cm wide: their back faces are drawn), every UR5 link with a mesh.
+/// of the drawn pixels (measured: one pixel in some renders). And the culling happens where a
+/// part is closed: all of the Panda's links 1 and 2 and its fingers, the closed shells of its
+/// other links (parts with holes, e.g. where a link meets the next, keep their back faces;
+/// link 6 has none closed), every UR5 link with a mesh.
 #[test]
 fn back_face_culling_changes_no_pixel() {
     let (panda_model, _) = panda();
     let panda_frames = fixture_frames();
-    let panda_closed = [
+    // The simplification closes the small seams of links 3 and 4's main shells.
+    let lod = [
+        "panda_link0",
+        "panda_link1",
+        "panda_link2",
+        "panda_link3",
+        "panda_link4",
+        "panda_link5",
+        "panda_link7",
+        "panda_hand",
+        "panda_leftfinger",
+        "panda_rightfinger",
+    ];
+    let full = [
+        "panda_link0",
+        "panda_link1",
+        "panda_link2",
+        "panda_link5",
+        "panda_link7",
+        "panda_hand",
+        "panda_leftfinger",
+        "panda_rightfinger",
+    ];
+    let whole = [
         "panda_link1",
         "panda_link2",
         "panda_leftfinger",
         "panda_rightfinger",
     ];
-    assert_culling_changes_nothing(&panda_model, &panda_frames, &intrinsics(), &panda_closed);
+    assert_culling_changes_nothing(
+        &panda_model,
+        &panda_frames,
+        &intrinsics(),
+        [&lod, &full],
+        &whole,
+    );
     let urdf = root().join("assets/ur5/ur5.urdf");
     let map = KeypointMap::read_file(&KeypointMap::default_path_for(&urdf)).unwrap();
     let ur5 = RobotModel::from_urdf_file(&urdf, &map.chain_spec()).unwrap();
@@ -566,14 +596,21 @@ fn back_face_culling_changes_no_pixel() {
         .map(|(_, link)| link.name.as_str())
         .collect();
     assert!(with_mesh.len() >= 6, "{with_mesh:?}");
-    assert_culling_changes_nothing(&ur5, &ur5_frames, &ur5_intrinsics, &with_mesh);
+    assert_culling_changes_nothing(
+        &ur5,
+        &ur5_frames,
+        &ur5_intrinsics,
+        [&with_mesh, &with_mesh],
+        &with_mesh,
+    );
 }
 
 fn assert_culling_changes_nothing(
     model: &RobotModel,
     frames: &[PathBuf],
     intrinsics: &PinholeIntrinsics,
-    closed: &[&str],
+    closed: [&[&str]; 2],
+    whole: &[&str],
 ) {
     use edmpose_render::CpuRasterizer;
     let full_meshes = load_visual_meshes(model).unwrap();
@@ -581,15 +618,23 @@ fn assert_culling_changes_nothing(
     let mut data = KinematicsData::new(model);
     let mut compared = 0;
     assert!(!frames.is_empty());
-    for (meshes, w, h) in [(&lod, 320u32, 240u32), (&full_meshes, 640, 480)] {
+    for (meshes, w, h, closed) in [
+        (&lod, 320u32, 240u32, closed[0]),
+        (&full_meshes, 640, 480, closed[1]),
+    ] {
         let build = |cull| CpuRasterizer::with_options(model, meshes, w, h, 4, 1, cull).unwrap();
         let (mut culled, mut plain) = (build(true), build(false));
-        let names: Vec<&str> = culled
-            .culled_link_indices()
-            .map(|l| model.links()[l].name.as_str())
+        let culled_links: Vec<(&str, f64)> = culled
+            .culled_links()
+            .map(|(l, f)| (model.links()[l].name.as_str(), f))
             .collect();
-        assert_eq!(names, closed, "the links culled");
-        assert_eq!(plain.culled_link_indices().count(), 0);
+        let names: Vec<&str> = culled_links.iter().map(|&(l, _)| l).collect();
+        assert_eq!(names, closed, "the links culled at {w}×{h}");
+        for (l, f) in &culled_links {
+            assert!(*f > 0.0 && *f <= 1.0, "{l}: {f}");
+            assert_eq!(*f == 1.0, whole.contains(l), "{l} wholly closed: {f}");
+        }
+        assert_eq!(plain.culled_links().count(), 0);
         for path in frames {
             let (q, pose) = truth(&read_frame(path).unwrap(), model);
             let cam = intrinsics.scaled(w, h);
