@@ -205,6 +205,31 @@ impl RowRuns {
         self.offsets.push(self.changes.len());
     }
 
+    /// The runs of a rendered silhouette (`link` ids, `0` = outside), as [`Self::build`] with
+    /// `link[i] != 0` gives them, 64 pixels at a time.
+    pub fn build_from_links(&mut self, link: &[u32], width: usize, height: usize) {
+        self.width = width;
+        self.height = height;
+        self.first.clear();
+        self.offsets.clear();
+        self.changes.clear();
+        let Self {
+            first,
+            offsets,
+            changes,
+            ..
+        } = self;
+        crate::silhouette::for_each_run(link, width, height, |_, x, inside| {
+            if x == 0 {
+                offsets.push(changes.len());
+                first.push(inside);
+            } else {
+                changes.push(x as u32);
+            }
+        });
+        offsets.push(changes.len());
+    }
+
     /// Whether `(x, y)` is inside, and the distance in row `y` from column `x` to the
     /// nearest pixel of the other kind than `m` (0 if `(x, y)` is not of kind `m`).
     fn row_distance(&self, x: usize, y: usize, m: bool) -> Option<u64> {

@@ -24,6 +24,7 @@
 
 pub mod dt;
 mod refiner;
+pub mod silhouette;
 
 pub use refiner::{
     uniform_sigma, Ambiguity, Confidence, KeypointConfidence, NoiseModel, RefineConfig,

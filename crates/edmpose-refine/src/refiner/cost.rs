@@ -15,21 +15,6 @@ impl Refiner {
         }
     }
 
-    pub(super) fn contour(out: &RenderOutput, x: usize, y: usize) -> bool {
-        let (w, h) = (out.width as usize, out.height as usize);
-        let i = y * w + x;
-        if out.link[i] == 0 {
-            return false;
-        }
-        // Only a background neighbour inside the image makes a contour: where the robot
-        // leaves the image, the silhouette's edge is the image's, not the robot's (the
-        // observed mask ends there too), and it has no residual.
-        (x > 0 && out.link[i - 1] == 0)
-            || (x + 1 < w && out.link[i + 1] == 0)
-            || (y > 0 && out.link[i - w] == 0)
-            || (y + 1 < h && out.link[i + w] == 0)
-    }
-
     /// Mean silhouette cost over the rendered contour of output `k`, and the contour count.
     pub(super) fn silhouette_cost(&self, k: usize) -> (f64, usize) {
         self.silhouette_cost_on(k, &self.sdt)
@@ -87,7 +72,7 @@ impl Refiner {
         // its rows' runs: exact up to the Huber clip, and any larger value clips the same.
         let out = &self.outputs[k];
         let (w, h) = (out.width as usize, out.height as usize);
-        self.runs.build(w, h, |j| out.link[j] != 0);
+        self.runs.build_from_links(&out.link, w, h);
         let reach = self.config.clip_px.max(0.0).ceil() as usize + 1;
         let n = observed_contour.len() as f64;
         let mut sum = 0.0;
@@ -108,14 +93,10 @@ impl Refiner {
         let out = &self.outputs[k];
         let (w, h) = (out.width as usize, out.height as usize);
         let (mut sum, mut n) = (0.0, 0usize);
-        for y in 0..h {
-            for x in 0..w {
-                if Self::contour(out, x, y) {
-                    sum += self.huber(sdt[y * w + x] + CONTOUR_EDGE_PX);
-                    n += 1;
-                }
-            }
-        }
+        for_each_contour(&out.link, w, h, |i| {
+            sum += self.huber(sdt[i] + CONTOUR_EDGE_PX);
+            n += 1;
+        });
         if n == 0 {
             (self.huber(self.config.clip_px), 0)
         } else {

@@ -70,12 +70,18 @@ impl Refiner {
         if row.len() != cols {
             row = DVector::zeros(cols);
         }
-        for y in 1..hh - 1 {
-            for x in 1..w - 1 {
-                if !Self::contour(&self.outputs[0], x, y) {
-                    continue;
-                }
-                let i = y * w + x;
+        // The contour off the image's border (the field's gradient needs both neighbours).
+        let mut contour = std::mem::take(&mut self.lin_contour);
+        contour.clear();
+        for_each_contour(&self.outputs[0].link, w, hh, |i| {
+            let (x, y) = (i % w, i / w);
+            if x > 0 && x + 1 < w && y > 0 && y + 1 < hh {
+                contour.push(i);
+            }
+        });
+        for &i in &contour {
+            let (x, y) = (i % w, i / w);
+            {
                 let s = (sdt[i] + CONTOUR_EDGE_PX).clamp(-self.config.clip_px, self.config.clip_px);
                 if s.abs() >= self.config.clip_px {
                     continue;
@@ -135,6 +141,7 @@ impl Refiner {
             }
         }
         self.rows[slot] = row;
+        self.lin_contour = contour;
         if kp_weight == 0.0 {
             return Ok(());
         }

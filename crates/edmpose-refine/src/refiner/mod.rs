@@ -42,6 +42,7 @@ use edmpose_robot::{
 use nalgebra::{DMatrix, DVector, Isometry3, Point3, Vector2, Vector3};
 
 use crate::dt::{signed_distance, DtWorkspace, RowRuns};
+use crate::silhouette::for_each_contour;
 
 /// Render-and-compare refinement; owns its renderer and buffers.
 pub struct Refiner {
@@ -86,6 +87,8 @@ pub struct Refiner {
     box_cols: Vec<(usize, usize)>,
     /// Scratch: a render's rows as runs, for its distance field at the observed contour.
     runs: RowRuns,
+    /// The linearisation's contour pixels (off the image's border), raster order.
+    lin_contour: Vec<usize>,
     outputs: Vec<RenderOutput>,
     jac: Vec<Vector3<f64>>,
     /// The unobserved joints, and the joints that are a gauge of the camera pose for the
@@ -373,6 +376,7 @@ impl Refiner {
             last_mask_size: (0, 0),
             box_cols: Vec::new(),
             runs: RowRuns::default(),
+            lin_contour: Vec::new(),
             outputs: (0..BATCH)
                 .map(|_| RenderOutput::new(config.width, config.height))
                 .collect(),

@@ -734,17 +734,13 @@ impl Refiner {
         self.res_img.resize(w * h, f64::NAN);
         self.res_abs.clear();
         self.res_idx.clear();
-        for y in 0..h {
-            for x in 0..w {
-                if Self::contour(out, x, y) {
-                    let i = y * w + x;
-                    let r = (field[i] + CONTOUR_EDGE_PX).clamp(-clip, clip);
-                    self.res_img[i] = r;
-                    self.res_abs.push(r);
-                    self.res_idx.push(i);
-                }
-            }
-        }
+        let (res_img, res_abs, res_idx) = (&mut self.res_img, &mut self.res_abs, &mut self.res_idx);
+        for_each_contour(&out.link, w, h, |i| {
+            let r = (field[i] + CONTOUR_EDGE_PX).clamp(-clip, clip);
+            res_img[i] = r;
+            res_abs.push(r);
+            res_idx.push(i);
+        });
         (w, h)
     }
 }
