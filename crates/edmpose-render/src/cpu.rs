@@ -428,7 +428,9 @@ impl CpuRasterizer {
                     readback,
                 );
                 let layer = &mut self.layer;
-                layer.inv_depth.copy_from_slice(&self.lane.inv_depth);
+                if readback != Readback::Coverage {
+                    layer.inv_depth.copy_from_slice(&self.lane.inv_depth);
+                }
                 layer.still.copy_from_slice(&self.still);
                 layer.frames.copy_from_slice(&frames[..nl]);
                 layer.key = key;
@@ -546,24 +548,30 @@ impl Lane {
                 *scr = project(k.fx, k.fy, k.cx, k.cy, cam);
             }
         }
+        // A coverage render tests no depth: its depth buffer is neither cleared nor read.
+        let depth_test = readback != Readback::Coverage;
         match layer {
             None => {
-                self.inv_depth.fill(1.0 / FAR_M);
+                if depth_test {
+                    self.inv_depth.fill(1.0 / FAR_M);
+                }
                 out.link.fill(0);
-                if readback != Readback::Silhouette {
+                if readback.depth() {
                     out.depth_m.fill(0.0);
                 }
-                if readback == Readback::All {
+                if readback.points() {
                     out.point_in_link.fill([0.0; 3]);
                 }
             }
             Some(layer) => {
-                self.inv_depth.copy_from_slice(&layer.inv_depth);
+                if depth_test {
+                    self.inv_depth.copy_from_slice(&layer.inv_depth);
+                }
                 out.link.copy_from_slice(&layer.out.link);
-                if readback != Readback::Silhouette {
+                if readback.depth() {
                     out.depth_m.copy_from_slice(&layer.out.depth_m);
                 }
-                if readback == Readback::All {
+                if readback.points() {
                     out.point_in_link.copy_from_slice(&layer.out.point_in_link);
                 }
             }
@@ -986,6 +994,10 @@ fn raster(
     if x0 > x1 || y0 > y1 {
         return;
     }
+    // A coverage render writes every covered pixel nearer than the far plane, which all of a
+    // triangle's pixels are when its corners are well inside it (its depths interpolate
+    // theirs); else each pixel's depth is checked against the far plane alone.
+    let coverage = (t.readback == Readback::Coverage).then(|| s.iter().all(|v| v[2] > 2.0 / FAR_M));
     // Edge k is opposite vertex k; e_k(p) / area is vertex k's barycentric weight.
     let inv_area = 1.0 / area;
     let w = t.width as usize;
@@ -1045,6 +1057,7 @@ fn raster(
                     let bl = [b[0][lane], b[1][lane], b[2][lane]];
                     write_fragment(
                         t,
+                        coverage,
                         s,
                         in_link,
                         link,
@@ -1065,6 +1078,7 @@ fn raster(
             if !(b0 < 0.0 || b1 < 0.0 || b2 < 0.0) {
                 write_fragment(
                     t,
+                    coverage,
                     s,
                     in_link,
                     link,
@@ -1112,11 +1126,14 @@ fn weights4(s: &[[f32; 3]; 3], r: &[f32; 3], inv_area: f32, x0: f32) -> (i32, [[
 
 /// A covered pixel `px` with barycentric weights `b`: the depth test (nearer wins; at equal
 /// depth the earlier-drawn link, the mesh being ordered by link, so a layered render keeps
-/// what a full render keeps) and the targets' writes.
+/// what a full render keeps) and the targets' writes. A coverage render (`coverage`: whether
+/// the whole triangle is nearer than the far plane) writes the link wherever the pixel is
+/// nearer than the far plane, without a depth test.
 #[inline]
 #[allow(clippy::too_many_arguments)]
 fn write_fragment(
     t: &Target,
+    coverage: Option<bool>,
     s: &[[f32; 3]; 3],
     in_link: &[[f32; 3]; 3],
     link: u32,
@@ -1125,16 +1142,22 @@ fn write_fragment(
     inv_depth: &mut [f32],
     out: &mut RenderOutput,
 ) {
+    if let Some(near) = coverage {
+        if near || b[0] * s[0][2] + b[1] * s[1][2] + b[2] * s[2][2] > 1.0 / FAR_M {
+            out.link[px] = link;
+        }
+        return;
+    }
     let iz = b[0] * s[0][2] + b[1] * s[1][2] + b[2] * s[2][2];
     if !(iz > inv_depth[px] || (iz == inv_depth[px] && link < out.link[px])) {
         return;
     }
     inv_depth[px] = iz;
     out.link[px] = link;
-    if t.readback != Readback::Silhouette {
+    if t.readback.depth() {
         let z = 1.0 / iz;
         out.depth_m[px] = z;
-        if t.readback == Readback::All {
+        if t.readback.points() {
             let (p0, p1, p2) = (b[0] * s[0][2] * z, b[1] * s[1][2] * z, b[2] * s[2][2] * z);
             out.point_in_link[px] =
                 [0, 1, 2].map(|k| p0 * in_link[0][k] + p1 * in_link[1][k] + p2 * in_link[2][k]);
@@ -1203,10 +1226,11 @@ mod tests {
         assert_eq!(&closed[36..], &outward[..]);
     }
 
-    /// Solving rows for their spans changes no pixel, and a silhouette readback keeps the
-    /// links and depths a full one keeps: random triangles (slivers, huge ones, vertices far
-    /// off the image, both windings, equal depths) rasterized with and without spans, as
-    /// silhouettes and with every target, give the same bits in every target they share.
+    /// Solving rows for their spans changes no pixel, a silhouette readback keeps the links
+    /// and depths a full one keeps and a coverage readback the pixels covered: random
+    /// triangles (slivers, huge ones, vertices far off the image or beyond the far plane, both
+    /// windings, equal depths) rasterized with and without spans, as coverage, as silhouettes
+    /// and with every target, give the same bits in every target they share.
     #[test]
     fn row_spans_and_readbacks_change_no_pixel() {
         let (w, h) = (64u32, 48u32);
@@ -1222,6 +1246,8 @@ mod tests {
             (Readback::All, 0),
             (Readback::Silhouette, i64::MAX),
             (Readback::Silhouette, 0),
+            (Readback::Coverage, i64::MAX),
+            (Readback::Coverage, 0),
         ];
         let mut outs = configs.map(|_| RenderOutput::new(w, h));
         let mut depth = configs.map(|_| vec![1.0 / FAR_M; (w * h) as usize]);
@@ -1230,12 +1256,19 @@ mod tests {
             let spread = [2.0, 40.0, 400.0, 5000.0][t % 4];
             let centre = [rnd() * w as f32, rnd() * h as f32];
             let mut s = [[0.0f32; 3]; 3];
-            for v in &mut s {
+            for (c, v) in s.iter_mut().enumerate() {
                 *v = [
                     centre[0] + (rnd() - 0.5) * spread,
                     centre[1] + (rnd() - 0.5) * spread * if t % 3 == 0 { 0.01 } else { 1.0 },
-                    // Every seventh triangle at one depth: ties go to the earlier link.
-                    if t % 7 == 0 { 0.5 } else { 0.2 + rnd() },
+                    // Every seventh triangle at one depth: ties go to the earlier link; every
+                    // eleventh reaching beyond the far plane (1/z < 1/FAR_M) at a corner.
+                    if t % 11 == 0 && c == 0 {
+                        0.1 / FAR_M
+                    } else if t % 7 == 0 {
+                        0.5
+                    } else {
+                        0.2 + rnd()
+                    },
                 ];
             }
             let in_link = [
@@ -1262,6 +1295,18 @@ mod tests {
             }
             covered += usize::from(outs[0].link.iter().any(|&l| l != 0));
             for k in 1..configs.len() {
+                if configs[k].0 == Readback::Coverage {
+                    // The same pixels covered, by whichever link.
+                    let robot =
+                        |o: &RenderOutput| o.link.iter().map(|&l| l != 0).collect::<Vec<_>>();
+                    assert_eq!(
+                        robot(&outs[0]),
+                        robot(&outs[k]),
+                        "triangle {t}, {:?}",
+                        configs[k]
+                    );
+                    continue;
+                }
                 assert_eq!(outs[0].link, outs[k].link, "triangle {t}, {:?}", configs[k]);
                 assert!(depth[0]
                     .iter()

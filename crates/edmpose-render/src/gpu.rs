@@ -224,7 +224,7 @@ impl GpuRenderer {
         outputs: &mut [RenderOutput],
         readback: Readback,
     ) -> Result<(), RenderError> {
-        let link_only = readback == Readback::Silhouette;
+        let link_only = matches!(readback, Readback::Silhouette | Readback::Coverage);
         let (w, h) = (self.targets.width, self.targets.height);
         check_call(intrinsics, (w, h), self.targets.layers, hypotheses, outputs)?;
         self.tally.full += hypotheses.len() as u64;
@@ -302,7 +302,7 @@ impl GpuRenderer {
             pass.draw_indexed(0..self.index_count, 0, 0..1);
         }
         let kinds = match readback {
-            Readback::Silhouette => 1,
+            Readback::Coverage | Readback::Silhouette => 1,
             Readback::Depth => 2,
             Readback::All => 3,
         };

@@ -39,12 +39,29 @@ impl<'a> Hypothesis<'a> {
 /// What a render reads back.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Readback {
-    /// The link index only, from a pipeline that writes nothing else (fastest).
+    /// Only where the robot is: `link` is nonzero on every pixel it covers, holding one of
+    /// the links there, not necessarily the nearest (the CPU rasterizer skips the depth test;
+    /// a GPU writes the nearest, as for [`Readback::Silhouette`]). The cheapest, for scoring
+    /// binary silhouettes.
+    Coverage,
+    /// The link index only, from a pipeline that writes nothing else.
     Silhouette,
     /// Link index and depth.
     Depth,
     /// Link index, depth and the surface point in its link's frame.
     All,
+}
+
+impl Readback {
+    /// Whether the depth is read back (and so the depth test is needed).
+    pub fn depth(self) -> bool {
+        matches!(self, Readback::Depth | Readback::All)
+    }
+
+    /// Whether the surface points are read back.
+    pub fn points(self) -> bool {
+        self == Readback::All
+    }
 }
 
 /// A rendered image, row-major, `width × height`.

@@ -36,7 +36,7 @@ impl Refiner {
             cam,
             hyps.as_slice(),
             &mut self.outputs[..n],
-            Readback::Silhouette,
+            Readback::Coverage,
         )?;
         let mut best = (f64::INFINITY, 0usize);
         for c in 0..n {
@@ -176,7 +176,7 @@ impl Refiner {
                 cam,
                 hyps.as_slice(),
                 &mut self.outputs[1..1 + end - start],
-                Readback::Silhouette,
+                Readback::Coverage,
             )?;
             for k in start..end {
                 let (s, _) = self.silhouette_cost(1 + k - start);

@@ -528,7 +528,7 @@ impl Refiner {
                     &cam,
                     hyps.as_slice(),
                     &mut self.outputs[..end - first],
-                    Readback::Silhouette,
+                    Readback::Coverage,
                 )?;
                 for (slot, &k) in owner[first..end].iter().enumerate() {
                     let (s, n_c) = self.silhouette_cost(slot);
@@ -852,7 +852,7 @@ impl Refiner {
                 &cam,
                 hyps.as_slice(),
                 &mut self.outputs[1..4],
-                Readback::Silhouette,
+                Readback::Coverage,
             )?;
             let mut best: Option<(f64, usize)> = None;
             for t in 0..3 {

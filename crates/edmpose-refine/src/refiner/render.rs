@@ -119,7 +119,7 @@ impl CountingRenderer {
             intrinsics,
             hypotheses,
             &mut self.native_outputs[..n],
-            Readback::Silhouette,
+            Readback::Coverage,
         )?;
         Ok(&self.native_outputs[..n])
     }

@@ -172,7 +172,7 @@ impl Refiner {
             zoom,
             batch.as_slice(),
             &mut self.outputs[..count],
-            Readback::Silhouette,
+            Readback::Coverage,
         )?;
         let mut win = (f64::INFINITY, 0usize);
         for c in 0..count {
@@ -316,7 +316,7 @@ impl Refiner {
                 zoom,
                 hyps.as_slice(),
                 &mut self.outputs[1..1 + cands.len()],
-                Readback::Silhouette,
+                Readback::Coverage,
             )?;
             let mut best = (c0, None);
             for k in 0..cands.len() {
@@ -386,7 +386,7 @@ impl Refiner {
                 &zoom,
                 hyps.as_slice(),
                 &mut self.outputs[..cands.len()],
-                Readback::Silhouette,
+                Readback::Coverage,
             ) {
                 result = Err(e);
                 break;
