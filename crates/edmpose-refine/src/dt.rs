@@ -108,9 +108,8 @@ pub struct DtWorkspace {
     grid: Vec<f64>,
     /// Per column: rows since the last seed above (then below) in the column sweep.
     run: Vec<u32>,
-    /// [`signed_distance`]'s inside distances and complement mask.
+    /// [`signed_distance`]'s column distances to the background (`grid` holds the mask's).
     inside: Vec<f64>,
-    background: Vec<bool>,
 }
 
 /// Euclidean distance (pixels) from every pixel to the nearest pixel where `seed` is true
@@ -144,6 +143,11 @@ pub fn distance_to(
 /// on the boundary. So a pixel next to the boundary reads +0.5 outside and −0.5 inside (the
 /// distance to the nearest pixel of the other kind, less the half pixel to the shared edge),
 /// and the field's slope across the boundary is 1 like everywhere else.
+///
+/// The two transforms [`distance_to`] would run (to the mask, to its complement) share one
+/// column sweep, and each row's envelope is built over the columns that have a pixel of the
+/// wanted kind and read only where the pixel is of the other kind: the same distances, bit
+/// for bit (tested), at about half the cost of two whole transforms.
 pub fn signed_distance(
     mask: &[bool],
     width: usize,
@@ -151,18 +155,133 @@ pub fn signed_distance(
     ws: &mut DtWorkspace,
     out: &mut [f64],
 ) {
-    let mut inside = std::mem::take(&mut ws.inside);
-    let mut background = std::mem::take(&mut ws.background);
-    inside.resize(mask.len(), 0.0);
-    background.clear();
-    background.extend(mask.iter().map(|m| !m));
-    distance_to(mask, width, height, ws, out);
-    distance_to(&background, width, height, ws, &mut inside);
-    for ((o, i), &m) in out.iter_mut().zip(&inside).zip(mask) {
-        *o = if m { 0.5 - i } else { *o - 0.5 };
+    const NONE: u32 = u32::MAX;
+    let (w, h) = (width, height);
+    debug_assert_eq!(mask.len(), w * h);
+    // Per column, rows since the last mask (`to_in`'s seeds are mask pixels: the outside
+    // distance) and background pixel, then the squared distance to the nearest of each in
+    // the pixel's column.
+    let grid_out = &mut ws.grid;
+    let grid_in = &mut ws.inside;
+    grid_out.resize(w * h, 0.0);
+    grid_in.resize(w * h, 0.0);
+    let runs = &mut ws.run;
+    runs.clear();
+    runs.resize(2 * w, NONE);
+    let advance = |r: u32, seed: bool| match (seed, r) {
+        (true, _) => 0,
+        (false, NONE) => NONE,
+        (false, r) => r + 1,
+    };
+    let squared = |r: u32| {
+        if r == NONE {
+            BIG
+        } else {
+            f64::from(r) * f64::from(r)
+        }
+    };
+    for pass in 0..2 {
+        runs.fill(NONE);
+        for step in 0..h {
+            let y = if pass == 0 { step } else { h - 1 - step };
+            let row = &mask[y * w..(y + 1) * w];
+            let (go, gi) = (
+                &mut grid_out[y * w..(y + 1) * w],
+                &mut grid_in[y * w..(y + 1) * w],
+            );
+            let (ro, ri) = runs.split_at_mut(w);
+            for x in 0..w {
+                let m = row[x];
+                ro[x] = advance(ro[x], m);
+                ri[x] = advance(ri[x], !m);
+                if pass == 0 {
+                    go[x] = squared(ro[x]);
+                    gi[x] = squared(ri[x]);
+                } else {
+                    go[x] = go[x].min(squared(ro[x]));
+                    gi[x] = gi[x].min(squared(ri[x]));
+                }
+            }
+        }
     }
-    ws.inside = inside;
-    ws.background = background;
+    // Rows: the lower envelope of the columns' parabolas, over the columns with a seed (a
+    // column without one is BIG everywhere, never below a column with one), read at the
+    // pixels of the other kind. No seed anywhere: BIG, as the whole transform gives it.
+    let n = w;
+    ws.v.resize(n.max(1), 0);
+    ws.z.resize(n + 1, 0.0);
+    ws.f.resize(n, 0.0);
+    for y in 0..h {
+        let row = &mask[y * w..(y + 1) * w];
+        for inside in [false, true] {
+            let g = if inside {
+                &grid_in[y * w..(y + 1) * w]
+            } else {
+                &grid_out[y * w..(y + 1) * w]
+            };
+            // The envelope, as `edt_1d` builds it, over the seeded columns only.
+            let (v, z) = (&mut ws.v, &mut ws.z);
+            let mut k = usize::MAX;
+            for q in 0..n {
+                if g[q] >= BIG {
+                    continue;
+                }
+                if k == usize::MAX {
+                    k = 0;
+                    v[0] = q;
+                    z[0] = f64::NEG_INFINITY;
+                    z[1] = f64::INFINITY;
+                    continue;
+                }
+                loop {
+                    let p = v[k];
+                    let s = ((g[q] + (q * q) as f64) - (g[p] + (p * p) as f64))
+                        / (2.0 * (q as f64 - p as f64));
+                    if s <= z[k] && k > 0 {
+                        k -= 1;
+                        continue;
+                    }
+                    if s <= z[k] {
+                        v[0] = q;
+                        z[0] = f64::NEG_INFINITY;
+                        z[1] = f64::INFINITY;
+                        break;
+                    }
+                    k += 1;
+                    v[k] = q;
+                    z[k] = s;
+                    z[k + 1] = f64::INFINITY;
+                    break;
+                }
+            }
+            let o = &mut out[y * w..(y + 1) * w];
+            if k == usize::MAX {
+                for (o, &m) in o.iter_mut().zip(row) {
+                    if m == inside {
+                        *o = if inside {
+                            0.5 - BIG.sqrt()
+                        } else {
+                            BIG.sqrt() - 0.5
+                        };
+                    }
+                }
+                continue;
+            }
+            let mut k = 0;
+            for (q, (o, &m)) in o.iter_mut().zip(row).enumerate() {
+                while z[k + 1] < q as f64 {
+                    k += 1;
+                }
+                if m != inside {
+                    continue;
+                }
+                let p = v[k];
+                let dq = q as f64 - p as f64;
+                let d = (dq * dq + g[p]).sqrt();
+                *o = if inside { 0.5 - d } else { d - 0.5 };
+            }
+        }
+    }
 }
 
 /// A binary mask by rows, as the columns where each row changes class: the exact distance
@@ -393,6 +512,63 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// The fused transform gives what two whole transforms give, bit for bit: random blobs,
+    /// speckle, stripes, a mask with one pixel, all but one pixel, and masks empty or full.
+    #[test]
+    fn the_signed_field_equals_two_whole_transforms() {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let mut ws = DtWorkspace::default();
+        let mut compared = 0;
+        for &(w, h) in &[(320usize, 240usize), (37, 23), (1, 9), (9, 1), (64, 65)] {
+            let mut masks: Vec<Vec<bool>> = vec![
+                vec![false; w * h],
+                vec![true; w * h],
+                (0..w * h).map(|i| i == (w * h) / 2).collect(),
+                (0..w * h).map(|i| i != (w * h) / 3).collect(),
+                (0..w * h)
+                    .map(|i| (i % w) % 5 < 2 || (i / w) % 7 == 3)
+                    .collect(),
+            ];
+            for density in [2u64, 10, 50, 200] {
+                masks.push((0..w * h).map(|_| next() % density == 0).collect());
+                let (cx, cy) = ((next() % w as u64) as f64, (next() % h as u64) as f64);
+                let r = 1.0 + (next() % 40) as f64;
+                masks.push(
+                    (0..w * h)
+                        .map(|i| {
+                            let (x, y) = ((i % w) as f64 - cx, (i / w) as f64 - cy);
+                            (x * x + 0.5 * y * y < r * r) != (next() % density == 0)
+                        })
+                        .collect(),
+                );
+            }
+            for mask in &masks {
+                let (mut to_mask, mut to_background) = (vec![0.0; w * h], vec![0.0; w * h]);
+                distance_to(mask, w, h, &mut ws, &mut to_mask);
+                let background: Vec<bool> = mask.iter().map(|m| !m).collect();
+                distance_to(&background, w, h, &mut ws, &mut to_background);
+                let mut fused = vec![f64::NAN; w * h];
+                signed_distance(mask, w, h, &mut ws, &mut fused);
+                for i in 0..w * h {
+                    let want = if mask[i] {
+                        0.5 - to_background[i]
+                    } else {
+                        to_mask[i] - 0.5
+                    };
+                    assert_eq!(fused[i].to_bits(), want.to_bits(), "{w}×{h} pixel {i}");
+                }
+                compared += 1;
+            }
+        }
+        assert_eq!(compared, 5 * 13);
     }
 
     #[test]

@@ -85,6 +85,8 @@ pub struct Refiner {
     last_mask_size: (u32, u32),
     /// Scratch: each render column's range of image columns in the mask's box filter.
     box_cols: Vec<(usize, usize)>,
+    /// The box filter's robot count per image column over one render row's image rows.
+    box_sums: Vec<u32>,
     /// Scratch: a render's rows as runs, for its distance field at the observed contour.
     runs: RowRuns,
     /// The linearisation's contour pixels (off the image's border), raster order.
@@ -375,6 +377,7 @@ impl Refiner {
             last_mask: Vec::new(),
             last_mask_size: (0, 0),
             box_cols: Vec::new(),
+            box_sums: Vec::new(),
             runs: RowRuns::default(),
             lin_contour: Vec::new(),
             outputs: (0..BATCH)

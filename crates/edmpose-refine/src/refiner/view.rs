@@ -43,16 +43,23 @@ impl Refiner {
             let x0 = x * iw / w;
             (x0, ((x + 1) * iw / w).max(x0 + 1).min(iw))
         }));
+        // Per render row: the robot pixels of each image column over the row's image rows,
+        // then each render pixel's sum over its columns (the same counts as pixel by pixel).
+        self.box_sums.clear();
+        self.box_sums.resize(iw, 0);
         for y in 0..h {
             let (y0, y1) = (y * ih / h, ((y + 1) * ih / h).max(y * ih / h + 1));
-            for (x, &(x0, x1)) in self.box_cols.iter().enumerate() {
-                let (mut on, mut all) = (0, 0);
-                for yy in y0..y1.min(ih) {
-                    let row = &mask[yy * iw..yy * iw + iw];
-                    on += row[x0..x1].iter().filter(|&&m| m).count();
-                    all += x1 - x0;
+            let rows = y1.min(ih).saturating_sub(y0);
+            self.box_sums.fill(0);
+            for yy in y0..y1.min(ih) {
+                for (c, &m) in self.box_sums.iter_mut().zip(&mask[yy * iw..yy * iw + iw]) {
+                    *c += u32::from(m);
                 }
-                self.observed_mask[y * w + x] = 2 * on >= all.max(1);
+            }
+            for (x, &(x0, x1)) in self.box_cols.iter().enumerate() {
+                let on: u32 = self.box_sums[x0..x1].iter().sum();
+                let all = rows * (x1 - x0);
+                self.observed_mask[y * w + x] = 2 * on as usize >= all.max(1);
             }
         }
         signed_distance(&self.observed_mask, w, h, &mut self.ws, &mut self.sdt_raw);
