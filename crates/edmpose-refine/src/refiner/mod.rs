@@ -87,6 +87,8 @@ pub struct Refiner {
     box_cols: Vec<(usize, usize)>,
     /// The box filter's robot count per image column over one render row's image rows.
     box_sums: Vec<u32>,
+    /// Scratch: each zoomed render column's image column.
+    zoom_cols: Vec<Option<usize>>,
     /// Scratch: a render's rows as runs, for its distance field at the observed contour.
     runs: RowRuns,
     /// The linearisation's contour pixels (off the image's border), raster order.
@@ -378,6 +380,7 @@ impl Refiner {
             last_mask_size: (0, 0),
             box_cols: Vec::new(),
             box_sums: Vec::new(),
+            zoom_cols: Vec::new(),
             runs: RowRuns::default(),
             lin_contour: Vec::new(),
             outputs: (0..BATCH)

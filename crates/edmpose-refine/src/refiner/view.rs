@@ -105,12 +105,22 @@ impl Refiner {
         }
         self.zoom_key = None;
         let (iw, ih) = (intr.width as i64, intr.height as i64);
+        // Each render column's image column (`None`: off the image), once per view.
+        self.zoom_cols.clear();
+        self.zoom_cols.extend((0..w).map(|x| {
+            let u = ((x as f64 - 0.5 * w as f64) / s + centre.x).round() as i64;
+            (u >= 0 && u < iw).then_some(u as usize)
+        }));
         for y in 0..h {
-            for x in 0..w {
-                let u = ((x as f64 - 0.5 * w as f64) / s + centre.x).round() as i64;
-                let v = ((y as f64 - 0.5 * h as f64) / s + centre.y).round() as i64;
-                self.zoom_mask[y * w + x] =
-                    u >= 0 && v >= 0 && u < iw && v < ih && mask[(v * iw + u) as usize];
+            let v = ((y as f64 - 0.5 * h as f64) / s + centre.y).round() as i64;
+            let out = &mut self.zoom_mask[y * w..(y + 1) * w];
+            if v < 0 || v >= ih {
+                out.fill(false);
+                continue;
+            }
+            let row = &mask[(v * iw) as usize..((v + 1) * iw) as usize];
+            for (o, u) in out.iter_mut().zip(&self.zoom_cols) {
+                *o = u.is_some_and(|u| row[u]);
             }
         }
         if !self.zoom_mask.iter().any(|&m| m) || self.zoom_mask.iter().all(|&m| m) {
