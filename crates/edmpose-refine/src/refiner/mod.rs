@@ -457,7 +457,7 @@ impl Refiner {
     /// initializer's hypotheses. Without a mask, the keypoint term alone. The states are
     /// scored as given (the refinement itself brings a start inside the limits).
     ///
-    /// With an unknown camera each start is scored at its best of [`STARTS_GAUGE_TURNS`]
+    /// With an unknown camera each start is scored at its best of `STARTS_GAUGE_TURNS` (16)
     /// turns of the gauge (the camera turned back, so only the base's look changes): the
     /// keypoints cannot tell the gauge, so a start's own gauge is arbitrary, and compared at
     /// it the starts' silhouettes differ by the base's wrong look as much as by their own
