@@ -168,11 +168,8 @@ pub fn signed_distance(
     let runs = &mut ws.run;
     runs.clear();
     runs.resize(2 * w, NONE);
-    let advance = |r: u32, seed: bool| match (seed, r) {
-        (true, _) => 0,
-        (false, NONE) => NONE,
-        (false, r) => r + 1,
-    };
+    // `NONE` stays `NONE` (saturating): no seed yet in that column.
+    let advance = |r: u32, seed: bool| if seed { 0 } else { r.saturating_add(1) };
     let squared = |r: u32| {
         if r == NONE {
             BIG
@@ -182,24 +179,23 @@ pub fn signed_distance(
     };
     for pass in 0..2 {
         runs.fill(NONE);
+        let (ro, ri) = runs.split_at_mut(w);
         for step in 0..h {
             let y = if pass == 0 { step } else { h - 1 - step };
             let row = &mask[y * w..(y + 1) * w];
-            let (go, gi) = (
-                &mut grid_out[y * w..(y + 1) * w],
-                &mut grid_in[y * w..(y + 1) * w],
-            );
-            let (ro, ri) = runs.split_at_mut(w);
-            for x in 0..w {
-                let m = row[x];
-                ro[x] = advance(ro[x], m);
-                ri[x] = advance(ri[x], !m);
+            let go = &mut grid_out[y * w..(y + 1) * w];
+            let gi = &mut grid_in[y * w..(y + 1) * w];
+            let cells = row.iter().zip(ro.iter_mut().zip(ri.iter_mut()));
+            for ((&m, (o, i)), (go, gi)) in cells.zip(go.iter_mut().zip(gi.iter_mut())) {
+                *o = advance(*o, m);
+                *i = advance(*i, !m);
+                let (a, b) = (squared(*o), squared(*i));
                 if pass == 0 {
-                    go[x] = squared(ro[x]);
-                    gi[x] = squared(ri[x]);
+                    *go = a;
+                    *gi = b;
                 } else {
-                    go[x] = go[x].min(squared(ro[x]));
-                    gi[x] = gi[x].min(squared(ri[x]));
+                    *go = go.min(a);
+                    *gi = gi.min(b);
                 }
             }
         }

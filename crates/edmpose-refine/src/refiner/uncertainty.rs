@@ -730,8 +730,16 @@ impl Refiner {
         let (w, h) = (out.width as usize, out.height as usize);
         let clip = self.config.clip_px;
         let field = if raw { &self.sdt_raw } else { &self.sdt };
-        self.res_img.clear();
-        self.res_img.resize(w * h, f64::NAN);
+        // NaN everywhere but the last call's contour, which goes back to NaN: the image is
+        // not swept (its size changes only with the renders').
+        if self.res_img.len() == w * h {
+            for &i in &self.res_idx {
+                self.res_img[i] = f64::NAN;
+            }
+        } else {
+            self.res_img.clear();
+            self.res_img.resize(w * h, f64::NAN);
+        }
         self.res_abs.clear();
         self.res_idx.clear();
         let (res_img, res_abs, res_idx) = (&mut self.res_img, &mut self.res_abs, &mut self.res_idx);
