@@ -206,7 +206,6 @@ pub fn signed_distance(
     let n = w;
     ws.v.resize(n.max(1), 0);
     ws.z.resize(n + 1, 0.0);
-    ws.f.resize(n, 0.0);
     for y in 0..h {
         let row = &mask[y * w..(y + 1) * w];
         for inside in [false, true] {
