@@ -665,8 +665,8 @@ impl Lane {
 /// its back faces through its holes and keeps them. A link is often a few closed shells and a
 /// few open ones (the Panda's visual meshes): each part decides for itself.
 fn closed_first(positions: &[[f32; 3]], indices: &mut [u32]) -> usize {
-    use std::collections::HashMap;
-    let mut weld: HashMap<[u32; 3], u32> = HashMap::new();
+    type Map<K, V> = std::collections::HashMap<K, V, std::hash::BuildHasherDefault<MeshHasher>>;
+    let mut weld: Map<[u32; 3], u32> = Map::default();
     let id: Vec<u32> = indices
         .iter()
         .map(|&i| {
@@ -699,8 +699,8 @@ fn closed_first(positions: &[[f32; 3]], indices: &mut [u32]) -> usize {
         .collect();
     // Per part: the net direction count of each undirected edge, and the enclosed volume
     // (divergence theorem).
-    let mut edges: HashMap<(u32, u32), i32> = HashMap::new();
-    let mut volume: HashMap<u32, f64> = HashMap::new();
+    let mut edges: Map<(u32, u32), i32> = Map::default();
+    let mut volume = vec![0.0f64; parent.len()];
     for (t, tri) in id.chunks_exact(3).enumerate() {
         if tri[0] == tri[1] || tri[1] == tri[2] || tri[2] == tri[0] {
             continue; // degenerate: covers nothing either way
@@ -712,18 +712,23 @@ fn closed_first(positions: &[[f32; 3]], indices: &mut [u32]) -> usize {
             let v = positions[indices[t * 3 + k] as usize];
             nalgebra::Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64)
         };
-        *volume.entry(part[t]).or_insert(0.0) += p(0).dot(&p(1).cross(&p(2))) / 6.0;
+        volume[part[t] as usize] += p(0).dot(&p(1).cross(&p(2))) / 6.0;
     }
-    let mut open: HashMap<u32, bool> = HashMap::new();
+    let mut open = vec![false; parent.len()];
     for (&(a, _), &n) in &edges {
         if n != 0 {
-            open.insert(root(&mut parent, a), true);
+            open[root(&mut parent, a) as usize] = true;
         }
     }
-    // +1: closed, wound outward; −1: closed, wound inward (rewound below); 0: open.
-    let sign = |p: u32| match volume.get(&p) {
-        Some(&v) if v != 0.0 && !open.contains_key(&p) => v.signum(),
-        _ => 0.0,
+    // +1: closed, wound outward; −1: closed, wound inward (rewound below); 0: open (or
+    // only degenerate triangles).
+    let sign = |p: u32| {
+        let v = volume[p as usize];
+        if v != 0.0 && !open[p as usize] {
+            v.signum()
+        } else {
+            0.0
+        }
     };
     let mut order: Vec<(bool, usize)> =
         (0..part.len()).map(|t| (sign(part[t]) == 0.0, t)).collect();
@@ -741,6 +746,36 @@ fn closed_first(positions: &[[f32; 3]], indices: &mut [u32]) -> usize {
         culled += usize::from(!is_open);
     }
     culled
+}
+
+/// A multiply–rotate hash for [`closed_first`]'s integer keys (a mesh's own vertex bits and
+/// indices, not adversarial input: the default SipHash's protection is not needed, and it
+/// made welding a large link's corners a tenth of a second).
+#[derive(Debug, Default, Clone, Copy)]
+struct MeshHasher(u64);
+
+impl std::hash::Hasher for MeshHasher {
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(u64::from(b));
+        }
+    }
+
+    fn write_u32(&mut self, i: u32) {
+        self.write_u64(u64::from(i));
+    }
+
+    fn write_u64(&mut self, i: u64) {
+        self.0 = (self.0.rotate_left(5) ^ i).wrapping_mul(0x517c_c1b7_2722_0a95);
+    }
+
+    fn write_usize(&mut self, i: usize) {
+        self.write_u64(i as u64);
+    }
+
+    fn finish(&self) -> u64 {
+        self.0
+    }
 }
 
 /// A link-frame point in the camera frame.
