@@ -277,13 +277,16 @@ impl Robot {
         init: &edmpose_regress::Initializer,
         config: edmpose_refine::RefineConfig,
     ) -> Result<edmpose_refine::Refiner, Error> {
-        let meshes =
-            edmpose_render::simplify_meshes(&edmpose_robot::load_visual_meshes(&self.model)?, 0.15);
+        // Each mesh file parsed once: simplified for the refinement, as it is for the
+        // decisions at the image's resolution.
+        let full = edmpose_robot::load_visual_meshes(&self.model)?;
+        let meshes = edmpose_render::simplify_meshes(&full, 0.15);
         let backend = edmpose_render::RenderBackend::open(config.renderer)?;
-        Ok(edmpose_refine::Refiner::new(
+        Ok(edmpose_refine::Refiner::with_full_meshes(
             backend,
             &self.model,
             &meshes,
+            full,
             self.keypoint_links.clone(),
             init.observability(),
             config,

@@ -223,10 +223,38 @@ impl Refiner {
     /// initializer's: its aliases are tried at the start, its joints observed with a
     /// calibrated camera are free in the keypoint fit, its gauges searched with an unknown
     /// camera).
+    ///
+    /// The decisions at the image's own resolution use the visual meshes as they are, loaded
+    /// here from the model's files (the given ones where they cannot be, e.g. a robot built
+    /// in memory); [`Self::with_full_meshes`] takes them instead.
     pub fn new(
         backend: RenderBackend,
         model: &RobotModel,
         meshes: &[LinkMesh],
+        keypoint_links: Vec<usize>,
+        observability: &Observability,
+        config: RefineConfig,
+    ) -> Result<Self, RefineError> {
+        let full = edmpose_robot::load_visual_meshes(model).unwrap_or_else(|_| meshes.to_vec());
+        Self::with_full_meshes(
+            backend,
+            model,
+            meshes,
+            full,
+            keypoint_links,
+            observability,
+            config,
+        )
+    }
+
+    /// [`Self::new`] with the visual meshes as they are given (`full`: for the decisions at
+    /// the image's own resolution), not loaded again: a caller that simplified `meshes` from
+    /// them saves parsing every mesh file twice.
+    pub fn with_full_meshes(
+        backend: RenderBackend,
+        model: &RobotModel,
+        meshes: &[LinkMesh],
+        full: Vec<LinkMesh>,
         keypoint_links: Vec<usize>,
         observability: &Observability,
         config: RefineConfig,
@@ -347,12 +375,8 @@ impl Refiner {
                 iterations: 1,
             },
             all_joints: (0..dof).collect(),
-            // The visual meshes as they are for decisions at the image's resolution (the
-            // given ones where the model's cannot be loaded, e.g. a robot built in memory).
-            renderer: CountingRenderer::new(
-                renderer,
-                edmpose_robot::load_visual_meshes(model).unwrap_or_else(|_| meshes.to_vec()),
-            ),
+            // The visual meshes as they are for decisions at the image's resolution.
+            renderer: CountingRenderer::new(renderer, full),
             data: KinematicsData::new(model),
             jac: vec![Vector3::zeros(); model.dof()],
             model: model.clone(),
