@@ -206,6 +206,7 @@ pub fn signed_distance(
     let n = w;
     ws.v.resize(n.max(1), 0);
     ws.z.resize(n + 1, 0.0);
+    ws.f.resize(n, 0.0);
     for y in 0..h {
         let row = &mask[y * w..(y + 1) * w];
         for inside in [false, true] {
@@ -214,10 +215,50 @@ pub fn signed_distance(
             } else {
                 &grid_out[y * w..(y + 1) * w]
             };
+            // The columns whose parabolas can be lowest at a pixel read: all, except for the
+            // inside distances, read only at the mask's pixels (a few of a row, near its
+            // background): each such pixel's squared distance is at most `bound` (its own
+            // column's, or the row's nearest background pixel's), so a column farther than
+            // √bound from every one of them is never the lowest there. No mask pixel in the
+            // row: nothing to read.
+            let (mut lo, mut hi) = (0, n);
+            if inside {
+                let Some(first) = row.iter().position(|&m| m) else {
+                    continue;
+                };
+                let last = n - 1 - row.iter().rev().position(|&m| m).unwrap_or(0);
+                // Per mask pixel of the row, its own column's bound and the nearest
+                // background pixel on its left (then, sweeping back, on its right).
+                let near = &mut ws.f;
+                let mut left: Option<usize> = None;
+                for q in first..=last {
+                    if row[q] {
+                        let d = left.map_or(BIG, |l| ((q - l) * (q - l)) as f64);
+                        near[q] = g[q].min(d);
+                    } else {
+                        left = Some(q);
+                    }
+                }
+                let mut bound = 0.0f64;
+                let mut right: Option<usize> = None;
+                for q in (first..=last).rev() {
+                    if row[q] {
+                        let d = right.map_or(BIG, |r| ((r - q) * (r - q)) as f64);
+                        bound = bound.max(near[q].min(d));
+                    } else {
+                        right = Some(q);
+                    }
+                }
+                if bound < BIG {
+                    let reach = bound.sqrt().ceil() as usize;
+                    lo = first.saturating_sub(reach);
+                    hi = (last + reach + 1).min(n);
+                }
+            }
             // The envelope, as `edt_1d` builds it, over the seeded columns only.
             let (v, z) = (&mut ws.v, &mut ws.z);
             let mut k = usize::MAX;
-            for q in 0..n {
+            for q in lo..hi {
                 if g[q] >= BIG {
                     continue;
                 }
