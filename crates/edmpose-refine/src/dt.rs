@@ -1,38 +1,48 @@
 //! Exact Euclidean distance transforms (Felzenszwalb & Huttenlocher) and the signed distance
 //! to a mask's boundary.
 
+/// Add the parabola of column `q` (`f[q] + (x − q)²`) to the lower envelope `v[..=k]` of
+/// earlier columns' parabolas (`v[j]` lowest from `z[j]` on, `z[k + 1] = +∞`; `k = None`: the
+/// envelope is empty and `q` starts it); returns the envelope's new top.
+#[inline]
+fn push_parabola(f: &[f64], q: usize, v: &mut [usize], z: &mut [f64], k: Option<usize>) -> usize {
+    let Some(mut k) = k else {
+        v[0] = q;
+        z[0] = f64::NEG_INFINITY;
+        z[1] = f64::INFINITY;
+        return 0;
+    };
+    loop {
+        let p = v[k];
+        let s = ((f[q] + (q * q) as f64) - (f[p] + (p * p) as f64)) / (2.0 * (q as f64 - p as f64));
+        if s <= z[k] && k > 0 {
+            k -= 1;
+            continue;
+        }
+        if s <= z[k] {
+            // k == 0 and the new parabola dominates from the start.
+            v[0] = q;
+            z[0] = f64::NEG_INFINITY;
+            z[1] = f64::INFINITY;
+            return 0;
+        }
+        k += 1;
+        v[k] = q;
+        z[k] = s;
+        z[k + 1] = f64::INFINITY;
+        return k;
+    }
+}
+
 /// 1D squared distance transform of `f` into `d` (lower envelope of parabolas).
 fn edt_1d(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) {
     let n = f.len();
     if n == 0 {
         return;
     }
-    let mut k = 0usize;
-    v[0] = 0;
-    z[0] = f64::NEG_INFINITY;
-    z[1] = f64::INFINITY;
+    let mut k = push_parabola(f, 0, v, z, None);
     for q in 1..n {
-        loop {
-            let p = v[k];
-            let s =
-                ((f[q] + (q * q) as f64) - (f[p] + (p * p) as f64)) / (2.0 * (q as f64 - p as f64));
-            if s <= z[k] && k > 0 {
-                k -= 1;
-                continue;
-            }
-            if s <= z[k] {
-                // k == 0 and the new parabola dominates from the start.
-                v[0] = q;
-                z[0] = f64::NEG_INFINITY;
-                z[1] = f64::INFINITY;
-                break;
-            }
-            k += 1;
-            v[k] = q;
-            z[k] = s;
-            z[k + 1] = f64::INFINITY;
-            break;
-        }
+        k = push_parabola(f, q, v, z, Some(k));
     }
     k = 0;
     for (q, out) in d.iter_mut().enumerate() {
@@ -255,43 +265,16 @@ pub fn signed_distance(
                     hi = (last + reach + 1).min(n);
                 }
             }
-            // The envelope, as `edt_1d` builds it, over the seeded columns only.
+            // The envelope over the seeded columns only.
             let (v, z) = (&mut ws.v, &mut ws.z);
-            let mut k = usize::MAX;
+            let mut top = None;
             for q in lo..hi {
-                if g[q] >= BIG {
-                    continue;
-                }
-                if k == usize::MAX {
-                    k = 0;
-                    v[0] = q;
-                    z[0] = f64::NEG_INFINITY;
-                    z[1] = f64::INFINITY;
-                    continue;
-                }
-                loop {
-                    let p = v[k];
-                    let s = ((g[q] + (q * q) as f64) - (g[p] + (p * p) as f64))
-                        / (2.0 * (q as f64 - p as f64));
-                    if s <= z[k] && k > 0 {
-                        k -= 1;
-                        continue;
-                    }
-                    if s <= z[k] {
-                        v[0] = q;
-                        z[0] = f64::NEG_INFINITY;
-                        z[1] = f64::INFINITY;
-                        break;
-                    }
-                    k += 1;
-                    v[k] = q;
-                    z[k] = s;
-                    z[k + 1] = f64::INFINITY;
-                    break;
+                if g[q] < BIG {
+                    top = Some(push_parabola(g, q, v, z, top));
                 }
             }
             let o = &mut out[y * w..(y + 1) * w];
-            if k == usize::MAX {
+            if top.is_none() {
                 for (o, &m) in o.iter_mut().zip(row) {
                     if m == inside {
                         *o = if inside {
