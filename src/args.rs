@@ -272,6 +272,12 @@ pub struct InitArgs {
     /// silhouette term when it is significant; `off` reads the mask as it is.
     #[arg(long, value_enum, default_value_t = Switch::On)]
     pub boundary_offset: Switch,
+    /// With an unknown camera: `on` keeps only camera poses on the robot's side of its base's
+    /// mounting plane (base `z ≥ 0`, as for a robot bolted to a floor, table, wall or
+    /// ceiling), which rules out the keypoints' depth reflection (the camera looking up from
+    /// under the table); `off` for a robot seen from below its base.
+    #[arg(long, value_enum, default_value_t = Switch::On)]
+    pub camera_above_base: Switch,
 }
 
 impl InitArgs {
@@ -302,6 +308,7 @@ impl InitArgs {
         );
         config.weights = self.weights.clone();
         config.keypoint_fit = self.keypoint_fit.on();
+        config.camera_above_base = self.camera_above_base.on();
         config.init = init;
         config.iterations = iterations.iter().copied().max().unwrap_or(0);
         config.refine.solver = self.solver.into();

@@ -186,3 +186,55 @@ fn config_changes_are_applied_or_refused() {
     assert!(err.to_string().contains("keypoint_fit"), "{err}");
     assert_eq!(err.class(), edmpose::ErrorClass::Input);
 }
+
+#[test]
+fn the_depth_reflection_places_the_mirrored_arm_where_the_reflected_one_is() {
+    // The initializer's start for a fit seen from below the base: the arm reflected through
+    // the plane across the line of sight (through the keypoints' centroid), as the mirror
+    // configuration posed by a proper motion. Where the Panda's mirror is exact (this q:
+    // `(-q1, q2, -q3, q4, -q5, q6, q7)`), every link origin lands on its reflection.
+    let robot = edmpose::Robot::load(&default_robot_urdf(), None).unwrap();
+    let mut init = robot
+        .initializer(None, edmpose::regress::InitializerConfig::default())
+        .unwrap();
+    let q = [0.3, -0.5, 0.7, -2.0, 0.4, 1.9, 0.2];
+    // A camera 1.7 m from the arm, looking down at it from 1.3 m above the base's mounting
+    // plane: its reflection (0.26 m below) is what a keypoint fit can confuse it with.
+    let eye = nalgebra::Point3::new(1.4, 0.3, 1.3);
+    let base_from_camera = nalgebra::Isometry3::face_towards(
+        &eye,
+        &nalgebra::Point3::new(0.0, 0.0, 0.4),
+        &nalgebra::Vector3::z(),
+    );
+    // `face_towards` looks along +z: the pinhole's convention.
+    let camera = base_from_camera.inverse();
+    assert!(edmpose::regress::camera_above_base(&camera));
+    let (mirrored, reflected) = init.depth_reflection(&q, &camera).unwrap();
+    assert!(!edmpose::regress::camera_above_base(&reflected));
+    let model = &robot.model;
+    let mut data = edmpose::robot::KinematicsData::new(model);
+    let links = &robot.keypoint_links;
+    edmpose::robot::forward_kinematics(model, &mut data, &q).unwrap();
+    let original: Vec<_> = links
+        .iter()
+        .map(|&l| camera * data.link_origin(l))
+        .collect();
+    let centroid = original
+        .iter()
+        .map(|p| p.coords)
+        .sum::<nalgebra::Vector3<f64>>()
+        / original.len() as f64;
+    let v = centroid.normalize();
+    edmpose::robot::forward_kinematics(model, &mut data, &mirrored).unwrap();
+    for (k, &l) in links.iter().enumerate() {
+        let p = original[k];
+        let expect = p - 2.0 * v.dot(&(p.coords - centroid)) * v;
+        let got = reflected * data.link_origin(l);
+        assert!(
+            (got - expect).norm() < 1e-6,
+            "keypoint {k}: {got} vs {expect}"
+        );
+    }
+    // Deterministic, and the joints are the mirror's.
+    assert_eq!(init.mirror(&q), mirrored);
+}

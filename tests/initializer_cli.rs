@@ -327,3 +327,56 @@ fn estimate_with_refinement_reports_objective_and_iou() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("mask is 10×10"));
     std::fs::remove_file(&bad).ok();
 }
+
+/// The camera's height above the base's mounting plane, metres, from an estimate's JSON.
+fn camera_height(json: &serde_json::Value) -> f64 {
+    let m = &json["camera_from_base"];
+    -(0..3)
+        .map(|i| m[i][2].as_f64().unwrap() * m[i][3].as_f64().unwrap())
+        .sum::<f64>()
+}
+
+#[test]
+fn an_unknown_camera_sees_the_base_from_its_mounting_side() {
+    // On this frame the keypoints' best fits (0.0-3.4 px) put the camera 0.76 m below the
+    // table, looking up at a depth-reflected arm (the truth: 0.93 m above). Without the side
+    // prior the initializer takes that reflection and the refinement keeps it (joints 1-3
+    // off by 60-95°, reported as observed on joint 2).
+    let frame = fixture("realsense-reflection/000001.json");
+    let q = true_q(&frame);
+    let off = estimate_json(&frame, &["--camera-above-base", "off"]);
+    assert!(camera_height(&off) < -0.5, "{}", camera_height(&off));
+    let wrong = error_against(&off, &q, &["panda_joint3"]);
+    assert!(wrong > 30.0, "the reflection's joint 3 {wrong}°");
+    let on = estimate_json(&frame, &[]);
+    let h = camera_height(&on);
+    assert!(
+        (h - 0.928).abs() < 0.05,
+        "camera {h} m above the base (truth 0.928)"
+    );
+    let shoulder = [
+        "panda_joint2",
+        "panda_joint3",
+        "panda_joint4",
+        "panda_joint5",
+        "panda_joint6",
+    ];
+    let worst = error_against(&on, &q, &shoulder);
+    assert!(worst < 1.0, "joints 2-6 off by up to {worst}°");
+    // The default product path: unknown camera, three iterations, joint 1 (the gauge) found
+    // from the base's appearance too.
+    let refined = estimate_json(&frame, &["--iterations", "3", "--renderer", "cpu"]);
+    let arm = [
+        "panda_joint1",
+        "panda_joint2",
+        "panda_joint3",
+        "panda_joint4",
+        "panda_joint5",
+        "panda_joint6",
+    ];
+    let worst = error_against(&refined, &q, &arm);
+    assert!(
+        worst < 2.0,
+        "joints 1-6 off by up to {worst}° after refinement"
+    );
+}

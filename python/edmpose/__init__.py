@@ -106,6 +106,9 @@ class Estimator:
             ``"gpu"`` or ``"cpu"``.
         keypoints: the keypoint map, if not beside the URDF.
         weights: the regressor's weights, if not beside the URDF.
+        camera_above_base: with an unknown camera, keep only camera poses on the robot's
+            side of its base's mounting plane (base ``z >= 0``: a robot bolted to a floor,
+            table, wall or ceiling); ``False`` for a robot seen from below its base.
     """
 
     def __init__(
@@ -115,6 +118,7 @@ class Estimator:
         renderer: str = "auto",
         keypoints: Optional[Union[str, os.PathLike]] = None,
         weights: Optional[Union[str, os.PathLike]] = None,
+        camera_above_base: bool = True,
     ) -> None:
         if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)):
             raise ValueError(f"iterations must be a non-negative int, got {iterations!r}")
@@ -126,6 +130,7 @@ class Estimator:
             str(renderer),
             os.fspath(keypoints) if keypoints is not None else None,
             os.fspath(weights) if weights is not None else None,
+            bool(camera_above_base),
         )
         self.iterations = int(iterations)
 

@@ -29,6 +29,7 @@ class Estimator:
         renderer: str = "auto",
         keypoints: Optional[PathLike] = None,
         weights: Optional[PathLike] = None,
+        camera_above_base: bool = True,
     ) -> None: ...
     @property
     def joint_names(self) -> List[str]: ...

@@ -15,6 +15,7 @@ class Estimator:
         renderer: str,
         keypoints: Optional[str] = None,
         weights: Optional[str] = None,
+        camera_above_base: bool = True,
     ) -> None: ...
     def estimate(
         self,

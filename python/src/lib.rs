@@ -183,7 +183,7 @@ fn record_json(estimator: &Estimator, est: &Estimate, total_ms: f64) -> Result<S
 #[pymethods]
 impl CoreEstimator {
     #[new]
-    #[pyo3(signature = (urdf, iterations, renderer, keypoints=None, weights=None))]
+    #[pyo3(signature = (urdf, iterations, renderer, keypoints=None, weights=None, camera_above_base=true))]
     fn new(
         py: Python<'_>,
         urdf: PathBuf,
@@ -191,6 +191,7 @@ impl CoreEstimator {
         renderer: &str,
         keypoints: Option<PathBuf>,
         weights: Option<PathBuf>,
+        camera_above_base: bool,
     ) -> PyResult<Self> {
         let backend: BackendKind = renderer.parse().map_err(|_| {
             PyValueError::new_err(format!(
@@ -201,6 +202,7 @@ impl CoreEstimator {
         config.keypoints = keypoints;
         config.weights = weights;
         config.iterations = iterations;
+        config.camera_above_base = camera_above_base;
         config.refine.renderer = backend;
         let estimator = guarded(py, move || Estimator::new(config))?;
         let model = &estimator.robot().model;

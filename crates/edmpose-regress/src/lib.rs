@@ -19,6 +19,7 @@ pub mod train;
 
 pub use features::{FeatureError, FeatureKind};
 pub use initializer::{
-    Alternative, InitError, InitialEstimate, Initializer, InitializerConfig, KeypointInput,
+    camera_above_base, Alternative, InitError, InitialEstimate, Initializer, InitializerConfig,
+    KeypointInput,
 };
 pub use mlp::{Mlp, MlpError, MlpScratch, ModelInfo, HIDDEN};

@@ -82,6 +82,10 @@ pub struct EstimatorConfig {
     pub init: InitMode,
     /// The initializer's multi-hypothesis keypoint fit (off: the paper's regressor alone).
     pub keypoint_fit: bool,
+    /// With an unknown camera, only camera poses on the robot's side of its base's mounting
+    /// plane (the initializer's `camera_above_base`): on for a robot bolted to a floor,
+    /// table, wall or ceiling; off for one seen from below its base.
+    pub camera_above_base: bool,
     /// The refiner's settings (resolution, robust loss, solver).
     pub refine: RefineConfig,
     /// Local iterations per frame of [`Estimator::track`].
@@ -112,6 +116,7 @@ impl EstimatorConfig {
             iterations: 3,
             init: InitMode::Regressor,
             keypoint_fit: true,
+            camera_above_base: true,
             refine: RefineConfig::default(),
             track_iterations: 1,
             lost_iou: 0.75,
@@ -403,6 +408,7 @@ impl Estimator {
             config.weights.as_deref(),
             InitializerConfig {
                 keypoint_fit: config.keypoint_fit,
+                camera_above_base: config.camera_above_base,
                 ..Default::default()
             },
         )?;

@@ -7,12 +7,15 @@ impl Initializer {
     /// From all fits tried (`pool`), up to `max_alternatives` nearly as good as the best and
     /// in other basins, into `out.alternatives`: a free joint differs by more than 10° from
     /// the best and from each kept one, exact aliases counted as the same basin (the refiner
-    /// tries those anyway).
+    /// tries those anyway); with `side_prior`, only fits whose camera sees the base from its
+    /// mounting side.
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn distinct_alternatives(
         &self,
         pool: &StateList,
         best_rms: f64,
         free: &[bool],
+        side_prior: bool,
         tmp: &mut Vec<f64>,
         order: &mut Vec<usize>,
         out: &mut InitialEstimate,
@@ -20,9 +23,11 @@ impl Initializer {
         let limit = (best_rms * self.config.alternative_rms_ratio)
             .max(best_rms + self.config.alternative_margin_px);
         order.clear();
-        order.extend(
-            (0..pool.len()).filter(|&k| pool.score(k).is_finite() && pool.score(k) <= limit),
-        );
+        order.extend((0..pool.len()).filter(|&k| {
+            pool.score(k).is_finite()
+                && pool.score(k) <= limit
+                && (!side_prior || hypotheses::camera_above_base(&pool.pose(k)))
+        }));
         // By RMS, ties in the order tried (a stable order without a sort buffer).
         order.sort_unstable_by(|&a, &b| pool.score(a).total_cmp(&pool.score(b)).then(a.cmp(&b)));
         let joints = self.model.joints();

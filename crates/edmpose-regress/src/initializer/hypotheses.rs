@@ -231,9 +231,28 @@ impl Initializer {
                 self.fit_start(slot, obs, posed.joints(k), &posed.pose(k), options, pool)?;
             fits.push_scored(self.fit_ws[slot].joints(), fp, rms);
         }
+        // With an unknown camera, only fits that see the base from its mounting side count
+        // (`camera_above_base`), when any of the first fits does. When the best sees it from
+        // below, its depth reflection (which reprojects the keypoints alike) is fitted too.
+        if !camera_known && self.config.camera_above_base {
+            let best_any = (0..fits.len()).min_by(|&a, &b| fits.score(a).total_cmp(&fits.score(b)));
+            if let Some(b) = best_any.filter(|&b| !camera_above_base(&fits.pose(b))) {
+                let reflected = self.depth_reflection_into(fits.joints(b), &fits.pose(b), tmp);
+                if let Some(pose) = reflected {
+                    tried += 1;
+                    let (fp, rms) = self.fit_start(slot, obs, tmp, &pose, options, pool)?;
+                    fits.push_scored(self.fit_ws[slot].joints(), fp, rms);
+                }
+            }
+        }
+        let side_prior = !camera_known
+            && self.config.camera_above_base
+            && (0..fits.len()).any(|k| camera_above_base(&fits.pose(k)));
+        let admissible = |pose: &Isometry3<f64>| !side_prior || camera_above_base(pose);
         // Fits as good as the best (aliases are exactly as good) are told apart by the
         // regressor's estimate, the learned prior.
         let best_rms = (0..fits.len())
+            .filter(|&k| admissible(&fits.pose(k)))
             .map(|k| fits.score(k))
             .fold(f64::INFINITY, f64::min);
         let prior_distance = |q: &[f64]| -> f64 {
@@ -244,7 +263,7 @@ impl Initializer {
         };
         let mut best: Option<usize> = None;
         for k in 0..fits.len() {
-            if fits.score(k) > best_rms * 1.05 + 0.05 {
+            if fits.score(k) > best_rms * 1.05 + 0.05 || !admissible(&fits.pose(k)) {
                 continue;
             }
             if best.is_none_or(|b| prior_distance(fits.joints(k)) < prior_distance(fits.joints(b)))
@@ -286,7 +305,7 @@ impl Initializer {
                     tried += 1;
                     let (fp, rms) =
                         self.fit_start(slot, obs, cands.joints(c), &pose, options, pool)?;
-                    if rms < br * 0.999 - 1e-9 {
+                    if rms < br * 0.999 - 1e-9 && admissible(&fp) {
                         best_q.copy_from_slice(self.fit_ws[slot].joints());
                         (bp, br) = (fp, rms);
                         improved = true;
@@ -312,7 +331,7 @@ impl Initializer {
                 };
                 tried += 1;
                 let (fp, rms) = self.fit_start(slot, obs, tmp, &pose, options, pool)?;
-                if rms < br * 0.8 {
+                if rms < br * 0.8 && admissible(&fp) {
                     best_q.copy_from_slice(self.fit_ws[slot].joints());
                     (bp, br) = (fp, rms);
                 }
@@ -334,9 +353,74 @@ impl Initializer {
         out.camera_from_base = pose;
         out.reprojection_rms_px = rms;
         out.hypotheses = tried;
-        self.distinct_alternatives(pool, rms, &options.free_joints, tmp, order, out);
+        self.distinct_alternatives(pool, rms, &options.free_joints, side_prior, tmp, order, out);
         Ok(())
     }
+}
+
+impl Initializer {
+    /// [`Self::depth_reflection_into`], allocating: the mirrored joints and their pose.
+    pub fn depth_reflection(
+        &mut self,
+        q: &[f64],
+        camera_from_base: &Isometry3<f64>,
+    ) -> Option<(Vec<f64>, Isometry3<f64>)> {
+        let mut out = q.to_vec();
+        let pose = self.depth_reflection_into(q, camera_from_base, &mut out)?;
+        Some((out, pose))
+    }
+
+    /// The depth reflection of the fit `(q, camera_from_base)`: the arm reflected through
+    /// the plane across the line of sight through its keypoints' centroid, which under weak
+    /// perspective projects alike. A reflection is not a motion, so the arm taken is the
+    /// mirror through the base's x–z plane ([`Self::mirror_into`], into `out`), posed by the
+    /// rigid fit of its keypoint links onto the reflected ones (exact for a mirror-symmetric
+    /// arm such as the Panda). `None` where the keypoints' centroid is not in front of the
+    /// camera or the fit is degenerate.
+    pub fn depth_reflection_into(
+        &mut self,
+        q: &[f64],
+        camera_from_base: &Isometry3<f64>,
+        out: &mut [f64],
+    ) -> Option<Isometry3<f64>> {
+        forward_kinematics(&self.model, &mut self.data, q).ok()?;
+        let links = &self.keypoint_links;
+        let b = &mut self.buffers;
+        b.pnp_points.clear();
+        b.pnp_points.extend(
+            links
+                .iter()
+                .map(|&l| camera_from_base * self.data.link_origin(l)),
+        );
+        let centroid = b.pnp_points.iter().map(|p| p.coords).sum::<Vector3<f64>>()
+            / b.pnp_points.len().max(1) as f64;
+        if centroid.z <= 0.0 {
+            return None;
+        }
+        let v = centroid.normalize();
+        for p in b.pnp_points.iter_mut() {
+            *p -= 2.0 * v.dot(&(p.coords - centroid)) * v;
+        }
+        self.mirror_into(q, out);
+        forward_kinematics(&self.model, &mut self.data, out).ok()?;
+        let b = &mut self.buffers;
+        b.mirror_targets.clear();
+        b.mirror_targets.extend(
+            self.keypoint_links
+                .iter()
+                .map(|&l| self.data.link_origin(l)),
+        );
+        rigid_fit(&b.mirror_targets, &b.pnp_points).ok()
+    }
+}
+
+/// Whether the camera's centre lies on the robot's side of the base's mounting plane (the
+/// base frame's `z ≥ 0`).
+pub fn camera_above_base(camera_from_base: &Isometry3<f64>) -> bool {
+    camera_from_base
+        .inverse_transform_point(&Point3::origin())
+        .z
+        >= 0.0
 }
 
 const PRIMES: [usize; 8] = [2, 3, 5, 7, 11, 13, 17, 19];

@@ -15,8 +15,8 @@ use edmpose_geometry::keypoint_fit::{
 use edmpose_geometry::mds::MdsWorkspace;
 use edmpose_geometry::Observability;
 use edmpose_geometry::{
-    apply_alias_into, solve_pnp, wrap_into_limits, PinholeIntrinsics, PointSetModel, PoseError,
-    StateList,
+    apply_alias_into, rigid_fit, solve_pnp, wrap_into_limits, PinholeIntrinsics, PointSetModel,
+    PoseError, StateList,
 };
 use edmpose_robot::{angle_difference, forward_kinematics, KinematicsData, RobotError, RobotModel};
 use nalgebra::{DMatrix, DVector, Isometry3, Point3, Vector2, Vector3};
@@ -26,6 +26,7 @@ use crate::{FeatureError, Mlp, MlpScratch};
 
 mod alternatives;
 mod hypotheses;
+pub use hypotheses::camera_above_base;
 mod mirror;
 mod regressor;
 
@@ -51,6 +52,15 @@ pub struct InitializerConfig {
     pub max_alternatives: usize,
     pub alternative_rms_ratio: f64,
     pub alternative_margin_px: f64,
+    /// With an unknown camera, keep only fits whose camera is on the robot's side of the
+    /// base's mounting plane (the base frame's `z = 0`; `z` up), when any fit is. A robot
+    /// bolted to a floor, table, wall or ceiling is seen from that side: the surface hides
+    /// it from the other. The keypoints alone cannot tell: under perspective the arm's depth
+    /// reflection (the camera looking up at the base from below the table) reprojects the
+    /// keypoints as well as the truth, and on the dev sets it is a fifth of the best fits.
+    /// Off for a robot seen from below its base (on a narrow pedestal, or through a glass
+    /// table).
+    pub camera_above_base: bool,
 }
 
 impl Default for InitializerConfig {
@@ -66,6 +76,7 @@ impl Default for InitializerConfig {
             max_alternatives: 4,
             alternative_rms_ratio: 1.5,
             alternative_margin_px: 1.0,
+            camera_above_base: true,
         }
     }
 }
