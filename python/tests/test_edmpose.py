@@ -208,3 +208,25 @@ def test_help_is_useful():
     doc = edmpose.Estimator.__doc__ + edmpose.Estimator.estimate.__doc__
     for word in ["urdf", "iterations", "renderer", "keypoints", "intrinsics", "mask", "camera_from_base"]:
         assert word in doc, word
+
+
+def test_camera_above_base_rules_out_the_depth_reflection():
+    # A clean frame whose keypoints fit the arm's depth reflection best: the camera under the
+    # table looking up. The default keeps the camera on the robot's side of its base.
+    path = os.path.join(REPO, "tests", "fixtures", "realsense-reflection", "000001.json")
+    f = edmpose.read_frame(path)
+
+    def height(est):
+        m = np.asarray(est["camera_from_base"])
+        return float(-(m[:3, :3].T @ m[:3, 3])[2])
+
+    kw = dict(image_size=f["image_size"])
+    above = edmpose.Estimator(iterations=0).estimate(f["keypoints"], f["intrinsics"], **kw)
+    below = edmpose.Estimator(iterations=0, camera_above_base=False).estimate(
+        f["keypoints"], f["intrinsics"], **kw
+    )
+    truth = height({"camera_from_base": f["camera_from_base"]})
+    assert abs(height(above) - truth) < 0.05
+    assert height(below) < -0.5
+    err = angle_error_deg(above["joints"]["panda_joint3"], f["joints"]["panda_joint3"])
+    assert err < 1.0
