@@ -278,6 +278,11 @@ pub struct InitArgs {
     /// under the table); `off` for a robot seen from below its base.
     #[arg(long, value_enum, default_value_t = Switch::On)]
     pub camera_above_base: Switch,
+    /// `on`: the objective counts, besides the contour's distances, the pixels where the
+    /// render and the observed mask disagree (a boundary's ragged dropouts hardly move it);
+    /// `off`: the contour alone.
+    #[arg(long, value_enum, default_value_t = Switch::On)]
+    pub region_term: Switch,
 }
 
 impl InitArgs {
@@ -317,6 +322,9 @@ impl InitArgs {
         (config.refine.width, config.refine.height) = self.refine_size;
         config.refine.native_twins = self.native_twins.on();
         config.refine.boundary_offset = self.boundary_offset.on();
+        if !self.region_term.on() {
+            config.refine.region_weight = 0.0;
+        }
         Ok(edmpose::Estimator::with_robot(robot.clone(), config)?)
     }
 

@@ -293,8 +293,10 @@ fn estimate_with_refinement_reports_objective_and_iou() {
         .map(|v| v.as_f64().unwrap())
         .collect();
     assert_eq!(objective.len(), 3);
-    // Measured 460 → 24 → 22.
-    assert!(objective[2] < 0.1 * objective[0], "{objective:?}");
+    // Measured 1097 → 127 → 110 (the region term's floor, ~100 here, is the pixel grid's:
+    // the resampled mask and an aligned render still disagree on a boundary pixel here and
+    // there; contours alone measured 460 → 24 → 22).
+    assert!(objective[2] < 0.15 * objective[0], "{objective:?}");
     assert!(json["iou"]["final"].as_f64().unwrap() > 0.9);
     assert_eq!(json["refined_on"], "mask+keypoints");
     assert_eq!(json["observed_joints"].as_array().unwrap().len(), 7);

@@ -53,9 +53,10 @@ fn estimate_refines_three_iterations_by_default() {
     assert_eq!(json["init"], "regressor");
     let obj = objective(&json);
     assert_eq!(obj.len(), 4, "start + one value per iteration");
-    // From the initializer the first iteration does most of the work (measured: 460 → 24 →
-    // 22 → 22).
-    assert!(obj[1] < 0.1 * obj[0] && obj[3] < 0.1 * obj[0], "{obj:?}");
+    // From the initializer the first iteration does most of the work (measured: 1097 → 127
+    // → 110 → 110; the region term's floor is the pixel grid's, contours alone went 460 →
+    // 24 → 22 → 22).
+    assert!(obj[1] < 0.15 * obj[0] && obj[3] < 0.15 * obj[0], "{obj:?}");
     for key in ["initializer", "refine", "total"] {
         assert!(json["timing_ms"][key].as_f64().unwrap() >= 0.0, "{key}");
     }

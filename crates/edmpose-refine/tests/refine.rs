@@ -588,3 +588,75 @@ fn unknown_camera_starts_are_scored_at_their_best_gauge() {
         "{scores:?} vs {own_truth}"
     );
 }
+
+/// Drop `fraction` of the mask's boundary pixels (robot pixels with a background
+/// 4-neighbour), seeded: the noisy sets' ragged boundary.
+fn ragged(m: &[bool], w: usize, fraction: f64, seed: u64) -> Vec<bool> {
+    let mut state = seed.max(1);
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let h = m.len() / w;
+    let mut out = m.to_vec();
+    for y in 1..h - 1 {
+        for x in 1..w - 1 {
+            let i = y * w + x;
+            let edge = m[i] && !(m[i - 1] && m[i + 1] && m[i - w] && m[i + w]);
+            if edge && next() < fraction {
+                out[i] = false;
+            }
+        }
+    }
+    out
+}
+
+/// The region term (the pixels where render and mask disagree) separates the hand's half-turn
+/// twin from the truth by more than the contour term alone, on clean masks and on the same
+/// masks with 30 % of their boundary pixels dropped (the noisy sets' raggedness): measured
+/// 195 / 53 / 93 against 115 / 31 / 48 clean, 190 / 51 / 92 against 111 / 29 / 42 ragged
+/// (objective units; fixtures 0, 7, 42). With the term off the margins are the contour's.
+#[test]
+fn the_region_term_widens_the_twins_margin() {
+    for name in ["000000", "000007", "000042"] {
+        let (frame, m, px) = fixture_frame(name);
+        let mut margins = [[0.0f64; 2]; 2];
+        for (wi, weight) in [0.0, 1.0].into_iter().enumerate() {
+            let mut s = setup_with(RefineConfig {
+                region_weight: weight,
+                ..Default::default()
+            });
+            let (q, pose) = truth(&frame, &s.model);
+            let mut twin = q.clone();
+            twin[6] += if q[6] > 0.0 { -1.0 } else { 1.0 } * std::f64::consts::PI;
+            let states = [q.clone(), twin];
+            let masks = [m.clone(), ragged(&m, s.intr.width as usize, 0.3, 7)];
+            for (mi, mm) in masks.iter().enumerate() {
+                let obs = RefineEvidence {
+                    mask: Some(mm),
+                    pixels: &px,
+                    intrinsics: &s.intr,
+                    camera_known: true,
+                };
+                let mut f = Vec::new();
+                s.refiner
+                    .score_starts(&obs, 2, |k| Hypothesis::new(&states[k], pose), &mut f)
+                    .unwrap();
+                margins[wi][mi] = f[1] - f[0];
+            }
+        }
+        for (mi, label) in ["clean", "ragged"].iter().enumerate() {
+            let (off, on) = (margins[0][mi], margins[1][mi]);
+            assert!(
+                off > 0.0,
+                "{name} {label}: the twin scores below the truth ({off})"
+            );
+            assert!(
+                on > 1.5 * off,
+                "{name} {label}: margin with the region term {on:.1}, without {off:.1}"
+            );
+        }
+    }
+}

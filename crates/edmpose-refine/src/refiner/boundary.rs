@@ -67,8 +67,14 @@ impl Refiner {
     /// `m`, in the refinement's view now and in a zoomed view when it is set up.
     pub(super) fn set_boundary_offset(&mut self, m: f64) {
         self.boundary_px = m;
-        for (v, r) in self.sdt.iter_mut().zip(&self.sdt_raw) {
+        for ((v, inside), r) in self
+            .sdt
+            .iter_mut()
+            .zip(&mut self.region_mask)
+            .zip(&self.sdt_raw)
+        {
             *v = r - m;
+            *inside = *v < 0.0;
         }
     }
 

@@ -38,6 +38,15 @@ pub struct RefineConfig {
     /// thin all round, as segmentation gives) and take it out of the silhouette term when it
     /// is significant (default on; see `boundary.rs`).
     pub boundary_offset: bool,
+    /// Weight of the region term in the objective: the pixels where the render and the
+    /// observed mask (as the boundary offset corrects it) disagree, per contour pixel of the
+    /// render (0: off). It is in the contour term's unit: a contour a pixel off all round
+    /// leaves about one disagreeing pixel per contour pixel, and costs about half a pixel's
+    /// worth there (the Huber loss of 1 px). A ragged boundary's dropouts and an eroded
+    /// margin move it hardly at all, where they pull contour pixels; Gauss–Newton still steps
+    /// on the contour alone (the region count has no useful derivative), the steps and every
+    /// search are kept or rejected on the sum.
+    pub region_weight: f64,
 }
 
 /// The refiner's linearisation of the objective; both run the same iterations, multi-starts
@@ -117,6 +126,7 @@ impl Default for RefineConfig {
             known_held: Vec::new(),
             native_twins: true,
             boundary_offset: true,
+            region_weight: 1.0,
         }
     }
 }

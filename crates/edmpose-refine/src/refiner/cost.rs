@@ -15,9 +15,30 @@ impl Refiner {
         }
     }
 
-    /// Mean silhouette cost over the rendered contour of output `k`, and the contour count.
+    /// Mean silhouette cost over the rendered contour of output `k` (a full-view render),
+    /// plus the region term (`config.region_weight` × the pixels where the render and the
+    /// offset-corrected observed mask disagree, per contour pixel of the observed mask: one
+    /// frame's constant, so no candidate gains by a longer or shorter contour of its own),
+    /// and the contour count.
     pub(super) fn silhouette_cost(&self, k: usize) -> (f64, usize) {
-        self.silhouette_cost_on(k, &self.sdt)
+        let (c, n) = self.silhouette_cost_on(k, &self.sdt);
+        if self.config.region_weight <= 0.0 || n == 0 {
+            return (c, n);
+        }
+        let per = self.config.region_weight / self.observed_contour_px;
+        (c + per * self.disagreement(k) as f64, n)
+    }
+
+    /// The pixels where output `k` (a full-view render) and the offset-corrected observed
+    /// mask disagree.
+    pub(super) fn disagreement(&self, k: usize) -> usize {
+        // In u32 lanes (a render has far fewer than 2³² pixels), which vectorise.
+        self.outputs[k]
+            .link
+            .iter()
+            .zip(&self.region_mask)
+            .map(|(&l, &m)| u32::from(l != 0) ^ u32::from(m))
+            .sum::<u32>() as usize
     }
 
     /// Render up to [`BATCH`] `candidates` through `cam` and return the index of the one with

@@ -62,6 +62,10 @@ pub struct Refiner {
     sdt: Vec<f64>,
     /// The observed mask's signed distances (refinement pixels; negative inside).
     sdt_raw: Vec<f64>,
+    /// The observed mask as the boundary offset corrects it (`sdt < 0`), for the region term,
+    /// and the observed mask's contour pixels (at least 50), its normaliser.
+    region_mask: Vec<bool>,
+    observed_contour_px: f64,
     /// The observed mask and its signed distances in the zoomed view of the tip.
     zoom_mask: Vec<bool>,
     zoom_sdt: Vec<f64>,
@@ -387,6 +391,8 @@ impl Refiner {
             observed_mask: vec![false; n],
             sdt: vec![0.0; n],
             sdt_raw: vec![0.0; n],
+            region_mask: vec![false; n],
+            observed_contour_px: 50.0,
             zoom_mask: vec![false; n],
             zoom_sdt: vec![0.0; n],
             zoom_sdt_raw: vec![0.0; n],
@@ -579,7 +585,8 @@ impl Refiner {
     /// The gradient of the refinement objective at (`q`, `pose`) as `solver` sees it:
     /// analytic (Gauss–Newton's `Jᵀ W r`) or by central differences; joints first, then the
     /// camera twist `(ω, v)` when the camera is unknown. For checks and diagnostics: the two
-    /// agree where the analytic silhouette Jacobian is right.
+    /// agree where the analytic silhouette Jacobian is right (Gauss–Newton's leaves out the
+    /// region term, whose pixel count has no useful derivative; the differences see it).
     pub fn objective_gradient(
         &mut self,
         obs: &RefineEvidence,

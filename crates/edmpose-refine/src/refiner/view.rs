@@ -63,6 +63,9 @@ impl Refiner {
             }
         }
         signed_distance(&self.observed_mask, w, h, &mut self.ws, &mut self.sdt_raw);
+        // The observed contour (mask pixels next to the background: `−0.5` in the field).
+        let contour = self.sdt_raw.iter().filter(|&&d| d == -0.5).count();
+        self.observed_contour_px = contour.max(50) as f64;
         self.set_boundary_offset(0.0);
         Ok(())
     }
