@@ -132,7 +132,13 @@ fn assert_no_allocation_after_warm_up(urdf: std::path::PathBuf, rels: &[&str], i
 fn the_initializer_path_allocates_nothing_after_warm_up() {
     assert_no_allocation_after_warm_up(
         asset("panda/panda.urdf"),
-        &["realsense/000000.json", "realsense/000042.json"],
+        // The last: its best keypoint fits see the base from below, so the initializer
+        // fits their depth reflection too.
+        &[
+            "realsense/000000.json",
+            "realsense/000042.json",
+            "realsense-reflection/000001.json",
+        ],
         0,
     );
 }
