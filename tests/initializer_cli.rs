@@ -8,6 +8,16 @@ use std::path::Path;
 use edmpose::dataset::read_frame;
 use edmpose::robot::angle_difference;
 
+/// The Panda's joints 1–6 (joint 7, the hand's turn, is not in the keypoints' point set).
+const JOINTS_1_TO_6: [&str; 6] = [
+    "panda_joint1",
+    "panda_joint2",
+    "panda_joint3",
+    "panda_joint4",
+    "panda_joint5",
+    "panda_joint6",
+];
+
 /// `estimate --json` on a frame; the initializer alone (`--iterations 0`) unless `extra`
 /// asks for iterations.
 fn estimate_json(frame: &Path, extra: &[&str]) -> serde_json::Value {
@@ -139,22 +149,10 @@ fn estimate_json_has_the_documented_shape_and_is_accurate() {
         // Joints 1–6 are observable now; those within the σ threshold are reported.
         assert!(!observed.is_empty() && observed.len() <= 6, "{observed:?}");
         assert!(!observed.contains(&"panda_joint7"));
-        let observed: Vec<&str> = (1..=6)
-            .map(|k| {
-                [
-                    "panda_joint1",
-                    "panda_joint2",
-                    "panda_joint3",
-                    "panda_joint4",
-                    "panda_joint5",
-                    "panda_joint6",
-                ][k - 1]
-            })
-            .collect();
         let err = if name == "000007.json" {
-            max_error_up_to_alias_deg(&json, &frame, &observed)
+            max_error_up_to_alias_deg(&json, &frame, &JOINTS_1_TO_6)
         } else {
-            max_error_deg(&json, &frame, &observed)
+            max_error_deg(&json, &frame, &JOINTS_1_TO_6)
         };
         assert!(err < 10.0, "{name}: known camera, worst joint {err}°");
     }
@@ -300,18 +298,7 @@ fn estimate_with_refinement_reports_objective_and_iou() {
     assert!(json["iou"]["final"].as_f64().unwrap() > 0.9);
     assert_eq!(json["refined_on"], "mask+keypoints");
     assert_eq!(json["observed_joints"].as_array().unwrap().len(), 7);
-    let err = max_error_deg(
-        &json,
-        &frame,
-        &[
-            "panda_joint1",
-            "panda_joint2",
-            "panda_joint3",
-            "panda_joint4",
-            "panda_joint5",
-            "panda_joint6",
-        ],
-    );
+    let err = max_error_deg(&json, &frame, &JOINTS_1_TO_6);
     assert!(err < 3.0, "worst joint {err}°");
     // A wrong-size mask is a clear input error.
     let bad = std::env::temp_dir().join(format!("edmpose-badmask-{}.png", std::process::id()));
@@ -356,27 +343,12 @@ fn an_unknown_camera_sees_the_base_from_its_mounting_side() {
         (h - 0.928).abs() < 0.05,
         "camera {h} m above the base (truth 0.928)"
     );
-    let shoulder = [
-        "panda_joint2",
-        "panda_joint3",
-        "panda_joint4",
-        "panda_joint5",
-        "panda_joint6",
-    ];
-    let worst = error_against(&on, &q, &shoulder);
+    let worst = error_against(&on, &q, &JOINTS_1_TO_6[1..]);
     assert!(worst < 1.0, "joints 2-6 off by up to {worst}°");
     // The default product path: unknown camera, three iterations, joint 1 (the gauge) found
     // from the base's appearance too.
     let refined = estimate_json(&frame, &["--iterations", "3", "--renderer", "cpu"]);
-    let arm = [
-        "panda_joint1",
-        "panda_joint2",
-        "panda_joint3",
-        "panda_joint4",
-        "panda_joint5",
-        "panda_joint6",
-    ];
-    let worst = error_against(&refined, &q, &arm);
+    let worst = error_against(&refined, &q, &JOINTS_1_TO_6);
     assert!(
         worst < 2.0,
         "joints 1-6 off by up to {worst}° after refinement"

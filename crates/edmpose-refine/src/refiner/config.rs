@@ -40,7 +40,7 @@ pub struct RefineConfig {
     pub boundary_offset: bool,
     /// Weight of the region term in the objective: the pixels where the render and the
     /// observed mask (as the boundary offset corrects it) disagree, per contour pixel of the
-    /// render (0: off). It is in the contour term's unit: a contour a pixel off all round
+    /// observed mask (a constant per frame; 0: off). It is in the contour term's unit: a contour a pixel off all round
     /// leaves about one disagreeing pixel per contour pixel, and costs about half a pixel's
     /// worth there (the Huber loss of 1 px). A ragged boundary's dropouts and an eroded
     /// margin move it hardly at all, where they pull contour pixels; Gauss–Newton still steps

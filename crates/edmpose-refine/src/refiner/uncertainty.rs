@@ -420,7 +420,8 @@ impl Refiner {
 
     /// The objective gap of a candidate against the estimate in standard deviations of the
     /// noise: the negative log-likelihood difference `Δ` under the noise model (silhouette:
-    /// the mean contour cost's change times the estimate's contour size over `σ_s² κ`;
+    /// the mean contour cost's change — the region term's change included, read as contour
+    /// cost: it is in the same unit — times the estimate's contour size over `σ_s² κ`;
     /// keypoints: the squared-residual change over `σₖ²`), as `sign(Δ)·√(2|Δ|)` (for two
     /// Gaussian hypotheses `d` noise σ's apart, `Δ = d²/2`).
     fn gap_sigmas(noise: &NoiseModel, est: (f64, f64), cand: (f64, f64)) -> f64 {

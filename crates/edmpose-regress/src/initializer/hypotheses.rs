@@ -384,11 +384,10 @@ impl Initializer {
         out: &mut [f64],
     ) -> Option<Isometry3<f64>> {
         forward_kinematics(&self.model, &mut self.data, q).ok()?;
-        let links = &self.keypoint_links;
         let b = &mut self.buffers;
         b.pnp_points.clear();
         b.pnp_points.extend(
-            links
+            self.keypoint_links
                 .iter()
                 .map(|&l| camera_from_base * self.data.link_origin(l)),
         );
