@@ -1,7 +1,8 @@
 //! Render + readback on whatever adapter `GpuContext::new` finds (lavapipe without a GPU):
 //! single silhouettes at 640×480 and 320×240 (full and simplified meshes) and a batch of 16;
-//! then the CPU rasterizer on the refinement's cases: batches in which every link moves (the
-//! base turns a little per hypothesis) and a batch in which only the hand turns (layered).
+//! then the CPU rasterizer on the refinement's cases: a single render on every core (in bands
+//! of rows) and on one, batches in which every link moves (the base turns a little per
+//! hypothesis) and a batch in which only the hand turns (layered).
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use edmpose::frame::LoadedFrame;
@@ -48,6 +49,15 @@ fn bench(c: &mut Criterion) {
         ("cpu full 640x480", Cpu, &full, 640, 480, 1, Readback::All),
         ("cpu lod 320x240", Cpu, &lod, 320, 240, 1, Readback::All),
         (
+            "cpu lod 320x240 one thread",
+            Cpu,
+            &lod,
+            320,
+            240,
+            1,
+            Readback::All,
+        ),
+        (
             "cpu lod 320x240 batch 16",
             Cpu,
             &lod,
@@ -75,7 +85,9 @@ fn bench(c: &mut Criterion) {
             Readback::Silhouette,
         ),
     ] {
-        let backend = RenderBackend::open(kind).unwrap();
+        // The CPU rasterizer on every core (a single render in bands of rows), or on one.
+        let threads = usize::from(name.contains("one thread"));
+        let backend = RenderBackend::open(kind).unwrap().with_cpu_threads(threads);
         let mut r =
             SilhouetteRenderer::with_backend(backend, &robot.model, meshes, w, h, batch).unwrap();
         eprintln!("adapter: {}", r.adapter());

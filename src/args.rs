@@ -304,6 +304,18 @@ impl InitArgs {
         init: edmpose::InitMode,
         iterations: &[usize],
     ) -> Result<edmpose::Estimator> {
+        self.estimator_with_threads(robot, init, iterations, 0)
+    }
+
+    /// [`Self::estimator`] whose CPU rasterizer renders on `cpu_threads` threads (0: one per
+    /// core).
+    pub fn estimator_with_threads(
+        &self,
+        robot: &Robot,
+        init: edmpose::InitMode,
+        iterations: &[usize],
+        cpu_threads: usize,
+    ) -> Result<edmpose::Estimator> {
         let mut config = edmpose::EstimatorConfig::new(
             robot
                 .model
@@ -318,6 +330,7 @@ impl InitArgs {
         config.iterations = iterations.iter().copied().max().unwrap_or(0);
         config.refine.solver = self.solver.into();
         config.refine.renderer = self.backend();
+        config.refine.cpu_threads = cpu_threads;
         config.refine.known_held = self.held_joint.clone();
         (config.refine.width, config.refine.height) = self.refine_size;
         config.refine.native_twins = self.native_twins.on();

@@ -594,7 +594,7 @@ fn refiner_observation_and_set_up_are_validated() {
             aliases,
         };
         Refiner::new(
-            RenderBackend::Cpu,
+            RenderBackend::Cpu { threads: 0 },
             &robot.model,
             &meshes,
             robot.keypoint_links.clone(),

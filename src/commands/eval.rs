@@ -38,8 +38,11 @@ pub fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutp
         .max(1);
     for init in args.inits() {
         // One estimator per worker, built once and reused over the datasets.
+        // Each worker's CPU rasterizer gets its share of the cores (with one worker, all).
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let threads = if jobs > 1 { (cores / jobs).max(1) } else { 0 };
         let mut estimators = (0..jobs)
-            .map(|_| args.estimator(robot, init, &iterations))
+            .map(|_| args.estimator_with_threads(robot, init, &iterations, threads))
             .collect::<Result<Vec<_>>>()?;
         for dir in datasets {
             let mut frames = edmpose::dataset::list_frames(dir)?;

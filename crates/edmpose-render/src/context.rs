@@ -33,6 +33,14 @@ pub enum RenderError {
     BatchTooLarge { got: usize, max: usize },
     #[error("{got} outputs for {expected} hypotheses")]
     OutputCount { got: usize, expected: usize },
+    #[error("an output's buffers hold {got} pixels; the render size needs {expected} (make outputs with RenderOutput::new)")]
+    OutputBuffers { got: usize, expected: usize },
+    #[error("link {link}'s mesh has a triangle on vertex {index}, but only {vertices} vertices")]
+    BadMesh {
+        link: usize,
+        index: usize,
+        vertices: usize,
+    },
     #[error("the robot has no visual triangles to render")]
     NoGeometry,
     #[error(transparent)]

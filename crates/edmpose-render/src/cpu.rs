@@ -1,7 +1,7 @@
 //! The CPU rasterizer: the same projection, depth test and outputs as the wgpu pipeline, into
 //! buffers sized once, a batch spread over the machine's cores. It allocates nothing per call,
-//! needs no GPU driver, and is deterministic bit for bit on one machine (each hypothesis is
-//! rendered whole by one thread).
+//! needs no GPU driver, and is deterministic bit for bit on one machine (a pixel is drawn by
+//! one thread, from the same triangles in the same order, however the work is split).
 //!
 //! Rules it shares with `shaders/silhouette.wgsl`: pixel `(x, y)` samples the projected
 //! location `(u, v) = (x, y)` (DREAM's pinhole, pixel centres at integers); triangles are
@@ -231,9 +231,11 @@ struct Lane {
 }
 
 /// The robot's triangles rasterized on the CPU; built once per robot, resolution and batch
-/// capacity. A batch is split over the calling thread and persistent helper threads (one per
-/// further core, at most `max_batch − 1`), each hypothesis rendered whole by one thread, so the
-/// output does not depend on the split.
+/// capacity. A call is split over the calling thread and persistent helper threads (one per
+/// further core): each thread renders an equal share of the hypotheses whole, and what is
+/// left over (a single render: all of it) in bands of rows, one per thread, cut where the
+/// links to draw share their cost equally. A pixel is drawn by one thread from the same
+/// triangles in the same order whatever the split, so the output does not depend on it.
 ///
 /// The links whose camera-frame pose is the same, bit for bit, in every hypothesis of a batch
 /// (the arm below the hand while a search turns the hand or opens the fingers) are rasterized
@@ -256,12 +258,16 @@ pub struct CpuRasterizer {
     moving: Vec<bool>,
     layer: Layer,
     tally: RenderTally,
+    /// Per hypothesis of the current call: where its targets are (see [`Targets`]).
+    targets: Vec<Targets>,
+    /// Per image row: the estimated cost of drawing it (scratch for [`Self::bands`]).
+    row_cost: Vec<f32>,
 }
 
 impl CpuRasterizer {
     /// Meshes (one per link of `model`, link frame) for `width × height` images, up to
     /// `max_batch` hypotheses per call, on as many threads as the machine has cores (at most
-    /// `max_batch`, and 8).
+    /// 8).
     pub fn new(
         model: &RobotModel,
         meshes: &[LinkMesh],
@@ -273,8 +279,8 @@ impl CpuRasterizer {
         Self::with_options(model, meshes, width, height, max_batch, cores, true)
     }
 
-    /// [`Self::new`] on exactly `threads` threads (the caller's and `threads − 1` helpers;
-    /// capped at `max_batch`: 1 renders everything on the calling thread), choosing whether
+    /// [`Self::new`] on exactly `threads` threads (the caller's and `threads − 1` helpers; at
+    /// most 8; 1 renders everything on the calling thread), choosing whether
     /// the back faces of the links' closed parts are skipped (`back_face_culling`; `new` does).
     /// They are hidden behind the part's front faces, so skipping them changes no link id
     /// (`tests/render.rs` renders the fixtures both ways; a depth may change by rounding where
@@ -296,7 +302,7 @@ impl CpuRasterizer {
             height,
             back_face_culling,
         ));
-        let helpers = (1..threads.clamp(1, 8).min(max_batch.max(1) as usize))
+        let helpers = (1..threads.clamp(1, MAX_LANES))
             .map(|k| Helper::spawn(Arc::clone(&mesh), k))
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Self {
@@ -318,6 +324,8 @@ impl CpuRasterizer {
                 frames: vec![Affine3A::IDENTITY; num_links],
             },
             tally: RenderTally::default(),
+            targets: vec![Targets::NONE; max_batch as usize],
+            row_cost: vec![0.0; height as usize + 1],
             mesh,
         })
     }
@@ -418,19 +426,21 @@ impl CpuRasterizer {
             }
             let fresh = self.still.iter().any(|&s| s);
             if fresh {
-                self.lane.render_one(
-                    &self.mesh,
-                    &k,
-                    &frames[..nl],
-                    &self.still,
-                    None,
-                    &mut self.layer.out,
-                    readback,
-                );
+                // The layer, its depth straight into the layer's buffer (a coverage render
+                // tests no depth and leaves it as it is).
                 let layer = &mut self.layer;
-                if readback != Readback::Coverage {
-                    layer.inv_depth.copy_from_slice(&self.lane.inv_depth);
-                }
+                self.targets[0] = Targets::of(&mut layer.out, Some(&mut layer.inv_depth));
+                let work = Work {
+                    mesh: &self.mesh,
+                    k: &k,
+                    frames: &frames[..nl],
+                    draw: &self.still,
+                    layer: None,
+                    targets: &self.targets[..1],
+                    readback,
+                };
+                self.tally.banded += work.run(&mut self.lane, &self.helpers, &mut self.row_cost)?;
+                let layer = &mut self.layer;
                 layer.still.copy_from_slice(&self.still);
                 layer.frames.copy_from_slice(&frames[..nl]);
                 layer.key = key;
@@ -454,43 +464,186 @@ impl CpuRasterizer {
         } else {
             &self.mesh.every_link
         };
-        let layer = layered.then_some(&self.layer);
-        let lanes = (1 + self.helpers.len()).min(n);
-        if lanes <= 1 {
-            self.lane
-                .render_all(&self.mesh, &k, frames, draw, layer, outputs, readback);
-            return Ok(());
+        for (t, out) in self.targets.iter_mut().zip(outputs.iter_mut()) {
+            *t = Targets::of(out, None);
         }
-        // Contiguous chunks: the first for this thread, the others for the helpers. The
-        // helpers read the frames, selection and layer and write their outputs through raw
-        // pointers, so this call must not return (nor unwind) before every one of them is
+        let work = Work {
+            mesh: &self.mesh,
+            k: &k,
+            frames,
+            draw,
+            layer: layered.then_some(&self.layer),
+            targets: &self.targets[..n],
+            readback,
+        };
+        self.tally.banded += work.run(&mut self.lane, &self.helpers, &mut self.row_cost)?;
+        Ok(())
+    }
+}
+
+/// Where one render writes: an image's targets, as raw pointers taken from its
+/// [`RenderOutput`] (whose buffers [`check_call`] checked hold `width × height` pixels), so
+/// that threads drawing disjoint bands of rows of one image each hold only their rows.
+/// `inv_depth`: the depth buffer to test against, or null for the drawing thread's own.
+#[derive(Debug, Clone, Copy)]
+struct Targets {
+    link: *mut u32,
+    depth_m: *mut f32,
+    point_in_link: *mut [f32; 3],
+    inv_depth: *mut f32,
+}
+
+// SAFETY: the pointers are dereferenced only during the call that took them (by its
+// threads, on disjoint rows); between calls they are stale and never read.
+unsafe impl Send for Targets {}
+unsafe impl Sync for Targets {}
+
+impl Targets {
+    const NONE: Self = Self {
+        link: std::ptr::null_mut(),
+        depth_m: std::ptr::null_mut(),
+        point_in_link: std::ptr::null_mut(),
+        inv_depth: std::ptr::null_mut(),
+    };
+
+    fn of(out: &mut RenderOutput, inv_depth: Option<&mut Vec<f32>>) -> Self {
+        Self {
+            link: out.link.as_mut_ptr(),
+            depth_m: out.depth_m.as_mut_ptr(),
+            point_in_link: out.point_in_link.as_mut_ptr(),
+            inv_depth: inv_depth.map_or(std::ptr::null_mut(), |d| d.as_mut_ptr()),
+        }
+    }
+}
+
+/// The most threads a batch is spread over.
+const MAX_LANES: usize = 8;
+
+/// A box pixel's share of a triangle's cost, for balancing bands: a triangle's set-up is a
+/// few hundred instructions, a pixel of its box a few (four at a time), and a link covers
+/// about half its box.
+const BOX_PIXEL_COST: f32 = 1.0 / 32.0;
+
+/// One call's renders: `targets.len()` hypotheses (`frames`: theirs, `num_links` each), the
+/// links `draw` over `layer` (or a cleared image).
+struct Work<'a> {
+    mesh: &'a Mesh,
+    k: &'a Intrinsics,
+    frames: &'a [Frame],
+    draw: &'a [bool],
+    layer: Option<&'a Layer>,
+    targets: &'a [Targets],
+    readback: Readback,
+}
+
+impl Work<'_> {
+    /// Spread over the calling thread's `lane` and the `helpers`: each thread renders an equal
+    /// share of the hypotheses whole, and a band of rows of each of the rest (the batch size
+    /// modulo the threads: all of a single render), the bands cut where the drawn links' cost
+    /// is shared equally. Every pixel is drawn by one thread from the same triangles in the
+    /// same order as one thread alone draws it, so the split changes no bit. Returns how many
+    /// hypotheses were banded.
+    fn run(
+        &self,
+        lane: &mut Lane,
+        helpers: &[Helper],
+        row_cost: &mut [f32],
+    ) -> Result<u64, RenderError> {
+        let n = self.targets.len();
+        let nl = self.mesh.num_links;
+        let lanes = (1 + helpers.len()).min(MAX_LANES);
+        let each = n / lanes;
+        let banded = each * lanes..n;
+        let mut cuts = [[0i64; MAX_LANES + 1]; MAX_LANES];
+        for (b, h) in banded.clone().enumerate() {
+            cuts[b] = self.mesh.bands(
+                row_cost,
+                &self.frames[h * nl..(h + 1) * nl],
+                self.draw,
+                self.k,
+                lanes,
+            );
+        }
+        let job = |t: usize| {
+            let mut rows = [(0, 0); MAX_LANES];
+            for (b, r) in rows.iter_mut().enumerate().take(banded.len()) {
+                *r = (cuts[b][t], cuts[b][t + 1]);
+            }
+            Job {
+                intrinsics: *self.k,
+                frames: self.frames.as_ptr(),
+                draw: self.draw.as_ptr(),
+                layer: self.layer.map_or(std::ptr::null(), |l| l as *const Layer),
+                targets: self.targets.as_ptr(),
+                whole: t * each..(t + 1) * each,
+                banded: banded.clone(),
+                rows,
+                readback: self.readback,
+            }
+        };
+        // The helpers read the frames, selection and layer and write their targets through
+        // raw pointers, so this call must not return (nor unwind) before every one of them is
         // done: `Dispatched` waits for them when dropped.
-        let chunk = n.div_ceil(lanes);
-        let (mine, theirs) = frames.split_at(chunk * nl);
-        let (my_outputs, their_outputs) = outputs.split_at_mut(chunk);
         let mut dispatched = Dispatched {
-            helpers: &self.helpers[..0],
+            helpers: &helpers[..0],
             first_error: None,
         };
-        for (j, (fr, outs)) in theirs
-            .chunks(chunk * nl)
-            .zip(their_outputs.chunks_mut(chunk))
-            .enumerate()
-        {
-            self.helpers[j].start(Job {
-                intrinsics: k,
-                frames: fr.as_ptr(),
-                draw: draw.as_ptr(),
-                layer: layer.map_or(std::ptr::null(), |l| l as *const Layer),
-                outputs: outs.as_mut_ptr(),
-                len: outs.len(),
-                readback,
-            });
-            dispatched.helpers = &self.helpers[..=j];
+        for (j, helper) in helpers.iter().enumerate().take(lanes - 1) {
+            helper.start(job(j + 1));
+            dispatched.helpers = &helpers[..=j];
         }
-        self.lane
-            .render_all(&self.mesh, &k, mine, draw, layer, my_outputs, readback);
-        dispatched.wait()
+        // SAFETY: the job's pointers are this call's borrows, alive until it returns; the
+        // helpers write other hypotheses, or other rows of the same ones.
+        unsafe { lane.run(self.mesh, &job(0)) };
+        dispatched.wait()?;
+        Ok(if lanes > 1 { banded.len() as u64 } else { 0 })
+    }
+}
+
+impl Mesh {
+    /// The row boundaries `[0, b₁, …, height]` (the first `lanes + 1` entries) that share the
+    /// estimated cost of drawing the links `draw` under `frames` equally: each link's
+    /// triangles spread over the rows of its box, plus [`BOX_PIXEL_COST`] per box pixel.
+    fn bands(
+        &self,
+        row_cost: &mut [f32],
+        frames: &[Frame],
+        draw: &[bool],
+        k: &Intrinsics,
+        lanes: usize,
+    ) -> [i64; MAX_LANES + 1] {
+        let (w, h) = (i64::from(self.width), self.height as usize);
+        row_cost.fill(0.0);
+        for l in (0..self.num_links).filter(|&l| draw[l]) {
+            let r = match self.link_rect(l, &frames[l], k) {
+                Some(None) => continue,
+                Some(Some(r)) => r,
+                None => [0, 0, w - 1, h as i64 - 1],
+            };
+            let tris = self.link_triangles[l].len() - self.link_culled[l] / 2;
+            let per_row =
+                tris as f32 / (r[3] - r[1] + 1) as f32 + (r[2] - r[0] + 1) as f32 * BOX_PIXEL_COST;
+            row_cost[r[1] as usize] += per_row;
+            row_cost[r[3] as usize + 1] -= per_row;
+        }
+        let mut run = 0.0f32;
+        let mut total = 0.0f32;
+        for c in &mut row_cost[..h] {
+            run += *c;
+            *c = run.max(0.0);
+            total += *c;
+        }
+        let mut cuts = [h as i64; MAX_LANES + 1];
+        cuts[0] = 0;
+        let (mut acc, mut t) = (0.0f32, 1);
+        for (y, c) in row_cost[..h].iter().enumerate() {
+            acc += c;
+            while t < lanes && acc >= total * t as f32 / lanes as f32 {
+                cuts[t] = y as i64 + 1;
+                t += 1;
+            }
+        }
+        cuts
     }
 }
 
@@ -504,37 +657,67 @@ impl Lane {
         }
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn render_all(
-        &mut self,
-        mesh: &Mesh,
-        k: &Intrinsics,
-        frames: &[Frame],
-        draw: &[bool],
-        layer: Option<&Layer>,
-        outputs: &mut [RenderOutput],
-        readback: Readback,
-    ) {
-        for (f, out) in frames.chunks_exact(mesh.num_links).zip(outputs.iter_mut()) {
-            self.render_one(mesh, k, f, draw, layer, out, readback);
+    /// Render `job`: its whole hypotheses, then its band of rows of each banded one.
+    ///
+    /// # Safety
+    /// The job's pointers must be valid for the job's hypotheses (see [`Job`]), and no other
+    /// thread may touch the rows this job writes while it runs.
+    unsafe fn run(&mut self, mesh: &Mesh, job: &Job) {
+        let nl = mesh.num_links;
+        // SAFETY: the caller's contract.
+        let (frames, draw, layer) = unsafe {
+            (
+                std::slice::from_raw_parts(job.frames, job.banded.end * nl),
+                std::slice::from_raw_parts(job.draw, nl),
+                job.layer.as_ref(),
+            )
+        };
+        let all_rows = (0, i64::from(mesh.height));
+        let banded = job.banded.clone().zip(job.rows.iter().copied());
+        for (h, rows) in job.whole.clone().map(|h| (h, all_rows)).chain(banded) {
+            // SAFETY: `h` is one of the job's hypotheses; these rows are this job's.
+            unsafe {
+                self.render_one(
+                    mesh,
+                    &job.intrinsics,
+                    &frames[h * nl..(h + 1) * nl],
+                    draw,
+                    layer,
+                    *job.targets.add(h),
+                    rows,
+                    job.readback,
+                );
+            }
         }
     }
 
-    /// Render the links selected by `draw` under `frames` into `out`, over a copy of `layer`
-    /// (or a cleared image).
+    /// Render the links selected by `draw` under `frames` into rows `rows` (`[y₀, y₁)`) of
+    /// `targets`, over a copy of those rows of `layer` (or a cleared image).
+    ///
+    /// # Safety
+    /// `targets` must point at buffers of `width × height` pixels that no other thread
+    /// touches in these rows meanwhile.
     #[allow(clippy::too_many_arguments)]
-    fn render_one(
+    unsafe fn render_one(
         &mut self,
         mesh: &Mesh,
         k: &Intrinsics,
         frames: &[Frame],
         draw: &[bool],
         layer: Option<&Layer>,
-        out: &mut RenderOutput,
+        targets: Targets,
+        rows: (i64, i64),
         readback: Readback,
     ) {
+        let (y0, y1) = rows;
         for l in 0..mesh.num_links {
-            self.drawn[l] = draw[l] && !matches!(mesh.link_rect(l, &frames[l], k), Some(None));
+            // A link whose box misses these rows draws nothing in them.
+            self.drawn[l] = draw[l]
+                && match mesh.link_rect(l, &frames[l], k) {
+                    Some(None) => false,
+                    Some(Some(r)) => r[3] >= y0 && r[1] < y1,
+                    None => true,
+                };
             if !self.drawn[l] {
                 continue;
             }
@@ -548,42 +731,66 @@ impl Lane {
                 *scr = project(k.fx, k.fy, k.cx, k.cy, cam);
             }
         }
+        let w = mesh.width as usize;
+        let span = y0 as usize * w..y1 as usize * w;
+        let len = span.len();
+        // SAFETY: the caller's contract; each slice is these rows of one buffer.
+        let mut band = unsafe {
+            Band {
+                link: std::slice::from_raw_parts_mut(targets.link.add(span.start), len),
+                depth_m: std::slice::from_raw_parts_mut(targets.depth_m.add(span.start), len),
+                point_in_link: std::slice::from_raw_parts_mut(
+                    targets.point_in_link.add(span.start),
+                    len,
+                ),
+            }
+        };
+        let inv_depth: &mut [f32] = if targets.inv_depth.is_null() {
+            &mut self.inv_depth[span.clone()]
+        } else {
+            // SAFETY: as above.
+            unsafe { std::slice::from_raw_parts_mut(targets.inv_depth.add(span.start), len) }
+        };
         // A coverage render tests no depth: its depth buffer is neither cleared nor read.
         let depth_test = readback != Readback::Coverage;
         match layer {
             None => {
                 if depth_test {
-                    self.inv_depth.fill(1.0 / FAR_M);
+                    inv_depth.fill(1.0 / FAR_M);
                 }
-                out.link.fill(0);
+                band.link.fill(0);
                 if readback.depth() {
-                    out.depth_m.fill(0.0);
+                    band.depth_m.fill(0.0);
                 }
                 if readback.points() {
-                    out.point_in_link.fill([0.0; 3]);
+                    band.point_in_link.fill([0.0; 3]);
                 }
             }
             Some(layer) => {
                 if depth_test {
-                    self.inv_depth.copy_from_slice(&layer.inv_depth);
+                    inv_depth.copy_from_slice(&layer.inv_depth[span.clone()]);
                 }
-                out.link.copy_from_slice(&layer.out.link);
+                band.link.copy_from_slice(&layer.out.link[span.clone()]);
                 if readback.depth() {
-                    out.depth_m.copy_from_slice(&layer.out.depth_m);
+                    band.depth_m
+                        .copy_from_slice(&layer.out.depth_m[span.clone()]);
                 }
                 if readback.points() {
-                    out.point_in_link.copy_from_slice(&layer.out.point_in_link);
+                    band.point_in_link
+                        .copy_from_slice(&layer.out.point_in_link[span.clone()]);
                 }
             }
         }
         let mut target = Target {
             width: mesh.width as i64,
-            height: mesh.height as i64,
+            y0,
+            y1,
             readback,
             cull: 0.0,
             narrow_above: NARROW_ABOVE_PX,
         };
-        let (w, h) = (mesh.width as f32, mesh.height as f32);
+        // The rows' pixel centres run from `top` to `bottom`.
+        let (w, top, bottom) = (mesh.width as f32, y0 as f32, (y1 - 1) as f32);
         for l in (0..mesh.num_links).filter(|&l| self.drawn[l]) {
             let link = l as u32 + 1;
             let culled = mesh.link_culled[l];
@@ -597,12 +804,12 @@ impl Lane {
                 let v = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
                 let behind = v.iter().filter(|&&i| self.camera[i][2] < NEAR_M).count();
                 if behind == 0 {
-                    // Wholly off the image: no pixel centre can be covered.
+                    // Wholly off the image or these rows: no pixel centre can be covered.
                     let (a, b, c) = (self.screen[v[0]], self.screen[v[1]], self.screen[v[2]]);
                     if (a[0] < 0.0 && b[0] < 0.0 && c[0] < 0.0)
-                        || (a[1] < 0.0 && b[1] < 0.0 && c[1] < 0.0)
+                        || (a[1] < top && b[1] < top && c[1] < top)
                         || (a[0] > w - 1.0 && b[0] > w - 1.0 && c[0] > w - 1.0)
-                        || (a[1] > h - 1.0 && b[1] > h - 1.0 && c[1] > h - 1.0)
+                        || (a[1] > bottom && b[1] > bottom && c[1] > bottom)
                     {
                         continue;
                     }
@@ -612,8 +819,8 @@ impl Lane {
                         &[a, b, c],
                         &[p[v[0]], p[v[1]], p[v[2]]],
                         link,
-                        &mut self.inv_depth,
-                        out,
+                        inv_depth,
+                        &mut band,
                     );
                 } else if behind < 3 {
                     let verts = v.map(|i| ClipVertex {
@@ -644,8 +851,8 @@ impl Lane {
                             &[proj(&tri[0]), proj(&tri[1]), proj(&tri[2])],
                             &[tri[0].link, tri[1].link, tri[2].link],
                             link,
-                            &mut self.inv_depth,
-                            out,
+                            inv_depth,
+                            &mut band,
                         );
                     }
                 }
@@ -784,25 +991,30 @@ fn transform(t: &Frame, p: &[f32; 3]) -> [f32; 3] {
     t.transform_point3a(Vec3A::from_array(*p)).to_array()
 }
 
-/// A chunk of a batch handed to a helper: the caller's slices as raw pointers, valid until
-/// the helper reports it done (the caller waits for that before its borrows end).
-#[derive(Debug, Clone, Copy)]
+/// One thread's share of a call: the caller's slices as raw pointers, valid until the thread
+/// reports it done (the caller waits for that before its borrows end).
+#[derive(Debug, Clone)]
 struct Job {
     intrinsics: Intrinsics,
-    /// `len × num_links` frames.
+    /// `num_links` frames per hypothesis of the call.
     frames: *const Frame,
     /// `num_links` flags.
     draw: *const bool,
     /// Null: start from a cleared image.
     layer: *const Layer,
-    outputs: *mut RenderOutput,
-    len: usize,
+    /// Per hypothesis of the call.
+    targets: *const Targets,
+    /// The hypotheses rendered whole.
+    whole: Range<usize>,
+    /// The hypotheses of which this job renders one band, and its rows `[y₀, y₁)` in each.
+    banded: Range<usize>,
+    rows: [(i64, i64); MAX_LANES],
     readback: Readback,
 }
 
 // SAFETY: a `Job` only travels to one helper, which dereferences its pointers while the
-// dispatching call waits (see `CpuRasterizer::render`); the pointed-to data is not touched by
-// anyone else meanwhile (the caller renders other, disjoint chunks).
+// dispatching call waits (see `Work::run`); what it writes is touched by no one else
+// meanwhile (the other threads render other hypotheses, or other rows of the same ones).
 unsafe impl Send for Job {}
 
 #[derive(Debug)]
@@ -890,7 +1102,7 @@ fn helper_loop(mesh: &Mesh, handoff: &Handoff) {
             let mut slot = lock(&handoff.slot);
             loop {
                 match &*slot {
-                    Slot::Work(job) => break *job,
+                    Slot::Work(job) => break job.clone(),
                     Slot::Exit => return,
                     Slot::Idle | Slot::Done(_) => {
                         slot = handoff
@@ -902,25 +1114,10 @@ fn helper_loop(mesh: &Mesh, handoff: &Handoff) {
             }
         };
         let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            // SAFETY: the dispatching call keeps these slices alive and untouched by anyone
-            // else until this job's `Done` is taken (`Dispatched` waits even on unwinding).
-            let (frames, draw, layer, outs) = unsafe {
-                (
-                    std::slice::from_raw_parts(job.frames, job.len * mesh.num_links),
-                    std::slice::from_raw_parts(job.draw, mesh.num_links),
-                    job.layer.as_ref(),
-                    std::slice::from_raw_parts_mut(job.outputs, job.len),
-                )
-            };
-            lane.render_all(
-                mesh,
-                &job.intrinsics,
-                frames,
-                draw,
-                layer,
-                outs,
-                job.readback,
-            );
+            // SAFETY: the dispatching call keeps the job's data alive and its rows untouched
+            // by anyone else until this job's `Done` is taken (`Dispatched` waits even on
+            // unwinding).
+            unsafe { lane.run(mesh, &job) };
             Ok(())
         }))
         .unwrap_or_else(|_| Err(RenderError::Worker("a rasterizer thread panicked".into())));
@@ -969,12 +1166,21 @@ fn lerp_vertex(a: &ClipVertex, b: &ClipVertex, s: f32) -> ClipVertex {
 
 struct Target {
     width: i64,
-    height: i64,
+    /// The rows drawn, `[y0, y1)`: the band's first row is its buffers' first.
+    y0: i64,
+    y1: i64,
     readback: Readback,
     /// Triangles whose signed area has this sign face away and are skipped (`0`: none).
     cull: f32,
     /// Bounding boxes of more pixels than this solve each row for its span.
     narrow_above: i64,
+}
+
+/// Rows of an image's targets, from a [`Target`]'s first row.
+struct Band<'a> {
+    link: &'a mut [u32],
+    depth_m: &'a mut [f32],
+    point_in_link: &'a mut [[f32; 3]],
 }
 
 /// Long thin triangles cover little of their bounding box (measured on the refinement's
@@ -1008,7 +1214,7 @@ fn raster(
     in_link: &[[f32; 3]; 3],
     link: u32,
     inv_depth: &mut [f32],
-    out: &mut RenderOutput,
+    out: &mut Band,
 ) {
     let area =
         (s[1][0] - s[0][0]) * (s[2][1] - s[0][1]) - (s[1][1] - s[0][1]) * (s[2][0] - s[0][0]);
@@ -1024,8 +1230,8 @@ fn raster(
     }
     let x0 = ceil(lo_x).max(0);
     let x1 = floor(hi_x).min(t.width - 1);
-    let y0 = ceil(lo_y).max(0);
-    let y1 = floor(hi_y).min(t.height - 1);
+    let y0 = ceil(lo_y).max(t.y0);
+    let y1 = floor(hi_y).min(t.y1 - 1);
     if x0 > x1 || y0 > y1 {
         return;
     }
@@ -1074,7 +1280,7 @@ fn raster(
                 }
             }
         }
-        let row = y as usize * w;
+        let row = (y - t.y0) as usize * w;
         // The edges' row terms, as the per-pixel expression forms them.
         let r = [
             (s[2][0] - s[1][0]) * (yf - s[1][1]),
@@ -1175,7 +1381,7 @@ fn write_fragment(
     px: usize,
     b: [f32; 3],
     inv_depth: &mut [f32],
-    out: &mut RenderOutput,
+    out: &mut Band,
 ) {
     if let Some(near) = coverage {
         if near || b[0] * s[0][2] + b[1] * s[1][2] + b[2] * s[2][2] > 1.0 / FAR_M {
@@ -1314,7 +1520,8 @@ mod tests {
             for (k, &(readback, narrow_above)) in configs.iter().enumerate() {
                 let target = Target {
                     width: w as i64,
-                    height: h as i64,
+                    y0: 0,
+                    y1: h as i64,
                     readback,
                     cull: 0.0,
                     narrow_above,
@@ -1325,7 +1532,11 @@ mod tests {
                     &in_link,
                     1 + (t % 5) as u32,
                     &mut depth[k],
-                    &mut outs[k],
+                    &mut Band {
+                        link: &mut outs[k].link,
+                        depth_m: &mut outs[k].depth_m,
+                        point_in_link: &mut outs[k].point_in_link,
+                    },
                 );
             }
             covered += usize::from(outs[0].link.iter().any(|&l| l != 0));

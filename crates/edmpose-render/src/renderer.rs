@@ -15,8 +15,9 @@ use crate::{GpuContext, RenderError};
 pub enum RenderBackend {
     /// wgpu on the given device (a GPU, or Mesa's software Vulkan / GL).
     Gpu(Box<GpuContext>),
-    /// [`CpuRasterizer`]: no driver, no per-call allocation, one thread.
-    Cpu,
+    /// [`CpuRasterizer`]: no driver, no per-call allocation, on `threads` threads (0: one
+    /// per core, at most 8).
+    Cpu { threads: usize },
 }
 
 impl RenderBackend {
@@ -31,14 +32,24 @@ impl RenderBackend {
     pub fn open(kind: BackendKind) -> Result<Self, RenderError> {
         Ok(match kind {
             BackendKind::Gpu => Self::Gpu(Box::new(GpuContext::new()?)),
-            BackendKind::Cpu => Self::Cpu,
+            BackendKind::Cpu => Self::Cpu { threads: 0 },
             BackendKind::Auto => match GpuContext::new() {
                 Ok(ctx) if ctx.adapter_info.device_type != wgpu::DeviceType::Cpu => {
                     Self::Gpu(Box::new(ctx))
                 }
-                _ => Self::Cpu,
+                _ => Self::Cpu { threads: 0 },
             },
         })
+    }
+
+    /// The CPU rasterizer on `threads` threads (0: one per core) if that is the backend; a
+    /// GPU as it is. For callers that run several renderers at once (one per worker), so that
+    /// together they use the machine's cores once.
+    pub fn with_cpu_threads(self, threads: usize) -> Self {
+        match self {
+            Self::Cpu { .. } => Self::Cpu { threads },
+            gpu => gpu,
+        }
     }
 }
 
@@ -120,8 +131,11 @@ impl SilhouetteRenderer {
             RenderBackend::Gpu(ctx) => Backend::Gpu(Box::new(GpuRenderer::new(
                 *ctx, model, meshes, width, height, max_batch,
             )?)),
-            RenderBackend::Cpu => Backend::Cpu(Box::new(CpuRasterizer::new(
+            RenderBackend::Cpu { threads: 0 } => Backend::Cpu(Box::new(CpuRasterizer::new(
                 model, meshes, width, height, max_batch,
+            )?)),
+            RenderBackend::Cpu { threads } => Backend::Cpu(Box::new(CpuRasterizer::with_options(
+                model, meshes, width, height, max_batch, threads, true,
             )?)),
         };
         Ok(Self { backend })

@@ -108,12 +108,14 @@ pub(crate) const FAR_M: f32 = 50.0;
 /// What a renderer has rendered: full renders (every link rasterized), layered ones (only the
 /// links that move across their batch, over a layer of the still ones drawn once per batch)
 /// and the pixels they could touch (the whole image for a full render and for each batch's
-/// layer, the moving links' rectangle for a layered one).
+/// layer, the moving links' rectangle for a layered one); and how many of those renders and
+/// layers the CPU rasterizer split into bands of rows over its threads.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct RenderTally {
     pub full: u64,
     pub partial: u64,
     pub pixels: u64,
+    pub banded: u64,
 }
 
 /// All links' meshes in one vertex list (link frame) with each vertex's link and the
@@ -126,18 +128,40 @@ pub(crate) struct MergedMesh {
 
 impl MergedMesh {
     /// # Errors
-    /// [`RenderError::NoGeometry`] when there is no triangle.
+    /// [`RenderError::NoGeometry`] when there is no triangle, [`RenderError::BadMesh`] when
+    /// a triangle names a vertex its mesh does not have.
     pub fn new(meshes: &[LinkMesh]) -> Result<Self, RenderError> {
         let (mut positions, mut links, mut indices) = (Vec::new(), Vec::new(), Vec::new());
         // Ordered by link (stably): the draw order that decides equal-depth ties, so that a
         // layered render (the still links first) keeps what a full render keeps.
         let mut ordered: Vec<&LinkMesh> = meshes.iter().collect();
         ordered.sort_by_key(|m| m.link);
+        // Only the vertices a triangle uses, in their order: a simplified mesh keeps its
+        // source's whole vertex list (the CPU rasterizer transforms every vertex of a drawn
+        // link, and bounds a link by its vertices).
+        let mut remap: Vec<u32> = Vec::new();
         for m in ordered {
-            let base = positions.len() as u32;
-            positions.extend_from_slice(&m.positions);
-            links.extend(std::iter::repeat_n(m.link as u32, m.positions.len()));
-            indices.extend(m.indices.iter().map(|i| base + i));
+            remap.clear();
+            remap.resize(m.positions.len(), u32::MAX);
+            for &i in &m.indices {
+                if let Some(r) = remap.get_mut(i as usize) {
+                    *r = 0;
+                } else {
+                    return Err(RenderError::BadMesh {
+                        link: m.link,
+                        index: i as usize,
+                        vertices: m.positions.len(),
+                    });
+                }
+            }
+            for (p, r) in m.positions.iter().zip(&mut remap) {
+                if *r == 0 {
+                    *r = positions.len() as u32;
+                    positions.push(*p);
+                    links.push(m.link as u32);
+                }
+            }
+            indices.extend(m.indices.iter().map(|&i| remap[i as usize]));
         }
         if indices.is_empty() {
             return Err(RenderError::NoGeometry);
@@ -186,5 +210,61 @@ pub(crate) fn check_call(
             expected_height: h,
         });
     }
+    let pixels = (w * h) as usize;
+    if let Some(o) = outputs.iter().find(|o| {
+        o.link.len() != pixels || o.depth_m.len() != pixels || o.point_in_link.len() != pixels
+    }) {
+        return Err(RenderError::OutputBuffers {
+            got: o.link.len().min(o.depth_m.len()).min(o.point_in_link.len()),
+            expected: pixels,
+        });
+    }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn mesh(link: usize, positions: &[[f32; 3]], indices: &[u32]) -> LinkMesh {
+        LinkMesh {
+            link,
+            positions: positions.to_vec(),
+            indices: indices.to_vec(),
+            parts: 1,
+        }
+    }
+
+    /// The merged mesh keeps only the vertices a triangle uses, in their order, each
+    /// triangle on the same positions; links in link order; a triangle on a vertex its mesh
+    /// lacks is an error naming the link.
+    #[test]
+    fn merging_drops_unused_vertices_and_keeps_every_triangle() {
+        let p = |k: u32| [k as f32, 2.0 * k as f32, -(k as f32)];
+        let all: Vec<[f32; 3]> = (0..8).map(p).collect();
+        // Link 1 uses vertices 6, 1, 4 and 1, 4, 7 of eight; link 0 (given second) 0, 2, 3.
+        let meshes = [
+            mesh(1, &all, &[6, 1, 4, 1, 4, 7]),
+            mesh(0, &all[..4], &[0, 2, 3]),
+        ];
+        let m = MergedMesh::new(&meshes).unwrap();
+        assert_eq!(m.positions, vec![p(0), p(2), p(3), p(1), p(4), p(6), p(7)]);
+        assert_eq!(m.links, vec![0, 0, 0, 1, 1, 1, 1]);
+        let corners: Vec<[f32; 3]> = m.indices.iter().map(|&i| m.positions[i as usize]).collect();
+        let want: Vec<[f32; 3]> = [0, 2, 3, 6, 1, 4, 1, 4, 7].map(p).into();
+        assert_eq!(corners, want);
+        let bad = MergedMesh::new(&[mesh(3, &all[..2], &[0, 1, 2])]);
+        assert!(
+            matches!(
+                bad,
+                Err(RenderError::BadMesh {
+                    link: 3,
+                    index: 2,
+                    vertices: 2
+                })
+            ),
+            "{:?}",
+            bad.err()
+        );
+    }
 }

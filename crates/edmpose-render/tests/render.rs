@@ -335,8 +335,15 @@ fn the_cpu_rasterizer_draws_what_the_gpu_draws() {
     let meshes = edmpose_render::simplify_meshes(&load_visual_meshes(&model).unwrap(), 0.15);
     let cam = intrinsics().scaled(320, 240);
     let mut gpu = SilhouetteRenderer::new(context(), &model, &meshes, 320, 240, 4).unwrap();
-    let mut cpu =
-        SilhouetteRenderer::with_backend(RenderBackend::Cpu, &model, &meshes, 320, 240, 4).unwrap();
+    let mut cpu = SilhouetteRenderer::with_backend(
+        RenderBackend::Cpu { threads: 0 },
+        &model,
+        &meshes,
+        320,
+        240,
+        4,
+    )
+    .unwrap();
     assert!(cpu.is_cpu() && !gpu.is_cpu());
     assert_eq!(cpu.triangle_count(), gpu.triangle_count());
     let mut poses: Vec<(Vec<f64>, Isometry3<f64>)> = fixture_frames()
@@ -436,11 +443,25 @@ fn layered_renders_equal_full_renders_pixel_for_pixel() {
     use edmpose_render::{RenderBackend, RenderTally};
     let (model, _) = panda();
     let meshes = edmpose_render::simplify_meshes(&load_visual_meshes(&model).unwrap(), 0.15);
-    let mut cpu =
-        SilhouetteRenderer::with_backend(RenderBackend::Cpu, &model, &meshes, 320, 240, 8).unwrap();
+    let mut cpu = SilhouetteRenderer::with_backend(
+        RenderBackend::Cpu { threads: 0 },
+        &model,
+        &meshes,
+        320,
+        240,
+        8,
+    )
+    .unwrap();
     // Singles only, so never a layer: every render full.
-    let mut full =
-        SilhouetteRenderer::with_backend(RenderBackend::Cpu, &model, &meshes, 320, 240, 8).unwrap();
+    let mut full = SilhouetteRenderer::with_backend(
+        RenderBackend::Cpu { threads: 0 },
+        &model,
+        &meshes,
+        320,
+        240,
+        8,
+    )
+    .unwrap();
     let cam = intrinsics().scaled(320, 240);
     let mut data = KinematicsData::new(&model);
     let fingers = model.held_joints()[0].limits;
@@ -708,4 +729,153 @@ fn assert_culling_changes_nothing(
         }
     }
     assert_eq!(compared, 2 * frames.len() * 3 * 2 * 4);
+}
+
+/// A render split over threads (whole hypotheses per thread, the rest in bands of rows, one
+/// per thread) equals the same render on one thread, bit for bit in every target: single
+/// renders and batches of 2, 3 and 5, where every link moves (full renders) and where only the
+/// hand does (layered, the layer itself banded), in the refinement's view and 4.5× zoomed
+/// views of the hand and the base (where most links are off the image and a band may hold
+/// none of the robot), every readback, on every fixture. The tally says that bands were drawn,
+/// so the test fails if splitting stops happening as well as if it draws anything differently.
+#[test]
+fn threads_and_bands_change_no_pixel() {
+    use edmpose_render::CpuRasterizer;
+    let (model, _) = panda();
+    let meshes = edmpose_render::simplify_meshes(&load_visual_meshes(&model).unwrap(), 0.15);
+    let build = |threads| CpuRasterizer::with_options(&model, &meshes, 320, 240, 8, threads, true);
+    let mut one = build(1).unwrap();
+    let mut split: Vec<CpuRasterizer> = [2, 3].map(|t| build(t).unwrap()).into();
+    assert_eq!(
+        (one.threads(), split[0].threads(), split[1].threads()),
+        (1, 2, 3)
+    );
+    let cam = intrinsics().scaled(320, 240);
+    let mut data = KinematicsData::new(&model);
+    let mut compared = 0;
+    for path in fixture_frames() {
+        let (q, pose) = truth(&read_frame(&path).unwrap(), &model);
+        forward_kinematics(&model, &mut data, &q).unwrap();
+        let zoom_on = |p: nalgebra::Point3<f64>| {
+            let c = cam.project(&(pose * p));
+            PinholeIntrinsics {
+                fx: cam.fx * 4.5,
+                fy: cam.fy * 4.5,
+                cx: 4.5 * (cam.cx - c.x) + 160.0,
+                cy: 4.5 * (cam.cy - c.y) + 120.0,
+                ..cam
+            }
+        };
+        let views = [
+            cam,
+            zoom_on(data.link_origin(model.tip_link())),
+            zoom_on(data.link_origin(0)),
+        ];
+        // Every link moves (the base turns) or only the hand does (joint 7).
+        for joint in [0, 6] {
+            let poses: Vec<Vec<f64>> = (0..5)
+                .map(|k| {
+                    let mut t = q.clone();
+                    let l = model.joints()[joint].limits;
+                    t[joint] = l.clamp(q[joint] + if joint == 0 { 0.02 } else { 0.5 } * k as f64);
+                    t
+                })
+                .collect();
+            let held = [0.02];
+            let hyps: Vec<Hypothesis> = poses
+                .iter()
+                .map(|t| Hypothesis::new(t, pose).with_held(&held))
+                .collect();
+            for view in &views {
+                for readback in [Readback::All, Readback::Silhouette, Readback::Coverage] {
+                    for n in [1, 2, 3, 5] {
+                        let blank = || {
+                            (0..n)
+                                .map(|_| RenderOutput::new(320, 240))
+                                .collect::<Vec<_>>()
+                        };
+                        let mut want = blank();
+                        one.render(view, &hyps[..n], &mut want, readback).unwrap();
+                        for r in &mut split {
+                            let mut got = blank();
+                            r.render(view, &hyps[..n], &mut got, readback).unwrap();
+                            for k in 0..n {
+                                let what = format!(
+                                    "{} joint {joint} {readback:?} batch of {n} on {} threads, \
+                                     hypothesis {k}, view {view:?}",
+                                    path.display(),
+                                    r.threads()
+                                );
+                                assert!(same_bits(&got[k], &want[k]), "{what}: differs");
+                                compared += 1;
+                            }
+                        }
+                        if *view == cam {
+                            assert!(want[0].area() > 1000, "{}: nothing drawn", path.display());
+                        }
+                    }
+                }
+            }
+        }
+    }
+    assert_eq!(
+        compared,
+        fixture_frames().len() * 2 * 3 * 3 * (1 + 2 + 3 + 5) * 2
+    );
+    // One thread never bands; two and three threads band the singles, the odd batches'
+    // last hypotheses (two threads: batches of 3 and 5) and the layers.
+    assert_eq!(one.tally().banded, 0);
+    for r in &split {
+        assert!(r.tally().banded > 0, "{} threads drew no band", r.threads());
+    }
+}
+
+/// An output whose buffers were resized by hand (its fields are public) is refused with an
+/// error naming the sizes, by both the CPU rasterizer (which writes through pointers and must
+/// not write past them) and the front.
+#[test]
+fn outputs_with_short_buffers_are_refused() {
+    use edmpose_render::{CpuRasterizer, RenderBackend, RenderError};
+    let (model, _) = panda();
+    let meshes = edmpose_render::simplify_meshes(&load_visual_meshes(&model).unwrap(), 0.15);
+    let mut cpu = CpuRasterizer::with_options(&model, &meshes, 320, 240, 2, 2, true).unwrap();
+    let mut front = SilhouetteRenderer::with_backend(
+        RenderBackend::Cpu { threads: 2 },
+        &model,
+        &meshes,
+        320,
+        240,
+        2,
+    )
+    .unwrap();
+    let (q, pose) = truth(&read_frame(&fixture_frames()[0]).unwrap(), &model);
+    let hyps = [Hypothesis::new(&q, pose)];
+    let cam = intrinsics().scaled(320, 240);
+    for cut in 0..3 {
+        let mut out = [RenderOutput::new(320, 240)];
+        match cut {
+            0 => out[0].link.truncate(100),
+            1 => out[0].depth_m.pop().map(drop).unwrap(),
+            _ => out[0].point_in_link.clear(),
+        }
+        for err in [
+            cpu.render(&cam, &hyps, &mut out, Readback::All)
+                .unwrap_err(),
+            front
+                .render(&cam, &hyps, &mut out, Readback::Coverage)
+                .unwrap_err(),
+        ] {
+            assert!(
+                matches!(
+                    err,
+                    RenderError::OutputBuffers {
+                        expected: 76800,
+                        ..
+                    }
+                ),
+                "{err}"
+            );
+            assert!(err.to_string().contains("76800"), "{err}");
+        }
+    }
 }

@@ -26,6 +26,10 @@ pub struct RefineConfig {
     /// the CPU rasterizer), wgpu, or the CPU rasterizer (no driver, no allocation per call).
     /// Read by whoever opens the [`RenderBackend`].
     pub renderer: BackendKind,
+    /// Threads the CPU rasterizer spreads each render over (0, the default: one per core, at
+    /// most 8). A caller that runs several refiners at once (`eval --jobs`) gives each its
+    /// share of the cores, so that they do not take turns on them.
+    pub cpu_threads: usize,
     /// Held (off-chain) joints whose value the user knows, by URDF name: fixed at it. Every
     /// other held joint (the Panda's finger opening) is estimated: a search over its range in
     /// the tip view, then a parameter of the Gauss–Newton steps.
@@ -123,6 +127,7 @@ impl Default for RefineConfig {
             tip_zoom: 4.5,
             solver: Solver::GaussNewton,
             renderer: BackendKind::Auto,
+            cpu_threads: 0,
             known_held: Vec::new(),
             native_twins: true,
             boundary_offset: true,

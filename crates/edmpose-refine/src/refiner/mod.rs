@@ -290,7 +290,7 @@ impl Refiner {
         let observed = observability.observed_known.clone();
         let (aliases, gauge) = (observability.aliases.clone(), &observability.gauge);
         let renderer = SilhouetteRenderer::with_backend(
-            backend,
+            backend.with_cpu_threads(config.cpu_threads),
             model,
             meshes,
             config.width,
@@ -380,7 +380,7 @@ impl Refiner {
             },
             all_joints: (0..dof).collect(),
             // The visual meshes as they are for decisions at the image's resolution.
-            renderer: CountingRenderer::new(renderer, full),
+            renderer: CountingRenderer::new(renderer, full, config.cpu_threads),
             data: KinematicsData::new(model),
             jac: vec![Vector3::zeros(); model.dof()],
             model: model.clone(),

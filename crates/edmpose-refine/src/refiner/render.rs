@@ -47,12 +47,19 @@ pub(super) struct CountingRenderer {
     native_outputs: Vec<RenderOutput>,
     /// The full meshes the native renderer is built from.
     meshes: Vec<LinkMesh>,
+    /// Its threads (as [`RefineConfig::cpu_threads`]).
+    native_threads: usize,
 }
 
 impl CountingRenderer {
     /// `full`: the visual meshes as they are, for the native renderer (at the image's
     /// resolution the simplified ones are off by a pixel or two where the twins differ).
-    pub(super) fn new(renderer: SilhouetteRenderer, full: Vec<LinkMesh>) -> Self {
+    /// `native_threads`: the native renderer's CPU threads (0: one per core).
+    pub(super) fn new(
+        renderer: SilhouetteRenderer,
+        full: Vec<LinkMesh>,
+        native_threads: usize,
+    ) -> Self {
         Self {
             renderer,
             since: RenderTally::default(),
@@ -60,6 +67,7 @@ impl CountingRenderer {
             native_since: RenderTally::default(),
             native_outputs: Vec::new(),
             meshes: full,
+            native_threads,
         }
     }
 
@@ -100,7 +108,9 @@ impl CountingRenderer {
         let size = (intrinsics.width, intrinsics.height);
         if self.native.as_ref().is_none_or(|r| r.size() != size) {
             let r = SilhouetteRenderer::with_backend(
-                RenderBackend::Cpu,
+                RenderBackend::Cpu {
+                    threads: self.native_threads,
+                },
                 model,
                 &self.meshes,
                 size.0,
