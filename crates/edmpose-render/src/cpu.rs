@@ -1311,6 +1311,31 @@ fn raster(
             }
             x += 4;
         }
+        // The last one to three pixels of the row in one more pass, the lanes past its end
+        // masked off (most rows of the refinement's triangles are that short).
+        #[cfg(target_arch = "x86_64")]
+        if x <= xe {
+            let (covered, b) = weights4(s, &r, inv_area, x as f32);
+            let covered = covered & ((1 << (xe - x + 1)) - 1);
+            #[allow(clippy::needless_range_loop)] // `lane` indexes three arrays and the bits.
+            for lane in 0..4 {
+                if covered & (1 << lane) != 0 {
+                    let bl = [b[0][lane], b[1][lane], b[2][lane]];
+                    write_fragment(
+                        t,
+                        coverage,
+                        s,
+                        in_link,
+                        link,
+                        row + (x + lane as i64) as usize,
+                        bl,
+                        inv_depth,
+                        out,
+                    );
+                }
+            }
+            x = xe + 1;
+        }
         while x <= xe {
             let xf = x as f32;
             let b0 = (r[0] - (s[2][1] - s[1][1]) * (xf - s[1][0])) * inv_area;
@@ -1472,6 +1497,70 @@ mod tests {
     /// triangles (slivers, huge ones, vertices far off the image or beyond the far plane, both
     /// windings, equal depths) rasterized with and without spans, as coverage, as silhouettes
     /// and with every target, give the same bits in every target they share.
+    /// The four-pixel pass is the scalar per-pixel test, lane by lane, bit for bit: its
+    /// weights and which lanes it calls covered (what lets the rasterizer run it on a row's
+    /// last one to three pixels too, the lanes past the row masked off). Random triangles of
+    /// every size and winding, pixels across and beside them.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn four_pixel_weights_are_the_scalar_weights() {
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut rnd = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f32 / (1u64 << 53) as f32
+        };
+        let (mut covered_lanes, mut lanes) = (0, 0);
+        for t in 0..3000 {
+            let spread = [3.0, 30.0, 300.0][t % 3];
+            let s: [[f32; 3]; 3] =
+                std::array::from_fn(|_| [rnd() * spread, rnd() * spread, 0.5 + rnd()]);
+            let area = (s[1][0] - s[0][0]) * (s[2][1] - s[0][1])
+                - (s[1][1] - s[0][1]) * (s[2][0] - s[0][0]);
+            if area.abs() < 1e-12 {
+                continue;
+            }
+            let inv_area = 1.0 / area;
+            let yf = (rnd() * spread).floor();
+            let r = [
+                (s[2][0] - s[1][0]) * (yf - s[1][1]),
+                (s[0][0] - s[2][0]) * (yf - s[2][1]),
+                (s[1][0] - s[0][0]) * (yf - s[0][1]),
+            ];
+            let x0 = (rnd() * spread).floor() - 2.0;
+            let (covered, b) = weights4(&s, &r, inv_area, x0);
+            for lane in 0..4 {
+                let xf = x0 + lane as f32;
+                let w = [
+                    (r[0] - (s[2][1] - s[1][1]) * (xf - s[1][0])) * inv_area,
+                    (r[1] - (s[0][1] - s[2][1]) * (xf - s[2][0])) * inv_area,
+                    (r[2] - (s[1][1] - s[0][1]) * (xf - s[0][0])) * inv_area,
+                ];
+                for k in 0..3 {
+                    assert_eq!(
+                        b[k][lane].to_bits(),
+                        w[k].to_bits(),
+                        "triangle {t} lane {lane}"
+                    );
+                }
+                let inside = !(w[0] < 0.0 || w[1] < 0.0 || w[2] < 0.0);
+                assert_eq!(
+                    covered & (1 << lane) != 0,
+                    inside,
+                    "triangle {t} lane {lane}"
+                );
+                covered_lanes += usize::from(inside);
+                lanes += 1;
+            }
+        }
+        // Both outcomes are exercised.
+        assert!(
+            covered_lanes > lanes / 20 && covered_lanes < lanes / 2,
+            "{covered_lanes}/{lanes}"
+        );
+    }
+
     #[test]
     fn row_spans_and_readbacks_change_no_pixel() {
         let (w, h) = (64u32, 48u32);
