@@ -1530,6 +1530,7 @@ mod tests {
             ];
             let x0 = (rnd() * spread).floor() - 2.0;
             let (covered, b) = weights4(&s, &r, inv_area, x0);
+            #[allow(clippy::needless_range_loop)] // `lane` indexes three arrays and the bits.
             for lane in 0..4 {
                 let xf = x0 + lane as f32;
                 let w = [
