@@ -217,14 +217,15 @@ struct Layer {
     frames: Vec<Frame>,
 }
 
-/// One thread's per-render scratch, sized once: the camera-frame vertices and their
-/// projections, the depth buffer (1/z; larger is nearer), the links drawn.
+/// One thread's per-render scratch, sized once: the vertices' projections, the depth buffer
+/// (1/z; larger is nearer), the links drawn.
 #[derive(Debug)]
 struct Lane {
-    camera: Vec<[f32; 3]>,
     /// Per vertex in front of the near plane: `(u, v, 1/z)`, computed once per render rather
     /// than once per triangle that uses the vertex (the same arithmetic, so the same bits).
-    screen: Vec<[f32; 3]>,
+    /// The fourth entry is 1 where the vertex is behind the near plane, else 0: the triangle
+    /// loop reads one vertex record instead of two.
+    screen: Vec<[f32; 4]>,
     inv_depth: Vec<f32>,
     /// Per link: drawn in this render (selected and not off the image).
     drawn: Vec<bool>,
@@ -650,8 +651,7 @@ impl Mesh {
 impl Lane {
     fn new(mesh: &Mesh) -> Self {
         Self {
-            camera: vec![[0.0; 3]; mesh.positions.len()],
-            screen: vec![[0.0; 3]; mesh.positions.len()],
+            screen: vec![[0.0; 4]; mesh.positions.len()],
             inv_depth: vec![0.0; (mesh.width * mesh.height) as usize],
             drawn: vec![false; mesh.num_links],
         }
@@ -723,12 +723,10 @@ impl Lane {
             }
             let t = &frames[l];
             let r = mesh.link_vertices[l].clone();
-            for (cam, (scr, p)) in self.camera[r.clone()]
-                .iter_mut()
-                .zip(self.screen[r.clone()].iter_mut().zip(&mesh.positions[r]))
-            {
-                *cam = transform(t, p);
-                *scr = project(k.fx, k.fy, k.cx, k.cy, cam);
+            for (scr, p) in self.screen[r.clone()].iter_mut().zip(&mesh.positions[r]) {
+                let cam = transform(t, p);
+                let [u, v, iz] = project(k.fx, k.fy, k.cx, k.cy, &cam);
+                *scr = [u, v, iz, f32::from(u8::from(cam[2] < NEAR_M))];
             }
         }
         let w = mesh.width as usize;
@@ -789,6 +787,7 @@ impl Lane {
             cull: 0.0,
             narrow_above: NARROW_ABOVE_PX,
         };
+        let points = readback.points();
         // The rows' pixel centres run from `top` to `bottom`.
         let (w, top, bottom) = (mesh.width as f32, y0 as f32, (y1 - 1) as f32);
         for l in (0..mesh.num_links).filter(|&l| self.drawn[l]) {
@@ -802,10 +801,11 @@ impl Lane {
                 // Closed parts first, wound so that their back faces' area is positive.
                 target.cull = if i < culled { 1.0 } else { 0.0 };
                 let v = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
-                let behind = v.iter().filter(|&&i| self.camera[i][2] < NEAR_M).count();
+                let (a, b, c) = (self.screen[v[0]], self.screen[v[1]], self.screen[v[2]]);
+                let behind = (a[3] + b[3] + c[3]) as usize;
                 if behind == 0 {
+                    let (a, b, c) = ([a[0], a[1], a[2]], [b[0], b[1], b[2]], [c[0], c[1], c[2]]);
                     // Wholly off the image or these rows: no pixel centre can be covered.
-                    let (a, b, c) = (self.screen[v[0]], self.screen[v[1]], self.screen[v[2]]);
                     if (a[0] < 0.0 && b[0] < 0.0 && c[0] < 0.0)
                         || (a[1] < top && b[1] < top && c[1] < top)
                         || (a[0] > w - 1.0 && b[0] > w - 1.0 && c[0] > w - 1.0)
@@ -813,18 +813,19 @@ impl Lane {
                     {
                         continue;
                     }
+                    // The link-frame corners only where the surface point is read back.
                     let p = &mesh.positions;
-                    raster(
-                        &target,
-                        &[a, b, c],
-                        &[p[v[0]], p[v[1]], p[v[2]]],
-                        link,
-                        inv_depth,
-                        &mut band,
-                    );
+                    let corners = if points {
+                        [p[v[0]], p[v[1]], p[v[2]]]
+                    } else {
+                        [[0.0; 3]; 3]
+                    };
+                    raster(&target, &[a, b, c], &corners, link, inv_depth, &mut band);
                 } else if behind < 3 {
+                    // The camera-frame corners again (the same arithmetic as the pass above):
+                    // only a triangle crossing the near plane needs them.
                     let verts = v.map(|i| ClipVertex {
-                        camera: self.camera[i],
+                        camera: transform(&frames[l], &mesh.positions[i]),
                         link: mesh.positions[i],
                     });
                     // Sutherland–Hodgman against z = near: a triangle or a quad.
@@ -1199,6 +1200,51 @@ fn floor(x: f32) -> i64 {
     t - i64::from((t as f32) > x)
 }
 
+/// `[⌈lo_x⌉, ⌈lo_y⌉, ⌊hi_x⌋, ⌊hi_y⌋]` of a finite box, each clamped to ±2³⁰ first (far past
+/// any image, so the box's pixels after clipping to one are the unclamped ones'), in one SSE2
+/// pass: truncation, back to f32 and a compare per lane, as [`ceil`] and [`floor`] do.
+#[inline]
+fn pixel_box(b: [f32; 4]) -> [i64; 4] {
+    const LIMIT: f32 = (1 << 30) as f32;
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{
+            _mm_add_epi32, _mm_and_si128, _mm_castps_si128, _mm_cmpgt_ps, _mm_cmplt_ps,
+            _mm_cvtepi32_ps, _mm_cvttps_epi32, _mm_loadu_ps, _mm_max_ps, _mm_min_ps, _mm_set1_ps,
+            _mm_setr_epi32, _mm_storeu_si128, _mm_sub_epi32,
+        };
+        // SAFETY: SSE2 is part of x86_64; the load reads four floats, the store writes four
+        // integers into a four-integer array.
+        unsafe {
+            let v = _mm_min_ps(
+                _mm_max_ps(_mm_loadu_ps(b.as_ptr()), _mm_set1_ps(-LIMIT)),
+                _mm_set1_ps(LIMIT),
+            );
+            let t = _mm_cvttps_epi32(v);
+            let tf = _mm_cvtepi32_ps(t);
+            // A true compare is all ones (−1): the ceil lanes (0, 1) subtract it where the
+            // truncation fell below, the floor lanes (2, 3) add it where it rose above.
+            let up = _mm_and_si128(
+                _mm_castps_si128(_mm_cmplt_ps(tf, v)),
+                _mm_setr_epi32(-1, -1, 0, 0),
+            );
+            let down = _mm_and_si128(
+                _mm_castps_si128(_mm_cmpgt_ps(tf, v)),
+                _mm_setr_epi32(0, 0, -1, -1),
+            );
+            let r = _mm_add_epi32(_mm_sub_epi32(t, up), down);
+            let mut out = [0i32; 4];
+            _mm_storeu_si128(out.as_mut_ptr().cast(), r);
+            out.map(i64::from)
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let c = |x: f32| x.clamp(-LIMIT, LIMIT);
+        [ceil(c(b[0])), ceil(c(b[1])), floor(c(b[2])), floor(c(b[3]))]
+    }
+}
+
 /// Screen position `(u, v)` (pixel centres at integers) and `1/z` of a camera-frame point.
 fn project(fx: f32, fy: f32, cx: f32, cy: f32, p: &[f32; 3]) -> [f32; 3] {
     let iz = 1.0 / p[2];
@@ -1228,10 +1274,11 @@ fn raster(
         lo_y = lo_y.min(p[1]);
         hi_y = hi_y.max(p[1]);
     }
-    let x0 = ceil(lo_x).max(0);
-    let x1 = floor(hi_x).min(t.width - 1);
-    let y0 = ceil(lo_y).max(t.y0);
-    let y1 = floor(hi_y).min(t.y1 - 1);
+    let [cx, cy, fx, fy] = pixel_box([lo_x, lo_y, hi_x, hi_y]);
+    let x0 = cx.max(0);
+    let x1 = fx.min(t.width - 1);
+    let y0 = cy.max(t.y0);
+    let y1 = fy.min(t.y1 - 1);
     if x0 > x1 || y0 > y1 {
         return;
     }
@@ -1497,6 +1544,47 @@ mod tests {
     /// triangles (slivers, huge ones, vertices far off the image or beyond the far plane, both
     /// windings, equal depths) rasterized with and without spans, as coverage, as silhouettes
     /// and with every target, give the same bits in every target they share.
+    /// The box's pixel bounds in one SSE pass are the scalar `ceil` / `floor` of each
+    /// coordinate within ±2³⁰, and clip to an image the same way beyond: random values from
+    /// hundredths of a pixel to 10¹⁸, both signs, integers and half-integers included. (Past
+    /// i64's range the scalar `ceil` and `floor` wrap; the projections never get there: a vertex
+    /// in front of the near plane lands within `f·|x|/near` pixels of the centre.)
+    #[test]
+    fn pixel_box_is_ceil_and_floor() {
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut rnd = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for k in 0..20000 {
+            let v: [f32; 4] = std::array::from_fn(|_| {
+                let mag = 10f64.powf(rnd() * 20.0 - 2.0);
+                let x = if rnd() < 0.5 { -mag } else { mag };
+                match k % 4 {
+                    0 => x.round() as f32,
+                    1 => (x.round() + 0.5) as f32,
+                    _ => x as f32,
+                }
+            });
+            let got = pixel_box(v);
+            let want = [ceil(v[0]), ceil(v[1]), floor(v[2]), floor(v[3])];
+            for l in 0..4 {
+                if v[l].abs() < (1 << 30) as f32 {
+                    assert_eq!(got[l], want[l], "{v:?} lane {l}");
+                }
+                // Clipped to a 640-pixel image the two agree everywhere.
+                let clip = |x: i64| if l < 2 { x.max(0) } else { x.min(639) };
+                let (g, w) = (clip(got[l]), clip(want[l]));
+                assert!(
+                    g == w || (g > 639 && w > 639) || (g < 0 && w < 0),
+                    "{v:?} lane {l}: {g} vs {w}"
+                );
+            }
+        }
+    }
+
     /// The four-pixel pass is the scalar per-pixel test, lane by lane, bit for bit: its
     /// weights and which lanes it calls covered (what lets the rasterizer run it on a row's
     /// last one to three pixels too, the lanes past the row masked off). Random triangles of
