@@ -261,7 +261,7 @@ pub struct CpuRasterizer {
     tally: RenderTally,
     /// Per hypothesis of the current call: where its targets are (see [`Targets`]).
     targets: Vec<Targets>,
-    /// Per image row: the estimated cost of drawing it (scratch for [`Self::bands`]).
+    /// Per image row: the estimated cost of drawing it (scratch for [`Mesh::bands`]).
     row_cost: Vec<f32>,
 }
 
