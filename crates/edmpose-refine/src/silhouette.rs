@@ -54,6 +54,57 @@ fn low_bits(n: usize) -> u64 {
 /// robot leaves the image its silhouette's edge is the image's, which is not a contour).
 pub fn for_each_contour(link: &[u32], w: usize, h: usize, mut f: impl FnMut(usize)) {
     debug_assert_eq!(link.len(), w * h);
+    const MAX_WORDS: usize = 16;
+    let nw = w.div_ceil(64);
+    if nw > MAX_WORDS {
+        return for_each_contour_wide(link, w, h, f);
+    }
+    // Each row's words once: the row above, this row and the row below, rolled down.
+    let words = |y: usize, out: &mut [u64; MAX_WORDS]| {
+        for (j, o) in out.iter_mut().enumerate().take(nw) {
+            let x0 = j * 64;
+            *o = word(&link[y * w + x0..y * w + x0 + (w - x0).min(64)]);
+        }
+    };
+    let (mut up_w, mut cur_w, mut down_w) =
+        ([0u64; MAX_WORDS], [0u64; MAX_WORDS], [0u64; MAX_WORDS]);
+    if h > 0 {
+        words(0, &mut cur_w);
+    }
+    for y in 0..h {
+        if y + 1 < h {
+            words(y + 1, &mut down_w);
+        }
+        let row = &link[y * w..(y + 1) * w];
+        for j in 0..nw {
+            let cur = cur_w[j];
+            if cur == 0 {
+                continue;
+            }
+            let x0 = j * 64;
+            let n = (w - x0).min(64);
+            let valid = low_bits(n);
+            // Outside the image counts as robot: no contour there.
+            let up = if y > 0 { up_w[j] } else { valid };
+            let down = if y + 1 < h { down_w[j] } else { valid };
+            let before = x0 == 0 || row[x0 - 1] != 0;
+            let after = x0 + n == w || row[x0 + n] != 0;
+            let left = (cur << 1) | u64::from(before);
+            let right = (cur >> 1) | (u64::from(after) << (n - 1));
+            let mut edge = cur & !(up & down & left & right) & valid;
+            while edge != 0 {
+                f(y * w + x0 + edge.trailing_zeros() as usize);
+                edge &= edge - 1;
+            }
+        }
+        up_w = cur_w;
+        cur_w = down_w;
+    }
+}
+
+/// [`for_each_contour`] for rows wider than its word cache: the rows above and below read
+/// again per word.
+fn for_each_contour_wide(link: &[u32], w: usize, h: usize, mut f: impl FnMut(usize)) {
     for y in 0..h {
         let row = &link[y * w..(y + 1) * w];
         let mut x0 = 0;
@@ -135,6 +186,8 @@ mod tests {
             (1, 17),
             (130, 1),
             (3, 3),
+            // Wider than the contour scan's word cache (16 words).
+            (1100, 6),
         ] {
             let blob: Vec<u32> = (0..w * h)
                 .map(|i| {
