@@ -165,8 +165,19 @@ pub fn refine_pnp(
                 let a = Vector3::new(jp[row][0], jp[row][1], jp[row][2]);
                 let j_omega = p.coords.cross(&a); // aᵀ(−[p]×) = (p × a)ᵀ
                 let j = Vector6::new(j_omega.x, j_omega.y, j_omega.z, a.x, a.y, a.z);
-                h += j * j.transpose();
+                // JᵀJ's upper triangle (mirrored below after the sum: each entry is the same
+                // products summed in the same order as the full outer product's).
+                for c in 0..6 {
+                    for k in 0..=c {
+                        h[(k, c)] += j[k] * j[c];
+                    }
+                }
                 g += j * r[row];
+            }
+        }
+        for c in 0..6 {
+            for k in c + 1..6 {
+                h[(k, c)] = h[(c, k)];
             }
         }
         let mut improved = false;
