@@ -45,14 +45,18 @@ fn main() -> anyhow::Result<()> {
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     hot.sort_by(f64::total_cmp);
     let at = |q: f64| hot[((hot.len() - 1) as f64 * q) as usize];
+    // The frames that take PnP's multi-start fallback stand out at several times the median.
+    let slow = hot.iter().filter(|&&t| t > 2.0 * at(0.5)).count();
     println!(
-        "{} frames: cold {:.1} µs, hot {:.1} µs (hot p50 {:.1}, p90 {:.1}, max {:.1})",
+        "{} frames: cold {:.1} µs, hot {:.1} µs (hot p50 {:.1}, p90 {:.1}, max {:.1}; {} over \
+         twice the median)",
         frames.len(),
         mean(&cold),
         mean(&hot),
         at(0.5),
         at(0.9),
-        at(1.0)
+        at(1.0),
+        slow
     );
     Ok(())
 }
