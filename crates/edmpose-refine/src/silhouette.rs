@@ -76,26 +76,12 @@ pub fn for_each_contour(link: &[u32], w: usize, h: usize, mut f: impl FnMut(usiz
             words(y + 1, &mut down_w);
         }
         let row = &link[y * w..(y + 1) * w];
-        for j in 0..nw {
-            let cur = cur_w[j];
-            if cur == 0 {
-                continue;
-            }
-            let x0 = j * 64;
-            let n = (w - x0).min(64);
-            let valid = low_bits(n);
+        for j in (0..nw).filter(|&j| cur_w[j] != 0) {
+            let valid = low_bits((w - j * 64).min(64));
             // Outside the image counts as robot: no contour there.
             let up = if y > 0 { up_w[j] } else { valid };
             let down = if y + 1 < h { down_w[j] } else { valid };
-            let before = x0 == 0 || row[x0 - 1] != 0;
-            let after = x0 + n == w || row[x0 + n] != 0;
-            let left = (cur << 1) | u64::from(before);
-            let right = (cur >> 1) | (u64::from(after) << (n - 1));
-            let mut edge = cur & !(up & down & left & right) & valid;
-            while edge != 0 {
-                f(y * w + x0 + edge.trailing_zeros() as usize);
-                edge &= edge - 1;
-            }
+            contour_word(row, y, j * 64, [up, cur_w[j], down], &mut f);
         }
         up_w = cur_w;
         cur_w = down_w;
@@ -107,35 +93,43 @@ pub fn for_each_contour(link: &[u32], w: usize, h: usize, mut f: impl FnMut(usiz
 fn for_each_contour_wide(link: &[u32], w: usize, h: usize, mut f: impl FnMut(usize)) {
     for y in 0..h {
         let row = &link[y * w..(y + 1) * w];
-        let mut x0 = 0;
-        while x0 < w {
+        for x0 in (0..w).step_by(64) {
             let n = (w - x0).min(64);
             let cur = word(&row[x0..x0 + n]);
-            if cur != 0 {
-                let valid = low_bits(n);
-                // Outside the image counts as robot: no contour there.
-                let up = if y > 0 {
-                    word(&link[(y - 1) * w + x0..(y - 1) * w + x0 + n])
-                } else {
-                    valid
-                };
-                let down = if y + 1 < h {
-                    word(&link[(y + 1) * w + x0..(y + 1) * w + x0 + n])
-                } else {
-                    valid
-                };
-                let before = x0 == 0 || row[x0 - 1] != 0;
-                let after = x0 + n == w || row[x0 + n] != 0;
-                let left = (cur << 1) | u64::from(before);
-                let right = (cur >> 1) | (u64::from(after) << (n - 1));
-                let mut edge = cur & !(up & down & left & right) & valid;
-                while edge != 0 {
-                    f(y * w + x0 + edge.trailing_zeros() as usize);
-                    edge &= edge - 1;
-                }
+            if cur == 0 {
+                continue;
             }
-            x0 += n;
+            let valid = low_bits(n);
+            // Outside the image counts as robot: no contour there.
+            let at = |yy: usize| word(&link[yy * w + x0..yy * w + x0 + n]);
+            let up = if y > 0 { at(y - 1) } else { valid };
+            let down = if y + 1 < h { at(y + 1) } else { valid };
+            contour_word(row, y, x0, [up, cur, down], &mut f);
         }
+    }
+}
+
+/// Call `f` for the contour pixels of the word of row `y` (`row`) that starts at column `x0`:
+/// its occupancy bits `cur` and those of the rows above and below (`up`, `down`; all set
+/// outside the image), the pixels either side read from `row`.
+#[inline]
+fn contour_word(
+    row: &[u32],
+    y: usize,
+    x0: usize,
+    [up, cur, down]: [u64; 3],
+    f: &mut impl FnMut(usize),
+) {
+    let w = row.len();
+    let n = (w - x0).min(64);
+    let before = x0 == 0 || row[x0 - 1] != 0;
+    let after = x0 + n == w || row[x0 + n] != 0;
+    let left = (cur << 1) | u64::from(before);
+    let right = (cur >> 1) | (u64::from(after) << (n - 1));
+    let mut edge = cur & !(up & down & left & right) & low_bits(n);
+    while edge != 0 {
+        f(y * w + x0 + edge.trailing_zeros() as usize);
+        edge &= edge - 1;
     }
 }
 

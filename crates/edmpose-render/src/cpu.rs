@@ -276,12 +276,11 @@ impl CpuRasterizer {
         height: u32,
         max_batch: u32,
     ) -> Result<Self, RenderError> {
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        Self::with_options(model, meshes, width, height, max_batch, cores, true)
+        Self::with_options(model, meshes, width, height, max_batch, 0, true)
     }
 
     /// [`Self::new`] on exactly `threads` threads (the caller's and `threads − 1` helpers; at
-    /// most 8; 1 renders everything on the calling thread), choosing whether
+    /// most 8; 1 renders everything on the calling thread; 0 one per core), choosing whether
     /// the back faces of the links' closed parts are skipped (`back_face_culling`; `new` does).
     /// They are hidden behind the part's front faces, so skipping them changes no link id
     /// (`tests/render.rs` renders the fixtures both ways; a depth may change by rounding where
@@ -303,6 +302,10 @@ impl CpuRasterizer {
             height,
             back_face_culling,
         ));
+        let threads = match threads {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            t => t,
+        };
         let helpers = (1..threads.clamp(1, MAX_LANES))
             .map(|k| Helper::spawn(Arc::clone(&mesh), k))
             .collect::<Result<Vec<_>, _>>()?;
@@ -1336,9 +1339,12 @@ fn raster(
         ];
         let mut x = xs;
         #[cfg(target_arch = "x86_64")]
-        while x + 3 <= xe {
-            // Four pixels at once, each lane the scalar arithmetic below (so the same bits).
+        while x <= xe {
+            // Four pixels at once, each lane the scalar arithmetic below (so the same bits);
+            // on a row's last one to three pixels (most rows of the refinement's triangles are
+            // that short) the lanes past its end are masked off.
             let (covered, b) = weights4(s, &r, inv_area, x as f32);
+            let covered = covered & ((1 << (xe - x + 1).min(4)) - 1);
             #[allow(clippy::needless_range_loop)] // `lane` indexes three arrays and the bits.
             for lane in 0..4 {
                 if covered & (1 << lane) != 0 {
@@ -1358,31 +1364,7 @@ fn raster(
             }
             x += 4;
         }
-        // The last one to three pixels of the row in one more pass, the lanes past its end
-        // masked off (most rows of the refinement's triangles are that short).
-        #[cfg(target_arch = "x86_64")]
-        if x <= xe {
-            let (covered, b) = weights4(s, &r, inv_area, x as f32);
-            let covered = covered & ((1 << (xe - x + 1)) - 1);
-            #[allow(clippy::needless_range_loop)] // `lane` indexes three arrays and the bits.
-            for lane in 0..4 {
-                if covered & (1 << lane) != 0 {
-                    let bl = [b[0][lane], b[1][lane], b[2][lane]];
-                    write_fragment(
-                        t,
-                        coverage,
-                        s,
-                        in_link,
-                        link,
-                        row + (x + lane as i64) as usize,
-                        bl,
-                        inv_depth,
-                        out,
-                    );
-                }
-            }
-            x = xe + 1;
-        }
+        #[cfg(not(target_arch = "x86_64"))]
         while x <= xe {
             let xf = x as f32;
             let b0 = (r[0] - (s[2][1] - s[1][1]) * (xf - s[1][0])) * inv_area;
@@ -1482,6 +1464,17 @@ fn write_fragment(
 mod tests {
     use super::*;
 
+    /// Xorshift uniform numbers in [0, 1) from `seed` (as f32 they are the same values as
+    /// dividing the state's top bits in f32: a power-of-two scale of one rounding).
+    fn uniform(mut seed: u64) -> impl FnMut() -> f64 {
+        move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
     /// A cube wound outward, a cube wound inward and an open box (a cube less one face) in one
     /// link: both cubes are culled, the inward one rewound to face out, the box kept whole.
     #[test]
@@ -1551,13 +1544,7 @@ mod tests {
     /// in front of the near plane lands within `f·|x|/near` pixels of the centre.)
     #[test]
     fn pixel_box_is_ceil_and_floor() {
-        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
-        let mut rnd = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rnd = uniform(0x9e37_79b9_7f4a_7c15u64);
         for k in 0..20000 {
             let v: [f32; 4] = std::array::from_fn(|_| {
                 let mag = 10f64.powf(rnd() * 20.0 - 2.0);
@@ -1592,12 +1579,9 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn four_pixel_weights_are_the_scalar_weights() {
-        let mut seed = 0x2545_f491_4f6c_dd1du64;
-        let mut rnd = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f32 / (1u64 << 53) as f32
+        let mut rnd = {
+            let mut u = uniform(0x2545_f491_4f6c_dd1du64);
+            move || u() as f32
         };
         let (mut covered_lanes, mut lanes) = (0, 0);
         for t in 0..3000 {
@@ -1653,12 +1637,9 @@ mod tests {
     #[test]
     fn row_spans_and_readbacks_change_no_pixel() {
         let (w, h) = (64u32, 48u32);
-        let mut seed = 0x2545_f491_4f6c_dd1du64;
-        let mut rnd = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f32 / (1u64 << 53) as f32
+        let mut rnd = {
+            let mut u = uniform(0x2545_f491_4f6c_dd1du64);
+            move || u() as f32
         };
         let configs = [
             (Readback::All, i64::MAX),

@@ -131,9 +131,6 @@ impl SilhouetteRenderer {
             RenderBackend::Gpu(ctx) => Backend::Gpu(Box::new(GpuRenderer::new(
                 *ctx, model, meshes, width, height, max_batch,
             )?)),
-            RenderBackend::Cpu { threads: 0 } => Backend::Cpu(Box::new(CpuRasterizer::new(
-                model, meshes, width, height, max_batch,
-            )?)),
             RenderBackend::Cpu { threads } => Backend::Cpu(Box::new(CpuRasterizer::with_options(
                 model, meshes, width, height, max_batch, threads, true,
             )?)),

@@ -330,20 +330,11 @@ fn simplified_meshes_stay_within_a_pixel_of_the_full_meshes() {
 /// point to float precision, also with the camera inside the arm (near-plane clipping).
 #[test]
 fn the_cpu_rasterizer_draws_what_the_gpu_draws() {
-    use edmpose_render::RenderBackend;
     let (model, _) = panda();
     let meshes = edmpose_render::simplify_meshes(&load_visual_meshes(&model).unwrap(), 0.15);
     let cam = intrinsics().scaled(320, 240);
     let mut gpu = SilhouetteRenderer::new(context(), &model, &meshes, 320, 240, 4).unwrap();
-    let mut cpu = SilhouetteRenderer::with_backend(
-        RenderBackend::Cpu { threads: 0 },
-        &model,
-        &meshes,
-        320,
-        240,
-        4,
-    )
-    .unwrap();
+    let mut cpu = cpu_front(&model, &meshes, 4, 0);
     assert!(cpu.is_cpu() && !gpu.is_cpu());
     assert_eq!(cpu.triangle_count(), gpu.triangle_count());
     let mut poses: Vec<(Vec<f64>, Isometry3<f64>)> = fixture_frames()
@@ -419,6 +410,18 @@ fn the_cpu_rasterizer_draws_what_the_gpu_draws() {
         .is_err());
 }
 
+/// The CPU rasterizer behind the front, 320×240, batches of `batch`, on `threads` threads
+/// (0: one per core).
+fn cpu_front(
+    model: &RobotModel,
+    meshes: &[edmpose_robot::LinkMesh],
+    batch: u32,
+    threads: usize,
+) -> SilhouetteRenderer {
+    let backend = edmpose_render::RenderBackend::Cpu { threads };
+    SilhouetteRenderer::with_backend(backend, model, meshes, 320, 240, batch).unwrap()
+}
+
 /// The rendered targets of two outputs, bit for bit: link, depth and surface point.
 fn same_bits(a: &RenderOutput, b: &RenderOutput) -> bool {
     a.link == b.link
@@ -440,28 +443,12 @@ fn same_bits(a: &RenderOutput, b: &RenderOutput) -> bool {
 /// as well as if it draws anything differently.
 #[test]
 fn layered_renders_equal_full_renders_pixel_for_pixel() {
-    use edmpose_render::{RenderBackend, RenderTally};
+    use edmpose_render::RenderTally;
     let (model, _) = panda();
     let meshes = edmpose_render::simplify_meshes(&load_visual_meshes(&model).unwrap(), 0.15);
-    let mut cpu = SilhouetteRenderer::with_backend(
-        RenderBackend::Cpu { threads: 0 },
-        &model,
-        &meshes,
-        320,
-        240,
-        8,
-    )
-    .unwrap();
+    let mut cpu = cpu_front(&model, &meshes, 8, 0);
     // Singles only, so never a layer: every render full.
-    let mut full = SilhouetteRenderer::with_backend(
-        RenderBackend::Cpu { threads: 0 },
-        &model,
-        &meshes,
-        320,
-        240,
-        8,
-    )
-    .unwrap();
+    let mut full = cpu_front(&model, &meshes, 8, 0);
     let cam = intrinsics().scaled(320, 240);
     let mut data = KinematicsData::new(&model);
     let fingers = model.held_joints()[0].limits;
@@ -835,19 +822,11 @@ fn threads_and_bands_change_no_pixel() {
 /// not write past them) and the front.
 #[test]
 fn outputs_with_short_buffers_are_refused() {
-    use edmpose_render::{CpuRasterizer, RenderBackend, RenderError};
+    use edmpose_render::{CpuRasterizer, RenderError};
     let (model, _) = panda();
     let meshes = edmpose_render::simplify_meshes(&load_visual_meshes(&model).unwrap(), 0.15);
     let mut cpu = CpuRasterizer::with_options(&model, &meshes, 320, 240, 2, 2, true).unwrap();
-    let mut front = SilhouetteRenderer::with_backend(
-        RenderBackend::Cpu { threads: 2 },
-        &model,
-        &meshes,
-        320,
-        240,
-        2,
-    )
-    .unwrap();
+    let mut front = cpu_front(&model, &meshes, 2, 2);
     let (q, pose) = truth(&read_frame(&fixture_frames()[0]).unwrap(), &model);
     let hyps = [Hypothesis::new(&q, pose)];
     let cam = intrinsics().scaled(320, 240);
