@@ -31,5 +31,5 @@ pub use ik_layer::{
 pub use mds::classical_mds;
 pub use observability::Observability;
 pub use point_set::PointSetModel;
-pub use pose::{rigid_fit, solve_pnp, PoseError};
+pub use pose::{rigid_fit, solve_pnp, solve_pnp_closed_form, PoseError};
 pub use states::StateList;

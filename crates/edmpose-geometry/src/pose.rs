@@ -66,18 +66,7 @@ pub fn solve_pnp(
     check_inputs(points_in_base, pixels)?;
     // Normalised image coordinates, computed where used (no buffer: PnP allocates nothing).
     let normalized = Normalized { pixels, intrinsics };
-    let (centroid, axes, spread) = principal_axes(points_in_base);
-    if spread[1] < 1e-9 * spread[0].max(1e-300) || spread[0] < 1e-18 {
-        return Err(PoseError::Degenerate);
-    }
-    let mut starts: [Option<Isometry3<f64>>; 2] = [None, None];
-    let planar = spread[2] < 1e-4 * spread[0];
-    if !planar && points_in_base.len() >= 6 {
-        starts[0] = dlt_pose(points_in_base, &normalized);
-    }
-    if planar || starts[0].is_none() {
-        starts[1] = homography_pose(points_in_base, &normalized, &centroid, &axes);
-    }
+    let (centroid, starts) = closed_form_starts(points_in_base, &normalized)?;
     let mut best: Option<PnpSolution> = None;
     let consider = |best: &mut Option<PnpSolution>, start: Isometry3<f64>, iterations: usize| {
         let s = refine_pnp(start, points_in_base, pixels, intrinsics, iterations);
@@ -109,6 +98,62 @@ pub fn solve_pnp(
         }
     }
     best.ok_or(PoseError::Degenerate)
+}
+
+/// The DLT's pose, then the homography's (either may be missing).
+type ClosedFormStarts = [Option<Isometry3<f64>>; 2];
+
+/// The closed-form starts of [`solve_pnp`]: the normalised DLT (non-planar points, at least
+/// 6), else the plane homography; with the points' centroid.
+fn closed_form_starts(
+    points_in_base: &[Point3<f64>],
+    normalized: &Normalized,
+) -> Result<(Point3<f64>, ClosedFormStarts), PoseError> {
+    let (centroid, axes, spread) = principal_axes(points_in_base);
+    if spread[1] < 1e-9 * spread[0].max(1e-300) || spread[0] < 1e-18 {
+        return Err(PoseError::Degenerate);
+    }
+    let mut starts: [Option<Isometry3<f64>>; 2] = [None, None];
+    let planar = spread[2] < 1e-4 * spread[0];
+    if !planar && points_in_base.len() >= 6 {
+        starts[0] = dlt_pose(points_in_base, normalized);
+    }
+    if planar || starts[0].is_none() {
+        starts[1] = homography_pose(points_in_base, normalized, &centroid, &axes);
+    }
+    Ok((centroid, starts))
+}
+
+/// A cheap pose for a *start* of a joint-and-pose fit: [`solve_pnp`]'s closed form alone
+/// (no multi-start fallback), refined at most `iterations` steps. Where the points are a
+/// hypothesis rather than the truth (a configuration chosen to explore, whose keypoints do
+/// not match the pixels), no pose reprojects them well and the fallback's 24 rotation starts
+/// (about 200 Levenberg–Marquardt steps) buy nothing the fit that follows, which moves the
+/// pose too, does not redo; this costs one solve.
+///
+/// # Errors
+/// As [`solve_pnp`]; also [`PoseError::Degenerate`] where no closed form applies.
+pub fn solve_pnp_closed_form(
+    points_in_base: &[Point3<f64>],
+    pixels: &[Vector2<f64>],
+    intrinsics: &PinholeIntrinsics,
+    iterations: usize,
+) -> Result<PnpSolution, PoseError> {
+    check_inputs(points_in_base, pixels)?;
+    let normalized = Normalized { pixels, intrinsics };
+    let (_, starts) = closed_form_starts(points_in_base, &normalized)?;
+    let start = starts
+        .into_iter()
+        .flatten()
+        .next()
+        .ok_or(PoseError::Degenerate)?;
+    Ok(refine_pnp(
+        start,
+        points_in_base,
+        pixels,
+        intrinsics,
+        iterations,
+    ))
 }
 
 /// The multi-start fallback's scouting: every start this many steps, then the best

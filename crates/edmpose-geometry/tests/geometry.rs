@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 
 use edmpose_geometry::edm::{edm_from_points, pack_upper, unpack_upper};
 use edmpose_geometry::{
-    classical_mds, ik_layer, ik_layer_exact, rigid_fit, solve_pnp, wrap_into_limits,
-    PinholeIntrinsics, PointSetModel,
+    classical_mds, ik_layer, ik_layer_exact, rigid_fit, solve_pnp, solve_pnp_closed_form,
+    wrap_into_limits, PinholeIntrinsics, PointSetModel,
 };
 use edmpose_robot::{angle_difference, KeypointMap, RobotModel};
 use nalgebra::{DMatrix, Matrix3, Point3, Rotation3, UnitQuaternion, Vector2, Vector3};
@@ -266,6 +266,16 @@ proptest! {
             prop_assert!(diff.translation.vector.norm() < 1e-6);
             prop_assert!(diff.rotation.angle() < 1e-6);
         }
+        if n >= 6 {
+            // The closed form alone (the fits' cheap start) is exact on exact data too from
+            // 6 points (planar or not); the fallback is for noise and for 4–5 points (a
+            // planar 4-point homography has a second, mirrored pose).
+            let quick = solve_pnp_closed_form(&pts, &px, &cam, 20).unwrap();
+            prop_assert!(quick.rms_px < 1e-6, "closed form rms {}", quick.rms_px);
+            let diff = quick.camera_from_base.inverse() * truth;
+            prop_assert!(diff.translation.vector.norm() < 1e-6);
+            prop_assert!(diff.rotation.angle() < 1e-6);
+        }
     }
 
     #[test]
@@ -311,6 +321,16 @@ fn pnp_rejects_bad_input() {
     assert_eq!(solve_pnp(&p, &u, &cam).unwrap_err(), PoseError::NonFinite);
     let p = vec![Point3::new(1.0, 0.0, 0.0); 5];
     assert_eq!(solve_pnp(&p, &u, &cam).unwrap_err(), PoseError::Degenerate);
+    assert_eq!(
+        solve_pnp_closed_form(&p, &u, &cam, 20).unwrap_err(),
+        PoseError::Degenerate
+    );
+    let p = vec![Point3::origin(); 3];
+    let u = vec![Vector2::zeros(); 3];
+    assert_eq!(
+        solve_pnp_closed_form(&p, &u, &cam, 20).unwrap_err(),
+        PoseError::TooFewPoints(3)
+    );
 }
 
 proptest! {

@@ -41,15 +41,21 @@ impl Initializer {
         };
         const SAMPLES: usize = 72;
         let mut errs = [0.0f64; SAMPLES];
-        let qq = &mut self.buffers.flip_q;
-        qq.clear();
-        qq.extend_from_slice(q);
+        // Joint i turns the keypoint about its axis (the frame's z) and nothing else moves
+        // it: its position at angle θ is the frame times Rz(θ) times its position in the
+        // joint's turned frame at q[i]. One turn per sample instead of the whole chain's FK.
+        let turned = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -q[i])
+            * (frame.inverse() * self.data.link_origin(self.keypoint_links[k]));
+        let camera_from_joint = camera_from_base * frame;
         for (s, e) in errs.iter_mut().enumerate() {
-            qq[i] = lo + (hi - lo) * s as f64 / (SAMPLES - 1) as f64;
-            if forward_kinematics(&self.model, &mut self.data, qq).is_err() {
-                return false;
-            }
-            let p = camera_from_base * self.data.link_origin(self.keypoint_links[k]);
+            let theta = lo + (hi - lo) * s as f64 / (SAMPLES - 1) as f64;
+            let (sin, cos) = theta.sin_cos();
+            let at = Point3::new(
+                cos * turned.x - sin * turned.y,
+                sin * turned.x + cos * turned.y,
+                turned.z,
+            );
+            let p = camera_from_joint * at;
             *e = if p.z > 1e-6 {
                 (input.intrinsics.project(&p) - target).norm_squared()
             } else {
@@ -81,6 +87,8 @@ impl Initializer {
         true
     }
 
+    /// The camera pose for joints `q`: the calibrated one, else PnP of their keypoints
+    /// ([`solve_pnp`], with its multi-start fallback).
     pub(super) fn pose_for(
         &mut self,
         q: &[f64],
@@ -89,6 +97,36 @@ impl Initializer {
         if let Some(p) = input.camera_from_base {
             return Ok(p);
         }
+        self.pnp_pairs(q, input)?;
+        let b = &self.buffers;
+        Ok(solve_pnp(&b.pnp_points, &b.pnp_pixels, input.intrinsics)?.camera_from_base)
+    }
+
+    /// A cheap camera pose for a start whose other start is already posed (basin hopping:
+    /// the best fit's pose is the first): the calibrated one, else PnP's closed form refined
+    /// a few steps ([`solve_pnp_closed_form`]; the fit moves the pose after it).
+    pub(super) fn start_pose_for(
+        &mut self,
+        q: &[f64],
+        input: &KeypointInput,
+    ) -> Result<Isometry3<f64>, InitError> {
+        if let Some(p) = input.camera_from_base {
+            return Ok(p);
+        }
+        self.pnp_pairs(q, input)?;
+        let b = &self.buffers;
+        Ok(solve_pnp_closed_form(
+            &b.pnp_points,
+            &b.pnp_pixels,
+            input.intrinsics,
+            START_PNP_STEPS,
+        )?
+        .camera_from_base)
+    }
+
+    /// The keypoint links' base-frame positions at `q` and their observed pixels (present
+    /// keypoints only) into the PnP buffers.
+    fn pnp_pairs(&mut self, q: &[f64], input: &KeypointInput) -> Result<(), InitError> {
         forward_kinematics(&self.model, &mut self.data, q)?;
         let b = &mut self.buffers;
         b.pnp_points.clear();
@@ -99,7 +137,7 @@ impl Initializer {
                 b.pnp_pixels.push(p);
             }
         }
-        Ok(solve_pnp(&b.pnp_points, &b.pnp_pixels, input.intrinsics)?.camera_from_base)
+        Ok(())
     }
 
     /// Fit the keypoints from one start (in the reusable workspace: the joints are in
@@ -300,7 +338,7 @@ impl Initializer {
                 }
             }
             for c in 0..cands.len() {
-                let starts_for_c = [Some(bp), self.pose_for(cands.joints(c), input).ok()];
+                let starts_for_c = [Some(bp), self.start_pose_for(cands.joints(c), input).ok()];
                 for pose in starts_for_c.into_iter().flatten() {
                     tried += 1;
                     let (fp, rms) =
@@ -318,7 +356,10 @@ impl Initializer {
         }
         // Rescue: a fit that still misses the keypoints sits in a wrong basin (or the
         // keypoints are noisy); spread-out starts over the free joints' ranges (a fixed
-        // low-discrepancy sequence: deterministic), kept only if clearly better.
+        // low-discrepancy sequence: deterministic), kept only if clearly better. Each starts
+        // from the best fit's camera (so far), which already puts the keypoints within a few pixels:
+        // PnP of a configuration drawn at random would pose an arm that matches nothing,
+        // and cost (with its multi-start fallback) three times the fit.
         if br > self.config.rescue_rms_px {
             for r in 0..self.config.rescue_starts {
                 tmp.copy_from_slice(best_q);
@@ -326,11 +367,8 @@ impl Initializer {
                     let (lo, hi) = self.model.joints()[i].limits.search_range();
                     tmp[i] = lo + (hi - lo) * halton(r + 1, PRIMES[i % PRIMES.len()]);
                 }
-                let Ok(pose) = self.pose_for(tmp, input) else {
-                    continue;
-                };
                 tried += 1;
-                let (fp, rms) = self.fit_start(slot, obs, tmp, &pose, options, pool)?;
+                let (fp, rms) = self.fit_start(slot, obs, tmp, &bp, options, pool)?;
                 if rms < br * 0.8 && admissible(&fp) {
                     best_q.copy_from_slice(self.fit_ws[slot].joints());
                     (bp, br) = (fp, rms);
@@ -421,6 +459,11 @@ pub fn camera_above_base(camera_from_base: &Isometry3<f64>) -> bool {
         .z
         >= 0.0
 }
+
+/// Levenberg–Marquardt steps of a basin-hopping start's closed-form PnP: enough to leave
+/// the closed form's algebraic error for the reprojection's basin; the fit after it moves
+/// the pose with the joints.
+const START_PNP_STEPS: usize = 20;
 
 const PRIMES: [usize; 8] = [2, 3, 5, 7, 11, 13, 17, 19];
 

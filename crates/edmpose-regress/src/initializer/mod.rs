@@ -15,11 +15,11 @@ use edmpose_geometry::keypoint_fit::{
 use edmpose_geometry::mds::MdsWorkspace;
 use edmpose_geometry::Observability;
 use edmpose_geometry::{
-    apply_alias_into, rigid_fit, solve_pnp, wrap_into_limits, PinholeIntrinsics, PointSetModel,
-    PoseError, StateList,
+    apply_alias_into, rigid_fit, solve_pnp, solve_pnp_closed_form, wrap_into_limits,
+    PinholeIntrinsics, PointSetModel, PoseError, StateList,
 };
 use edmpose_robot::{angle_difference, forward_kinematics, KinematicsData, RobotError, RobotModel};
-use nalgebra::{DMatrix, DVector, Isometry3, Point3, Vector2, Vector3};
+use nalgebra::{DMatrix, DVector, Isometry3, Point3, UnitQuaternion, Vector2, Vector3};
 
 use crate::features::compute_features;
 use crate::{FeatureError, Mlp, MlpScratch};
@@ -191,7 +191,6 @@ struct Buffers {
     lm_g: DVector<f64>,
     lm_step: DVector<f64>,
     lm_factor: DMatrix<f64>,
-    flip_q: Vec<f64>,
     pnp_points: Vec<Point3<f64>>,
     pnp_pixels: Vec<Vector2<f64>>,
 }
