@@ -62,7 +62,17 @@ pub fn keypoint_residuals(
         &mut index,
         residuals,
         jacobian,
+        Kinematics::Compute,
     )
+}
+
+/// Whether [`residuals_with`] runs the forward kinematics at `q`, or `data` already holds
+/// them (the accepted trial step's, evaluated just before: the same joints, so the same
+/// numbers, one FK fewer per accepted step).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kinematics {
+    Compute,
+    Current,
 }
 
 /// Index and Jacobian scratch of [`residuals_with`].
@@ -85,8 +95,11 @@ fn residuals_with(
     index: &mut IndexBuffers,
     residuals: &mut DVector<f64>,
     jacobian: Option<&mut DMatrix<f64>>,
+    kinematics: Kinematics,
 ) -> Result<(), edmpose_robot::RobotError> {
-    forward_kinematics(model, data, q)?;
+    if kinematics == Kinematics::Compute {
+        forward_kinematics(model, data, q)?;
+    }
     let IndexBuffers {
         present,
         free,
@@ -130,10 +143,14 @@ fn residuals_with(
         residuals[2 * row + 1] = r.y;
         if let Some(j) = jacobian.as_deref_mut() {
             point_jacobian(model, data, link, &Point3::origin(), jac_point)?;
+            // The point's velocity per free joint in the camera frame, once for both axes.
+            for &i in free.iter() {
+                jac_point[i] = rot * jac_point[i];
+            }
             for axis in 0..2 {
                 let a = Vector3::new(jp[axis][0], jp[axis][1], jp[axis][2]);
                 for (c, &i) in free.iter().enumerate() {
-                    j[(2 * row + axis, c)] = a.dot(&(rot * jac_point[i]));
+                    j[(2 * row + axis, c)] = a.dot(&jac_point[i]);
                 }
                 if options.free_pose {
                     let w = p.coords.cross(&a);
@@ -191,6 +208,7 @@ impl FitWorkspace {
             &mut self.index,
             &mut self.r_try,
             None,
+            Kinematics::Compute,
         )?;
         Ok(&self.r_try)
     }
@@ -216,6 +234,7 @@ impl FitWorkspace {
             &mut self.index,
             &mut self.r,
             Some(&mut self.j),
+            Kinematics::Compute,
         )?;
         Ok((&self.r, &self.j))
     }
@@ -376,6 +395,7 @@ pub fn fit_keypoints_in(
         &mut ws.index,
         &mut ws.r,
         Some(&mut ws.j),
+        Kinematics::Compute,
     )?;
     let cols = ws.j.ncols();
     if ws.h.shape() != (cols, cols) {
@@ -387,9 +407,15 @@ pub fn fit_keypoints_in(
     }
     let mut cost = ws.r.norm_squared();
     let mut damping = KEYPOINT_FIT_DAMPING;
+    // The normal equations change only when a step is taken (a rejected one leaves the
+    // residuals and Jacobian as they were, and only the damping grows).
+    let mut stale = true;
     for _ in 0..options.iterations {
-        ws.h.gemm_tr(1.0, &ws.j, &ws.j, 0.0);
-        ws.g.gemv_tr(1.0, &ws.j, &ws.r, 0.0);
+        if stale {
+            normal_matrix_into(&ws.j, &mut ws.h);
+            ws.g.gemv_tr(1.0, &ws.j, &ws.r, 0.0);
+            stale = false;
+        }
         if !damping.step(&mut ws.damped, &ws.h, &ws.g, 1e-6, &mut ws.step) {
             damping.rejected();
             continue;
@@ -413,6 +439,7 @@ pub fn fit_keypoints_in(
             &mut ws.index,
             &mut ws.r_try,
             None,
+            Kinematics::Compute,
         )?;
         let c = ws.r_try.norm_squared();
         if c < cost {
@@ -430,7 +457,9 @@ pub fn fit_keypoints_in(
                 &mut ws.index,
                 &mut ws.r,
                 Some(&mut ws.j),
+                Kinematics::Current,
             )?;
+            stale = true;
         } else {
             damping.rejected();
         }
@@ -442,6 +471,19 @@ pub fn fit_keypoints_in(
 /// Apply a Gauss–Newton/LM step: `step[c]` moves joint `free[c]` (clamped into its limits);
 /// with `free_pose`, the six entries after them are a twist `(ω, v)` left-multiplied onto the
 /// pose.
+/// `h = jᵀj` by its upper triangle, mirrored: each entry the dot product of two columns, as
+/// `gemm_tr` computes it (the same products summed in the same order), half the work.
+fn normal_matrix_into(j: &DMatrix<f64>, h: &mut DMatrix<f64>) {
+    let n = j.ncols();
+    for c in 0..n {
+        for k in 0..=c {
+            let v = j.column(k).dot(&j.column(c));
+            h[(k, c)] = v;
+            h[(c, k)] = v;
+        }
+    }
+}
+
 pub fn apply_step(
     model: &RobotModel,
     q: &[f64],
