@@ -1,7 +1,7 @@
 //! Levenberg–Marquardt on the reprojection of forward-kinematics keypoints, over the joints
 //! and (unless the camera is calibrated) the camera pose.
 
-use edmpose_robot::{forward_kinematics, point_jacobian, KinematicsData, RobotModel};
+use edmpose_robot::{forward_kinematics, KinematicsData, RobotModel};
 use nalgebra::{DMatrix, DVector, Isometry3, Point3, Vector2, Vector3, Vector6};
 
 use crate::pose::twist_exp;
@@ -81,6 +81,8 @@ struct IndexBuffers {
     present: Vec<usize>,
     free: Vec<usize>,
     jac_point: Vec<Vector3<f64>>,
+    /// Per chain joint: its axis and a point on it, base frame (for the point Jacobians).
+    axes: Vec<(Vector3<f64>, Point3<f64>)>,
 }
 
 /// [`keypoint_residuals`] with caller-owned scratch (no allocation once sized).
@@ -104,6 +106,7 @@ fn residuals_with(
         present,
         free,
         jac_point,
+        axes,
     } = index;
     present.clear();
     present.extend((0..obs.pixels.len()).filter(|&k| obs.pixels[k].is_some()));
@@ -121,6 +124,15 @@ fn residuals_with(
         }
     }
     let rot = camera_from_base.rotation.to_rotation_matrix();
+    if jacobian.is_some() {
+        axes.clear();
+        axes.extend(data.base_from_joint.iter().map(|frame| {
+            (
+                frame.rotation * Vector3::z(),
+                Point3::from(frame.translation.vector),
+            )
+        }));
+    }
     for (row, &k) in present.iter().enumerate() {
         let link = obs.keypoint_links[k];
         let p_base = data.link_origin(link);
@@ -142,10 +154,25 @@ fn residuals_with(
         residuals[2 * row] = r.x;
         residuals[2 * row + 1] = r.y;
         if let Some(j) = jacobian.as_deref_mut() {
-            point_jacobian(model, data, link, &Point3::origin(), jac_point)?;
-            // The point's velocity per free joint in the camera frame, once for both axes.
+            // The point's velocity per free joint (`point_jacobian`'s columns, with the
+            // joint axes read once per call above), in the camera frame, once for both axes.
+            let moved_by = model
+                .links()
+                .get(link)
+                .ok_or(edmpose_robot::RobotError::LinkIndex {
+                    index: link,
+                    count: model.links().len(),
+                })?
+                .moved_by;
+            let point_in_base = data.base_from_link[link] * Point3::origin();
             for &i in free.iter() {
-                jac_point[i] = rot * jac_point[i];
+                let column = if i < moved_by {
+                    let (axis, origin) = axes[i];
+                    axis.cross(&(point_in_base - origin))
+                } else {
+                    Vector3::zeros()
+                };
+                jac_point[i] = rot * column;
             }
             for axis in 0..2 {
                 let a = Vector3::new(jp[axis][0], jp[axis][1], jp[axis][2]);
