@@ -238,3 +238,47 @@ fn the_depth_reflection_places_the_mirrored_arm_where_the_reflected_one_is() {
     // Deterministic, and the joints are the mirror's.
     assert_eq!(init.mirror(&q), mirrored);
 }
+
+#[test]
+fn the_rescue_starts_find_the_exact_fit_from_the_best_fits_camera() {
+    // A clean frame whose first fits and basin hops all miss the keypoints with an unknown
+    // camera (the best is the arm's depth reflection's basin): the rescue's spread-out starts,
+    // each begun at the best fit's camera (no PnP of their random arms), reach the exact fit.
+    let robot = edmpose::Robot::load(&default_robot_urdf(), None).unwrap();
+    let frame =
+        LoadedFrame::read(&robot, &fixture("realsense-reflection/000001.json"), None).unwrap();
+    let input = edmpose::regress::KeypointInput {
+        pixels: &frame.pixels,
+        intrinsics: &frame.intrinsics,
+        camera_from_base: None,
+    };
+    let config = edmpose::regress::InitializerConfig::default();
+    let without = robot
+        .initializer(
+            None,
+            edmpose::regress::InitializerConfig {
+                rescue_starts: 0,
+                ..config.clone()
+            },
+        )
+        .unwrap()
+        .estimate(&input)
+        .unwrap();
+    assert!(
+        without.reprojection_rms_px > config.rescue_rms_px,
+        "without the rescue the fit should miss: {} px",
+        without.reprojection_rms_px
+    );
+    let with = robot
+        .initializer(None, config.clone())
+        .unwrap()
+        .estimate(&input)
+        .unwrap();
+    assert!(
+        with.reprojection_rms_px < 0.01,
+        "the rescue should find the exact fit: {} px",
+        with.reprojection_rms_px
+    );
+    // Every rescue start is fitted (none is dropped for want of a pose).
+    assert_eq!(with.hypotheses, without.hypotheses + config.rescue_starts);
+}
