@@ -495,9 +495,6 @@ pub fn fit_keypoints_in(
     Ok((pose, (cost / present as f64).sqrt()))
 }
 
-/// Apply a Gauss–Newton/LM step: `step[c]` moves joint `free[c]` (clamped into its limits);
-/// with `free_pose`, the six entries after them are a twist `(ω, v)` left-multiplied onto the
-/// pose.
 /// `h = jᵀj` by its upper triangle, mirrored: each entry the dot product of two columns, as
 /// `gemm_tr` computes it (the same products summed in the same order), half the work.
 fn normal_matrix_into(j: &DMatrix<f64>, h: &mut DMatrix<f64>) {
@@ -511,6 +508,9 @@ fn normal_matrix_into(j: &DMatrix<f64>, h: &mut DMatrix<f64>) {
     }
 }
 
+/// Apply a Gauss–Newton/LM step: `step[c]` moves joint `free[c]` (clamped into its limits);
+/// with `free_pose`, the six entries after them are a twist `(ω, v)` left-multiplied onto the
+/// pose.
 pub fn apply_step(
     model: &RobotModel,
     q: &[f64],

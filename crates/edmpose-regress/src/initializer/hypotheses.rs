@@ -87,41 +87,26 @@ impl Initializer {
         true
     }
 
-    /// The camera pose for joints `q`: the calibrated one, else PnP of their keypoints
-    /// ([`solve_pnp`], with its multi-start fallback).
+    /// The camera pose for joints `q`: the calibrated one, else PnP of their keypoints, with
+    /// the effort `pnp` asks for.
     pub(super) fn pose_for(
         &mut self,
         q: &[f64],
         input: &KeypointInput,
+        pnp: Pnp,
     ) -> Result<Isometry3<f64>, InitError> {
         if let Some(p) = input.camera_from_base {
             return Ok(p);
         }
         self.pnp_pairs(q, input)?;
-        let b = &self.buffers;
-        Ok(solve_pnp(&b.pnp_points, &b.pnp_pixels, input.intrinsics)?.camera_from_base)
-    }
-
-    /// A cheap camera pose for a start whose other start is already posed (basin hopping:
-    /// the best fit's pose is the first): the calibrated one, else PnP's closed form refined
-    /// a few steps ([`solve_pnp_closed_form`]; the fit moves the pose after it).
-    pub(super) fn start_pose_for(
-        &mut self,
-        q: &[f64],
-        input: &KeypointInput,
-    ) -> Result<Isometry3<f64>, InitError> {
-        if let Some(p) = input.camera_from_base {
-            return Ok(p);
-        }
-        self.pnp_pairs(q, input)?;
-        let b = &self.buffers;
-        Ok(solve_pnp_closed_form(
-            &b.pnp_points,
-            &b.pnp_pixels,
-            input.intrinsics,
-            START_PNP_STEPS,
-        )?
-        .camera_from_base)
+        let (points, pixels) = (&self.buffers.pnp_points, &self.buffers.pnp_pixels);
+        let solution = match pnp {
+            Pnp::Full => solve_pnp(points, pixels, input.intrinsics)?,
+            Pnp::ClosedForm => {
+                solve_pnp_closed_form(points, pixels, input.intrinsics, START_PNP_STEPS)?
+            }
+        };
+        Ok(solution.camera_from_base)
     }
 
     /// The keypoint links' base-frame positions at `q` and their observed pixels (present
@@ -241,7 +226,7 @@ impl Initializer {
         let mut last_err = None;
         for k in 0..starts.len() {
             // A hypothesis whose keypoints admit no pose is dropped, not fatal.
-            let pose = match self.pose_for(starts.joints(k), input) {
+            let pose = match self.pose_for(starts.joints(k), input, Pnp::Full) {
                 Ok(p) => p,
                 Err(e) => {
                     last_err = Some(e);
@@ -252,7 +237,7 @@ impl Initializer {
             if self.config.flip_hypotheses {
                 for i in (0..n).filter(|&i| free[i]) {
                     if self.flip_joint(starts.joints(k), i, &pose, input, tmp) {
-                        if let Ok(fp) = self.pose_for(tmp, input) {
+                        if let Ok(fp) = self.pose_for(tmp, input, Pnp::Full) {
                             posed.push(tmp, fp);
                         }
                     }
@@ -338,7 +323,10 @@ impl Initializer {
                 }
             }
             for c in 0..cands.len() {
-                let starts_for_c = [Some(bp), self.start_pose_for(cands.joints(c), input).ok()];
+                let starts_for_c = [
+                    Some(bp),
+                    self.pose_for(cands.joints(c), input, Pnp::ClosedForm).ok(),
+                ];
                 for pose in starts_for_c.into_iter().flatten() {
                     tried += 1;
                     let (fp, rms) =
@@ -357,9 +345,9 @@ impl Initializer {
         // Rescue: a fit that still misses the keypoints sits in a wrong basin (or the
         // keypoints are noisy); spread-out starts over the free joints' ranges (a fixed
         // low-discrepancy sequence: deterministic), kept only if clearly better. Each starts
-        // from the best fit's camera (so far), which already puts the keypoints within a few pixels:
-        // PnP of a configuration drawn at random would pose an arm that matches nothing,
-        // and cost (with its multi-start fallback) three times the fit.
+        // from the best fit's camera (so far), which already puts the keypoints within a few
+        // pixels: PnP of a configuration drawn at random would pose an arm that matches
+        // nothing, and cost (with its multi-start fallback) three times the fit.
         if br > self.config.rescue_rms_px {
             for r in 0..self.config.rescue_starts {
                 tmp.copy_from_slice(best_q);
@@ -458,6 +446,17 @@ pub fn camera_above_base(camera_from_base: &Isometry3<f64>) -> bool {
         .inverse_transform_point(&Point3::origin())
         .z
         >= 0.0
+}
+
+/// How hard [`Initializer::pose_for`] works for a pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Pnp {
+    /// [`solve_pnp`] with its multi-start fallback: the first starts and their depth flips,
+    /// whose poses' diversity finds basins, and the paper path's answer.
+    Full,
+    /// A basin hop's second start (its first is the best fit's pose): the closed form
+    /// refined [`START_PNP_STEPS`] ([`solve_pnp_closed_form`]; the fit moves the pose after).
+    ClosedForm,
 }
 
 /// Levenberg–Marquardt steps of a basin-hopping start's closed-form PnP: enough to leave

@@ -402,7 +402,7 @@ impl Initializer {
         out.observed
             .extend_from_slice(self.observed_joints(camera_known));
         if !self.config.keypoint_fit {
-            let pose = self.pose_for(q_reg, input)?;
+            let pose = self.pose_for(q_reg, input, hypotheses::Pnp::Full)?;
             let (_, rms) = fit_keypoints_in(
                 &mut self.fit_ws[2],
                 &self.model,
