@@ -395,18 +395,19 @@ fn the_gripper_opening_is_estimated_or_given() {
 /// What an estimate costs in renders is reported, and an estimate with the default 3
 /// iterations stays within its render budget at the refinement's 320×240. Calibrated camera:
 /// at most 100 hypotheses rendered, at most 12 of them whole-robot renders (the rest layered:
-/// only the links that move over a layer of the still ones) and at most 45 images' worth of
-/// pixels (measured 2026-12-15 on the fixtures, the confidence's competitors included: 67–91
-/// hypotheses, 7–10 full, 25–40 images). Unknown camera: 240 hypotheses, 30 full, 70 images
-/// (measured 141–214, 19–23, 51–58: the starts are compared at 16 turns of the gauge each,
-/// 75 layered renders of the base where a frame has alternatives). The budgets are the
-/// README's and come down as renders are saved.
+/// only the links that move over a layer of the still ones) and at most 50 images' worth of
+/// pixels (measured 2026-12-19 on the fixtures, the confidence's competitors included: 97–100
+/// hypotheses, 8–10 full, 32–46 images; the tip search's two basins and polished twins
+/// added 9–12 hypotheses and 4–6 images to the 2026-12-15 numbers). Unknown camera: 240
+/// hypotheses, 30 full, 70 images (measured 150–222, 20–23, 57–64: the starts are compared
+/// at 16 turns of the gauge each, 75 layered renders of the base where a frame has
+/// alternatives). The budgets are the README's and come down as renders are saved.
 #[test]
 fn estimates_stay_within_their_render_budget() {
     for name in ["000000", "000007", "000042"] {
         let frame = fixture(&format!("realsense/{name}.json"));
         for (extra, budget) in [
-            (&["--camera-pose", "truth"][..], [100, 12, 45]),
+            (&["--camera-pose", "truth"][..], [100, 12, 50]),
             (&[][..], [240, 30, 70]),
         ] {
             let mut args = vec![
@@ -618,10 +619,12 @@ fn the_default_path_holds_its_measured_accuracy() {
     );
 }
 
-/// The tip joint's twins decided at the image's own resolution: on this clean frame the
-/// refinement at 320×240 ends with the hand a half turn off (joint 7 179.8° off with
-/// `--native-twins off`), and the decision in a native-resolution window around the hand
-/// turns it back (0.2°), the other joints untouched.
+/// The tip joint's twins on the frame that once needed the native-resolution decision: until
+/// 2026-12-19 the refinement at 320×240 ended here with the hand a half turn off (joint 7
+/// 179.8° off with `--native-twins off`) and the decision in a native-resolution window
+/// turned it back (0.2°). Since the tip search polishes both twins before it compares them,
+/// the search alone gets it right (0.15°); the decision must keep it (it must not turn a
+/// right hand to its twin) and touch no other joint.
 #[test]
 fn the_hand_twin_is_decided_at_native_resolution() {
     let frame = fixture("realsense-twin/000074.json");
@@ -641,9 +644,44 @@ fn the_hand_twin_is_decided_at_native_resolution() {
     };
     let (on, off) = (run("on"), run("off"));
     let (e_on, e_off) = (joint_errors(&on, &frame), joint_errors(&off, &frame));
-    assert!(e_off[6] > 170.0, "without the decision: {e_off:?}");
+    assert!(e_off[6] < 5.0, "without the decision: {e_off:?}");
     assert!(e_on[6] < 5.0, "with it: {e_on:?}");
     for k in 0..6 {
         assert_eq!(e_on[k], e_off[k], "joint {}", k + 1);
+    }
+}
+
+/// The tip search finds a narrow basin between its coarse samples. On the UR5's frame 11
+/// (`tests/fixtures/ur5/000011.json`) the tip view's score of wrist 2 has its minimum at the
+/// truth, but ±10° from it the score is as high as at the other wrist pose's local minimum
+/// 134° away. Coarse samples 51° apart, with one winner refined, kept the wrong one (134° off
+/// with either camera). Samples 30° apart, with the best two basins refined, find it (measured
+/// 2026-12-19: 0.2° calibrated, 0.9° unknown camera).
+#[test]
+fn the_tip_search_finds_the_ur5s_wrist_in_its_narrow_basin() {
+    let frame = fixture("ur5/000011.json");
+    let truth = read_frame(&frame).unwrap();
+    let urdf = common::asset("ur5/ur5.urdf");
+    for extra in [&["--camera-pose", "truth"][..], &[][..]] {
+        let mut args = vec![
+            "estimate",
+            "--robot",
+            urdf.to_str().unwrap(),
+            "--frame",
+            frame.to_str().unwrap(),
+            "--renderer",
+            "cpu",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        let json = ok_json(&args);
+        let name = "wrist_2_joint";
+        let error = angle_difference(
+            json["joints"][name].as_f64().unwrap(),
+            truth.joint(name).unwrap(),
+        )
+        .abs()
+        .to_degrees();
+        assert!(error < 3.0, "{extra:?}: wrist 2 {error:.1}° off");
     }
 }

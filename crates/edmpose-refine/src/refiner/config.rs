@@ -107,8 +107,15 @@ pub(super) const STARTS_GAUGE_TURNS: usize = 16;
 /// Gauss–Newton iterations on the unobserved joints in the zoomed view of the tip.
 pub(super) const ZOOM_GN_ITERATIONS: usize = 2;
 
+/// Gauss–Newton iterations on each of the hand's twins before the tip search compares them.
+pub(super) const TWIN_GN_ITERATIONS: usize = 1;
+
 /// Spacing of the tip search's fine candidates around the coarse winner and its half turn.
 pub(super) const FINE_STEP_RAD: f64 = 0.14;
+
+/// Basins of the tip search's coarse sweep refined by its fine steps (the best samples more
+/// than 1.5 coarse steps apart): the coarse grid cannot rank narrow basins by one sample each.
+pub(super) const TIP_BASINS: usize = 2;
 
 /// Finite-difference probe widths: joints, camera rotation, camera translation.
 pub(super) const FD_JOINT_RAD: f64 = 0.0175;

@@ -41,6 +41,34 @@ impl Refiner {
             .sum::<u32>() as usize
     }
 
+    /// Render up to [`BATCH`] `candidates` through `cam` and push each one's
+    /// [`Self::symmetric_cost`] against `sdt` and `observed_contour`, with its joint `i`, onto
+    /// `out`.
+    pub(super) fn scores_in_view(
+        &mut self,
+        cam: &PinholeIntrinsics,
+        candidates: &States,
+        sdt: &[f64],
+        observed_contour: &[usize],
+        i: usize,
+        out: &mut Vec<(f64, f64)>,
+    ) -> Result<(), RefineError> {
+        let n = candidates.len();
+        let hyps = hypotheses(candidates, 0..n, &self.held);
+        self.renderer.render_checked(
+            &self.model,
+            cam,
+            hyps.as_slice(),
+            &mut self.outputs[..n],
+            Readback::Coverage,
+        )?;
+        for c in 0..n {
+            let cost = self.symmetric_cost(c, sdt, observed_contour, f64::INFINITY);
+            out.push((cost, candidates.joints(c)[i]));
+        }
+        Ok(())
+    }
+
     /// Render up to [`BATCH`] `candidates` through `cam` and return the index of the one with
     /// the lowest [`Self::symmetric_cost`] against `sdt` and `observed_contour`.
     pub(super) fn best_in_view(

@@ -110,6 +110,10 @@ pub struct Refiner {
     values: Vec<f64>,
     trials: States,
     chosen: Vec<f64>,
+    /// The tip search's scores (objective, joint value) of one sweep's candidates.
+    tip_scores: Vec<(f64, f64)>,
+    /// The tip search's half-turn twin of its choice.
+    tip_twin: Vec<f64>,
     /// The linear system of an iteration, the damped solve's factor and step, one Jacobian
     /// row per camera mode; the tip polish's reduced system.
     /// (Per camera mode, as `kp_ws`.)
@@ -120,10 +124,9 @@ pub struct Refiner {
     rows: [DVector<f64>; 2],
     tip_h: DMatrix<f64>,
     tip_g: DVector<f64>,
-    sub_h: DMatrix<f64>,
-    sub_g: DVector<f64>,
-    sub_step: DVector<f64>,
-    sub_factor: DMatrix<f64>,
+    /// The tip polish's reduced systems, by size (it polishes one joint and then all the
+    /// unobserved ones: one set of buffers per size, so none is resized per estimate).
+    sub: Vec<SubSystem>,
     /// Keypoint-fit options: everything free (the GN system), the observed joints free
     /// (refinement without a mask).
     kp_all_free: FitOptions,
@@ -357,6 +360,13 @@ impl Refiner {
             values: Vec::new(),
             trials: States::default(),
             chosen: vec![0.0; dof],
+            // A sweep's coarse samples (at most a turn in 4 fine steps, and the current
+            // value) or its basins' fine steps.
+            tip_scores: Vec::with_capacity(
+                ((std::f64::consts::TAU / (4.0 * FINE_STEP_RAD)).ceil() as usize + 1)
+                    .max(5 * TIP_BASINS),
+            ),
+            tip_twin: vec![0.0; dof],
             sys_h: [DMatrix::zeros(dof + m, dof + m), DMatrix::zeros(cols, cols)],
             sys_g: [DVector::zeros(dof + m), DVector::zeros(cols)],
             factor: [DMatrix::zeros(dof + m, dof + m), DMatrix::zeros(cols, cols)],
@@ -364,10 +374,7 @@ impl Refiner {
             rows: [DVector::zeros(dof + m), DVector::zeros(cols)],
             tip_h: DMatrix::zeros(0, 0),
             tip_g: DVector::zeros(0),
-            sub_h: DMatrix::zeros(0, 0),
-            sub_g: DVector::zeros(0),
-            sub_step: DVector::zeros(0),
-            sub_factor: DMatrix::zeros(0, 0),
+            sub: (0..=dof).map(SubSystem::of_size).collect(),
             kp_all_free: FitOptions {
                 free_joints: vec![true; dof],
                 free_pose: false,
@@ -1106,5 +1113,26 @@ impl Meter {
         );
         self.at = now;
         self.renders = renders;
+    }
+}
+
+/// A reduced damped system (a few joints' rows and columns of the Gauss–Newton system), its
+/// factor and step.
+#[derive(Debug, Default)]
+pub(super) struct SubSystem {
+    pub(super) h: DMatrix<f64>,
+    pub(super) g: DVector<f64>,
+    pub(super) step: DVector<f64>,
+    pub(super) factor: DMatrix<f64>,
+}
+
+impl SubSystem {
+    fn of_size(m: usize) -> Self {
+        Self {
+            h: DMatrix::zeros(m, m),
+            g: DVector::zeros(m),
+            step: DVector::zeros(m),
+            factor: DMatrix::zeros(m, m),
+        }
     }
 }

@@ -200,46 +200,162 @@ impl Refiner {
         chosen: &mut Vec<f64>,
     ) -> Result<(), RefineError> {
         // A 1D sweep per unobserved joint, in chain order (joints nearer the tip see the
-        // previous one's choice): the current value and `BATCH − 1` bin centres of a turn,
-        // in one batch.
-        let k = BATCH as usize - 1;
+        // previous one's choice). In the zoomed view a joint's basin is narrow (on the UR5's
+        // wrist 2, 5° off the minimum raises the score by half), so one coarse winner is a
+        // gamble on where the grid falls. So: the current value and bin centres of the range
+        // spaced 4 fine steps apart (the fine steps around neighbouring samples meet), then
+        // the best `TIP_BASINS` distinct basins refined by ±1, 2 fine steps each, then the
+        // winner against its half turn (the hand's near-symmetry), each side polished by
+        // Gauss–Newton in this view and the two compared only then: a sample 4° off the
+        // truth can score worse than one 5° off its twin, so the twins are compared at their
+        // minima, not on the grid.
         let n = q.len();
         chosen.clear();
         chosen.extend_from_slice(q);
+        let batch = BATCH as usize;
+        let d = FINE_STEP_RAD;
+        let mut scores = std::mem::take(&mut self.tip_scores);
+        let mut twin = std::mem::take(&mut self.tip_twin);
+        let mut result = Ok(());
         for &i in unobserved {
-            cands.reset(n);
-            cands.push(chosen, *pose);
-            for v in 0..k {
-                let t = cands.push(chosen, *pose);
-                self.sweep_joint(t, i, v, k);
-            }
-            let best = self.best_in_view(zoom, cands, zsdt, zcontour)?;
-            chosen.copy_from_slice(cands.joints(best));
-            // Finer: around the winner and around its half turn (the hand's near-symmetry:
-            // the two must be compared at the same resolution, not one on the coarse grid).
-            let b = chosen[i];
             let l = self.model.joints()[i].limits;
-            let d = FINE_STEP_RAD;
-            let flip = b + std::f64::consts::PI;
+            let (lo, hi) = l.search_range();
+            let k = ((hi - lo) / (4.0 * d)).ceil().max(1.0) as usize;
+            let spacing = (hi - lo) / k as f64;
+            // Coarse: sample 0 is the current value, sample v ≥ 1 bin centre v − 1.
+            scores.clear();
+            let mut v = 0;
+            while v <= k && result.is_ok() {
+                cands.reset(n);
+                while v <= k && cands.len() < batch {
+                    let t = cands.push(chosen, *pose);
+                    if v > 0 {
+                        self.sweep_joint(t, i, v - 1, k);
+                    }
+                    v += 1;
+                }
+                result = self.scores_in_view(zoom, cands, zsdt, zcontour, i, &mut scores);
+            }
+            if result.is_err() {
+                break;
+            }
+            // The best sample of each of up to `TIP_BASINS` basins, more than 1.5 coarse
+            // steps apart (a basin's neighbouring samples are one basin).
+            let mut basins = [(f64::NAN, f64::NAN); TIP_BASINS];
+            let mut found = 0;
+            while found < TIP_BASINS {
+                let next = scores
+                    .iter()
+                    .filter(|&&(_, value)| {
+                        basins[..found]
+                            .iter()
+                            .all(|&(_, b)| turn_distance(value, b) > 1.5 * spacing)
+                    })
+                    .min_by(|a, b| a.0.total_cmp(&b.0));
+                let Some(&best) = next else { break };
+                basins[found] = best;
+                found += 1;
+            }
+            // Fine: ±1, 2 fine steps around each basin's sample (whose score is kept).
+            scores.clear();
+            scores.extend_from_slice(&basins[..found]);
+            const OFFSETS: [f64; 4] = [-2.0, -1.0, 1.0, 2.0];
+            let mut f = 0;
+            while f < found * OFFSETS.len() && result.is_ok() {
+                cands.reset(n);
+                while f < found * OFFSETS.len() && cands.len() < batch {
+                    let (basin, offset) = (f / OFFSETS.len(), OFFSETS[f % OFFSETS.len()]);
+                    let t = cands.push(chosen, *pose);
+                    t[i] = nearest_within_limits(basins[basin].1 + offset * d, &l);
+                    f += 1;
+                }
+                result = self.scores_in_view(zoom, cands, zsdt, zcontour, i, &mut scores);
+            }
+            if result.is_err() {
+                break;
+            }
+            if let Some(&(_, value)) = scores.iter().min_by(|a, b| a.0.total_cmp(&b.0)) {
+                chosen[i] = value;
+            }
+            // The winner's half turn, ±1 fine step; the best of those and the winner each
+            // polished alone, then compared.
+            let flip = chosen[i] + std::f64::consts::PI;
             cands.reset(n);
-            cands.push(chosen, *pose);
-            for v in [
-                b - 2.0 * d,
-                b - d,
-                b + d,
-                b + 2.0 * d,
-                flip - d,
-                flip,
-                flip + d,
-            ] {
+            for v in [flip - d, flip, flip + d] {
                 let c = cands.push(chosen, *pose);
                 c[i] = nearest_within_limits(v, &l);
             }
-            let best = self.best_in_view(zoom, cands, zsdt, zcontour)?;
-            chosen.copy_from_slice(cands.joints(best));
+            let far = match self.best_in_view(zoom, cands, zsdt, zcontour) {
+                Ok(far) => cands.joints(far)[i],
+                Err(e) => {
+                    result = Err(e);
+                    break;
+                }
+            };
+            twin.clear();
+            twin.extend_from_slice(chosen);
+            twin[i] = far;
+            let joint = [i];
+            result = self
+                .tip_polish(zoom, pose, zsdt, &joint, chosen, cands, TWIN_GN_ITERATIONS)
+                .and_then(|()| {
+                    self.tip_polish(
+                        zoom,
+                        pose,
+                        zsdt,
+                        &joint,
+                        &mut twin,
+                        cands,
+                        TWIN_GN_ITERATIONS,
+                    )
+                });
+            if result.is_err() {
+                break;
+            }
+            cands.reset(n);
+            cands.push(chosen, *pose);
+            cands.push(&twin, *pose);
+            match self.best_in_view(zoom, cands, zsdt, zcontour) {
+                Ok(best) => chosen.copy_from_slice(cands.joints(best)),
+                Err(e) => {
+                    result = Err(e);
+                    break;
+                }
+            }
         }
-        // Polish the unobserved joints by Gauss–Newton in the zoomed view, where a degree of
-        // the hand is a few pixels (the search's grid is 8°).
+        self.tip_scores = scores;
+        self.tip_twin = twin;
+        result?;
+        // The unobserved joints polished together (each was polished alone above).
+        if unobserved.len() > 1 {
+            self.tip_polish(
+                zoom,
+                pose,
+                zsdt,
+                unobserved,
+                chosen,
+                cands,
+                ZOOM_GN_ITERATIONS,
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Gauss–Newton on `joints` of `state` in the zoomed view `zoom` (signed distances
+    /// `zsdt`), where a degree of the hand is a few pixels (the search's grid is 8°): up to
+    /// `iterations` steps, each the best of three dampings if it lowers the one-sided contour
+    /// cost.
+    #[allow(clippy::too_many_arguments)]
+    fn tip_polish(
+        &mut self,
+        zoom: &PinholeIntrinsics,
+        pose: &Isometry3<f64>,
+        zsdt: &[f64],
+        joints: &[usize],
+        state: &mut [f64],
+        cands: &mut States,
+        iterations: usize,
+    ) -> Result<(), RefineError> {
         let local_pixels: &[Option<Vector2<f64>>] = &[];
         let local_intrinsics = *zoom;
         let local = RefineEvidence {
@@ -248,91 +364,82 @@ impl Refiner {
             intrinsics: &local_intrinsics,
             camera_known: true,
         };
-        let m = unobserved.len();
+        let (n, m) = (state.len(), joints.len());
         let mut h = std::mem::take(&mut self.tip_h);
         let mut g = std::mem::take(&mut self.tip_g);
-        for _ in 0..ZOOM_GN_ITERATIONS {
-            let hyp = [Hypothesis::new(chosen, *pose).with_held(&self.held)];
-            self.renderer.render_checked(
-                &self.model,
-                zoom,
-                &hyp,
-                &mut self.outputs[..1],
-                Readback::All,
-            )?;
-            let (c0, n_c) = self.silhouette_cost_on(0, zsdt);
-            if n_c == 0 {
-                break;
-            }
-            self.gn_system_on(
-                &local,
-                zoom,
-                zsdt,
-                chosen,
-                pose,
-                Weights {
-                    n_ref: n_c as f64,
-                    kp_weight: 0.0,
-                },
-                &mut h,
-                &mut g,
-            )?;
-            if self.sub_h.shape() != (m, m) {
-                self.sub_h = DMatrix::zeros(m, m);
-            }
-            if self.sub_g.len() != m {
-                self.sub_g = DVector::zeros(m);
-            }
-            for (a, &i) in unobserved.iter().enumerate() {
-                self.sub_g[a] = g[i];
-                for (b, &k) in unobserved.iter().enumerate() {
-                    self.sub_h[(a, b)] = h[(i, k)];
+        let result = (|| {
+            for _ in 0..iterations {
+                let hyp = [Hypothesis::new(state, *pose).with_held(&self.held)];
+                self.renderer.render_checked(
+                    &self.model,
+                    zoom,
+                    &hyp,
+                    &mut self.outputs[..1],
+                    Readback::All,
+                )?;
+                let (c0, n_c) = self.silhouette_cost_on(0, zsdt);
+                if n_c == 0 {
+                    break;
+                }
+                self.gn_system_on(
+                    &local,
+                    zoom,
+                    zsdt,
+                    state,
+                    pose,
+                    Weights {
+                        n_ref: n_c as f64,
+                        kp_weight: 0.0,
+                    },
+                    &mut h,
+                    &mut g,
+                )?;
+                let sub = &mut self.sub[m];
+                for (a, &i) in joints.iter().enumerate() {
+                    sub.g[a] = g[i];
+                    for (b, &k) in joints.iter().enumerate() {
+                        sub.h[(a, b)] = h[(i, k)];
+                    }
+                }
+                cands.reset(n);
+                for mu in [1e-3, 1e-2, 1e-1] {
+                    if !damped_step(&mut sub.factor, &sub.h, &sub.g, mu, 1e-6, &mut sub.step) {
+                        continue;
+                    }
+                    let t = cands.push(state, *pose);
+                    for (a, &i) in joints.iter().enumerate() {
+                        let l = self.model.joints()[i].limits;
+                        t[i] = l.clamp(state[i] + sub.step[a].clamp(-0.2, 0.2));
+                    }
+                }
+                if cands.is_empty() {
+                    break;
+                }
+                let hyps = hypotheses(cands, 0..cands.len(), &self.held);
+                self.renderer.render_checked(
+                    &self.model,
+                    zoom,
+                    hyps.as_slice(),
+                    &mut self.outputs[1..1 + cands.len()],
+                    Readback::Coverage,
+                )?;
+                let mut best = (c0, None);
+                for k in 0..cands.len() {
+                    let (c, _) = self.silhouette_cost_on(1 + k, zsdt);
+                    if c < best.0 {
+                        best = (c, Some(k));
+                    }
+                }
+                match best.1 {
+                    Some(k) => state.copy_from_slice(cands.joints(k)),
+                    None => break,
                 }
             }
-            cands.reset(n);
-            for mu in [1e-3, 1e-2, 1e-1] {
-                if !damped_step(
-                    &mut self.sub_factor,
-                    &self.sub_h,
-                    &self.sub_g,
-                    mu,
-                    1e-6,
-                    &mut self.sub_step,
-                ) {
-                    continue;
-                }
-                let t = cands.push(chosen, *pose);
-                for (a, &i) in unobserved.iter().enumerate() {
-                    let l = self.model.joints()[i].limits;
-                    t[i] = l.clamp(chosen[i] + self.sub_step[a].clamp(-0.2, 0.2));
-                }
-            }
-            if cands.is_empty() {
-                break;
-            }
-            let hyps = hypotheses(cands, 0..cands.len(), &self.held);
-            self.renderer.render_checked(
-                &self.model,
-                zoom,
-                hyps.as_slice(),
-                &mut self.outputs[1..1 + cands.len()],
-                Readback::Coverage,
-            )?;
-            let mut best = (c0, None);
-            for k in 0..cands.len() {
-                let (c, _) = self.silhouette_cost_on(1 + k, zsdt);
-                if c < best.0 {
-                    best = (c, Some(k));
-                }
-            }
-            match best.1 {
-                Some(k) => chosen.copy_from_slice(cands.joints(k)),
-                None => break,
-            }
-        }
+            Ok(())
+        })();
         self.tip_h = h;
         self.tip_g = g;
-        Ok(())
+        result
     }
 
     /// The gauge, finer: only the base link's shape (which the gauge turn rotates in the
@@ -698,6 +805,12 @@ impl Refiner {
         }
         self.grid_per_joint(k).pow(m)
     }
+}
+
+/// The distance between two angles on the circle, in `[0, π]`.
+fn turn_distance(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(std::f64::consts::TAU);
+    d.min(std::f64::consts::TAU - d)
 }
 
 /// The native-resolution window around the tip the twins are compared in (the image's own
