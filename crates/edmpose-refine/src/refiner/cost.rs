@@ -41,17 +41,11 @@ impl Refiner {
             .sum::<u32>() as usize
     }
 
-    /// Render up to [`BATCH`] `candidates` through `cam` and push each one's
-    /// [`Self::symmetric_cost`] against `sdt` and `observed_contour`, with its joint `i`, onto
-    /// `out`.
-    pub(super) fn scores_in_view(
+    /// Render up to [`BATCH`] `candidates` through `cam` into the first outputs (coverage).
+    pub(super) fn render_in_view(
         &mut self,
         cam: &PinholeIntrinsics,
         candidates: &States,
-        sdt: &[f64],
-        observed_contour: &[usize],
-        i: usize,
-        out: &mut Vec<(f64, f64)>,
     ) -> Result<(), RefineError> {
         let n = candidates.len();
         let hyps = hypotheses(candidates, 0..n, &self.held);
@@ -61,12 +55,7 @@ impl Refiner {
             hyps.as_slice(),
             &mut self.outputs[..n],
             Readback::Coverage,
-        )?;
-        for c in 0..n {
-            let cost = self.symmetric_cost(c, sdt, observed_contour, f64::INFINITY);
-            out.push((cost, candidates.joints(c)[i]));
-        }
-        Ok(())
+        )
     }
 
     /// Render up to [`BATCH`] `candidates` through `cam` and return the index of the one with
@@ -78,17 +67,9 @@ impl Refiner {
         sdt: &[f64],
         observed_contour: &[usize],
     ) -> Result<usize, RefineError> {
-        let n = candidates.len();
-        let hyps = hypotheses(candidates, 0..n, &self.held);
-        self.renderer.render_checked(
-            &self.model,
-            cam,
-            hyps.as_slice(),
-            &mut self.outputs[..n],
-            Readback::Coverage,
-        )?;
+        self.render_in_view(cam, candidates)?;
         let mut best = (f64::INFINITY, 0usize);
-        for c in 0..n {
+        for c in 0..candidates.len() {
             let cost = self.symmetric_cost(c, sdt, observed_contour, best.0);
             if cost < best.0 {
                 best = (cost, c);

@@ -209,120 +209,14 @@ impl Refiner {
         // Gauss–Newton in this view and the two compared only then: a sample 4° off the
         // truth can score worse than one 5° off its twin, so the twins are compared at their
         // minima, not on the grid.
-        let n = q.len();
         chosen.clear();
         chosen.extend_from_slice(q);
-        let batch = BATCH as usize;
-        let d = FINE_STEP_RAD;
         let mut scores = std::mem::take(&mut self.tip_scores);
         let mut twin = std::mem::take(&mut self.tip_twin);
-        let mut result = Ok(());
-        for &i in unobserved {
-            let l = self.model.joints()[i].limits;
-            let (lo, hi) = l.search_range();
-            let k = ((hi - lo) / (4.0 * d)).ceil().max(1.0) as usize;
-            let spacing = (hi - lo) / k as f64;
-            // Coarse: sample 0 is the current value, sample v ≥ 1 bin centre v − 1.
-            scores.clear();
-            let mut v = 0;
-            while v <= k && result.is_ok() {
-                cands.reset(n);
-                while v <= k && cands.len() < batch {
-                    let t = cands.push(chosen, *pose);
-                    if v > 0 {
-                        self.sweep_joint(t, i, v - 1, k);
-                    }
-                    v += 1;
-                }
-                result = self.scores_in_view(zoom, cands, zsdt, zcontour, i, &mut scores);
-            }
-            if result.is_err() {
-                break;
-            }
-            // The best sample of each of up to `TIP_BASINS` basins, more than 1.5 coarse
-            // steps apart (a basin's neighbouring samples are one basin).
-            let mut basins = [(f64::NAN, f64::NAN); TIP_BASINS];
-            let mut found = 0;
-            while found < TIP_BASINS {
-                let next = scores
-                    .iter()
-                    .filter(|&&(_, value)| {
-                        basins[..found]
-                            .iter()
-                            .all(|&(_, b)| turn_distance(value, b) > 1.5 * spacing)
-                    })
-                    .min_by(|a, b| a.0.total_cmp(&b.0));
-                let Some(&best) = next else { break };
-                basins[found] = best;
-                found += 1;
-            }
-            // Fine: ±1, 2 fine steps around each basin's sample (whose score is kept).
-            scores.clear();
-            scores.extend_from_slice(&basins[..found]);
-            const OFFSETS: [f64; 4] = [-2.0, -1.0, 1.0, 2.0];
-            let mut f = 0;
-            while f < found * OFFSETS.len() && result.is_ok() {
-                cands.reset(n);
-                while f < found * OFFSETS.len() && cands.len() < batch {
-                    let (basin, offset) = (f / OFFSETS.len(), OFFSETS[f % OFFSETS.len()]);
-                    let t = cands.push(chosen, *pose);
-                    t[i] = nearest_within_limits(basins[basin].1 + offset * d, &l);
-                    f += 1;
-                }
-                result = self.scores_in_view(zoom, cands, zsdt, zcontour, i, &mut scores);
-            }
-            if result.is_err() {
-                break;
-            }
-            if let Some(&(_, value)) = scores.iter().min_by(|a, b| a.0.total_cmp(&b.0)) {
-                chosen[i] = value;
-            }
-            // The winner's half turn, ±1 fine step; the best of those and the winner each
-            // polished alone, then compared.
-            let flip = chosen[i] + std::f64::consts::PI;
-            cands.reset(n);
-            for v in [flip - d, flip, flip + d] {
-                let c = cands.push(chosen, *pose);
-                c[i] = nearest_within_limits(v, &l);
-            }
-            let far = match self.best_in_view(zoom, cands, zsdt, zcontour) {
-                Ok(far) => cands.joints(far)[i],
-                Err(e) => {
-                    result = Err(e);
-                    break;
-                }
-            };
-            twin.clear();
-            twin.extend_from_slice(chosen);
-            twin[i] = far;
-            let joint = [i];
-            result = self
-                .tip_polish(zoom, pose, zsdt, &joint, chosen, cands, TWIN_GN_ITERATIONS)
-                .and_then(|()| {
-                    self.tip_polish(
-                        zoom,
-                        pose,
-                        zsdt,
-                        &joint,
-                        &mut twin,
-                        cands,
-                        TWIN_GN_ITERATIONS,
-                    )
-                });
-            if result.is_err() {
-                break;
-            }
-            cands.reset(n);
-            cands.push(chosen, *pose);
-            cands.push(&twin, *pose);
-            match self.best_in_view(zoom, cands, zsdt, zcontour) {
-                Ok(best) => chosen.copy_from_slice(cands.joints(best)),
-                Err(e) => {
-                    result = Err(e);
-                    break;
-                }
-            }
-        }
+        let result = unobserved.iter().try_for_each(|&i| {
+            let view = (zoom, zsdt, zcontour);
+            self.tip_sweep(view, pose, i, cands, chosen, &mut scores, &mut twin)
+        });
         self.tip_scores = scores;
         self.tip_twin = twin;
         result?;
@@ -337,6 +231,123 @@ impl Refiner {
                 cands,
                 ZOOM_GN_ITERATIONS,
             )?;
+        }
+        Ok(())
+    }
+
+    /// The tip search's sweep of unobserved joint `i` in the zoomed view `(zoom, zsdt,
+    /// zcontour)`, from `chosen` (written back with the choice): coarse samples, the best
+    /// basins' fine steps, the winner against its polished half turn (see
+    /// [`Self::tip_choose`]). `scores` and `twin` are scratch.
+    #[allow(clippy::too_many_arguments)]
+    fn tip_sweep(
+        &mut self,
+        view: (&PinholeIntrinsics, &[f64], &[usize]),
+        pose: &Isometry3<f64>,
+        i: usize,
+        cands: &mut States,
+        chosen: &mut [f64],
+        scores: &mut Vec<(f64, f64)>,
+        twin: &mut Vec<f64>,
+    ) -> Result<(), RefineError> {
+        let (zoom, zsdt, zcontour) = view;
+        let d = FINE_STEP_RAD;
+        let l = self.model.joints()[i].limits;
+        let (lo, hi) = l.search_range();
+        let k = ((hi - lo) / (4.0 * d)).ceil().max(1.0) as usize;
+        let spacing = (hi - lo) / k as f64;
+        // Coarse: sample 0 is the current value, sample v ≥ 1 bin centre v − 1.
+        scores.clear();
+        let current = chosen[i];
+        let coarse = |v: usize| {
+            if v == 0 {
+                current
+            } else {
+                bin_centre(&l, v - 1, k)
+            }
+        };
+        self.scores_of(view, chosen, pose, i, k + 1, coarse, cands, scores)?;
+        // The best sample of each of up to `TIP_BASINS` basins, more than 1.5 coarse steps
+        // apart (a basin's neighbouring samples are one basin).
+        let mut basins = [(f64::NAN, f64::NAN); TIP_BASINS];
+        let mut found = 0;
+        while found < TIP_BASINS {
+            let next = scores
+                .iter()
+                .filter(|&&(_, value)| {
+                    basins[..found]
+                        .iter()
+                        .all(|&(_, b)| turn_distance(value, b) > 1.5 * spacing)
+                })
+                .min_by(|a, b| a.0.total_cmp(&b.0));
+            let Some(&best) = next else { break };
+            basins[found] = best;
+            found += 1;
+        }
+        // Fine: ±1, 2 fine steps around each basin's sample (whose score is kept).
+        scores.clear();
+        scores.extend_from_slice(&basins[..found]);
+        const OFFSETS: [f64; 4] = [-2.0, -1.0, 1.0, 2.0];
+        let fine = |f: usize| {
+            let (basin, offset) = (f / OFFSETS.len(), OFFSETS[f % OFFSETS.len()]);
+            nearest_within_limits(basins[basin].1 + offset * d, &l)
+        };
+        let count = found * OFFSETS.len();
+        self.scores_of(view, chosen, pose, i, count, fine, cands, scores)?;
+        if let Some(&(_, value)) = scores.iter().min_by(|a, b| a.0.total_cmp(&b.0)) {
+            chosen[i] = value;
+        }
+        // The winner's half turn, ±1 fine step; the best of those and the winner each
+        // polished alone, then compared.
+        let flip = chosen[i] + std::f64::consts::PI;
+        cands.reset(chosen.len());
+        for v in [flip - d, flip, flip + d] {
+            let c = cands.push(chosen, *pose);
+            c[i] = nearest_within_limits(v, &l);
+        }
+        let far = self.best_in_view(zoom, cands, zsdt, zcontour)?;
+        twin.clear();
+        twin.extend_from_slice(chosen);
+        twin[i] = cands.joints(far)[i];
+        let joint = [i];
+        self.tip_polish(zoom, pose, zsdt, &joint, chosen, cands, TWIN_GN_ITERATIONS)?;
+        self.tip_polish(zoom, pose, zsdt, &joint, twin, cands, TWIN_GN_ITERATIONS)?;
+        cands.reset(chosen.len());
+        cands.push(chosen, *pose);
+        cands.push(twin, *pose);
+        let best = self.best_in_view(zoom, cands, zsdt, zcontour)?;
+        chosen.copy_from_slice(cands.joints(best));
+        Ok(())
+    }
+
+    /// `count` variants of `base` with joint `i` at `value(0..count)`, rendered through the
+    /// view `(cam, sdt, observed_contour)` in batches of [`BATCH`]: each one's
+    /// [`Self::symmetric_cost`] and value pushed onto `out`.
+    #[allow(clippy::too_many_arguments)]
+    fn scores_of(
+        &mut self,
+        view: (&PinholeIntrinsics, &[f64], &[usize]),
+        base: &[f64],
+        pose: &Isometry3<f64>,
+        i: usize,
+        count: usize,
+        value: impl Fn(usize) -> f64,
+        cands: &mut States,
+        out: &mut Vec<(f64, f64)>,
+    ) -> Result<(), RefineError> {
+        let (cam, sdt, observed_contour) = view;
+        let mut v = 0;
+        while v < count {
+            cands.reset(base.len());
+            while v < count && cands.len() < BATCH as usize {
+                cands.push(base, *pose)[i] = value(v);
+                v += 1;
+            }
+            self.render_in_view(cam, cands)?;
+            for c in 0..cands.len() {
+                let cost = self.symmetric_cost(c, sdt, observed_contour, f64::INFINITY);
+                out.push((cost, cands.joints(c)[i]));
+            }
         }
         Ok(())
     }
@@ -771,20 +782,10 @@ impl Refiner {
         let per = self.grid_per_joint(k);
         let mut rest = v;
         for &i in &self.unobserved {
-            let l = self.model.joints()[i].limits;
-            let (lo, hi) = l.search_range();
             let idx = rest % per;
             rest /= per;
-            t[i] = nearest_within_limits(lo + (hi - lo) * (idx as f64 + 0.5) / per as f64, &l);
+            t[i] = bin_centre(&self.model.joints()[i].limits, idx, per);
         }
-    }
-
-    /// Joint `i` of `t` at the `v`-th of `k` bin centres of its range (or of one turn
-    /// centred on zero when the range is wider).
-    pub(super) fn sweep_joint(&self, t: &mut [f64], i: usize, v: usize, k: usize) {
-        let l = self.model.joints()[i].limits;
-        let (lo, hi) = l.search_range();
-        t[i] = nearest_within_limits(lo + (hi - lo) * (v as f64 + 0.5) / k as f64, &l);
     }
 
     /// Values per unobserved joint in a grid of about `k` points.
@@ -805,6 +806,13 @@ impl Refiner {
         }
         self.grid_per_joint(k).pow(m)
     }
+}
+
+/// The `v`-th of `k` bin centres of a joint's range (or of one turn centred on zero when the
+/// range is wider), inside the limits.
+fn bin_centre(limits: &edmpose_robot::JointLimits, v: usize, k: usize) -> f64 {
+    let (lo, hi) = limits.search_range();
+    nearest_within_limits(lo + (hi - lo) * (v as f64 + 0.5) / k as f64, limits)
 }
 
 /// The distance between two angles on the circle, in `[0, π]`.
