@@ -619,36 +619,52 @@ fn the_default_path_holds_its_measured_accuracy() {
     );
 }
 
-/// The tip joint's twins on the frame that once needed the native-resolution decision: until
-/// 2026-12-19 the refinement at 320×240 ended here with the hand a half turn off (joint 7
-/// 179.8° off with `--native-twins off`) and the decision in a native-resolution window
-/// turned it back (0.2°). Since the tip search polishes both twins before it compares them,
-/// the search alone gets it right (0.15°); the decision must keep it (it must not turn a
-/// right hand to its twin) and touch no other joint.
+/// The tip joint's twins decided at native resolution, both ways.
+///
+/// A frame that needs the decision: on the noisy Azure dev frame 14
+/// (`tests/fixtures/azure-twin/`, a ragged mask from a random camera) the refinement at
+/// 320×240 ends with the hand a half turn off (joint 7 175.2° off with a calibrated camera,
+/// 172.4° with an unknown one, with `--native-twins off`; its confidence lists joint 7's twin
+/// as an ambiguity) and the decision in a native-resolution window turns it back (4.8° and
+/// 7.6°; measured 2026-12-19).
+///
+/// A frame that must be left alone: until 2026-12-19 the refinement ended on realsense frame
+/// 74 (`tests/fixtures/realsense-twin/`) with the hand a half turn off and the decision
+/// turned it back; since the tip search polishes both twins before it compares them, the
+/// search alone gets it right (0.15°), and the decision must keep it (it must not turn a
+/// right hand to its twin).
+///
+/// Either way it touches no other joint.
 #[test]
 fn the_hand_twin_is_decided_at_native_resolution() {
-    let frame = fixture("realsense-twin/000074.json");
-    let run = |twins: &str| {
-        ok_json(&[
+    let run = |frame: &Path, twins: &str, calibrated: bool| {
+        let mut args = vec![
             "estimate",
             "--frame",
             frame.to_str().unwrap(),
-            "--camera-pose",
-            "truth",
             "--renderer",
             "cpu",
             "--native-twins",
             twins,
             "--json",
-        ])
+        ];
+        if calibrated {
+            args.extend_from_slice(&["--camera-pose", "truth"]);
+        }
+        joint_errors(&ok_json(&args), frame)
     };
-    let (on, off) = (run("on"), run("off"));
-    let (e_on, e_off) = (joint_errors(&on, &frame), joint_errors(&off, &frame));
-    assert!(e_off[6] < 5.0, "without the decision: {e_off:?}");
-    assert!(e_on[6] < 5.0, "with it: {e_on:?}");
-    for k in 0..6 {
-        assert_eq!(e_on[k], e_off[k], "joint {}", k + 1);
+    let twin = fixture("azure-twin/000014.json");
+    for calibrated in [true, false] {
+        let (on, off) = (run(&twin, "on", calibrated), run(&twin, "off", calibrated));
+        assert!(off[6] > 150.0, "calibrated {calibrated}, without the decision: {off:?}");
+        assert!(on[6] < 10.0, "calibrated {calibrated}, with it: {on:?}");
+        assert_eq!(on[..6], off[..6], "calibrated {calibrated}");
     }
+    let right = fixture("realsense-twin/000074.json");
+    let (on, off) = (run(&right, "on", true), run(&right, "off", true));
+    assert!(off[6] < 5.0, "without the decision: {off:?}");
+    assert!(on[6] < 5.0, "with it: {on:?}");
+    assert_eq!(on[..6], off[..6]);
 }
 
 /// The tip search finds a narrow basin between its coarse samples. On the UR5's frame 11
