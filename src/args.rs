@@ -272,6 +272,12 @@ pub struct InitArgs {
     /// silhouette term when it is significant; `off` reads the mask as it is.
     #[arg(long, value_enum, default_value_t = Switch::On)]
     pub boundary_offset: Switch,
+    /// `on`: weight the keypoints by their noise, measured per frame from the initializer's
+    /// fit (its residual over its degrees of freedom): as configured for keypoints as precise
+    /// as annotations get (0.5 px), `(0.5 px / σ)²` of that for noisier ones; `off`: the same
+    /// weight whatever their noise.
+    #[arg(long, value_enum, default_value_t = Switch::On)]
+    pub keypoint_noise: Switch,
     /// With an unknown camera: `on` keeps only camera poses on the robot's side of its base's
     /// mounting plane (base `z ≥ 0`, as for a robot bolted to a floor, table, wall or
     /// ceiling), which rules out the keypoints' depth reflection (the camera looking up from
@@ -335,6 +341,7 @@ impl InitArgs {
         (config.refine.width, config.refine.height) = self.refine_size;
         config.refine.native_twins = self.native_twins.on();
         config.refine.boundary_offset = self.boundary_offset.on();
+        config.refine.keypoint_noise_weight = self.keypoint_noise.on();
         if !self.region_term.on() {
             config.refine.region_weight = 0.0;
         }

@@ -62,6 +62,20 @@ pub struct NoiseRecord {
     /// The mask's boundary offset taken out, refinement pixels (0: none significant).
     #[serde(default)]
     pub boundary_offset_px: f64,
+    /// The keypoints' noise the initializer's fit showed, image pixels (NaN: not measured),
+    /// and the share of the keypoint term's configured weight the refinement used.
+    #[serde(default = "nan", deserialize_with = "f64_or_nan")]
+    pub start_keypoint_px: f64,
+    #[serde(default = "one")]
+    pub keypoint_weight: f64,
+}
+
+fn nan() -> f64 {
+    f64::NAN
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 impl From<edmpose::refine::NoiseModel> for NoiseRecord {
@@ -72,6 +86,8 @@ impl From<edmpose::refine::NoiseModel> for NoiseRecord {
             keypoint_px: n.keypoint_px,
             contour_pixels: n.contour_pixels,
             boundary_offset_px: n.boundary_offset_px,
+            start_keypoint_px: n.start_keypoint_px,
+            keypoint_weight: n.keypoint_weight,
         }
     }
 }

@@ -598,8 +598,10 @@ fn joint_errors(json: &serde_json::Value, frame: &Path) -> Vec<f64> {
 /// default renderer — on shipped frames, against bounds near what it measures (2026-12-15):
 /// the example frame over all 7 joints (measured mean 0.26°, worst 1.1°: joint 1, the gauge),
 /// joint 7 on a clean fixture (0.22°), and a noisy frame (Kinect, ragged mask, keypoint noise:
-/// mean 1.95°, worst 5.2° on joint 1). A regression of the objective or of a search shows
-/// here first.
+/// mean 2.16°, worst 8.4° on joint 1, the gauge; measured 2026-12-19 since the keypoints are
+/// weighted by their noise: before, 1.80° and 4.7°, while the Kinect set's joint 1 improved
+/// from 29.8° to 25.1° with an unknown camera). A regression of the objective or of a search
+/// shows here first.
 #[test]
 fn the_default_path_holds_its_measured_accuracy() {
     let run = |frame: &Path| ok_json(&["estimate", "--frame", frame.to_str().unwrap(), "--json"]);
@@ -614,7 +616,7 @@ fn the_default_path_holds_its_measured_accuracy() {
     let e = joint_errors(&run(&noisy), &noisy);
     let mean = e.iter().sum::<f64>() / 7.0;
     assert!(
-        mean < 3.0 && e.iter().all(|&x| x < 8.0),
+        mean < 3.0 && e.iter().all(|&x| x < 10.0),
         "noisy fixture: {e:?}"
     );
 }
@@ -656,7 +658,10 @@ fn the_hand_twin_is_decided_at_native_resolution() {
     let twin = fixture("azure-twin/000014.json");
     for calibrated in [true, false] {
         let (on, off) = (run(&twin, "on", calibrated), run(&twin, "off", calibrated));
-        assert!(off[6] > 150.0, "calibrated {calibrated}, without the decision: {off:?}");
+        assert!(
+            off[6] > 150.0,
+            "calibrated {calibrated}, without the decision: {off:?}"
+        );
         assert!(on[6] < 10.0, "calibrated {calibrated}, with it: {on:?}");
         assert_eq!(on[..6], off[..6], "calibrated {calibrated}");
     }
@@ -700,4 +705,73 @@ fn the_tip_search_finds_the_ur5s_wrist_in_its_narrow_basin() {
         .to_degrees();
         assert!(error < 3.0, "{extra:?}: wrist 2 {error:.1}° off");
     }
+}
+
+/// The keypoints weighted by their noise, measured per frame. On the noisy Kinect fixture
+/// (its keypoints jittered by the generator's 2.5 px) the initializer's fit leaves a residual
+/// that shows about that noise (measured 1.82 px over its degrees of freedom; the eval
+/// reports it), so the keypoint term gets `(0.5 / σ)²` of its weight and the ragged mask
+/// decides more. With a calibrated camera joints 1–6 then come out at a mean of 0.51°
+/// (worst 1.55°) against 1.61° (worst 2.61°) with `--keypoint-noise off`, which weights the
+/// noisy keypoints as if exact. On the clean fixtures the fit is exact (a residual of
+/// 10⁻⁵ px) and the weight stays whole: the estimates are those of `off`, bit for bit.
+#[test]
+fn noisy_keypoints_are_weighted_by_their_noise() {
+    let dir = temp("keypoint-noise");
+    let eval = |noise: &str, set: &str| {
+        let json = dir.join(format!("{set}-{noise}.json"));
+        let out = edmpose(&[
+            "eval",
+            "--dataset",
+            fixture(set).to_str().unwrap(),
+            "--camera-pose",
+            "truth",
+            "--iterations",
+            "3",
+            "--renderer",
+            "cpu",
+            "--keypoint-noise",
+            noise,
+            "--json",
+            json.to_str().unwrap(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let doc: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        doc["datasets"][0]["per_frame"][0]["frames"]
+            .as_array()
+            .unwrap()
+            .clone()
+    };
+    let mean_1_to_6 = |f: &serde_json::Value| {
+        let e = f["error_deg"].as_array().unwrap();
+        e[..6].iter().map(|x| x.as_f64().unwrap()).sum::<f64>() / 6.0
+    };
+    let (on, off) = (eval("on", "kinect-noisy"), eval("off", "kinect-noisy"));
+    let noise = &on[0]["noise"];
+    let sigma = noise["start_keypoint_px"].as_f64().unwrap();
+    let weight = noise["keypoint_weight"].as_f64().unwrap();
+    assert!(
+        (1.0..4.0).contains(&sigma),
+        "measured keypoint noise {sigma} px"
+    );
+    assert!(
+        (weight - (0.5 / sigma).powi(2)).abs() < 1e-12,
+        "weight {weight}"
+    );
+    assert!(off[0]["noise"]["start_keypoint_px"].is_null());
+    assert_eq!(off[0]["noise"]["keypoint_weight"].as_f64(), Some(1.0));
+    let (e_on, e_off) = (mean_1_to_6(&on[0]), mean_1_to_6(&off[0]));
+    assert!(e_on < 0.8, "weighted by their noise: joints 1–6 {e_on:.2}°");
+    assert!(e_off > 1.2, "weighted as exact: joints 1–6 {e_off:.2}°");
+    let (on, off) = (eval("on", "realsense"), eval("off", "realsense"));
+    for (a, b) in on.iter().zip(&off) {
+        assert_eq!(a["noise"]["keypoint_weight"].as_f64(), Some(1.0));
+        assert_eq!(a["error_deg"], b["error_deg"], "{}", a["frame"]);
+    }
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -42,6 +42,12 @@ pub struct RefineConfig {
     /// thin all round, as segmentation gives) and take it out of the silhouette term when it
     /// is significant (default on; see `boundary.rs`).
     pub boundary_offset: bool,
+    /// Weight the keypoint term by the keypoints' noise, measured per frame from the
+    /// residual of the start (the initializer's fit) over its degrees of freedom: the
+    /// configured `keypoint_balance` for keypoints as precise as annotations get (0.5 px),
+    /// `(0.5 px / σ)²` of it for noisier ones (default on; tracking keeps the configured
+    /// balance: its start is the last frame's state).
+    pub keypoint_noise_weight: bool,
     /// Weight of the region term in the objective: the pixels where the render and the
     /// observed mask (as the boundary offset corrects it) disagree, per contour pixel of the
     /// observed mask (a constant per frame; 0: off). It is in the contour term's unit: a contour a pixel off all round
@@ -138,6 +144,7 @@ impl Default for RefineConfig {
             known_held: Vec::new(),
             native_twins: true,
             boundary_offset: true,
+            keypoint_noise_weight: true,
             region_weight: 1.0,
         }
     }

@@ -78,6 +78,9 @@ pub struct Refiner {
     /// is drawn too thin; negative: too wide).
     boundary_px: f64,
     zoom_contour: Vec<usize>,
+    /// The keypoints' noise the start's residual shows (image pixels; NaN: not measured) and
+    /// the share of the configured keypoint balance the refinement runs with.
+    kp_noise: (f64, f64),
     /// Keypoint residual buffers and the all-fixed options of [`Self::keypoint_cost`].
     /// Per camera mode (index `usize::from(free pose)`), so alternating calibrated and
     /// uncalibrated frames resizes nothing: the keypoint residual buffers, the keypoint fit's.
@@ -406,6 +409,7 @@ impl Refiner {
             zoom_shift: 0.0,
             boundary_px: 0.0,
             zoom_contour: Vec::new(),
+            kp_noise: (f64::NAN, 1.0),
             kp_ws: Default::default(),
             kp_fit_ws: Default::default(),
             kp_fixed: FitOptions {
@@ -575,7 +579,13 @@ impl Refiner {
                 )?;
                 for (slot, &k) in owner[first..end].iter().enumerate() {
                     let (s, n_c) = self.silhouette_cost(slot);
-                    let balance = self.config.keypoint_balance;
+                    let share = match self.keypoint_noise(obs, out[0], n_kp) {
+                        Some(sigma) if self.config.keypoint_noise_weight => {
+                            (KEYPOINT_NOISE_FLOOR_PX / sigma).powi(2).min(1.0)
+                        }
+                        _ => 1.0,
+                    };
+                    let balance = self.config.keypoint_balance * share;
                     let w = *weights.get_or_insert_with(|| Weights::new(n_c, balance, n_kp));
                     self.start_best[k] = self.start_best[k].min(w.objective(s, out[k]));
                 }
@@ -609,7 +619,7 @@ impl Refiner {
             cam,
             w,
             objective: f0,
-        } = self.begin(obs, mask, q, pose)?;
+        } = self.begin(obs, mask, q, pose, true)?;
         match solver {
             Solver::GaussNewton => self.gn_system(obs, &cam, q, pose, w)?,
             Solver::FiniteDifference => self.fd_system(obs, &cam, q, pose, w, f0)?,
@@ -626,12 +636,18 @@ impl Refiner {
     /// Take the mask, render the start fully into slot 0 and fix the weights: keypoints
     /// (full-resolution pixels) against the silhouette's mean cost, scaled by the start's
     /// contour size.
+    ///
+    /// `from_fit`: the start is a fit to these keypoints (an estimate's: the initializer's
+    /// or a given start), so its residual measures their noise and sets the keypoint term's
+    /// weight ([`Self::keypoint_noise`]); tracking's start is the last frame's state, whose
+    /// residual is the motion since, and keeps the configured balance.
     fn begin(
         &mut self,
         obs: &RefineEvidence,
         mask: &[bool],
         q: &[f64],
         pose: &Isometry3<f64>,
+        from_fit: bool,
     ) -> Result<Start, RefineError> {
         self.set_mask(mask, obs.intrinsics)?;
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
@@ -649,9 +665,42 @@ impl Refiner {
         let m = self.boundary_offset_at(0);
         self.set_boundary_offset(m);
         let (s0, n_c) = self.silhouette_cost(0);
-        let w = Weights::new(n_c, self.config.keypoint_balance, n_kp);
-        let objective = w.objective(s0, self.keypoint_cost(obs, q, pose)?);
+        let kp = self.keypoint_cost(obs, q, pose)?;
+        self.kp_noise = (f64::NAN, 1.0);
+        if from_fit && self.config.keypoint_noise_weight {
+            if let Some(sigma) = self.keypoint_noise(obs, kp, n_kp) {
+                self.kp_noise = (sigma, (KEYPOINT_NOISE_FLOOR_PX / sigma).powi(2).min(1.0));
+            }
+        }
+        let w = Weights::new(n_c, self.config.keypoint_balance * self.kp_noise.1, n_kp);
+        let objective = w.objective(s0, kp);
         Ok(Start { cam, w, objective })
+    }
+
+    /// The keypoints' noise (image pixels, per coordinate) as the residual of a start fitted
+    /// to them shows it, whose keypoint cost (½Σr²) is `kp_cost` over `n_kp` present
+    /// keypoints: the residual over its degrees of freedom, `2·n_kp` coordinates less the
+    /// parameters the keypoints fit (the observed joints, and with an unknown camera its six
+    /// less the gauges it shares with them). The keypoint term is then weighted by
+    /// `(KEYPOINT_NOISE_FLOOR_PX / σ)²` (at most 1): the configured balance is for keypoints
+    /// as precise as annotations get, and a keypoint with noise σ carries that share of the
+    /// information. Measured on the dev sets (README, "The keypoints' weight from their
+    /// noise"): 0.00 px on the clean ones, so their balance is as configured, and about
+    /// 2.5 px on the noisy ones (their generator's keypoint noise). `None` where there is
+    /// nothing to measure: no residual degree of freedom, or a start whose keypoints are off
+    /// by more than [`SEARCH_START_RMS_PX`] (a random or mid-range start, not a fit).
+    fn keypoint_noise(&self, obs: &RefineEvidence, kp_cost: f64, n_kp: usize) -> Option<f64> {
+        let observed = self.observed.iter().filter(|&&o| o).count();
+        let fitted = if obs.camera_known {
+            observed
+        } else {
+            (observed + 6).saturating_sub(self.gauges.len())
+        };
+        let coordinates = 2 * n_kp;
+        if coordinates <= fitted || (kp_cost / n_kp as f64).sqrt() > SEARCH_START_RMS_PX {
+            return None;
+        }
+        Some((2.0 * kp_cost / (coordinates - fitted) as f64).sqrt())
     }
 
     /// Local refinement only (no global searches): for tracking, where the start is the
@@ -754,7 +803,7 @@ impl Refiner {
             cam,
             w,
             objective: f0,
-        } = self.begin(obs, mask, q0, pose0)?;
+        } = self.begin(obs, mask, q0, pose0, global)?;
         meter.charge(&self.renderer, &mut stages, Stage::Prepare);
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
         let iou_initial = self.iou(0);

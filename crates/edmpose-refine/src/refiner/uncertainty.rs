@@ -27,6 +27,12 @@ pub struct NoiseModel {
     /// pixels: the mean contour residual where the fit is right (positive: the mask is drawn
     /// too thin, negative: too wide; 0 when not significant).
     pub boundary_offset_px: f64,
+    /// The keypoints' noise the start's residual showed, image pixels (its residual over its
+    /// degrees of freedom; NaN where not measured: tracking, a start that is no fit, no
+    /// mask), and the share of the configured keypoint balance the refinement weighted the
+    /// keypoints with (`(0.5 px / σ)²`, at most 1; 1 where not measured).
+    pub start_keypoint_px: f64,
+    pub keypoint_weight: f64,
 }
 
 impl Default for NoiseModel {
@@ -38,6 +44,8 @@ impl Default for NoiseModel {
             keypoint_px: f64::NAN,
             contour_pixels: 0,
             boundary_offset_px: 0.0,
+            start_keypoint_px: f64::NAN,
+            keypoint_weight: 1.0,
         }
     }
 }
@@ -415,6 +423,8 @@ impl Refiner {
             keypoint_px: KEYPOINT_NOISE_FLOOR_PX,
             contour_pixels,
             boundary_offset_px: self.boundary_px,
+            start_keypoint_px: self.kp_noise.0,
+            keypoint_weight: self.kp_noise.1,
         }
     }
 
