@@ -131,4 +131,8 @@ pub struct TrackFrame {
     pub joint_error_deg: Vec<f64>,
     /// Mask IoU after the refinement (none without a mask).
     pub iou: Option<f64>,
+    /// RMS distance of the estimate's keypoints from the observed ones, image pixels (none
+    /// when no keypoint is observed).
+    #[serde(default)]
+    pub keypoint_rms_px: Option<f64>,
 }

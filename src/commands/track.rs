@@ -85,6 +85,7 @@ pub fn track(
                     mae_deg_all: err,
                     joint_error_deg: joint_err,
                     iou: est.iou_final,
+                    keypoint_rms_px: Some(est.keypoint_rms_px).filter(|r| r.is_finite()),
                 });
                 ms.push(elapsed);
                 errs.push(err);
