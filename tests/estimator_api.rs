@@ -51,6 +51,37 @@ fn an_estimator_is_built_once_and_reused_across_frames() {
     assert_eq!(first[0], first[1]);
 }
 
+/// The same frame twice in a row gives the same answer, bit for bit. The refiner keeps a
+/// mask's distance field while the mask stays the same (scoring the starts, then refining);
+/// until 2026-12-19 it also kept the boundary offset the last refinement had estimated, so a
+/// frame estimated again scored its starts against a shifted boundary. On this noisy Kinect
+/// frame (its mask about one refinement pixel too thin all round: the offset 0.99 px) the
+/// second estimate then chose another start and ended with joint 1 0.2° off instead of 19°.
+#[test]
+fn the_same_frame_twice_gives_the_same_answer() {
+    let mut config = EstimatorConfig::new(default_robot_urdf());
+    config.iterations = 3;
+    let mut est = Estimator::new(config).unwrap();
+    let robot = est.robot().clone();
+    let frame = LoadedFrame::read(&robot, &fixture("kinect-offset/000008.json"), None).unwrap();
+    let mask = read_mask(&frame.frame.mask_path(), &frame.intrinsics).unwrap();
+    let obs = Observation {
+        pixels: &frame.pixels,
+        intrinsics: &frame.intrinsics,
+        mask: Some(&mask),
+        camera_from_base: Some(frame.true_camera_from_base(&robot).unwrap()),
+    };
+    let first = est.estimate(&obs).unwrap();
+    assert!(
+        first.noise.boundary_offset_px.abs() > 0.5,
+        "the frame's offset: {}",
+        first.noise.boundary_offset_px
+    );
+    let second = est.estimate(&obs).unwrap();
+    assert_eq!(first.joints, second.joints);
+    assert_eq!(first.objective, second.objective);
+}
+
 #[test]
 fn without_iterations_no_renderer_is_needed_and_keypoint_observability_is_reported() {
     let mut config = EstimatorConfig::new(default_robot_urdf());

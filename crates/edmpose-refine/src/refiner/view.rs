@@ -28,8 +28,13 @@ impl Refiner {
         if robot == mask.len() {
             return Err(RefineError::FullMask);
         }
-        // The same mask again (scoring starts, then refining): its distances are in place.
+        // The same mask again (scoring starts, then refining; or the same frame refined
+        // again): its distances are in place, read as a fresh mask is — without the boundary
+        // offset the last refinement left (the starts' scores must not depend on it).
         if self.last_mask.as_slice() == mask && self.last_mask_size == (intr.width, intr.height) {
+            if self.boundary_px != 0.0 {
+                self.set_boundary_offset(0.0);
+            }
             return Ok(());
         }
         self.last_mask.clear();
