@@ -732,6 +732,126 @@ impl Refiner {
         self.refine_with(obs, q0, pose0, held0, iterations, false, report)
     }
 
+    /// One Levenberg–Marquardt step from the system just linearised at (`q`, `pose`): the
+    /// steps at λ/10, λ and 10λ rendered in one batch and the best kept if it lowers
+    /// `current` under `w` (`q`, `pose`, the held joints and `current` updated, the damping
+    /// carried on). Returns the accepted trial's slot (its silhouette there); the accepted
+    /// state is also rendered fully into slot 0 when `render_accepted` (the next
+    /// linearisation needs it).
+    #[allow(clippy::too_many_arguments)]
+    fn damped_trials(
+        &mut self,
+        obs: &RefineEvidence,
+        cam: &PinholeIntrinsics,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+        damping: &mut Damping,
+        render_accepted: bool,
+    ) -> Result<Option<usize>, RefineError> {
+        let free_pose = !obs.camera_known;
+        let n = q.len();
+        let mu = damping.lambda;
+        let mus = [mu * 0.1, mu, mu * 10.0];
+        let mut trials = std::mem::take(&mut self.trials);
+        trials.reset(n);
+        self.trial_held.clear();
+        for m in mus {
+            let slot = usize::from(free_pose);
+            if !damped_step(
+                &mut self.factor[slot],
+                &self.sys_h[slot],
+                &self.sys_g[slot],
+                m,
+                1e-6,
+                &mut self.step[slot],
+            ) {
+                self.step[slot].fill(0.0);
+            }
+            let t = trials.push(q, *pose);
+            let p = apply_step_into(
+                &self.model,
+                q,
+                pose,
+                &self.all_joints,
+                free_pose,
+                &self.step[slot],
+                t,
+            );
+            *trials.pose_mut(trials.len() - 1) = p;
+            // The held joints' part of the step (after the pose's), inside their range.
+            let first_held = n + if free_pose { 6 } else { 0 };
+            let nh = self.held.len();
+            let base = self.trial_held.len();
+            self.trial_held.extend_from_slice(&self.held);
+            if self.step[slot].len() == first_held + self.held_free.len() {
+                for (a, &k) in self.held_free.iter().enumerate() {
+                    let l = self.model.held_joints()[k].limits;
+                    self.trial_held[base + k] =
+                        l.clamp(self.held[k] + self.step[slot][first_held + a]);
+                }
+            }
+            debug_assert_eq!(self.trial_held.len(), base + nh);
+        }
+        let nh = self.held.len();
+        let mut hyps = Batch::default();
+        for t in 0..3 {
+            hyps.push(
+                Hypothesis::new(trials.joints(t), trials.pose(t))
+                    .with_held(&self.trial_held[t * nh..(t + 1) * nh]),
+            );
+        }
+        self.renderer.render_checked(
+            &self.model,
+            cam,
+            hyps.as_slice(),
+            &mut self.outputs[1..4],
+            Readback::Coverage,
+        )?;
+        let mut best: Option<(f64, usize)> = None;
+        for t in 0..3 {
+            let (s, _) = self.silhouette_cost(1 + t);
+            let f = w.objective(
+                s,
+                self.keypoint_cost(obs, trials.joints(t), &trials.pose(t))?,
+            );
+            if f < *current && best.is_none_or(|(b, _)| f < b) {
+                best = Some((f, t));
+            }
+        }
+        let accepted = match best {
+            Some((f, t)) => {
+                q.copy_from_slice(trials.joints(t));
+                *pose = trials.pose(t);
+                self.held
+                    .copy_from_slice(&self.trial_held[t * nh..(t + 1) * nh]);
+                self.data.held.copy_from_slice(&self.held);
+                *current = f;
+                if render_accepted {
+                    // The next linearisation needs the surface points: render the step
+                    // fully.
+                    let accepted = [Hypothesis::new(q, *pose).with_held(&self.held)];
+                    self.renderer.render_checked(
+                        &self.model,
+                        cam,
+                        &accepted,
+                        &mut self.outputs[..1],
+                        Readback::All,
+                    )?;
+                }
+                damping.set(mus[t]);
+                Some(1 + t)
+            }
+            None => {
+                damping.rejected();
+                None
+            }
+        };
+        self.trials = trials;
+        Ok(accepted)
+    }
+
     /// The held joints at their start: the known values, the others at `held0` (empty: their
     /// defaults).
     fn reset_held_to(&mut self, held0: &[f64]) -> Result<(), RefineError> {
@@ -826,7 +946,6 @@ impl Refiner {
         let mut damping = Damping::new(1e-2, 1.0, 100.0, 1e-6, 1e6);
         // Where the final state's silhouette is: slot 0, or the last accepted trial's slot.
         let mut final_slot = 0;
-        let free_pose = !obs.camera_known;
         let n = q.len();
         // The global searches over what keypoints cannot tell (gauge, singular splits, aliases,
         // unobserved joints) run first, before an alignment biases the comparison towards the
@@ -890,102 +1009,20 @@ impl Refiner {
                 self.uncertainty_at_slot0(obs, &cam, q, &pose, w, confidence)?;
             }
             // Three damped steps, rendered in one batch.
-            let mu = damping.lambda;
-            let mus = [mu * 0.1, mu, mu * 10.0];
-            let mut trials = std::mem::take(&mut self.trials);
-            trials.reset(n);
-            self.trial_held.clear();
-            for m in mus {
-                let slot = usize::from(free_pose);
-                if !damped_step(
-                    &mut self.factor[slot],
-                    &self.sys_h[slot],
-                    &self.sys_g[slot],
-                    m,
-                    1e-6,
-                    &mut self.step[slot],
-                ) {
-                    self.step[slot].fill(0.0);
-                }
-                let t = trials.push(q, pose);
-                let p = apply_step_into(
-                    &self.model,
-                    q,
-                    &pose,
-                    &self.all_joints,
-                    free_pose,
-                    &self.step[slot],
-                    t,
-                );
-                *trials.pose_mut(trials.len() - 1) = p;
-                // The held joints' part of the step (after the pose's), inside their range.
-                let first_held = n + if free_pose { 6 } else { 0 };
-                let nh = self.held.len();
-                let base = self.trial_held.len();
-                self.trial_held.extend_from_slice(&self.held);
-                if self.step[slot].len() == first_held + self.held_free.len() {
-                    for (a, &k) in self.held_free.iter().enumerate() {
-                        let l = self.model.held_joints()[k].limits;
-                        self.trial_held[base + k] =
-                            l.clamp(self.held[k] + self.step[slot][first_held + a]);
-                    }
-                }
-                debug_assert_eq!(self.trial_held.len(), base + nh);
-            }
-            let nh = self.held.len();
-            let mut hyps = Batch::default();
-            for t in 0..3 {
-                hyps.push(
-                    Hypothesis::new(trials.joints(t), trials.pose(t))
-                        .with_held(&self.trial_held[t * nh..(t + 1) * nh]),
-                );
-            }
-            self.renderer.render_checked(
-                &self.model,
+            let accepted = self.damped_trials(
+                obs,
                 &cam,
-                hyps.as_slice(),
-                &mut self.outputs[1..4],
-                Readback::Coverage,
+                q,
+                &mut pose,
+                w,
+                &mut current,
+                &mut damping,
+                it + 1 < iterations,
             )?;
-            let mut best: Option<(f64, usize)> = None;
-            for t in 0..3 {
-                let (s, _) = self.silhouette_cost(1 + t);
-                let f = w.objective(
-                    s,
-                    self.keypoint_cost(obs, trials.joints(t), &trials.pose(t))?,
-                );
-                if f < current && best.is_none_or(|(b, _)| f < b) {
-                    best = Some((f, t));
-                }
+            if let (Some(slot), true) = (accepted, it + 1 == iterations) {
+                // The last step: its silhouette is all the IoU needs.
+                final_slot = slot;
             }
-            match best {
-                Some((f, t)) => {
-                    q.copy_from_slice(trials.joints(t));
-                    pose = trials.pose(t);
-                    self.held
-                        .copy_from_slice(&self.trial_held[t * nh..(t + 1) * nh]);
-                    self.data.held.copy_from_slice(&self.held);
-                    current = f;
-                    if it + 1 < iterations {
-                        // The next linearisation needs the surface points: render the step
-                        // fully.
-                        let accepted = [Hypothesis::new(q, pose).with_held(&self.held)];
-                        self.renderer.render_checked(
-                            &self.model,
-                            &cam,
-                            &accepted,
-                            &mut self.outputs[..1],
-                            Readback::All,
-                        )?;
-                    } else {
-                        // The last step: its silhouette (slot 1 + t) is all the IoU needs.
-                        final_slot = 1 + t;
-                    }
-                    damping.set(mus[t]);
-                }
-                None => damping.rejected(),
-            }
-            self.trials = trials;
             objective.push(current);
             meter.charge(&self.renderer, &mut stages, Stage::Steps);
         }
