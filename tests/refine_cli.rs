@@ -394,21 +394,23 @@ fn the_gripper_opening_is_estimated_or_given() {
 
 /// What an estimate costs in renders is reported, and an estimate with the default 3
 /// iterations stays within its render budget at the refinement's 320×240. Calibrated camera:
-/// at most 100 hypotheses rendered, at most 12 of them whole-robot renders (the rest layered:
-/// only the links that move over a layer of the still ones) and at most 50 images' worth of
-/// pixels (measured 2026-12-19 on the fixtures, the confidence's competitors included: 97–100
-/// hypotheses, 8–10 full, 32–46 images; the tip search's two basins and polished twins
-/// added 9–12 hypotheses and 4–6 images to the 2026-12-15 numbers). Unknown camera: 240
-/// hypotheses, 30 full, 70 images (measured 150–222, 20–23, 57–64: the starts are compared
-/// at 16 turns of the gauge each, 75 layered renders of the base where a frame has
-/// alternatives). The budgets are the README's and come down as renders are saved.
+/// at most 110 hypotheses rendered, at most 15 of them whole-robot renders (the rest layered:
+/// only the links that move over a layer of the still ones) and at most 55 images' worth of
+/// pixels (measured 2026-12-19 on the fixtures, the confidence's competitors included:
+/// 105–107 hypotheses, 10–13 full, 35–50 images; the tip search's two basins and polished
+/// twins added 9–12 hypotheses and 4–6 images to the 2026-12-15 numbers, the twin challenge
+/// 7–9 hypotheses, 1–3 of them full). Unknown camera: 240 hypotheses, 35 full, 80 images
+/// (measured 159–231, 29–32, 66–73: the starts are compared at 16 turns of the gauge each,
+/// 75 layered renders of the base where a frame has alternatives; the twin challenge's 8–9
+/// renders are full, the camera moving with the hand). The budgets are the README's and come
+/// down as renders are saved.
 #[test]
 fn estimates_stay_within_their_render_budget() {
     for name in ["000000", "000007", "000042"] {
         let frame = fixture(&format!("realsense/{name}.json"));
         for (extra, budget) in [
-            (&["--camera-pose", "truth"][..], [100, 12, 50]),
-            (&[][..], [240, 30, 70]),
+            (&["--camera-pose", "truth"][..], [110, 15, 55]),
+            (&[][..], [240, 35, 80]),
         ] {
             let mut args = vec![
                 "estimate",
@@ -623,12 +625,11 @@ fn the_default_path_holds_its_measured_accuracy() {
 
 /// The tip joint's twins decided at native resolution, both ways.
 ///
-/// A frame that needs the decision: on the noisy Azure dev frame 14
-/// (`tests/fixtures/azure-twin/`, a ragged mask from a random camera) the refinement at
-/// 320×240 ends with the hand a half turn off (joint 7 175.2° off with a calibrated camera,
-/// 172.4° with an unknown one, with `--native-twins off`; its confidence lists joint 7's twin
-/// as an ambiguity) and the decision in a native-resolution window turns it back (4.8° and
-/// 7.6°; measured 2026-12-19).
+/// A frame that needs the decision: on the noisy Kinect dev frame 74
+/// (`tests/fixtures/kinect-twin/`, a ragged mask) the refinement ends with the hand a half
+/// turn off (joint 7 175.1° off with a calibrated camera, 175.4° with an unknown one, with
+/// `--native-twins off`: the full objective's twin challenge keeps it too), and the decision
+/// in a native-resolution window turns it back (4.9° and 4.6°; measured 2026-12-19).
 ///
 /// A frame that must be left alone: until 2026-12-19 the refinement ended on realsense frame
 /// 74 (`tests/fixtures/realsense-twin/`) with the hand a half turn off and the decision
@@ -639,25 +640,12 @@ fn the_default_path_holds_its_measured_accuracy() {
 /// Either way it touches no other joint.
 #[test]
 fn the_hand_twin_is_decided_at_native_resolution() {
-    let run = |frame: &Path, twins: &str, calibrated: bool| {
-        let mut args = vec![
-            "estimate",
-            "--frame",
-            frame.to_str().unwrap(),
-            "--renderer",
-            "cpu",
-            "--native-twins",
-            twins,
-            "--json",
-        ];
-        if calibrated {
-            args.extend_from_slice(&["--camera-pose", "truth"]);
-        }
-        joint_errors(&ok_json(&args), frame)
-    };
-    let twin = fixture("azure-twin/000014.json");
+    let twin = fixture("kinect-twin/000074.json");
     for calibrated in [true, false] {
-        let (on, off) = (run(&twin, "on", calibrated), run(&twin, "off", calibrated));
+        let (on, off) = (
+            twin_run(&twin, "on", calibrated),
+            twin_run(&twin, "off", calibrated),
+        );
         assert!(
             off[6] > 150.0,
             "calibrated {calibrated}, without the decision: {off:?}"
@@ -666,10 +654,46 @@ fn the_hand_twin_is_decided_at_native_resolution() {
         assert_eq!(on[..6], off[..6], "calibrated {calibrated}");
     }
     let right = fixture("realsense-twin/000074.json");
-    let (on, off) = (run(&right, "on", true), run(&right, "off", true));
+    let (on, off) = (twin_run(&right, "on", true), twin_run(&right, "off", true));
     assert!(off[6] < 5.0, "without the decision: {off:?}");
     assert!(on[6] < 5.0, "with it: {on:?}");
     assert_eq!(on[..6], off[..6]);
+}
+
+/// The per-joint errors of `estimate` on `frame` with `--native-twins twins`, calibrated
+/// (the truth's camera) or not.
+fn twin_run(frame: &Path, twins: &str, calibrated: bool) -> Vec<f64> {
+    let mut args = vec![
+        "estimate",
+        "--frame",
+        frame.to_str().unwrap(),
+        "--renderer",
+        "cpu",
+        "--native-twins",
+        twins,
+        "--json",
+    ];
+    if calibrated {
+        args.extend_from_slice(&["--camera-pose", "truth"]);
+    }
+    joint_errors(&ok_json(&args), frame)
+}
+
+/// The tip's half-turn twin challenged by the full objective. On the noisy Azure dev frame 14
+/// (`tests/fixtures/azure-twin/`, a ragged mask from a random camera) the tip search keeps the
+/// hand a half turn off; before the challenge (`7e39bcf`), without the native-resolution
+/// decision, joint 7 ended 171.6° off with a calibrated camera and 179.0° with an unknown
+/// one. The twin,
+/// stepped by the refinement's own iterations, has the lower objective, and the challenge
+/// takes it: 4.4° and 2.8° (measured 2026-12-19), with the native decision off so that the
+/// challenge alone decides.
+#[test]
+fn the_tip_twin_is_challenged_by_the_full_objective() {
+    let frame = fixture("azure-twin/000014.json");
+    for calibrated in [true, false] {
+        let e = twin_run(&frame, "off", calibrated);
+        assert!(e[6] < 10.0, "calibrated {calibrated}: {e:?}");
+    }
 }
 
 /// The tip search finds a narrow basin between its coarse samples. On the UR5's frame 11

@@ -116,6 +116,12 @@ pub(super) const ZOOM_GN_ITERATIONS: usize = 2;
 /// Gauss–Newton iterations on each of the hand's twins before the tip search compares them.
 pub(super) const TWIN_GN_ITERATIONS: usize = 1;
 
+/// Levenberg–Marquardt steps the tip joint's half-turn twin takes from the final estimate
+/// before the full objective compares the two ([`Refiner::twin_challenge`]): the estimate
+/// has had the refinement's iterations, the twin, turned raw, has a hand a few pixels off
+/// and a finger opening fitted to the other side; two steps bring it to its own minimum.
+pub(super) const TWIN_CHALLENGE_STEPS: usize = 2;
+
 /// Spacing of the tip search's fine candidates around the coarse winner and its half turn.
 pub(super) const FINE_STEP_RAD: f64 = 0.14;
 
@@ -233,6 +239,9 @@ pub enum Stage {
     Tip,
     /// The Levenberg–Marquardt steps: linearisations and their trial renders.
     Steps,
+    /// The tip joint's half-turn twin polished by the refinement's own steps and compared
+    /// with the estimate by the full objective.
+    TwinChallenge,
     /// The twins decided at the image's own resolution.
     NativeTwins,
     /// The final render, the σ's and the competitors.
@@ -241,7 +250,7 @@ pub enum Stage {
 
 impl Stage {
     /// Every stage, in order.
-    pub const ALL: [Stage; 10] = [
+    pub const ALL: [Stage; 11] = [
         Stage::Starts,
         Stage::Prepare,
         Stage::Gauge,
@@ -250,6 +259,7 @@ impl Stage {
         Stage::Held,
         Stage::Tip,
         Stage::Steps,
+        Stage::TwinChallenge,
         Stage::NativeTwins,
         Stage::Confidence,
     ];
@@ -265,6 +275,7 @@ impl Stage {
             Stage::Held => "held",
             Stage::Tip => "tip",
             Stage::Steps => "steps",
+            Stage::TwinChallenge => "twin_challenge",
             Stage::NativeTwins => "native_twins",
             Stage::Confidence => "confidence",
         }

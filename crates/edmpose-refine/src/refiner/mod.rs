@@ -78,6 +78,9 @@ pub struct Refiner {
     /// is drawn too thin; negative: too wide).
     boundary_px: f64,
     zoom_contour: Vec<usize>,
+    /// The twin challenge's saved estimate (joints, held joints).
+    challenge_q: Vec<f64>,
+    challenge_held: Vec<f64>,
     /// The keypoints' noise the start's residual shows (image pixels; NaN: not measured) and
     /// the share of the configured keypoint balance the refinement runs with.
     kp_noise: (f64, f64),
@@ -410,6 +413,8 @@ impl Refiner {
             boundary_px: 0.0,
             zoom_contour: Vec::new(),
             kp_noise: (f64::NAN, 1.0),
+            challenge_q: Vec::with_capacity(dof),
+            challenge_held: Vec::with_capacity(model.held_joints().len()),
             kp_ws: Default::default(),
             kp_fit_ws: Default::default(),
             kp_fixed: FitOptions {
@@ -1027,13 +1032,21 @@ impl Refiner {
             meter.charge(&self.renderer, &mut stages, Stage::Steps);
         }
         if global {
-            // The unobserved joints' twins decided at the image's own resolution; then the
-            // chosen state rendered fully for the final IoU, the confidence and the
+            // The tip joint's half-turn twin against the estimate, by the full objective
+            // after its own steps; then the twins decided at the image's own resolution;
+            // then the chosen state rendered fully for the final IoU, the confidence and the
             // competitors.
+            if iterations > 0 && self.twin_challenge(obs, &cam, q, &mut pose, w, &mut current)? {
+                if let Some(last) = objective.last_mut() {
+                    *last = current;
+                }
+            }
+            meter.charge(&self.renderer, &mut stages, Stage::TwinChallenge);
             if iterations > 0 && self.config.native_twins {
                 self.native_twin_choice(obs, mask, q, &pose, false)?;
                 meter.charge(&self.renderer, &mut stages, Stage::NativeTwins);
             }
+
             let chosen = [Hypothesis::new(q, pose).with_held(&self.held)];
             self.renderer.render_checked(
                 &self.model,

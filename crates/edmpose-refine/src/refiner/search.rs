@@ -357,7 +357,7 @@ impl Refiner {
     /// `iterations` steps, each the best of three dampings if it lowers the one-sided contour
     /// cost.
     #[allow(clippy::too_many_arguments)]
-    fn tip_polish(
+    pub(super) fn tip_polish(
         &mut self,
         zoom: &PinholeIntrinsics,
         pose: &Isometry3<f64>,
@@ -451,6 +451,91 @@ impl Refiner {
         self.tip_h = h;
         self.tip_g = g;
         result
+    }
+
+    /// The tip joint's half-turn twin challenged by the full objective (when the keypoints
+    /// do not observe the tip joint): the twin of (`q`, `pose`) takes
+    /// [`TWIN_CHALLENGE_STEPS`] of the refinement's own Levenberg–Marquardt steps (every
+    /// parameter free: the finger opening and the neighbouring joints settle to the turned
+    /// hand) and replaces the estimate if its objective under `w` is then below `current`
+    /// (updated). Why: on the noisy dev sets with a calibrated camera, the refinement from
+    /// the truth ended at a lower objective than the estimate on 37 of the 39 frames whose
+    /// joint 7 was more than 30° off, most of them a half turn: the tip view's comparison and
+    /// the native-resolution count had kept the twin the full objective does not prefer
+    /// (README, "The tip's twin challenged by the full objective"; setting the twin first by
+    /// the tip view or by the full objective over ±16° was tried and lost more than it won).
+    /// Returns whether the twin won (slot 0 then shows it; otherwise neither state).
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn twin_challenge(
+        &mut self,
+        obs: &RefineEvidence,
+        cam: &PinholeIntrinsics,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+    ) -> Result<bool, RefineError> {
+        let n = q.len();
+        let tip = n - 1;
+        if !self.unobserved.contains(&tip) {
+            return Ok(false);
+        }
+        let limits = self.model.joints()[tip].limits;
+        let turned = wrap_into_limits(q[tip] + std::f64::consts::PI, &limits);
+        if !limits.contains(turned) {
+            return Ok(false);
+        }
+        self.challenge_q.clear();
+        self.challenge_q.extend_from_slice(q);
+        self.challenge_held.clear();
+        self.challenge_held.extend_from_slice(&self.held);
+        let pose0 = *pose;
+        q[tip] = turned;
+        let result = self.twin_settle(obs, cam, q, pose, w);
+        match result {
+            Ok(f) if f < *current => {
+                *current = f;
+                Ok(true)
+            }
+            other => {
+                q.copy_from_slice(&self.challenge_q);
+                self.held.copy_from_slice(&self.challenge_held);
+                self.data.held.copy_from_slice(&self.held);
+                *pose = pose0;
+                other.map(|_| false)
+            }
+        }
+    }
+
+    /// [`Self::twin_challenge`]'s twin (in `q`, `pose`) rendered and stepped: its objective
+    /// under `w`.
+    fn twin_settle(
+        &mut self,
+        obs: &RefineEvidence,
+        cam: &PinholeIntrinsics,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        w: Weights,
+    ) -> Result<f64, RefineError> {
+        let hyp = [Hypothesis::new(q, *pose).with_held(&self.held)];
+        self.renderer.render_checked(
+            &self.model,
+            cam,
+            &hyp,
+            &mut self.outputs[..1],
+            Readback::All,
+        )?;
+        let (s, _) = self.silhouette_cost(0);
+        let mut f = w.objective(s, self.keypoint_cost(obs, q, pose)?);
+        let mut damping = Damping::new(1e-2, 1.0, 100.0, 1e-6, 1e6);
+        for _ in 0..TWIN_CHALLENGE_STEPS {
+            match self.config.solver {
+                Solver::GaussNewton => self.gn_system(obs, cam, q, pose, w)?,
+                Solver::FiniteDifference => self.fd_system(obs, cam, q, pose, w, f)?,
+            }
+            self.damped_trials(obs, cam, q, pose, w, &mut f, &mut damping, true)?;
+        }
+        Ok(f)
     }
 
     /// The gauge, finer: only the base link's shape (which the gauge turn rotates in the
