@@ -399,18 +399,19 @@ fn the_gripper_opening_is_estimated_or_given() {
 /// pixels (measured 2026-12-19 on the fixtures, the confidence's competitors included:
 /// 105–107 hypotheses, 10–13 full, 35–50 images; the tip search's two basins and polished
 /// twins added 9–12 hypotheses and 4–6 images to the 2026-12-15 numbers, the twin challenge
-/// 7–9 hypotheses, 1–3 of them full). Unknown camera: 240 hypotheses, 35 full, 80 images
-/// (measured 159–231, 29–32, 66–73: the starts are compared at 16 turns of the gauge each,
-/// 75 layered renders of the base where a frame has alternatives; the twin challenge's 8–9
-/// renders are full, the camera moving with the hand). The budgets are the README's and come
-/// down as renders are saved.
+/// 7–9 hypotheses, 1–3 of them full). Unknown camera: 270 hypotheses, 45 full, 90 images
+/// (measured 181–254, 38–40, 75–81: the starts are compared at 16 turns of the gauge each,
+/// 75 layered renders of the base where a frame has alternatives; the challenges add 31–32,
+/// 17–18 of them full: the camera moves with the challenger, and the gauge's turns are 14
+/// layered renders of the base). The budgets are the README's and come down as renders are
+/// saved.
 #[test]
 fn estimates_stay_within_their_render_budget() {
     for name in ["000000", "000007", "000042"] {
         let frame = fixture(&format!("realsense/{name}.json"));
         for (extra, budget) in [
             (&["--camera-pose", "truth"][..], [110, 15, 55]),
-            (&[][..], [240, 35, 80]),
+            (&[][..], [270, 45, 90]),
         ] {
             let mut args = vec![
                 "estimate",

@@ -116,10 +116,11 @@ pub(super) const ZOOM_GN_ITERATIONS: usize = 2;
 /// Gauss–Newton iterations on each of the hand's twins before the tip search compares them.
 pub(super) const TWIN_GN_ITERATIONS: usize = 1;
 
-/// Levenberg–Marquardt steps the tip joint's half-turn twin takes from the final estimate
-/// before the full objective compares the two ([`Refiner::twin_challenge`]): the estimate
-/// has had the refinement's iterations, the twin, turned raw, has a hand a few pixels off
-/// and a finger opening fitted to the other side; two steps bring it to its own minimum.
+/// Levenberg–Marquardt steps a challenger of the final estimate (the tip joint's half-turn
+/// twin, the gauge's best other turn) takes before the full objective compares the two
+/// ([`Refiner::twin_challenge`]): the estimate has had the refinement's iterations, the
+/// challenger, turned raw, has its neighbouring joints, camera and finger opening fitted to
+/// the other state. Four steps were tried: mixed, for twice the cost (README).
 pub(super) const TWIN_CHALLENGE_STEPS: usize = 2;
 
 /// Spacing of the tip search's fine candidates around the coarse winner and its half turn.
@@ -239,9 +240,10 @@ pub enum Stage {
     Tip,
     /// The Levenberg–Marquardt steps: linearisations and their trial renders.
     Steps,
-    /// The tip joint's half-turn twin polished by the refinement's own steps and compared
-    /// with the estimate by the full objective.
-    TwinChallenge,
+    /// The challenges of the estimate after its iterations: the tip joint's half-turn twin
+    /// and (unknown camera) the gauge's best other turn, each stepped by the refinement's own
+    /// Levenberg–Marquardt steps and compared with the estimate by the full objective.
+    Challenges,
     /// The twins decided at the image's own resolution.
     NativeTwins,
     /// The final render, the σ's and the competitors.
@@ -259,7 +261,7 @@ impl Stage {
         Stage::Held,
         Stage::Tip,
         Stage::Steps,
-        Stage::TwinChallenge,
+        Stage::Challenges,
         Stage::NativeTwins,
         Stage::Confidence,
     ];
@@ -275,7 +277,7 @@ impl Stage {
             Stage::Held => "held",
             Stage::Tip => "tip",
             Stage::Steps => "steps",
-            Stage::TwinChallenge => "twin_challenge",
+            Stage::Challenges => "challenges",
             Stage::NativeTwins => "native_twins",
             Stage::Confidence => "confidence",
         }

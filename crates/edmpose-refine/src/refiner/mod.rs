@@ -1032,8 +1032,9 @@ impl Refiner {
             meter.charge(&self.renderer, &mut stages, Stage::Steps);
         }
         if global {
-            // The tip joint's half-turn twin against the estimate, by the full objective
-            // after its own steps; then the twins decided at the image's own resolution;
+            // The tip joint's half-turn twin, then the gauge's best other turn, against the
+            // estimate, by the full objective after their own steps; then the twins decided
+            // at the image's own resolution;
             // then the chosen state rendered fully for the final IoU, the confidence and the
             // competitors.
             if iterations > 0 && self.twin_challenge(obs, &cam, q, &mut pose, w, &mut current)? {
@@ -1041,7 +1042,12 @@ impl Refiner {
                     *last = current;
                 }
             }
-            meter.charge(&self.renderer, &mut stages, Stage::TwinChallenge);
+            if iterations > 0 && self.gauge_challenge(obs, &cam, q, &mut pose, w, &mut current)? {
+                if let Some(last) = objective.last_mut() {
+                    *last = current;
+                }
+            }
+            meter.charge(&self.renderer, &mut stages, Stage::Challenges);
             if iterations > 0 && self.config.native_twins {
                 self.native_twin_choice(obs, mask, q, &pose, false)?;
                 meter.charge(&self.renderer, &mut stages, Stage::NativeTwins);

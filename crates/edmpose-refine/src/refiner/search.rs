@@ -491,6 +491,78 @@ impl Refiner {
         self.challenge_held.extend_from_slice(&self.held);
         let pose0 = *pose;
         q[tip] = turned;
+        self.challenge_by_steps(obs, cam, q, pose, pose0, w, current)
+    }
+
+    /// The unknown camera's gauge challenged by the full objective: the estimate's turns of
+    /// the gauge joint by sixteenths of a turn (the camera turned back, so every keypoint
+    /// stays put) scored as they are, and the best of them stepped and compared as
+    /// [`Self::twin_challenge`] steps the twin. Why: on the noisy Kinect set with an unknown
+    /// camera, the refinement from the truth ended at a lower objective than the estimate on
+    /// 15 of the 16 frames checked whose joint 1 was more than 20° off (README, "The gauge
+    /// challenged by the full objective").
+    pub(super) fn gauge_challenge(
+        &mut self,
+        obs: &RefineEvidence,
+        cam: &PinholeIntrinsics,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+    ) -> Result<bool, RefineError> {
+        let Some(&g) = self.gauges.first().filter(|_| !obs.camera_known) else {
+            return Ok(false);
+        };
+        let n = q.len();
+        let limits = self.model.joints()[g].limits;
+        forward_kinematics(&self.model, &mut self.data, q)?;
+        let mut cands = std::mem::take(&mut self.cands);
+        cands.reset(n);
+        for v in 1..STARTS_GAUGE_TURNS {
+            let delta = v as f64 * std::f64::consts::TAU / STARTS_GAUGE_TURNS as f64;
+            let turned = wrap_into_limits(q[g] + delta, &limits);
+            if !limits.contains(turned) {
+                continue;
+            }
+            let counter = self.gauge_counter_turn(g, turned - q[g]);
+            let t = cands.push(q, *pose * counter);
+            t[g] = turned;
+        }
+        let mut values = std::mem::take(&mut self.values);
+        let scored = self.objectives_of(obs, cam, &cands, w, &mut values);
+        let best = (0..values.len()).min_by(|&a, &b| values[a].total_cmp(&values[b]));
+        self.challenge_q.clear();
+        self.challenge_q.extend_from_slice(q);
+        self.challenge_held.clear();
+        self.challenge_held.extend_from_slice(&self.held);
+        let pose0 = *pose;
+        if let (Ok(()), Some(b)) = (&scored, best) {
+            q.copy_from_slice(cands.joints(b));
+            *pose = cands.pose(b);
+        }
+        self.values = values;
+        self.cands = cands;
+        scored?;
+        if best.is_none() {
+            return Ok(false);
+        }
+        self.challenge_by_steps(obs, cam, q, pose, pose0, w, current)
+    }
+
+    /// The challenger in `q`, `pose` (the estimate saved in `challenge_q`, `challenge_held`
+    /// and `pose0`) stepped by [`Self::twin_settle`]: it stays if its objective is then below
+    /// `current` (updated), else the estimate is restored.
+    #[allow(clippy::too_many_arguments)]
+    fn challenge_by_steps(
+        &mut self,
+        obs: &RefineEvidence,
+        cam: &PinholeIntrinsics,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        pose0: Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+    ) -> Result<bool, RefineError> {
         let result = self.twin_settle(obs, cam, q, pose, w);
         match result {
             Ok(f) if f < *current => {
