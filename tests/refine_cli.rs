@@ -800,3 +800,27 @@ fn noisy_keypoints_are_weighted_by_their_noise() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The unknown camera's gauge challenged by the full objective. On the noisy Kinect dev frame
+/// 37 (`tests/fixtures/kinect-gauge/`) the refinement with an unknown camera ends with joint
+/// 1, the gauge, 23.7° off and the other joints right (measured 2026-12-19 before the
+/// challenge, `bd9e2b2`); the best other turn of the gauge, stepped by the refinement's own
+/// iterations, explains the frame clearly better (by more than the frame's noise), and the
+/// challenge takes it: joint 1 1.2° off, the other joints as they were.
+#[test]
+fn the_gauge_is_challenged_by_the_full_objective() {
+    let frame = fixture("kinect-gauge/000037.json");
+    let e = joint_errors(
+        &ok_json(&[
+            "estimate",
+            "--frame",
+            frame.to_str().unwrap(),
+            "--renderer",
+            "cpu",
+            "--json",
+        ]),
+        &frame,
+    );
+    assert!(e[0] < 5.0, "joint 1: {e:?}");
+    assert!(e[1..6].iter().all(|&x| x < 4.0), "joints 2–6: {e:?}");
+}

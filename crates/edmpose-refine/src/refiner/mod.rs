@@ -78,7 +78,9 @@ pub struct Refiner {
     /// is drawn too thin; negative: too wide).
     boundary_px: f64,
     zoom_contour: Vec<usize>,
-    /// The twin challenge's saved estimate (joints, held joints).
+    /// The challenges' saved estimate (joints, held joints) and the objective's unit of the
+    /// frame's noise they must win by.
+    challenge_unit: f64,
     challenge_q: Vec<f64>,
     challenge_held: Vec<f64>,
     /// The keypoints' noise the start's residual shows (image pixels; NaN: not measured) and
@@ -413,6 +415,7 @@ impl Refiner {
             boundary_px: 0.0,
             zoom_contour: Vec::new(),
             kp_noise: (f64::NAN, 1.0),
+            challenge_unit: 0.0,
             challenge_q: Vec::with_capacity(dof),
             challenge_held: Vec::with_capacity(model.held_joints().len()),
             kp_ws: Default::default(),
@@ -1037,6 +1040,22 @@ impl Refiner {
             // at the image's own resolution;
             // then the chosen state rendered fully for the final IoU, the confidence and the
             // competitors.
+            if iterations > 0 {
+                // The objective's unit of the frame's noise, at the estimate: the silhouette
+                // term is about `n_ref / contour · σ_s² κ` times its negative log-likelihood.
+                let hyp = [Hypothesis::new(q, pose).with_held(&self.held)];
+                self.renderer.render_checked(
+                    &self.model,
+                    &cam,
+                    &hyp,
+                    &mut self.outputs[..1],
+                    Readback::All,
+                )?;
+                let noise = self.contour_noise_at_slot0();
+                self.challenge_unit = w.n_ref / noise.contour_pixels.max(1) as f64
+                    * noise.silhouette_px.powi(2)
+                    * noise.inflation;
+            }
             if iterations > 0 && self.twin_challenge(obs, &cam, q, &mut pose, w, &mut current)? {
                 if let Some(last) = objective.last_mut() {
                     *last = current;

@@ -491,7 +491,7 @@ impl Refiner {
         self.challenge_held.extend_from_slice(&self.held);
         let pose0 = *pose;
         q[tip] = turned;
-        self.challenge_by_steps(obs, cam, q, pose, pose0, w, current)
+        self.challenge_by_steps(obs, cam, q, pose, pose0, w, current, 0.0)
     }
 
     /// The unknown camera's gauge challenged by the full objective: the estimate's turns of
@@ -546,7 +546,8 @@ impl Refiner {
         if best.is_none() {
             return Ok(false);
         }
-        self.challenge_by_steps(obs, cam, q, pose, pose0, w, current)
+        let margin = 0.5 * AMBIGUOUS_SIGMAS.powi(2) * self.challenge_unit;
+        self.challenge_by_steps(obs, cam, q, pose, pose0, w, current, margin)
     }
 
     /// The challenger in `q`, `pose` (the estimate saved in `challenge_q`, `challenge_held`
@@ -562,10 +563,11 @@ impl Refiner {
         pose0: Isometry3<f64>,
         w: Weights,
         current: &mut f64,
+        margin: f64,
     ) -> Result<bool, RefineError> {
         let result = self.twin_settle(obs, cam, q, pose, w);
         match result {
-            Ok(f) if f < *current => {
+            Ok(f) if f < *current - margin => {
                 *current = f;
                 Ok(true)
             }

@@ -392,7 +392,7 @@ impl Refiner {
 
     /// The contour's part of the frame's noise at the state rendered in slot 0 (see
     /// [`NoiseModel`]; the keypoints' scale at its floor, for the caller to set).
-    fn contour_noise_at_slot0(&mut self) -> NoiseModel {
+    pub(super) fn contour_noise_at_slot0(&mut self) -> NoiseModel {
         let (w, h) = self.contour_residuals(0, false);
         let clip = self.config.clip_px;
         for r in self.res_abs.iter_mut() {
