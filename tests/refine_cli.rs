@@ -2,7 +2,7 @@
 //! solvers, the three starts, `--background` masks, `--overlay`, and eval's plot and JSON.
 
 mod common;
-use common::{edmpose, fixture, ok_json};
+use common::{edmpose, fixture, ok_json, run_ok};
 
 use std::path::{Path, PathBuf};
 
@@ -745,7 +745,7 @@ fn noisy_keypoints_are_weighted_by_their_noise() {
     let dir = temp("keypoint-noise");
     let eval = |noise: &str, set: &str| {
         let json = dir.join(format!("{set}-{noise}.json"));
-        let out = edmpose(&[
+        run_ok(&[
             "eval",
             "--dataset",
             fixture(set).to_str().unwrap(),
@@ -760,11 +760,6 @@ fn noisy_keypoints_are_weighted_by_their_noise() {
             "--json",
             json.to_str().unwrap(),
         ]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
         let doc: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
         doc["datasets"][0]["per_frame"][0]["frames"]

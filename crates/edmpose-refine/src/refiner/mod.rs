@@ -78,9 +78,7 @@ pub struct Refiner {
     /// is drawn too thin; negative: too wide).
     boundary_px: f64,
     zoom_contour: Vec<usize>,
-    /// The challenges' saved estimate (joints, held joints) and the objective's unit of the
-    /// frame's noise they must win by.
-    challenge_unit: f64,
+    /// The challenges' saved estimate (joints, held joints).
     challenge_q: Vec<f64>,
     challenge_held: Vec<f64>,
     /// The keypoints' noise the start's residual shows (image pixels; NaN: not measured) and
@@ -415,7 +413,6 @@ impl Refiner {
             boundary_px: 0.0,
             zoom_contour: Vec::new(),
             kp_noise: (f64::NAN, 1.0),
-            challenge_unit: 0.0,
             challenge_q: Vec::with_capacity(dof),
             challenge_held: Vec::with_capacity(model.held_joints().len()),
             kp_ws: Default::default(),
@@ -550,18 +547,8 @@ impl Refiner {
                     continue;
                 };
                 forward_kinematics(&self.model, &mut self.data, h.joints)?;
-                let limits = self.model.joints()[g].limits;
-                for v in 1..STARTS_GAUGE_TURNS {
-                    let delta = v as f64 * std::f64::consts::TAU / STARTS_GAUGE_TURNS as f64;
-                    let turned = wrap_into_limits(h.joints[g] + delta, &limits);
-                    if turned < limits.lower_rad || turned > limits.upper_rad {
-                        continue;
-                    }
-                    let counter = self.gauge_counter_turn(g, turned - h.joints[g]);
-                    let t = cands.push(h.joints, h.camera_from_base * counter);
-                    t[g] = turned;
-                    owner.push(k);
-                }
+                let turns = self.push_gauge_turns(g, h.joints, &h.camera_from_base, &mut cands);
+                owner.extend(std::iter::repeat_n(k, turns));
             }
             // `out` holds the keypoint terms; the best objective per start replaces each.
             self.start_best.clear();
@@ -660,14 +647,7 @@ impl Refiner {
         self.set_mask(mask, obs.intrinsics)?;
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
-        let hyp = [Hypothesis::new(q, *pose).with_held(&self.held)];
-        self.renderer.render_checked(
-            &self.model,
-            &cam,
-            &hyp,
-            &mut self.outputs[..1],
-            Readback::All,
-        )?;
+        self.render_slot0(&cam, q, pose)?;
         // The mask's boundary offset, first at the start (the searches compare candidates
         // with it), again at each linearisation.
         let m = self.boundary_offset_at(0);
@@ -738,6 +718,24 @@ impl Refiner {
         report: &mut RefineReport,
     ) -> Result<(), RefineError> {
         self.refine_with(obs, q0, pose0, held0, iterations, false, report)
+    }
+
+    /// Render (`q`, `pose`) with the current held joints through `cam` fully (every target:
+    /// the next linearisation, the confidence and the IoU read it) into slot 0.
+    fn render_slot0(
+        &mut self,
+        cam: &PinholeIntrinsics,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+    ) -> Result<(), RefineError> {
+        let hyp = [Hypothesis::new(q, *pose).with_held(&self.held)];
+        self.renderer.render_checked(
+            &self.model,
+            cam,
+            &hyp,
+            &mut self.outputs[..1],
+            Readback::All,
+        )
     }
 
     /// One Levenberg–Marquardt step from the system just linearised at (`q`, `pose`): the
@@ -839,14 +837,7 @@ impl Refiner {
                 if render_accepted {
                     // The next linearisation needs the surface points: render the step
                     // fully.
-                    let accepted = [Hypothesis::new(q, *pose).with_held(&self.held)];
-                    self.renderer.render_checked(
-                        &self.model,
-                        cam,
-                        &accepted,
-                        &mut self.outputs[..1],
-                        Readback::All,
-                    )?;
+                    self.render_slot0(cam, q, pose)?;
                 }
                 damping.set(mus[t]);
                 Some(1 + t)
@@ -1040,22 +1031,6 @@ impl Refiner {
             // at the image's own resolution;
             // then the chosen state rendered fully for the final IoU, the confidence and the
             // competitors.
-            if iterations > 0 {
-                // The objective's unit of the frame's noise, at the estimate: the silhouette
-                // term is about `n_ref / contour · σ_s² κ` times its negative log-likelihood.
-                let hyp = [Hypothesis::new(q, pose).with_held(&self.held)];
-                self.renderer.render_checked(
-                    &self.model,
-                    &cam,
-                    &hyp,
-                    &mut self.outputs[..1],
-                    Readback::All,
-                )?;
-                let noise = self.contour_noise_at_slot0();
-                self.challenge_unit = w.n_ref / noise.contour_pixels.max(1) as f64
-                    * noise.silhouette_px.powi(2)
-                    * noise.inflation;
-            }
             if iterations > 0 && self.twin_challenge(obs, &cam, q, &mut pose, w, &mut current)? {
                 if let Some(last) = objective.last_mut() {
                     *last = current;
@@ -1072,14 +1047,7 @@ impl Refiner {
                 meter.charge(&self.renderer, &mut stages, Stage::NativeTwins);
             }
 
-            let chosen = [Hypothesis::new(q, pose).with_held(&self.held)];
-            self.renderer.render_checked(
-                &self.model,
-                &cam,
-                &chosen,
-                &mut self.outputs[..1],
-                Readback::All,
-            )?;
+            self.render_slot0(&cam, q, &pose)?;
             report.iou_final = self.iou(0);
             self.uncertainty_at_slot0(obs, &cam, q, &pose, w, confidence)?;
             self.competitors(obs, &cam, q, &pose, 0, true, confidence)?;

@@ -513,21 +513,16 @@ impl Refiner {
         let Some(&g) = self.gauges.first().filter(|_| !obs.camera_known) else {
             return Ok(false);
         };
-        let n = q.len();
-        let limits = self.model.joints()[g].limits;
+        // The unit of the frame's noise the challenger must win by, at the estimate.
+        self.render_slot0(cam, q, pose)?;
+        let noise = self.contour_noise_at_slot0();
+        let unit = w.n_ref / noise.contour_pixels.max(1) as f64
+            * noise.silhouette_px.powi(2)
+            * noise.inflation;
         forward_kinematics(&self.model, &mut self.data, q)?;
         let mut cands = std::mem::take(&mut self.cands);
-        cands.reset(n);
-        for v in 1..STARTS_GAUGE_TURNS {
-            let delta = v as f64 * std::f64::consts::TAU / STARTS_GAUGE_TURNS as f64;
-            let turned = wrap_into_limits(q[g] + delta, &limits);
-            if !limits.contains(turned) {
-                continue;
-            }
-            let counter = self.gauge_counter_turn(g, turned - q[g]);
-            let t = cands.push(q, *pose * counter);
-            t[g] = turned;
-        }
+        cands.reset(q.len());
+        self.push_gauge_turns(g, q, pose, &mut cands);
         let mut values = std::mem::take(&mut self.values);
         let scored = self.objectives_of(obs, cam, &cands, w, &mut values);
         let best = (0..values.len()).min_by(|&a, &b| values[a].total_cmp(&values[b]));
@@ -546,12 +541,15 @@ impl Refiner {
         if best.is_none() {
             return Ok(false);
         }
-        let margin = 0.5 * AMBIGUOUS_SIGMAS.powi(2) * self.challenge_unit;
+        // Clearly better: by more than the frame's noise allows between two states that
+        // explain it alike (`AMBIGUOUS_SIGMAS` of it; the silhouette term is about
+        // `n_ref / contour · σ_s² κ` times its negative log-likelihood).
+        let margin = 0.5 * AMBIGUOUS_SIGMAS.powi(2) * unit;
         self.challenge_by_steps(obs, cam, q, pose, pose0, w, current, margin)
     }
 
     /// The challenger in `q`, `pose` (the estimate saved in `challenge_q`, `challenge_held`
-    /// and `pose0`) stepped by [`Self::twin_settle`]: it stays if its objective is then below
+    /// and `pose0`) stepped by [`Self::settle_challenger`]: it stays if its objective is then below
     /// `current` (updated), else the estimate is restored.
     #[allow(clippy::too_many_arguments)]
     fn challenge_by_steps(
@@ -565,7 +563,7 @@ impl Refiner {
         current: &mut f64,
         margin: f64,
     ) -> Result<bool, RefineError> {
-        let result = self.twin_settle(obs, cam, q, pose, w);
+        let result = self.settle_challenger(obs, cam, q, pose, w);
         match result {
             Ok(f) if f < *current - margin => {
                 *current = f;
@@ -581,9 +579,9 @@ impl Refiner {
         }
     }
 
-    /// [`Self::twin_challenge`]'s twin (in `q`, `pose`) rendered and stepped: its objective
-    /// under `w`.
-    fn twin_settle(
+    /// A challenger of the estimate (in `q`, `pose`: the twin, a gauge turn) rendered and
+    /// stepped by [`TWIN_CHALLENGE_STEPS`] Levenberg–Marquardt steps: its objective under `w`.
+    fn settle_challenger(
         &mut self,
         obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
@@ -591,14 +589,7 @@ impl Refiner {
         pose: &mut Isometry3<f64>,
         w: Weights,
     ) -> Result<f64, RefineError> {
-        let hyp = [Hypothesis::new(q, *pose).with_held(&self.held)];
-        self.renderer.render_checked(
-            &self.model,
-            cam,
-            &hyp,
-            &mut self.outputs[..1],
-            Readback::All,
-        )?;
+        self.render_slot0(cam, q, pose)?;
         let (s, _) = self.silhouette_cost(0);
         let mut f = w.objective(s, self.keypoint_cost(obs, q, pose)?);
         let mut damping = Damping::new(1e-2, 1.0, 100.0, 1e-6, 1e6);
@@ -850,6 +841,32 @@ impl Refiner {
     pub(super) fn gauge_counter_turn(&self, g: usize, applied: f64) -> Isometry3<f64> {
         let axis = self.data.base_from_joint[g];
         (axis * edmpose_geometry::point_set::rz(applied) * axis.inverse()).inverse()
+    }
+
+    /// Push onto `cands` the turns of gauge joint `g` of (`q`, `pose`) by sixteenths of a turn
+    /// ([`STARTS_GAUGE_TURNS`]) that stay inside its limits, each with the camera turned back
+    /// so that every keypoint stays put ([`Self::gauge_counter_turn`]: the forward kinematics
+    /// of `q` must be in `self.data`). Returns how many.
+    pub(super) fn push_gauge_turns(
+        &self,
+        g: usize,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        cands: &mut States,
+    ) -> usize {
+        let limits = self.model.joints()[g].limits;
+        let mut pushed = 0;
+        for v in 1..STARTS_GAUGE_TURNS {
+            let delta = v as f64 * std::f64::consts::TAU / STARTS_GAUGE_TURNS as f64;
+            let turned = wrap_into_limits(q[g] + delta, &limits);
+            if !limits.contains(turned) {
+                continue;
+            }
+            let counter = self.gauge_counter_turn(g, turned - q[g]);
+            cands.push(q, pose * counter)[g] = turned;
+            pushed += 1;
+        }
+        pushed
     }
 
     /// Render the variants of `q` in batches: the exact aliases and the unobserved joints
