@@ -400,9 +400,9 @@ fn the_gripper_opening_is_estimated_or_given() {
 /// 105–107 hypotheses, 10–13 full, 35–50 images; the tip search's two basins and polished
 /// twins added 9–12 hypotheses and 4–6 images to the 2026-12-15 numbers, the twin challenge
 /// 7–9 hypotheses, 1–3 of them full). Unknown camera: 270 hypotheses, 45 full, 90 images
-/// (measured 181–254, 38–40, 75–81: the starts are compared at 16 turns of the gauge each,
-/// 75 layered renders of the base where a frame has alternatives; the challenges add 31–32,
-/// 17–18 of them full: the camera moves with the challenger, and the gauge's turns are 14
+/// (measured 182–255, 39–41, 76–82: the starts are compared at 16 turns of the gauge each,
+/// 75 layered renders of the base where a frame has alternatives; the challenges add 32–33,
+/// 18–19 of them full: the camera moves with the challenger, and the gauge's turns are 14
 /// layered renders of the base). The budgets are the README's and come down as renders are
 /// saved.
 #[test]
