@@ -245,7 +245,10 @@ fn bad_masks_and_no_mask() {
 
 /// The analytic silhouette + keypoint gradient against central differences of the objective
 /// (each probe rendered): the hand-derived Jacobian chain (distance-transform gradient ×
-/// projection × kinematic point Jacobian, and the camera twist) points the same way.
+/// projection × kinematic point Jacobian, and the camera twist) points the same way, and
+/// is as long: the region term's pixel count is in the objective the differences see, and
+/// Gauss–Newton has it as the area between the outlines (measured ratio 0.98 on this frame;
+/// 0.62 without the region term's part, which this bound rejects).
 #[test]
 fn analytic_gradient_matches_finite_differences() {
     let mut s = setup();
@@ -286,7 +289,7 @@ fn analytic_gradient_matches_finite_differences() {
         );
         let ratio = norm(&gn) / norm(&fd);
         assert!(
-            (0.5..2.0).contains(&ratio),
+            (0.8..1.25).contains(&ratio),
             "magnitudes differ: ratio {ratio}"
         );
     }

@@ -53,9 +53,9 @@ pub struct RefineConfig {
     /// observed mask (a constant per frame; 0: off). It is in the contour term's unit: a contour a pixel off all round
     /// leaves about one disagreeing pixel per contour pixel, and costs about half a pixel's
     /// worth there (the Huber loss of 1 px). A ragged boundary's dropouts and an eroded
-    /// margin move it hardly at all, where they pull contour pixels; Gauss–Newton still steps
-    /// on the contour alone (the region count has no useful derivative), the steps and every
-    /// search are kept or rejected on the sum.
+    /// margin move it hardly at all, where they pull contour pixels. Gauss–Newton steps on it
+    /// as the area between the outlines (an L1 term on the contour residuals, see
+    /// `gn_system_on`); the steps and every search are kept or rejected on the sum.
     pub region_weight: f64,
 }
 
@@ -99,6 +99,12 @@ pub(super) const SEARCH_START_RMS_PX: f64 = 5.0;
 /// pixel. So an exactly aligned contour costs zero, and one a pixel too wide or too narrow
 /// costs the same ±1.
 pub(super) const CONTOUR_EDGE_PX: f64 = 0.5;
+
+/// The region term's reweighting in Gauss–Newton treats a contour residual below this as this
+/// (refinement pixels): distances between pixel centres do not resolve the boundary finer
+/// than half a pixel, and an L1 weight `1/|s|` without a floor would pin the step to the
+/// pixels that happen to read 0. (1 px was measured too: noisy sets worse, README.)
+pub(super) const REGION_L1_FLOOR_PX: f64 = 0.5;
 
 /// Two joint axes count as coincident (a singular configuration) within these.
 pub(super) const SINGULAR_AXIS_SIN: f64 = 0.2;

@@ -4,10 +4,11 @@
 use super::*;
 
 impl Refiner {
-    /// The Gauss–Newton system `(JᵀWJ, JᵀWr)` at the current render (slot 0), into
-    /// `sys_h`, `sys_g`: analytic Jacobians of the signed distance at every rendered contour
-    /// pixel (kinematic Jacobian of the rendered surface point, projection,
-    /// distance-transform gradient; Huber weights), plus the weighted keypoint reprojection
+    /// The Gauss–Newton system `(JᵀWJ, JᵀWr)` of the full view's objective at the current
+    /// render (slot 0), into `sys_h`, `sys_g`: analytic Jacobians of the signed distance at
+    /// every rendered contour pixel (kinematic Jacobian of the rendered surface point,
+    /// projection, distance-transform gradient; Huber weights, and the region term's
+    /// reweighting, see [`Self::gn_system_on`]), plus the weighted keypoint reprojection
     /// residuals.
     pub(super) fn gn_system(
         &mut self,
@@ -21,7 +22,7 @@ impl Refiner {
         let slot = usize::from(!obs.camera_known);
         let mut h = std::mem::take(&mut self.sys_h[slot]);
         let mut g = std::mem::take(&mut self.sys_g[slot]);
-        let out = self.gn_system_on(obs, cam, &sdt, q, pose, w, &mut h, &mut g);
+        let out = self.gn_system_on(obs, cam, &sdt, q, pose, w, true, &mut h, &mut g);
         self.sdt = sdt;
         self.sys_h[slot] = h;
         self.sys_g[slot] = g;
@@ -31,6 +32,19 @@ impl Refiner {
     /// The Gauss–Newton system into `h`, `g` against the signed distances `sdt` seen through
     /// `cam` (the full view or the zoomed view of the tip); `kp_weight = 0` leaves the
     /// keypoints out.
+    ///
+    /// `region`: the objective being linearised has the full view's region term (the pixels
+    /// where render and observed mask disagree, [`Self::silhouette_cost`]). Its count has no
+    /// derivative pixel by pixel, but near the boundary it is the area between the two
+    /// outlines, `Σ |sᵢ|` over the rendered contour (one pixel of area per contour pixel per
+    /// pixel of distance): an L1 term on the same residuals, whose gradient is
+    /// `sign(sᵢ)·∂sᵢ/∂θ` — the region-based (PWP3D-style) silhouette gradient. It enters as
+    /// iteratively reweighted least squares, weight `c_r / max(|sᵢ|, ε)` beside the Huber
+    /// weight (`c_r` the region term's weight per contour pixel relative to the contour
+    /// term's, `ε` = [`REGION_L1_FLOOR_PX`]). Without it Gauss–Newton steps towards the
+    /// contour term's optimum while the steps are judged by both: on the noisy sets the wrist
+    /// stalled where the contour term was flat and the region term was not (README, "The
+    /// region term in the Gauss–Newton step").
     #[allow(clippy::too_many_arguments)]
     pub(super) fn gn_system_on(
         &mut self,
@@ -40,6 +54,7 @@ impl Refiner {
         q: &[f64],
         pose: &Isometry3<f64>,
         w: Weights,
+        region: bool,
         h: &mut DMatrix<f64>,
         g: &mut DVector<f64>,
     ) -> Result<(), RefineError> {
@@ -62,6 +77,14 @@ impl Refiner {
         let (w, hh) = (self.config.width as usize, self.config.height as usize);
         let (_, n_c) = self.silhouette_cost_on(0, sdt);
         let scale = n_ref / n_c.max(1) as f64;
+        // The region term per contour pixel, relative to the contour term: the objective
+        // gives it `region_weight / observed contour` per pixel of area against `1 / n_c` per
+        // contour pixel's Huber cost.
+        let region_share = if region {
+            self.config.region_weight * n_c as f64 / self.observed_contour_px
+        } else {
+            0.0
+        };
         let rot = pose.rotation.to_rotation_matrix();
         // One row buffer per camera mode (the tip polish holds the camera, the main loop may
         // not): neither is resized once warm.
@@ -127,7 +150,9 @@ impl Refiner {
                         row[first_held + c] = a.dot(&(rot * self.held_jac[k]));
                     }
                 }
-                let weight = scale * (self.config.huber_px / s.abs().max(1e-9)).min(1.0);
+                let weight = scale
+                    * ((self.config.huber_px / s.abs().max(1e-9)).min(1.0)
+                        + region_share / s.abs().max(REGION_L1_FLOOR_PX));
                 h.ger(weight, &row, &row, 1.0);
                 g.axpy(weight * s, &row, 1.0);
                 if let Some(ty) = y.checked_div(self.tile_px) {

@@ -597,8 +597,8 @@ impl Refiner {
     /// The gradient of the refinement objective at (`q`, `pose`) as `solver` sees it:
     /// analytic (Gauss–Newton's `Jᵀ W r`) or by central differences; joints first, then the
     /// camera twist `(ω, v)` when the camera is unknown. For checks and diagnostics: the two
-    /// agree where the analytic silhouette Jacobian is right (Gauss–Newton's leaves out the
-    /// region term, whose pixel count has no useful derivative; the differences see it).
+    /// agree where the analytic silhouette Jacobian is right (Gauss–Newton's has the region
+    /// term as the area between the outlines, the differences its pixel count).
     pub fn objective_gradient(
         &mut self,
         obs: &RefineEvidence,
@@ -1037,6 +1037,13 @@ impl Refiner {
                 }
             }
             if iterations > 0 && self.gauge_challenge(obs, &cam, q, &mut pose, w, &mut current)? {
+                if let Some(last) = objective.last_mut() {
+                    *last = current;
+                }
+            }
+            if iterations > 0
+                && self.shoulder_challenge(obs, &cam, q, &mut pose, w, &mut current)?
+            {
                 if let Some(last) = objective.last_mut() {
                     *last = current;
                 }

@@ -402,6 +402,7 @@ impl Refiner {
                         n_ref: n_c as f64,
                         kp_weight: 0.0,
                     },
+                    false,
                     &mut h,
                     &mut g,
                 )?;
@@ -513,16 +514,96 @@ impl Refiner {
         let Some(&g) = self.gauges.first().filter(|_| !obs.camera_known) else {
             return Ok(false);
         };
-        // The unit of the frame's noise the challenger must win by, at the estimate.
+        let margin = self.challenge_margin(cam, q, pose, w)?;
+        forward_kinematics(&self.model, &mut self.data, q)?;
+        let mut cands = std::mem::take(&mut self.cands);
+        cands.reset(q.len());
+        self.push_gauge_turns(g, q, pose, &mut cands);
+        self.challenge_by_best(obs, cam, q, pose, w, current, cands, margin)
+    }
+
+    /// The shoulder's other configurations challenged by the full objective: the estimate's
+    /// exact aliases (the Panda's joints 1–3 turned to the other elbow: every keypoint on an
+    /// axis stays put) and, at a singular pair, its other splits (joints 1 and 3 turned
+    /// against each other by sixteenths of a turn), scored as they are, the best of them
+    /// stepped and compared as [`Self::gauge_challenge`] compares its turn, by the same
+    /// margin. Why: the searches pick these at the start, raw, and noisy keypoints start the
+    /// pair outside its singular cone or on the other elbow; on the noisy sets with a
+    /// calibrated camera every joint-1/3 error above 10° was one of them, and the confidence
+    /// listed it (README, "The shoulder challenged by the full objective").
+    pub(super) fn shoulder_challenge(
+        &mut self,
+        obs: &RefineEvidence,
+        cam: &PinholeIntrinsics,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+    ) -> Result<bool, RefineError> {
+        let mut cands = std::mem::take(&mut self.cands);
+        let mut bases = std::mem::take(&mut self.bases);
+        cands.reset(q.len());
+        let listed = self
+            .with_aliases(q, pose, obs.camera_known, &mut bases)
+            .and_then(|()| {
+                for b in 1..bases.len() {
+                    cands.push(bases.joints(b), bases.pose(b));
+                }
+                self.push_singular_splits(q, pose, &mut cands)
+            });
+        self.bases = bases;
+        if let Err(e) = listed {
+            self.cands = cands;
+            return Err(e);
+        }
+        if cands.is_empty() {
+            self.cands = cands;
+            return Ok(false);
+        }
+        let margin = match self.challenge_margin(cam, q, pose, w) {
+            Ok(m) => m,
+            Err(e) => {
+                self.cands = cands;
+                return Err(e);
+            }
+        };
+        self.challenge_by_best(obs, cam, q, pose, w, current, cands, margin)
+    }
+
+    /// What a discrete challenger must win by against the estimate (`q`, `pose`): more than
+    /// the frame's noise allows between two states that explain it alike,
+    /// `AMBIGUOUS_SIGMAS` of it (the silhouette term is about `n_ref / contour · σ_s² κ`
+    /// times its negative log-likelihood), measured at the estimate (rendered into slot 0).
+    fn challenge_margin(
+        &mut self,
+        cam: &PinholeIntrinsics,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        w: Weights,
+    ) -> Result<f64, RefineError> {
         self.render_slot0(cam, q, pose)?;
         let noise = self.contour_noise_at_slot0();
         let unit = w.n_ref / noise.contour_pixels.max(1) as f64
             * noise.silhouette_px.powi(2)
             * noise.inflation;
-        forward_kinematics(&self.model, &mut self.data, q)?;
-        let mut cands = std::mem::take(&mut self.cands);
-        cands.reset(q.len());
-        self.push_gauge_turns(g, q, pose, &mut cands);
+        Ok(0.5 * AMBIGUOUS_SIGMAS.powi(2) * unit)
+    }
+
+    /// The best of `cands` (the challengers of the estimate in `q`, `pose`; the buffer goes
+    /// back to `self.cands`) by the objective as they are, then stepped and kept by
+    /// [`Self::challenge_by_steps`] with `margin`.
+    #[allow(clippy::too_many_arguments)]
+    fn challenge_by_best(
+        &mut self,
+        obs: &RefineEvidence,
+        cam: &PinholeIntrinsics,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+        cands: States,
+        margin: f64,
+    ) -> Result<bool, RefineError> {
         let mut values = std::mem::take(&mut self.values);
         let scored = self.objectives_of(obs, cam, &cands, w, &mut values);
         let best = (0..values.len()).min_by(|&a, &b| values[a].total_cmp(&values[b]));
@@ -541,10 +622,6 @@ impl Refiner {
         if best.is_none() {
             return Ok(false);
         }
-        // Clearly better: by more than the frame's noise allows between two states that
-        // explain it alike (`AMBIGUOUS_SIGMAS` of it; the silhouette term is about
-        // `n_ref / contour · σ_s² κ` times its negative log-likelihood).
-        let margin = 0.5 * AMBIGUOUS_SIGMAS.powi(2) * unit;
         self.challenge_by_steps(obs, cam, q, pose, pose0, w, current, margin)
     }
 

@@ -249,7 +249,19 @@ impl Refiner {
             n_ref: n_c,
             kp_weight: 0.0,
         };
-        let result = self.gn_system_on(obs, cam, &sdt, q, pose, pixel_weights, &mut b.h, &mut b.g);
+        // The contour's own curvature: the region term's reweighting is a way to its gradient,
+        // not information (an L1 term has none at its optimum).
+        let result = self.gn_system_on(
+            obs,
+            cam,
+            &sdt,
+            q,
+            pose,
+            pixel_weights,
+            false,
+            &mut b.h,
+            &mut b.g,
+        );
         self.tile_px = 0;
         self.sdt = sdt;
         if let Err(e) = result {
