@@ -401,12 +401,13 @@ fn the_gripper_opening_is_estimated_or_given() {
 /// twins added 9–12 hypotheses and 4–6 images to the 2026-12-15 numbers, the twin challenge
 /// 7–9 hypotheses, 1–3 of them full). Since 2026-12-20 the shoulder challenge (the aliases
 /// scored, the best stepped twice) is in the challenges too: calibrated 125 hypotheses, 20
-/// full, 60 images (measured 116–118, 14–16, 41–55; the challenges 18–19, 5–6 full).
-/// Unknown camera: 280 hypotheses, 58 full, 100 images (measured 193–264, 48–52, 86–94: the
-/// starts are compared at 16 turns of the gauge each, 75 layered renders of the base where a
-/// frame has alternatives; the challenges 42–44, 27–30 of them full: the camera moves with
-/// the challenger, and the gauge's turns are 14 layered renders of the base). The budgets
-/// are the README's and come down as renders are saved.
+/// full, 60 images (measured 115–117, 13–15, 40–54; the challenges 17–18, 4–5 full; the
+/// noise margin's render only where a stepped challenger is lower at all). Unknown camera:
+/// 280 hypotheses, 58 full, 100 images (measured 191–262, 46–50, 84–92: the starts are
+/// compared at 16 turns of the gauge each, 75 layered renders of the base where a frame has
+/// alternatives; the challenges 40–42, 25–28 of them full: the camera moves with the
+/// challenger, and the gauge's turns are 14 layered renders of the base). The budgets are
+/// the README's and come down as renders are saved.
 #[test]
 fn estimates_stay_within_their_render_budget() {
     for name in ["000000", "000007", "000042"] {

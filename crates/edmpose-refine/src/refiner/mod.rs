@@ -81,6 +81,8 @@ pub struct Refiner {
     /// The challenges' saved estimate (joints, held joints).
     challenge_q: Vec<f64>,
     challenge_held: Vec<f64>,
+    /// A stepped challenger's held joints while the estimate's noise is measured.
+    settled_held: Vec<f64>,
     /// The keypoints' noise the start's residual shows (image pixels; NaN: not measured) and
     /// the share of the configured keypoint balance the refinement runs with.
     kp_noise: (f64, f64),
@@ -415,6 +417,7 @@ impl Refiner {
             kp_noise: (f64::NAN, 1.0),
             challenge_q: Vec::with_capacity(dof),
             challenge_held: Vec::with_capacity(model.held_joints().len()),
+            settled_held: Vec::with_capacity(model.held_joints().len()),
             kp_ws: Default::default(),
             kp_fit_ws: Default::default(),
             kp_fixed: FitOptions {

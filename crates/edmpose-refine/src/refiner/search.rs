@@ -492,7 +492,7 @@ impl Refiner {
         self.challenge_held.extend_from_slice(&self.held);
         let pose0 = *pose;
         q[tip] = turned;
-        self.challenge_by_steps(obs, cam, q, pose, pose0, w, current, 0.0)
+        self.challenge_by_steps(obs, cam, q, pose, pose0, w, current, false)
     }
 
     /// The unknown camera's gauge challenged by the full objective: the estimate's turns of
@@ -514,12 +514,11 @@ impl Refiner {
         let Some(&g) = self.gauges.first().filter(|_| !obs.camera_known) else {
             return Ok(false);
         };
-        let margin = self.challenge_margin(cam, q, pose, w)?;
         forward_kinematics(&self.model, &mut self.data, q)?;
         let mut cands = std::mem::take(&mut self.cands);
         cands.reset(q.len());
         self.push_gauge_turns(g, q, pose, &mut cands);
-        self.challenge_by_best(obs, cam, q, pose, w, current, cands, margin)
+        self.challenge_by_best(obs, cam, q, pose, w, current, cands)
     }
 
     /// The shoulder's other configurations challenged by the full objective: the estimate's
@@ -560,20 +559,14 @@ impl Refiner {
             self.cands = cands;
             return Ok(false);
         }
-        let margin = match self.challenge_margin(cam, q, pose, w) {
-            Ok(m) => m,
-            Err(e) => {
-                self.cands = cands;
-                return Err(e);
-            }
-        };
-        self.challenge_by_best(obs, cam, q, pose, w, current, cands, margin)
+        self.challenge_by_best(obs, cam, q, pose, w, current, cands)
     }
 
-    /// What a discrete challenger must win by against the estimate (`q`, `pose`): more than
-    /// the frame's noise allows between two states that explain it alike,
-    /// `AMBIGUOUS_SIGMAS` of it (the silhouette term is about `n_ref / contour · σ_s² κ`
-    /// times its negative log-likelihood), measured at the estimate (rendered into slot 0).
+    /// What a discrete challenger must win by against the estimate (`q`, `pose`, the
+    /// current held joints): more than the frame's noise allows between two states that
+    /// explain it alike, `AMBIGUOUS_SIGMAS` of it (the silhouette term is about
+    /// `n_ref / contour · σ_s² κ` times its negative log-likelihood), measured at the
+    /// estimate (rendered into slot 0).
     fn challenge_margin(
         &mut self,
         cam: &PinholeIntrinsics,
@@ -591,7 +584,7 @@ impl Refiner {
 
     /// The best of `cands` (the challengers of the estimate in `q`, `pose`; the buffer goes
     /// back to `self.cands`) by the objective as they are, then stepped and kept by
-    /// [`Self::challenge_by_steps`] with `margin`.
+    /// [`Self::challenge_by_steps`] by the frame's noise.
     #[allow(clippy::too_many_arguments)]
     fn challenge_by_best(
         &mut self,
@@ -602,7 +595,6 @@ impl Refiner {
         w: Weights,
         current: &mut f64,
         cands: States,
-        margin: f64,
     ) -> Result<bool, RefineError> {
         let mut values = std::mem::take(&mut self.values);
         let scored = self.objectives_of(obs, cam, &cands, w, &mut values);
@@ -622,12 +614,15 @@ impl Refiner {
         if best.is_none() {
             return Ok(false);
         }
-        self.challenge_by_steps(obs, cam, q, pose, pose0, w, current, margin)
+        self.challenge_by_steps(obs, cam, q, pose, pose0, w, current, true)
     }
 
     /// The challenger in `q`, `pose` (the estimate saved in `challenge_q`, `challenge_held`
-    /// and `pose0`) stepped by [`Self::settle_challenger`]: it stays if its objective is then below
-    /// `current` (updated), else the estimate is restored.
+    /// and `pose0`) stepped by [`Self::settle_challenger`]: it stays if its objective is then
+    /// below `current` (updated) — by the frame's noise ([`Self::challenge_margin`]) when
+    /// `by_noise`, measured only then and only when the challenger is lower at all (most
+    /// challengers are not: the estimate's render it needs is saved) — else the estimate is
+    /// restored.
     #[allow(clippy::too_many_arguments)]
     fn challenge_by_steps(
         &mut self,
@@ -638,11 +633,25 @@ impl Refiner {
         pose0: Isometry3<f64>,
         w: Weights,
         current: &mut f64,
-        margin: f64,
+        by_noise: bool,
     ) -> Result<bool, RefineError> {
-        let result = self.settle_challenger(obs, cam, q, pose, w);
+        let result = self.settle_challenger(obs, cam, q, pose, w).and_then(|f| {
+            if !by_noise || f >= *current {
+                return Ok((f, 0.0));
+            }
+            // The estimate's noise, at the estimate (its held joints for the render).
+            self.settled_held.clear();
+            self.settled_held.extend_from_slice(&self.held);
+            self.held.copy_from_slice(&self.challenge_held);
+            let q0 = std::mem::take(&mut self.challenge_q);
+            let margin = self.challenge_margin(cam, &q0, &pose0, w);
+            self.challenge_q = q0;
+            self.held.copy_from_slice(&self.settled_held);
+            self.data.held.copy_from_slice(&self.held);
+            margin.map(|m| (f, m))
+        });
         match result {
-            Ok(f) if f < *current - margin => {
+            Ok((f, margin)) if f < *current - margin => {
                 *current = f;
                 Ok(true)
             }
