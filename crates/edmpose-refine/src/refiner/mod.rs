@@ -181,6 +181,10 @@ pub struct Refiner {
     rivals: States,
     rival_groups: [(usize, usize); 4],
     rival_est: (f64, f64),
+    /// A run of mask errors in the refinement's pixels for the rivals' gaps (0: not
+    /// compared), and per rival the pixels where its render differs from the estimate's.
+    rival_run_px: f64,
+    rival_differ: Vec<f64>,
     /// While the confidence is computed: its tile size (0: off) and the per-tile gradients
     /// (one row per tile); the inverse information and a product buffer.
     tile_px: usize,
@@ -355,6 +359,8 @@ impl Refiner {
             rivals: States::default(),
             rival_groups: [(0, 0); 4],
             rival_est: (f64::NAN, f64::NAN),
+            rival_run_px: 0.0,
+            rival_differ: Vec::with_capacity(64),
             tile_px: 0,
             tile_g: DMatrix::zeros(0, 0),
             offset_g: DVector::zeros(0),

@@ -446,12 +446,19 @@ impl Refiner {
     /// cost: it is in the same unit — times the estimate's contour size over `σ_s² κ`;
     /// keypoints: the squared-residual change over `σₖ²`), as `sign(Δ)·√(2|Δ|)` (for two
     /// Gaussian hypotheses `d` noise σ's apart, `Δ = d²/2`).
-    fn gap_sigmas(noise: &NoiseModel, est: (f64, f64), cand: (f64, f64)) -> f64 {
+    ///
+    /// At most (in size) `cap`: two renders differ only where they differ, and a mask's errors
+    /// come in runs, so no comparison of them can say more than all those pixels siding with
+    /// one of the two, counted as a fair coin per run (the twin evidence's rule,
+    /// [`Self::twin_gap`]). Why: the contour residuals' Gaussian scale reads single pixels as
+    /// significant (an exact alias one pixel from the estimate read 4.9 σ on Kinect frame
+    /// 98, at the 0.29 px floor, and was never listed while it was the truth).
+    fn gap_sigmas(noise: &NoiseModel, est: (f64, f64), cand: (f64, f64), cap: f64) -> f64 {
         let sil = (cand.0 - est.0) * noise.contour_pixels as f64
             / (noise.silhouette_px.powi(2) * noise.inflation);
         let kp = (cand.1 - est.1) / noise.keypoint_px.powi(2);
         let d = sil + kp;
-        d.signum() * (2.0 * d.abs()).sqrt()
+        d.signum() * (2.0 * d.abs()).sqrt().min(cap)
     }
 
     /// The competitors of the final state (`q`, `pose`, its silhouette in `est_slot`, `noise`
@@ -492,6 +499,14 @@ impl Refiner {
             self.silhouette_cost(est_slot).0,
             self.keypoint_cost(obs, q, pose)?,
         );
+        // A run of mask errors in the refinement's pixels (see `gap_sigmas`): the twin
+        // evidence's run at the image's resolution, scaled; the rivals' renders are compared
+        // with the estimate's only where that stays put while they are drawn (slot 0).
+        self.rival_run_px = if est_slot == 0 {
+            TWIN_RUN_PX * f64::from(self.config.width) / f64::from(obs.intrinsics.width)
+        } else {
+            0.0
+        };
         let n = q.len();
         let mut cands = std::mem::take(&mut self.rivals);
         let mut bases = std::mem::take(&mut self.bases);
@@ -550,8 +565,9 @@ impl Refiner {
             }
             groups[3] = (t0, cands.len());
             self.parts.clear();
+            self.rival_differ.clear();
             for &(a, b) in &groups {
-                self.parts_of(obs, cam, &cands, a..b)?;
+                self.rival_parts_of(obs, cam, &cands, a..b, est_slot)?;
             }
             Ok(())
         })();
@@ -575,7 +591,14 @@ impl Refiner {
                 (gi == 3)
                     .then(|| self.twin_gap(self.rivals.joints(c)[tip_joint]))
                     .flatten()
-                    .unwrap_or_else(|| Self::gap_sigmas(&noise, est, self.parts[c]))
+                    .unwrap_or_else(|| {
+                        let cap = if self.rival_run_px > 0.0 {
+                            (self.rival_differ[c] / self.rival_run_px).sqrt()
+                        } else {
+                            f64::INFINITY
+                        };
+                        Self::gap_sigmas(&noise, est, self.parts[c], cap)
+                    })
             };
             let best = (a..b)
                 .map(|c| (gap_of(c), c))
@@ -594,6 +617,38 @@ impl Refiner {
                 report.ambiguities.push(amb);
             }
         }
+    }
+
+    /// [`Self::parts_of`] for the rivals, and per rival the pixels where its render and the
+    /// estimate's (in `est_slot`; counted only when that is slot 0, which the rivals' batches
+    /// leave alone) differ, into `rival_differ`.
+    fn rival_parts_of(
+        &mut self,
+        obs: &RefineEvidence,
+        cam: &PinholeIntrinsics,
+        states: &States,
+        range: std::ops::Range<usize>,
+        est_slot: usize,
+    ) -> Result<(), RefineError> {
+        let per = BATCH as usize - 1;
+        for start in range.clone().step_by(per) {
+            let end = (start + per).min(range.end);
+            self.parts_of(obs, cam, states, start..end)?;
+            for k in start..end {
+                let differ = if est_slot == 0 {
+                    self.outputs[0]
+                        .link
+                        .iter()
+                        .zip(&self.outputs[1 + k - start].link)
+                        .map(|(&a, &b)| u32::from((a != 0) != (b != 0)))
+                        .sum::<u32>() as f64
+                } else {
+                    0.0
+                };
+                self.rival_differ.push(differ);
+            }
+        }
+        Ok(())
     }
 
     /// The gap of the tip twin at `value` from the native-resolution evidence of the last
