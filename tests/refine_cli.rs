@@ -648,20 +648,26 @@ fn the_default_path_holds_its_measured_accuracy() {
 #[test]
 fn the_hand_twin_is_decided_at_native_resolution() {
     let twin = fixture("kinect-twin/000074.json");
-    let (on, off) = (twin_run(&twin, "on", true), twin_run(&twin, "off", true));
+    let (on, off) = (
+        estimate_errors(&twin, "on", true),
+        estimate_errors(&twin, "off", true),
+    );
     assert!(off[6] > 150.0, "without the decision: {off:?}");
     assert!(on[6] < 10.0, "with it: {on:?}");
     assert_eq!(on[..6], off[..6]);
     let right = fixture("realsense-twin/000074.json");
-    let (on, off) = (twin_run(&right, "on", true), twin_run(&right, "off", true));
+    let (on, off) = (
+        estimate_errors(&right, "on", true),
+        estimate_errors(&right, "off", true),
+    );
     assert!(off[6] < 5.0, "without the decision: {off:?}");
     assert!(on[6] < 5.0, "with it: {on:?}");
     assert_eq!(on[..6], off[..6]);
 }
 
-/// The per-joint errors of `estimate` on `frame` with `--native-twins twins`, calibrated
-/// (the truth's camera) or not.
-fn twin_run(frame: &Path, twins: &str, calibrated: bool) -> Vec<f64> {
+/// The per-joint errors of `estimate` on `frame` (CPU rasterizer) with `--native-twins
+/// twins` (`on` is the default), calibrated (the truth's camera) or not.
+fn estimate_errors(frame: &Path, twins: &str, calibrated: bool) -> Vec<f64> {
     let mut args = vec![
         "estimate",
         "--frame",
@@ -690,7 +696,7 @@ fn twin_run(frame: &Path, twins: &str, calibrated: bool) -> Vec<f64> {
 fn the_tip_twin_is_challenged_by_the_full_objective() {
     let frame = fixture("azure-twin/000014.json");
     for calibrated in [true, false] {
-        let e = twin_run(&frame, "off", calibrated);
+        let e = estimate_errors(&frame, "off", calibrated);
         assert!(e[6] < 10.0, "calibrated {calibrated}: {e:?}");
     }
 }
@@ -805,17 +811,7 @@ fn noisy_keypoints_are_weighted_by_their_noise() {
 #[test]
 fn the_gauge_is_challenged_by_the_full_objective() {
     let frame = fixture("kinect-gauge/000037.json");
-    let e = joint_errors(
-        &ok_json(&[
-            "estimate",
-            "--frame",
-            frame.to_str().unwrap(),
-            "--renderer",
-            "cpu",
-            "--json",
-        ]),
-        &frame,
-    );
+    let e = estimate_errors(&frame, "on", false);
     assert!(e[0] < 8.0, "joint 1: {e:?}");
     assert!(e[1..6].iter().all(|&x| x < 4.0), "joints 2–6: {e:?}");
 }
@@ -829,17 +825,7 @@ fn the_gauge_is_challenged_by_the_full_objective() {
 #[test]
 fn the_shoulder_is_challenged_by_the_full_objective() {
     let frame = fixture("kinect-alias/000038.json");
-    let e = joint_errors(
-        &ok_json(&[
-            "estimate",
-            "--frame",
-            frame.to_str().unwrap(),
-            "--renderer",
-            "cpu",
-            "--json",
-        ]),
-        &frame,
-    );
+    let e = estimate_errors(&frame, "on", false);
     assert!(e[..3].iter().all(|&x| x < 3.0), "joints 1–3: {e:?}");
     assert!(e[3..6].iter().all(|&x| x < 3.0), "joints 4–6: {e:?}");
 }

@@ -181,7 +181,7 @@ impl Refiner {
         values: &mut Vec<f64>,
     ) -> Result<(), RefineError> {
         self.parts.clear();
-        self.parts_of(obs, cam, states, 0..states.len())?;
+        self.parts_of(obs, cam, states, 0..states.len(), false)?;
         values.clear();
         values.extend(self.parts.iter().map(|&(s, kp)| w.objective(s, kp)));
         Ok(())
@@ -189,13 +189,15 @@ impl Refiner {
 
     /// The silhouette mean cost and keypoint cost of `states[range]` appended to `self.parts`
     /// (rendered in batches into slots 1..=7; slot 0 untouched). One group per call: a batch
-    /// that moves only the hand (or only the base) draws the rest once.
+    /// that moves only the hand (or only the base) draws the rest once. With `differ`, also
+    /// each state's pixels where its render and slot 0's differ, appended to `rival_differ`.
     pub(super) fn parts_of(
         &mut self,
         obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
         states: &States,
         range: std::ops::Range<usize>,
+        differ: bool,
     ) -> Result<(), RefineError> {
         let per = BATCH as usize - 1;
         for start in range.clone().step_by(per) {
@@ -209,9 +211,19 @@ impl Refiner {
                 Readback::Coverage,
             )?;
             for k in start..end {
-                let (s, _) = self.silhouette_cost(1 + k - start);
+                let slot = 1 + k - start;
+                let (s, _) = self.silhouette_cost(slot);
                 let kp = self.keypoint_cost(obs, states.joints(k), &states.pose(k))?;
                 self.parts.push((s, kp));
+                if differ {
+                    let d = self.outputs[0]
+                        .link
+                        .iter()
+                        .zip(&self.outputs[slot].link)
+                        .map(|(&a, &b)| u32::from((a != 0) != (b != 0)))
+                        .sum::<u32>();
+                    self.rival_differ.push(f64::from(d));
+                }
             }
         }
         Ok(())

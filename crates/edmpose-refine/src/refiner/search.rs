@@ -540,17 +540,10 @@ impl Refiner {
         current: &mut f64,
     ) -> Result<bool, RefineError> {
         let mut cands = std::mem::take(&mut self.cands);
-        let mut bases = std::mem::take(&mut self.bases);
         cands.reset(q.len());
         let listed = self
-            .with_aliases(q, pose, obs.camera_known, &mut bases)
-            .and_then(|()| {
-                for b in 1..bases.len() {
-                    cands.push(bases.joints(b), bases.pose(b));
-                }
-                self.push_singular_splits(q, pose, &mut cands)
-            });
-        self.bases = bases;
+            .push_aliases(q, pose, obs.camera_known, &mut cands)
+            .and_then(|()| self.push_singular_splits(q, pose, &mut cands));
         if let Err(e) = listed {
             self.cands = cands;
             return Err(e);
@@ -883,6 +876,26 @@ impl Refiner {
         }
         self.cands = cands;
         Ok(())
+    }
+
+    /// Push onto `cands` the exact aliases of (`q`, `pose`), [`Self::with_aliases`]'s list
+    /// without `q` itself.
+    pub(super) fn push_aliases(
+        &mut self,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        camera_known: bool,
+        cands: &mut States,
+    ) -> Result<(), RefineError> {
+        let mut bases = std::mem::take(&mut self.bases);
+        let listed = self.with_aliases(q, pose, camera_known, &mut bases);
+        if listed.is_ok() {
+            for b in 1..bases.len() {
+                cands.push(bases.joints(b), bases.pose(b));
+            }
+        }
+        self.bases = bases;
+        listed
     }
 
     /// Push onto `cands` every other split of each singular pair of `q` (two joints whose

@@ -153,9 +153,6 @@ pub const MAX_NEIGHBOUR_CORRELATION: f64 = 0.95;
 pub const KEYPOINT_NOISE_FLOOR_PX: f64 = 0.5;
 /// An alternative within this many standard deviations of the noise is ambiguous.
 pub const AMBIGUOUS_SIGMAS: f64 = 2.0;
-/// A gauge turn or singular split counts as another configuration (not the continuous
-/// uncertainty around the estimate) from this far, radians (22.5°, the searches' grid).
-const DISTINCT_TURN_RAD: f64 = std::f64::consts::FRAC_PI_8;
 
 /// σ of a uniform distribution over a joint's search range (one turn for wider ranges): what
 /// a joint the evidence does not determine gets.
@@ -509,16 +506,12 @@ impl Refiner {
         };
         let n = q.len();
         let mut cands = std::mem::take(&mut self.rivals);
-        let mut bases = std::mem::take(&mut self.bases);
         let mut groups = [(0usize, 0usize); 4];
         let result = (|| -> Result<(), RefineError> {
             cands.reset(n);
             // 1. Exact aliases.
             if all {
-                self.with_aliases(q, pose, obs.camera_known, &mut bases)?;
-                for b in 1..bases.len() {
-                    cands.push(bases.joints(b), bases.pose(b));
-                }
+                self.push_aliases(q, pose, obs.camera_known, &mut cands)?;
             }
             groups[0] = (0, cands.len());
             // 2. Gauge turns (unknown camera).
@@ -526,21 +519,7 @@ impl Refiner {
             if all && !obs.camera_known {
                 forward_kinematics(&self.model, &mut self.data, q)?;
                 for gi in 0..self.gauges.len() {
-                    let g = self.gauges[gi];
-                    let limits = self.model.joints()[g].limits;
-                    for v in 1..16 {
-                        let turned =
-                            wrap_into_limits(q[g] + v as f64 * std::f64::consts::PI / 8.0, &limits);
-                        if !limits.contains(turned)
-                            || edmpose_robot::angle_difference(turned, q[g]).abs()
-                                < DISTINCT_TURN_RAD - 1e-9
-                        {
-                            continue;
-                        }
-                        let counter = self.gauge_counter_turn(g, turned - q[g]);
-                        let t = cands.push(q, pose * counter);
-                        t[g] = turned;
-                    }
+                    self.push_gauge_turns(self.gauges[gi], q, pose, &mut cands);
                 }
             }
             groups[1] = (g0, cands.len());
@@ -567,12 +546,11 @@ impl Refiner {
             self.parts.clear();
             self.rival_differ.clear();
             for &(a, b) in &groups {
-                self.rival_parts_of(obs, cam, &cands, a..b, est_slot)?;
+                self.parts_of(obs, cam, &cands, a..b, est_slot == 0)?;
             }
             Ok(())
         })();
         self.rivals = cands;
-        self.bases = bases;
         self.rival_groups = groups;
         result
     }
@@ -617,38 +595,6 @@ impl Refiner {
                 report.ambiguities.push(amb);
             }
         }
-    }
-
-    /// [`Self::parts_of`] for the rivals, and per rival the pixels where its render and the
-    /// estimate's (in `est_slot`; counted only when that is slot 0, which the rivals' batches
-    /// leave alone) differ, into `rival_differ`.
-    fn rival_parts_of(
-        &mut self,
-        obs: &RefineEvidence,
-        cam: &PinholeIntrinsics,
-        states: &States,
-        range: std::ops::Range<usize>,
-        est_slot: usize,
-    ) -> Result<(), RefineError> {
-        let per = BATCH as usize - 1;
-        for start in range.clone().step_by(per) {
-            let end = (start + per).min(range.end);
-            self.parts_of(obs, cam, states, start..end)?;
-            for k in start..end {
-                let differ = if est_slot == 0 {
-                    self.outputs[0]
-                        .link
-                        .iter()
-                        .zip(&self.outputs[1 + k - start].link)
-                        .map(|(&a, &b)| u32::from((a != 0) != (b != 0)))
-                        .sum::<u32>() as f64
-                } else {
-                    0.0
-                };
-                self.rival_differ.push(differ);
-            }
-        }
-        Ok(())
     }
 
     /// The gap of the tip twin at `value` from the native-resolution evidence of the last
