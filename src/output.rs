@@ -135,4 +135,11 @@ pub struct TrackFrame {
     /// when no keypoint is observed).
     #[serde(default)]
     pub keypoint_rms_px: Option<f64>,
+    /// Each chain joint's 1σ, degrees (as `estimate --json`'s `uncertainty_deg`).
+    #[serde(default)]
+    pub sigma_deg: Vec<f64>,
+    /// Whether each chain joint is reported observed (σ under the threshold, no open
+    /// ambiguity).
+    #[serde(default)]
+    pub observed: Vec<bool>,
 }

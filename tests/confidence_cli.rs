@@ -1,7 +1,8 @@
 //! Per-joint confidence end to end: σ's that match the errors on shipped frames (and would
 //! not, scaled by ten either way), the nearly symmetric hand reported with its twin, the JSON
-//! fields, `eval`'s calibration columns and plot, the noisy sequence generator, and tracking
-//! that re-checks the hand instead of carrying a wrong twin.
+//! fields, a near-miss competitor's spread in the σ, `eval`'s calibration columns and plot,
+//! the noisy sequence generator, and tracking that re-checks the hand instead of carrying a
+//! wrong twin.
 
 mod common;
 use common::{asset, fixture, ok_json, run_ok};
@@ -105,6 +106,33 @@ fn the_nearly_symmetric_hand_reports_its_twin() {
         assert!(
             2.0 * s7 >= turn,
             "σ {s7:.1}° does not span the twin {turn:.1}°"
+        );
+    }
+}
+
+/// A noisy frame (Azure set, frame 88) whose unknown-camera estimate lands on a wrong split
+/// of the shoulder (joints 1 and 3 about 34° and 29° off, their sum nearly right). No rival
+/// is within the 2σ of an ambiguity, so none is listed, but the exact alias (joints 1–3 to
+/// the other elbow) scores 2.8σ behind, about a 2 % chance under the noise model, and the
+/// competitors' mixture spread widens both σ's to 24.0° (measured; the covariance alone
+/// said 4.3°, so the errors were 8σ out). Neither joint is called observed.
+#[test]
+fn a_near_miss_competitor_widens_the_sigma() {
+    let frame = fixture("azure-spread/000088.json");
+    let json = estimate(&frame, None, false);
+    let es = errors_and_sigmas(&json, &frame);
+    let observed = json["observed_joints"].as_array().unwrap();
+    for (i, name) in [(0, "panda_joint1"), (2, "panda_joint3")] {
+        let (e, s) = es[i];
+        assert!(e > 10.0, "{name}: the fixture's estimate is off ({e:.1}°)");
+        assert!(e <= 2.0 * s, "{name}: error {e:.1}° outside 2σ, σ {s:.1}°");
+        assert!(
+            s < 60.0,
+            "{name}: σ {s:.1}° is no longer the spread but the range"
+        );
+        assert!(
+            !observed.contains(&serde_json::json!(name)),
+            "{name} observed"
         );
     }
 }
@@ -304,7 +332,8 @@ fn synth_sequence_noisy_corrupts_like_the_noisy_sets() {
 /// fixture, seed 7, calibrated camera) the hand's twin is weighed at the image's resolution
 /// in every frame where it is within the noise, and taken when it wins three frames running.
 /// Measured 2026-12-15: joint 7 wrong (> 30°) in 6 frames, at most 3 in a row (mean 13.6°);
-/// carrying the first choice, as before, it was wrong 21 frames in a row (mean 48.2°).
+/// carrying the first choice, as before, it was wrong 21 frames in a row (mean 48.2°). The
+/// frames where it is wrong do not call it observed.
 #[test]
 fn tracking_does_not_carry_a_wrong_hand_twin() {
     let dir = std::env::temp_dir().join(format!("edmpose-track-twin-{}", std::process::id()));
@@ -347,6 +376,20 @@ fn tracking_does_not_carry_a_wrong_hand_twin() {
         longest = longest.max(run);
     }
     let mean = e7.iter().sum::<f64>() / e7.len() as f64;
+    // Each frame says how sure it is: every joint's σ, and joint 7 never called observed
+    // where it is more than 30° off.
+    for (k, f) in doc["frames"].as_array().unwrap().iter().enumerate() {
+        let sigma = f["sigma_deg"].as_array().unwrap();
+        assert_eq!(sigma.len(), 7, "frame {k}: {f}");
+        assert!(sigma.iter().all(|s| s.as_f64().is_some_and(|s| s > 0.0)));
+        if e7[k] > 30.0 {
+            assert_eq!(
+                f["observed"][6], false,
+                "frame {k}: joint 7 {:.0}° off",
+                e7[k]
+            );
+        }
+    }
     assert!(
         longest <= 5,
         "joint 7 wrong {longest} frames in a row: {e7:?}"

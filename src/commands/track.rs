@@ -86,6 +86,8 @@ pub fn track(
                     joint_error_deg: joint_err,
                     iou: est.iou_final,
                     keypoint_rms_px: Some(est.keypoint_rms_px).filter(|r| r.is_finite()),
+                    sigma_deg: est.joint_sigma.iter().map(|s| s.to_degrees()).collect(),
+                    observed: est.observed.clone(),
                 });
                 ms.push(elapsed);
                 errs.push(err);

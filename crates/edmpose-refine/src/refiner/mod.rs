@@ -83,6 +83,10 @@ pub struct Refiner {
     challenge_held: Vec<f64>,
     /// A stepped challenger's held joints while the estimate's noise is measured.
     settled_held: Vec<f64>,
+    /// The last covariance's joint σ's, before the competitors' mixture spread.
+    sigma_base: Vec<f64>,
+    /// Every rival's gap from the last selection (noise σ's).
+    rival_gaps: Vec<f64>,
     /// The keypoints' noise the start's residual shows (image pixels; NaN: not measured) and
     /// the share of the configured keypoint balance the refinement runs with.
     kp_noise: (f64, f64),
@@ -424,6 +428,8 @@ impl Refiner {
             challenge_q: Vec::with_capacity(dof),
             challenge_held: Vec::with_capacity(model.held_joints().len()),
             settled_held: Vec::with_capacity(model.held_joints().len()),
+            sigma_base: Vec::with_capacity(dof),
+            rival_gaps: Vec::with_capacity(64),
             kp_ws: Default::default(),
             kp_fit_ws: Default::default(),
             kp_fixed: FitOptions {

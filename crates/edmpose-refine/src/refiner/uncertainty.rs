@@ -384,6 +384,8 @@ impl Refiner {
                 .joint_sigma
                 .push(var[i].sqrt().min(uniform_sigma(&j.limits)));
         }
+        self.sigma_base.clear();
+        self.sigma_base.extend_from_slice(&report.joint_sigma);
         report.held_sigma.clear();
         report.held_sigma.resize(self.held.len(), 0.0);
         for (a, &k) in self.held_free.iter().enumerate() {
@@ -557,43 +559,78 @@ impl Refiner {
 
     /// The selection half of [`Self::competitors`], from the last scoring and the last twin
     /// evidence (so new native-resolution evidence needs no new renders): each group's
-    /// closest rival within [`AMBIGUOUS_SIGMAS`] into `report.ambiguities`.
+    /// closest rival within [`AMBIGUOUS_SIGMAS`] into `report.ambiguities`, and every
+    /// rival's spread into `report.joint_sigma` ([`Self::spread_rivals`]).
     pub(super) fn select_ambiguities(&mut self, q: &[f64], report: &mut Confidence) {
         self.recycle_ambiguities(report);
         let (noise, est, n) = (report.noise, self.rival_est, q.len());
         let tip_joint = n - 1;
+        // Every rival's gap: the twins by the native-resolution evidence where the last
+        // decision saw them, else (and everything else) by the objective at this resolution.
+        let mut gaps = std::mem::take(&mut self.rival_gaps);
+        gaps.clear();
         for (gi, &(a, b)) in self.rival_groups.iter().enumerate() {
-            // The twins by the native-resolution evidence where the last decision saw them,
-            // else (and everything else) by the objective at this resolution.
-            let gap_of = |c: usize| {
-                (gi == 3)
+            for c in a..b {
+                let native = (gi == 3)
                     .then(|| self.twin_gap(self.rivals.joints(c)[tip_joint]))
-                    .flatten()
-                    .unwrap_or_else(|| {
-                        let cap = if self.rival_run_px > 0.0 {
-                            (self.rival_differ[c] / self.rival_run_px).sqrt()
-                        } else {
-                            f64::INFINITY
-                        };
-                        Self::gap_sigmas(&noise, est, self.parts[c], cap)
-                    })
-            };
-            let best = (a..b)
-                .map(|c| (gap_of(c), c))
-                .min_by(|x, y| x.0.total_cmp(&y.0));
-            let Some((gap, c)) = best else { continue };
-            if gap < AMBIGUOUS_SIGMAS {
-                let alt = self.rivals.joints(c);
-                let mut amb = self.spare_ambiguities.pop().unwrap_or_default();
-                amb.joints.clear();
-                amb.joints
-                    .extend((0..n).filter(|&i| (alt[i] - q[i]).abs() > 1e-9));
-                amb.alternative.clear();
-                amb.alternative.extend_from_slice(alt);
-                amb.camera_from_base = self.rivals.pose(c);
-                amb.objective_gap = gap;
-                report.ambiguities.push(amb);
+                    .flatten();
+                gaps.push(native.unwrap_or_else(|| {
+                    let cap = if self.rival_run_px > 0.0 {
+                        (self.rival_differ[c] / self.rival_run_px).sqrt()
+                    } else {
+                        f64::INFINITY
+                    };
+                    Self::gap_sigmas(&noise, est, self.parts[c], cap)
+                }));
             }
+        }
+        for &(a, b) in &self.rival_groups {
+            let best = (a..b).min_by(|&x, &y| gaps[x].total_cmp(&gaps[y]));
+            let Some(c) = best.filter(|&c| gaps[c] < AMBIGUOUS_SIGMAS) else {
+                continue;
+            };
+            let alt = self.rivals.joints(c);
+            let mut amb = self.spare_ambiguities.pop().unwrap_or_default();
+            amb.joints.clear();
+            amb.joints
+                .extend((0..n).filter(|&i| (alt[i] - q[i]).abs() > 1e-9));
+            amb.alternative.clear();
+            amb.alternative.extend_from_slice(alt);
+            amb.camera_from_base = self.rivals.pose(c);
+            amb.objective_gap = gaps[c];
+            report.ambiguities.push(amb);
+        }
+        self.spread_rivals(q, &gaps, report);
+        self.rival_gaps = gaps;
+    }
+
+    /// Each joint's σ from the last covariance (`sigma_base`) widened by the discrete
+    /// competitors, read as a mixture: the estimate and each rival a hypothesis, weighted by
+    /// its likelihood under the noise model relative to the estimate's, `exp(−gap·|gap|/2)`
+    /// (`gap` in noise σ's, [`Self::gap_sigmas`]: two Gaussian hypotheses `d` σ's apart differ
+    /// by `d²/2` in log-likelihood; a rival the evidence prefers, `gap < 0`, weighs more than
+    /// the estimate). The mixture's variance about its mean, in each joint's offset from the
+    /// estimate, adds to the joint's variance (capped at its uniform σ). A rival 2σ away
+    /// (the edge of ambiguity) moving a joint by Δ adds 0.32Δ to its σ in quadrature, one 3σ
+    /// away 0.10Δ, one 4σ away 0.02Δ: where the evidence barely rules a competitor out, the σ
+    /// says so even though no ambiguity is listed; a half-turn alias 2.8σ behind still adds
+    /// 24°. Why: with an unknown camera, the noisy dev sets' shoulder and gauge joints were
+    /// overconfident (0.73–0.75 of joint 1's errors within 2σ): their σ's knew nothing of
+    /// the competitors the evidence had only just ruled out (README, "The competitors'
+    /// spread in the σ"). Costs no render: the rivals are those already scored.
+    fn spread_rivals(&mut self, q: &[f64], gaps: &[f64], report: &mut Confidence) {
+        let n = q.len();
+        if self.sigma_base.len() != n || report.joint_sigma.len() != n {
+            return;
+        }
+        for (i, j) in self.model.joints().iter().enumerate() {
+            let rivals = &self.rivals;
+            let var = mixture_variance(gaps, |c| {
+                edmpose_robot::angle_difference(rivals.joints(c)[i], q[i])
+            });
+            report.joint_sigma[i] = (self.sigma_base[i].powi(2) + var)
+                .sqrt()
+                .min(uniform_sigma(&j.limits));
         }
     }
 
@@ -630,6 +667,25 @@ pub(super) const TWIN_TURNS: [f64; 3] = [
 /// Length of a run of mask errors at the image's resolution, pixels: the twin evidence counts
 /// each such run once.
 pub(super) const TWIN_RUN_PX: f64 = 4.0;
+
+/// The variance about its mean of a mixture of the estimate (offset 0, log-weight 0) and
+/// rivals `c` at `offset(c)` with log-weights `−gap·|gap|/2` (`gaps[c]` in noise σ's; see
+/// [`Refiner::spread_rivals`]). The weights are taken relative to the largest, so no gap
+/// overflows them.
+pub(super) fn mixture_variance(gaps: &[f64], offset: impl Fn(usize) -> f64) -> f64 {
+    let log_w = |g: f64| -0.5 * g * g.abs();
+    let top = gaps.iter().map(|&g| log_w(g)).fold(0.0, f64::max);
+    let (mut total, mut m1, mut m2) = ((-top).exp(), 0.0, 0.0);
+    for (c, &g) in gaps.iter().enumerate() {
+        let w = (log_w(g) - top).exp();
+        let d = offset(c);
+        total += w;
+        m1 += w * d;
+        m2 += w * d * d;
+    }
+    let mean = m1 / total;
+    (m2 / total - mean * mean).max(0.0)
+}
 
 /// The confidence of a keypoints-only estimate (the initializer's, or a refinement without a
 /// mask): the Laplace covariance of the keypoint reprojection over the joints the keypoints
@@ -817,5 +873,41 @@ pub(super) fn neighbour_correlation(
         (cross / power).clamp(0.0, MAX_NEIGHBOUR_CORRELATION)
     } else {
         0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::mixture_variance;
+
+    /// No rival, or only rivals far outside the noise, adds nothing; a rival exactly as
+    /// likely as the estimate (gap 0) Δ away is a fair two-point mixture, variance Δ²/4; at
+    /// the edge of ambiguity (2σ) its weight is e⁻²; a rival the evidence prefers by any
+    /// margin is no more than certain, so the variance tends to Δ²·p(1−p) with p → 1 and stays
+    /// finite where its weight would overflow.
+    #[test]
+    fn rivals_spread_as_a_mixture_weighted_by_their_likelihood() {
+        let delta = 0.4;
+        assert_eq!(mixture_variance(&[], |_| delta), 0.0);
+        assert!(mixture_variance(&[12.0], |_| delta) < 1e-30);
+        let tie = mixture_variance(&[0.0], |_| delta);
+        assert!((tie - delta * delta / 4.0).abs() < 1e-15, "{tie}");
+        let p = (-2.0f64).exp() / (1.0 + (-2.0f64).exp());
+        let edge = mixture_variance(&[2.0], |_| delta);
+        assert!(
+            (edge - p * (1.0 - p) * delta * delta).abs() < 1e-15,
+            "{edge}"
+        );
+        // A preferred rival weighs as the estimate would against it.
+        let preferred = mixture_variance(&[-2.0], |_| delta);
+        assert!((preferred - edge).abs() < 1e-15, "{preferred} vs {edge}");
+        let overwhelming = mixture_variance(&[-60.0], |_| delta);
+        assert!(
+            overwhelming.is_finite() && overwhelming < 1e-30,
+            "{overwhelming}"
+        );
+        // Two rivals either side at a tie: three equal points at −Δ, 0, Δ.
+        let sym = mixture_variance(&[0.0, 0.0], |c| if c == 0 { -delta } else { delta });
+        assert!((sym - 2.0 * delta * delta / 3.0).abs() < 1e-15, "{sym}");
     }
 }
