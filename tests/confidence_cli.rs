@@ -1,8 +1,8 @@
 //! Per-joint confidence end to end: σ's that match the errors on shipped frames (and would
 //! not, scaled by ten either way), the nearly symmetric hand reported with its twin, the JSON
-//! fields, a near-miss competitor's spread in the σ, `eval`'s calibration columns and plot,
-//! the noisy sequence generator, and tracking that re-checks the hand instead of carrying a
-//! wrong twin.
+//! fields, a near-miss competitor's spread in the σ, a stepped challenger listed as a
+//! competitor, `eval`'s calibration columns and plot, the noisy sequence generator, and
+//! tracking that re-checks the hand instead of carrying a wrong twin.
 
 mod common;
 use common::{asset, fixture, ok_json, run_ok};
@@ -130,6 +130,52 @@ fn a_near_miss_competitor_widens_the_sigma() {
             s < 60.0,
             "{name}: σ {s:.1}° is no longer the spread but the range"
         );
+        assert!(
+            !observed.contains(&serde_json::json!(name)),
+            "{name} observed"
+        );
+    }
+}
+
+/// A noisy frame (Kinect set, frame 7) whose unknown-camera estimate keeps the shoulder on
+/// its other elbow (joints 1 and 3 about 170° off): the shoulder challenge stepped the alias
+/// to within 12° of the truth, 0.8σ better than the estimate but inside the margin a
+/// challenger must win by. The raw alias scores far behind (it is not aligned), so before the
+/// stepped challengers were competitors nothing was listed and joint 2 (5.6° off) was
+/// called observed. Now the stepped alias is the listed competitor, nearer the truth than the
+/// estimate, and joints 1–3 are not observed.
+#[test]
+fn a_stepped_challenger_is_listed_as_a_competitor() {
+    let frame = fixture("kinect-settled/000007.json");
+    let truth = read_frame(&frame).unwrap();
+    let json = estimate(&frame, None, false);
+    let es = errors_and_sigmas(&json, &frame);
+    assert!(
+        es[0].0 > 90.0 && es[2].0 > 90.0,
+        "the fixture's shoulder is wrong: {es:?}"
+    );
+    let amb = json["ambiguities"].as_array().unwrap();
+    let shoulder = amb
+        .iter()
+        .find(|a| {
+            let j = a["joints"].as_array().unwrap();
+            j.contains(&serde_json::json!("panda_joint1"))
+                && j.contains(&serde_json::json!("panda_joint3"))
+        })
+        .unwrap_or_else(|| panic!("no shoulder competitor in {amb:?}"));
+    assert!(shoulder["objective_gap"].as_f64().unwrap() < edmpose::refine::AMBIGUOUS_SIGMAS);
+    for name in ["panda_joint1", "panda_joint3"] {
+        let alt = shoulder["alternative"][name].as_f64().unwrap();
+        let off = angle_difference(alt, truth.joint(name).unwrap())
+            .abs()
+            .to_degrees();
+        assert!(
+            off < 20.0,
+            "{name}: the competitor is {off:.1}° from the truth"
+        );
+    }
+    let observed = json["observed_joints"].as_array().unwrap();
+    for name in ["panda_joint1", "panda_joint2", "panda_joint3"] {
         assert!(
             !observed.contains(&serde_json::json!(name)),
             "{name} observed"

@@ -27,7 +27,7 @@ mod refiner;
 pub mod silhouette;
 
 pub use refiner::{
-    uniform_sigma, Ambiguity, Confidence, KeypointConfidence, NoiseModel, RefineConfig,
-    RefineError, RefineEvidence, RefineReport, Refiner, RenderCount, Solver, Stage, StageCost,
-    StageProfile, AMBIGUOUS_SIGMAS, KEYPOINT_NOISE_FLOOR_PX, MAX_NEIGHBOUR_CORRELATION,
+    recycle_ambiguities_into, uniform_sigma, Ambiguity, Confidence, KeypointConfidence, NoiseModel,
+    RefineConfig, RefineError, RefineEvidence, RefineReport, Refiner, RenderCount, Solver, Stage,
+    StageCost, StageProfile, AMBIGUOUS_SIGMAS, KEYPOINT_NOISE_FLOOR_PX, MAX_NEIGHBOUR_CORRELATION,
 };

@@ -427,7 +427,9 @@ impl Estimator {
             fresh: Estimate::default(),
             kp_conf: KeypointConfidence::default(),
             conf: Confidence::default(),
-            spare: Vec::with_capacity(8),
+            // Each estimate lists at most five competitors (one per group); the estimate,
+            // a tracked state and a re-initialization's can hold them at once.
+            spare: Vec::with_capacity(16),
             prev_sigma: Vec::with_capacity(dof),
             twin_streak: 0,
             built_with: BuiltWith::of(&config),
@@ -1137,7 +1139,7 @@ fn apply_confidence(
     est.held_sigma.extend_from_slice(&conf.held_sigma);
     est.camera_sigma = conf.camera_sigma;
     est.noise = conf.noise;
-    spare.append(&mut est.ambiguities);
+    edmpose_refine::recycle_ambiguities_into(spare, &mut est.ambiguities);
     for a in &conf.ambiguities {
         let mut b = spare.pop().unwrap_or_default();
         b.clone_from(a);

@@ -18,8 +18,8 @@ pub use config::{
 pub use render::RenderCount;
 use render::*;
 pub use uncertainty::{
-    uniform_sigma, Ambiguity, KeypointConfidence, NoiseModel, AMBIGUOUS_SIGMAS,
-    KEYPOINT_NOISE_FLOOR_PX, MAX_NEIGHBOUR_CORRELATION,
+    recycle_ambiguities_into, uniform_sigma, Ambiguity, KeypointConfidence, NoiseModel,
+    AMBIGUOUS_SIGMAS, KEYPOINT_NOISE_FLOOR_PX, MAX_NEIGHBOUR_CORRELATION,
 };
 use uncertainty::{UncBuffers, TWIN_TURNS};
 
@@ -83,6 +83,9 @@ pub struct Refiner {
     challenge_held: Vec<f64>,
     /// A stepped challenger's held joints while the estimate's noise is measured.
     settled_held: Vec<f64>,
+    /// This estimate's challengers as their steps left them, and the estimates they replaced:
+    /// competitors at their own alignment, for the confidence.
+    settled_rivals: States,
     /// The last covariance's joint σ's, before the competitors' mixture spread.
     sigma_base: Vec<f64>,
     /// Every rival's gap from the last selection (noise σ's).
@@ -183,7 +186,7 @@ pub struct Refiner {
     /// The last competitor check: its candidates, their groups (aliases, gauge turns,
     /// singular splits, tip twins) and the estimate's (silhouette, keypoint) costs.
     rivals: States,
-    rival_groups: [(usize, usize); 4],
+    rival_groups: [(usize, usize); 5],
     rival_est: (f64, f64),
     /// A run of mask errors in the refinement's pixels for the rivals' gaps (0: not
     /// compared), and per rival the pixels where its render differs from the estimate's.
@@ -361,7 +364,7 @@ impl Refiner {
             twin_tmp: Vec::new(),
             kp_conf: KeypointConfidence::default(),
             rivals: States::default(),
-            rival_groups: [(0, 0); 4],
+            rival_groups: [(0, 0); 5],
             rival_est: (f64::NAN, f64::NAN),
             rival_run_px: 0.0,
             rival_differ: Vec::with_capacity(64),
@@ -428,6 +431,7 @@ impl Refiner {
             challenge_q: Vec::with_capacity(dof),
             challenge_held: Vec::with_capacity(model.held_joints().len()),
             settled_held: Vec::with_capacity(model.held_joints().len()),
+            settled_rivals: States::default(),
             sigma_base: Vec::with_capacity(dof),
             rival_gaps: Vec::with_capacity(64),
             kp_ws: Default::default(),
@@ -942,6 +946,7 @@ impl Refiner {
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
         let iou_initial = self.iou(0);
         self.twin_counts.clear();
+        self.settled_rivals.reset(q0.len());
         let RefineReport {
             joints: q,
             objective,

@@ -615,7 +615,8 @@ impl Refiner {
     /// below `current` (updated) — by the frame's noise ([`Self::challenge_margin`]) when
     /// `by_noise`, measured only then and only when the challenger is lower at all (most
     /// challengers are not: the estimate's render it needs is saved) — else the estimate is
-    /// restored.
+    /// restored. The loser (the stepped challenger, or the estimate it replaced) goes into
+    /// `settled_rivals`, the confidence's competitors at their own alignment.
     #[allow(clippy::too_many_arguments)]
     fn challenge_by_steps(
         &mut self,
@@ -643,12 +644,18 @@ impl Refiner {
             self.data.held.copy_from_slice(&self.held);
             margin.map(|m| (f, m))
         });
+        // Whichever loses stays a competitor of the other for the confidence, at its own
+        // alignment.
         match result {
             Ok((f, margin)) if f < *current - margin => {
+                self.settled_rivals.push(&self.challenge_q, pose0);
                 *current = f;
                 Ok(true)
             }
             other => {
+                if other.is_ok() {
+                    self.settled_rivals.push(q, *pose);
+                }
                 q.copy_from_slice(&self.challenge_q);
                 self.held.copy_from_slice(&self.challenge_held);
                 self.data.held.copy_from_slice(&self.held);

@@ -465,8 +465,14 @@ impl Refiner {
     /// exact aliases; with an unknown camera, each gauge joint's
     /// turns 22.5° or more away (camera turned back); at a singular pair, the other splits 22.5°
     /// or more away; the tip joint's twins when the keypoints do not observe it (their gap
-    /// from `twin_counts`, the native-resolution evidence, when given). Each group's closest
-    /// competitor within [`AMBIGUOUS_SIGMAS`] goes into `report.ambiguities`.
+    /// from `twin_counts`, the native-resolution evidence, when given); and (`all`) this
+    /// estimate's challengers as their own steps left them, or the states they replaced
+    /// (`settled_rivals`: the raw competitors above are not aligned, so their gaps overstate
+    /// the evidence against them: on the noisy dev sets with an unknown camera, 15 of the
+    /// 230 gauge turns scored 3–5σ behind were within 10° of the truth, where the Gaussian
+    /// reading of those gaps expects less than one). Each group's closest
+    /// competitor within [`AMBIGUOUS_SIGMAS`] goes into `report.ambiguities` (a stepped
+    /// challenger's joints are those it moves by more than their 2σ).
     #[allow(clippy::too_many_arguments)]
     pub(super) fn competitors(
         &mut self,
@@ -508,7 +514,7 @@ impl Refiner {
         };
         let n = q.len();
         let mut cands = std::mem::take(&mut self.rivals);
-        let mut groups = [(0usize, 0usize); 4];
+        let mut groups = [(0usize, 0usize); 5];
         let result = (|| -> Result<(), RefineError> {
             cands.reset(n);
             // 1. Exact aliases.
@@ -545,6 +551,17 @@ impl Refiner {
                 }
             }
             groups[3] = (t0, cands.len());
+            // 5. The challengers as their steps left them (and the estimates they replaced).
+            let c0 = cands.len();
+            if all {
+                for k in 0..self.settled_rivals.len() {
+                    if cands.len() + 1 >= RIVALS_MAX {
+                        break;
+                    }
+                    cands.push(self.settled_rivals.joints(k), self.settled_rivals.pose(k));
+                }
+            }
+            groups[4] = (c0, cands.len());
             self.parts.clear();
             self.rival_differ.clear();
             for &(a, b) in &groups {
@@ -584,16 +601,31 @@ impl Refiner {
                 }));
             }
         }
-        for &(a, b) in &self.rival_groups {
+        for (gi, &(a, b)) in self.rival_groups.iter().enumerate() {
             let best = (a..b).min_by(|&x, &y| gaps[x].total_cmp(&gaps[y]));
             let Some(c) = best.filter(|&c| gaps[c] < AMBIGUOUS_SIGMAS) else {
                 continue;
             };
             let alt = self.rivals.joints(c);
+            // A stepped challenger differs a little everywhere: its joints are those it moves
+            // by more than their 2σ.
+            let moved = |i: usize| {
+                let d = edmpose_robot::angle_difference(alt[i], q[i]).abs();
+                if gi == 4 {
+                    report
+                        .joint_sigma
+                        .get(i)
+                        .is_some_and(|s| d > AMBIGUOUS_SIGMAS * s)
+                } else {
+                    (alt[i] - q[i]).abs() > 1e-9
+                }
+            };
+            if !(0..n).any(moved) {
+                continue;
+            }
             let mut amb = self.spare_ambiguities.pop().unwrap_or_default();
             amb.joints.clear();
-            amb.joints
-                .extend((0..n).filter(|&i| (alt[i] - q[i]).abs() > 1e-9));
+            amb.joints.extend((0..n).filter(|&i| moved(i)));
             amb.alternative.clear();
             amb.alternative.extend_from_slice(alt);
             amb.camera_from_base = self.rivals.pose(c);
@@ -668,6 +700,19 @@ pub(super) const TWIN_TURNS: [f64; 3] = [
 /// each such run once.
 pub(super) const TWIN_RUN_PX: f64 = 4.0;
 
+/// Move `from`'s ambiguities into the pool `spare` (their buffers are reused), as many as it
+/// has room for; the rest are dropped. A pool that grew would allocate after warm-up: a
+/// caller that clones estimates brings new ambiguities into circulation with each clone.
+pub fn recycle_ambiguities_into(spare: &mut Vec<Ambiguity>, from: &mut Vec<Ambiguity>) {
+    let room = spare.capacity() - spare.len();
+    let keep = from.len().min(room);
+    spare.extend(from.drain(..keep));
+    from.clear();
+}
+
+/// The most competitors one confidence scores.
+const RIVALS_MAX: usize = 64;
+
 /// The variance about its mean of a mixture of the estimate (offset 0, log-weight 0) and
 /// rivals `c` at `offset(c)` with log-weights `−gap·|gap|/2` (`gaps[c]` in noise σ's; see
 /// [`Refiner::spread_rivals`]). The weights are taken relative to the largest, so no gap
@@ -716,7 +761,7 @@ impl KeypointConfidence {
         out: &mut Confidence,
         spare: &mut Vec<Ambiguity>,
     ) -> Result<(), RobotError> {
-        spare.append(&mut out.ambiguities);
+        recycle_ambiguities_into(spare, &mut out.ambiguities);
         let slot = usize::from(!camera_known);
         let opts = &mut self.options[slot];
         opts.free_pose = !camera_known;
