@@ -615,8 +615,9 @@ impl Refiner {
     /// below `current` (updated) — by the frame's noise ([`Self::challenge_margin`]) when
     /// `by_noise`, measured only then and only when the challenger is lower at all (most
     /// challengers are not: the estimate's render it needs is saved) — else the estimate is
-    /// restored. The loser (the stepped challenger, or the estimate it replaced) goes into
-    /// `settled_rivals`, the confidence's competitors at their own alignment.
+    /// restored. When `by_noise`, the loser (the stepped challenger, or the estimate it
+    /// replaced) goes into `settled_rivals`, the confidence's competitors at their own
+    /// alignment.
     #[allow(clippy::too_many_arguments)]
     fn challenge_by_steps(
         &mut self,
@@ -645,15 +646,20 @@ impl Refiner {
             margin.map(|m| (f, m))
         });
         // Whichever loses stays a competitor of the other for the confidence, at its own
-        // alignment.
+        // alignment: the gauge's and the shoulder's (`by_noise`). The tip's twins have their
+        // own evidence at the image's resolution (`twin_counts`); as stepped rivals scored at
+        // the refinement's they listed right hands on clean frames (observed share 95 → 93 %)
+        // and moved no calibration by more than 0.01.
         match result {
             Ok((f, margin)) if f < *current - margin => {
-                self.settled_rivals.push(&self.challenge_q, pose0);
+                if by_noise {
+                    self.settled_rivals.push(&self.challenge_q, pose0);
+                }
                 *current = f;
                 Ok(true)
             }
             other => {
-                if other.is_ok() {
+                if other.is_ok() && by_noise {
                     self.settled_rivals.push(q, *pose);
                 }
                 q.copy_from_slice(&self.challenge_q);

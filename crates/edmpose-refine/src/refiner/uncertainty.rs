@@ -466,7 +466,8 @@ impl Refiner {
     /// turns 22.5° or more away (camera turned back); at a singular pair, the other splits 22.5°
     /// or more away; the tip joint's twins when the keypoints do not observe it (their gap
     /// from `twin_counts`, the native-resolution evidence, when given); and (`all`) this
-    /// estimate's challengers as their own steps left them, or the states they replaced
+    /// estimate's gauge and shoulder challengers as their own steps left them, or the states
+    /// they replaced
     /// (`settled_rivals`: the raw competitors above are not aligned, so their gaps overstate
     /// the evidence against them: on the noisy dev sets with an unknown camera, 15 of the
     /// 230 gauge turns scored 3–5σ behind were within 10° of the truth, where the Gaussian
