@@ -83,8 +83,8 @@ pub struct Refiner {
     challenge_held: Vec<f64>,
     /// A stepped challenger's held joints while the estimate's noise is measured.
     settled_held: Vec<f64>,
-    /// This estimate's challengers as their steps left them, and the estimates they replaced:
-    /// competitors at their own alignment, for the confidence.
+    /// This estimate's gauge and shoulder challengers as their steps left them, and the
+    /// estimates they replaced: competitors at their own alignment, for the confidence.
     settled_rivals: States,
     /// The last covariance's joint σ's, before the competitors' mixture spread.
     sigma_base: Vec<f64>,
@@ -184,7 +184,8 @@ pub struct Refiner {
     /// The confidence of a refinement without a mask.
     kp_conf: KeypointConfidence,
     /// The last competitor check: its candidates, their groups (aliases, gauge turns,
-    /// singular splits, tip twins) and the estimate's (silhouette, keypoint) costs.
+    /// singular splits, tip twins, stepped challengers) and the estimate's (silhouette,
+    /// keypoint) costs.
     rivals: States,
     rival_groups: [(usize, usize); 5],
     rival_est: (f64, f64),
