@@ -1,7 +1,7 @@
 //! Per-joint confidence end to end: σ's that match the errors on shipped frames (and would
 //! not, scaled by ten either way), the nearly symmetric hand reported with its twin, the JSON
 //! fields, a near-miss competitor's spread in the σ, a stepped challenger listed as a
-//! competitor, `eval`'s calibration columns and plot, the noisy sequence generator, and
+//! competitor (once), `eval`'s calibration columns and plot, the noisy sequence generator, and
 //! tracking that re-checks the hand instead of carrying a wrong twin.
 
 mod common;
@@ -180,6 +180,31 @@ fn a_stepped_challenger_is_listed_as_a_competitor() {
             !observed.contains(&serde_json::json!(name)),
             "{name} observed"
         );
+    }
+}
+
+/// A stepped shoulder challenger is often the exact alias itself, stepped: it must not be
+/// listed a second time beside the alias (before it was not, the noisy offset fixture with a
+/// calibrated camera and the UR5's frame 3 with an unknown one listed one competitor twice).
+#[test]
+fn each_competitor_is_listed_once() {
+    let ur5 = asset("ur5/ur5.urdf");
+    for (frame, robot, known) in [
+        (fixture("kinect-offset/000008.json"), None, true),
+        (fixture("ur5/000003.json"), Some(ur5.as_path()), false),
+        (fixture("kinect-settled/000007.json"), None, false),
+    ] {
+        let json = estimate(&frame, robot, known);
+        let amb = json["ambiguities"].as_array().unwrap();
+        for (i, a) in amb.iter().enumerate() {
+            for b in amb[..i].iter().filter(|b| a["joints"] == b["joints"]) {
+                // The alternative lists the joints it moves.
+                let close = a["alternative"].as_object().unwrap().iter().all(|(k, v)| {
+                    (v.as_f64().unwrap() - b["alternative"][k].as_f64().unwrap()).abs() < 0.05
+                });
+                assert!(!close, "{}: listed twice: {a} and {b}", frame.display());
+            }
+        }
     }
 }
 

@@ -621,7 +621,19 @@ impl Refiner {
                     (alt[i] - q[i]).abs() > 1e-9
                 }
             };
-            if !(0..n).any(moved) {
+            // A stepped shoulder challenger is often the exact alias itself, stepped: one
+            // listing is enough.
+            let listed = report.ambiguities.iter().any(|a| {
+                (0..n).all(|i| moved(i) == a.joints.contains(&i))
+                    && (0..n).all(|i| {
+                        let d = edmpose_robot::angle_difference(a.alternative[i], alt[i]).abs();
+                        report
+                            .joint_sigma
+                            .get(i)
+                            .is_some_and(|s| d <= AMBIGUOUS_SIGMAS * s)
+                    })
+            });
+            if listed || !(0..n).any(moved) {
                 continue;
             }
             let mut amb = self.spare_ambiguities.pop().unwrap_or_default();
