@@ -1,8 +1,9 @@
 //! Per-joint confidence end to end: σ's that match the errors on shipped frames (and would
 //! not, scaled by ten either way), the nearly symmetric hand reported with its twin, the JSON
 //! fields, a near-miss competitor's spread in the σ, a stepped challenger listed as a
-//! competitor (once), `eval`'s calibration columns and plot, the noisy sequence generator, and
-//! tracking that re-checks the hand instead of carrying a wrong twin.
+//! competitor (once), a gauge turn credited with its missing alignment, `eval`'s calibration
+//! columns and plot, the noisy sequence generator, and tracking that re-checks the hand
+//! instead of carrying a wrong twin.
 
 mod common;
 use common::{asset, fixture, ok_json, run_ok};
@@ -181,6 +182,35 @@ fn a_stepped_challenger_is_listed_as_a_competitor() {
             "{name} observed"
         );
     }
+}
+
+/// A noisy frame (Kinect set, frame 80) whose unknown-camera gauge (joint 1) ends 10° off.
+/// The raw gauge turns score as they are, unaligned, and read more than 2σ behind; the
+/// stepped turn of the gauge challenge gained by its steps what puts the 22.5° turn within
+/// the noise. So that turn is listed (before it was not, and joint 1's σ was 5.1°, the error
+/// at its 2σ edge) and joint 1's σ spans it (13.0°, measured).
+#[test]
+fn a_gauge_turn_is_credited_with_the_alignment_it_lacks() {
+    let frame = fixture("kinect-gauge-turn/000080.json");
+    let json = estimate(&frame, None, false);
+    let (e1, s1) = errors_and_sigmas(&json, &frame)[0];
+    assert!(e1 > 5.0, "the fixture's gauge is off ({e1:.1}°)");
+    let amb = json["ambiguities"].as_array().unwrap();
+    let turn = amb
+        .iter()
+        .find(|a| a["joints"] == serde_json::json!(["panda_joint1"]))
+        .unwrap_or_else(|| panic!("no gauge turn listed in {amb:?}"));
+    let alt = turn["alternative"]["panda_joint1"].as_f64().unwrap();
+    let est = json["joints"]["panda_joint1"].as_f64().unwrap();
+    let step = angle_difference(alt, est).abs().to_degrees();
+    assert!(
+        (22.0..23.0).contains(&step),
+        "a sixteenth of a turn: {step:.2}°"
+    );
+    assert!(
+        e1 <= 2.0 * s1 && s1 < 20.0,
+        "joint 1: error {e1:.1}°, σ {s1:.1}°"
+    );
 }
 
 /// A stepped shoulder challenger is often the exact alias itself, stepped: it must not be

@@ -86,6 +86,12 @@ pub struct Refiner {
     /// This estimate's gauge and shoulder challengers as their steps left them, and the
     /// estimates they replaced: competitors at their own alignment, for the confidence.
     settled_rivals: States,
+    /// The last best-of challenge's best raw objective and its stepped objective.
+    last_raw_best: f64,
+    last_settled_f: f64,
+    /// What this estimate's stepped gauge turn gained by its steps over its raw score
+    /// (objective units) and the objective's silhouette weight `n_ref` then.
+    gauge_align: Option<(f64, f64)>,
     /// The last covariance's joint σ's, before the competitors' mixture spread.
     sigma_base: Vec<f64>,
     /// Every rival's gap from the last selection (noise σ's).
@@ -433,6 +439,9 @@ impl Refiner {
             challenge_held: Vec::with_capacity(model.held_joints().len()),
             settled_held: Vec::with_capacity(model.held_joints().len()),
             settled_rivals: States::default(),
+            last_raw_best: f64::NAN,
+            last_settled_f: f64::NAN,
+            gauge_align: None,
             sigma_base: Vec::with_capacity(dof),
             rival_gaps: Vec::with_capacity(64),
             kp_ws: Default::default(),
@@ -948,6 +957,7 @@ impl Refiner {
         let iou_initial = self.iou(0);
         self.twin_counts.clear();
         self.settled_rivals.reset(q0.len());
+        self.gauge_align = None;
         let RefineReport {
             joints: q,
             objective,

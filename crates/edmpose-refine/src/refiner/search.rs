@@ -518,7 +518,15 @@ impl Refiner {
         let mut cands = std::mem::take(&mut self.cands);
         cands.reset(q.len());
         self.push_gauge_turns(g, q, pose, &mut cands);
-        self.challenge_by_best(obs, cam, q, pose, w, current, cands)
+        self.gauge_align = None;
+        let result = self.challenge_by_best(obs, cam, q, pose, w, current, cands);
+        // What the stepped turn gained by its steps over its raw score: the confidence
+        // reads every other raw turn's gap as if it would gain as much.
+        let gain = self.last_raw_best - self.last_settled_f;
+        if result.is_ok() && gain.is_finite() && gain > 0.0 {
+            self.gauge_align = Some((gain, w.n_ref));
+        }
+        result
     }
 
     /// The shoulder's other configurations challenged by the full objective: the estimate's
@@ -597,9 +605,11 @@ impl Refiner {
         self.challenge_held.clear();
         self.challenge_held.extend_from_slice(&self.held);
         let pose0 = *pose;
+        self.last_raw_best = f64::NAN;
         if let (Ok(()), Some(b)) = (&scored, best) {
             q.copy_from_slice(cands.joints(b));
             *pose = cands.pose(b);
+            self.last_raw_best = values[b];
         }
         self.values = values;
         self.cands = cands;
@@ -631,6 +641,7 @@ impl Refiner {
         by_noise: bool,
     ) -> Result<bool, RefineError> {
         let result = self.settle_challenger(obs, cam, q, pose, w).and_then(|f| {
+            self.last_settled_f = f;
             if !by_noise || f >= *current {
                 return Ok((f, 0.0));
             }

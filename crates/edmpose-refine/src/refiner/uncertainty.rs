@@ -598,7 +598,16 @@ impl Refiner {
                     } else {
                         f64::INFINITY
                     };
-                    Self::gap_sigmas(&noise, est, self.parts[c], cap)
+                    // A raw gauge turn is scored unaligned: credit it with the gain the
+                    // stepped turn showed (in mean contour cost: the objective weighs that
+                    // by `n_ref`), never past a tie with the estimate. Why: 15 of 230 raw
+                    // turns scored 3–5σ behind were the truth (README, "Do the gaps mean
+                    // what they say?").
+                    let mut cand = self.parts[c];
+                    if let (1, Some((gain, n_ref))) = (gi, self.gauge_align) {
+                        cand.0 = (cand.0 - gain / n_ref).max(est.0);
+                    }
+                    Self::gap_sigmas(&noise, est, cand, cap)
                 }));
             }
         }
