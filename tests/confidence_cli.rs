@@ -30,6 +30,17 @@ fn errors_and_sigmas(json: &serde_json::Value, frame: &Path) -> Vec<(f64, f64)> 
         .collect()
 }
 
+/// None of `names` is among an `estimate --json`'s observed joints.
+fn assert_not_observed(json: &serde_json::Value, names: &[&str]) {
+    let observed = json["observed_joints"].as_array().unwrap();
+    for name in names {
+        assert!(
+            !observed.contains(&serde_json::json!(name)),
+            "{name} observed"
+        );
+    }
+}
+
 fn estimate(frame: &Path, robot: Option<&Path>, known_camera: bool) -> serde_json::Value {
     let mut args = vec!["estimate", "--frame", frame.to_str().unwrap(), "--json"];
     if known_camera {
@@ -122,7 +133,6 @@ fn a_near_miss_competitor_widens_the_sigma() {
     let frame = fixture("azure-spread/000088.json");
     let json = estimate(&frame, None, false);
     let es = errors_and_sigmas(&json, &frame);
-    let observed = json["observed_joints"].as_array().unwrap();
     for (i, name) in [(0, "panda_joint1"), (2, "panda_joint3")] {
         let (e, s) = es[i];
         assert!(e > 10.0, "{name}: the fixture's estimate is off ({e:.1}°)");
@@ -131,11 +141,8 @@ fn a_near_miss_competitor_widens_the_sigma() {
             s < 60.0,
             "{name}: σ {s:.1}° is no longer the spread but the range"
         );
-        assert!(
-            !observed.contains(&serde_json::json!(name)),
-            "{name} observed"
-        );
     }
+    assert_not_observed(&json, &["panda_joint1", "panda_joint3"]);
 }
 
 /// A noisy frame (Kinect set, frame 7) whose unknown-camera estimate keeps the shoulder on
@@ -175,13 +182,7 @@ fn a_stepped_challenger_is_listed_as_a_competitor() {
             "{name}: the competitor is {off:.1}° from the truth"
         );
     }
-    let observed = json["observed_joints"].as_array().unwrap();
-    for name in ["panda_joint1", "panda_joint2", "panda_joint3"] {
-        assert!(
-            !observed.contains(&serde_json::json!(name)),
-            "{name} observed"
-        );
-    }
+    assert_not_observed(&json, &["panda_joint1", "panda_joint2", "panda_joint3"]);
 }
 
 /// A noisy frame (Kinect set, frame 80) whose unknown-camera gauge (joint 1) ends 10° off.

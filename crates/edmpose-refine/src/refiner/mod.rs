@@ -21,7 +21,7 @@ pub use uncertainty::{
     recycle_ambiguities_into, uniform_sigma, Ambiguity, KeypointConfidence, NoiseModel,
     AMBIGUOUS_SIGMAS, KEYPOINT_NOISE_FLOOR_PX, MAX_NEIGHBOUR_CORRELATION,
 };
-use uncertainty::{UncBuffers, TWIN_TURNS};
+use uncertainty::{UncBuffers, RIVALS_MAX, TWIN_TURNS};
 
 use edmpose_geometry::keypoint_fit::{
     apply_step_into, damped_step, fit_keypoints_in, Damping, FitOptions, FitWorkspace,
@@ -86,9 +86,6 @@ pub struct Refiner {
     /// This estimate's gauge and shoulder challengers as their steps left them, and the
     /// estimates they replaced: competitors at their own alignment, for the confidence.
     settled_rivals: States,
-    /// The last best-of challenge's best raw objective and its stepped objective.
-    last_raw_best: f64,
-    last_settled_f: f64,
     /// What this estimate's stepped gauge turn gained by its steps over its raw score
     /// (objective units) and the objective's silhouette weight `n_ref` then.
     gauge_align: Option<(f64, f64)>,
@@ -374,7 +371,7 @@ impl Refiner {
             rival_groups: [(0, 0); 5],
             rival_est: (f64::NAN, f64::NAN),
             rival_run_px: 0.0,
-            rival_differ: Vec::with_capacity(64),
+            rival_differ: Vec::with_capacity(RIVALS_MAX),
             tile_px: 0,
             tile_g: DMatrix::zeros(0, 0),
             offset_g: DVector::zeros(0),
@@ -439,11 +436,9 @@ impl Refiner {
             challenge_held: Vec::with_capacity(model.held_joints().len()),
             settled_held: Vec::with_capacity(model.held_joints().len()),
             settled_rivals: States::default(),
-            last_raw_best: f64::NAN,
-            last_settled_f: f64::NAN,
             gauge_align: None,
             sigma_base: Vec::with_capacity(dof),
-            rival_gaps: Vec::with_capacity(64),
+            rival_gaps: Vec::with_capacity(RIVALS_MAX),
             kp_ws: Default::default(),
             kp_fit_ws: Default::default(),
             kp_fixed: FitOptions {

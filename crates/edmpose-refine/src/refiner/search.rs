@@ -493,6 +493,7 @@ impl Refiner {
         let pose0 = *pose;
         q[tip] = turned;
         self.challenge_by_steps(obs, cam, q, pose, pose0, w, current, false)
+            .map(|(won, _)| won)
     }
 
     /// The unknown camera's gauge challenged by the full objective: the estimate's turns of
@@ -518,15 +519,11 @@ impl Refiner {
         let mut cands = std::mem::take(&mut self.cands);
         cands.reset(q.len());
         self.push_gauge_turns(g, q, pose, &mut cands);
-        self.gauge_align = None;
-        let result = self.challenge_by_best(obs, cam, q, pose, w, current, cands);
+        let (won, gain) = self.challenge_by_best(obs, cam, q, pose, w, current, cands)?;
         // What the stepped turn gained by its steps over its raw score: the confidence
         // reads every other raw turn's gap as if it would gain as much.
-        let gain = self.last_raw_best - self.last_settled_f;
-        if result.is_ok() && gain.is_finite() && gain > 0.0 {
-            self.gauge_align = Some((gain, w.n_ref));
-        }
-        result
+        self.gauge_align = (gain > 0.0).then_some((gain, w.n_ref));
+        Ok(won)
     }
 
     /// The shoulder's other configurations challenged by the full objective: the estimate's
@@ -561,6 +558,7 @@ impl Refiner {
             return Ok(false);
         }
         self.challenge_by_best(obs, cam, q, pose, w, current, cands)
+            .map(|(won, _)| won)
     }
 
     /// What a discrete challenger must win by against the estimate (`q`, `pose`, the
@@ -585,7 +583,8 @@ impl Refiner {
 
     /// The best of `cands` (the challengers of the estimate in `q`, `pose`; the buffer goes
     /// back to `self.cands`) by the objective as they are, then stepped and kept by
-    /// [`Self::challenge_by_steps`] by the frame's noise.
+    /// [`Self::challenge_by_steps`] by the frame's noise. Returns whether it won and what
+    /// its steps gained over its raw objective (NaN without a challenger).
     #[allow(clippy::too_many_arguments)]
     fn challenge_by_best(
         &mut self,
@@ -596,7 +595,7 @@ impl Refiner {
         w: Weights,
         current: &mut f64,
         cands: States,
-    ) -> Result<bool, RefineError> {
+    ) -> Result<(bool, f64), RefineError> {
         let mut values = std::mem::take(&mut self.values);
         let scored = self.objectives_of(obs, cam, &cands, w, &mut values);
         let best = (0..values.len()).min_by(|&a, &b| values[a].total_cmp(&values[b]));
@@ -605,19 +604,20 @@ impl Refiner {
         self.challenge_held.clear();
         self.challenge_held.extend_from_slice(&self.held);
         let pose0 = *pose;
-        self.last_raw_best = f64::NAN;
+        let mut raw = f64::NAN;
         if let (Ok(()), Some(b)) = (&scored, best) {
             q.copy_from_slice(cands.joints(b));
             *pose = cands.pose(b);
-            self.last_raw_best = values[b];
+            raw = values[b];
         }
         self.values = values;
         self.cands = cands;
         scored?;
         if best.is_none() {
-            return Ok(false);
+            return Ok((false, f64::NAN));
         }
         self.challenge_by_steps(obs, cam, q, pose, pose0, w, current, true)
+            .map(|(won, settled)| (won, raw - settled))
     }
 
     /// The challenger in `q`, `pose` (the estimate saved in `challenge_q`, `challenge_held`
@@ -627,7 +627,7 @@ impl Refiner {
     /// challengers are not: the estimate's render it needs is saved) — else the estimate is
     /// restored. When `by_noise`, the loser (the stepped challenger, or the estimate it
     /// replaced) goes into `settled_rivals`, the confidence's competitors at their own
-    /// alignment.
+    /// alignment. Returns whether the challenger won, and its objective after its steps.
     #[allow(clippy::too_many_arguments)]
     fn challenge_by_steps(
         &mut self,
@@ -639,9 +639,8 @@ impl Refiner {
         w: Weights,
         current: &mut f64,
         by_noise: bool,
-    ) -> Result<bool, RefineError> {
+    ) -> Result<(bool, f64), RefineError> {
         let result = self.settle_challenger(obs, cam, q, pose, w).and_then(|f| {
-            self.last_settled_f = f;
             if !by_noise || f >= *current {
                 return Ok((f, 0.0));
             }
@@ -667,7 +666,7 @@ impl Refiner {
                     self.settled_rivals.push(&self.challenge_q, pose0);
                 }
                 *current = f;
-                Ok(true)
+                Ok((true, f))
             }
             other => {
                 if other.is_ok() && by_noise {
@@ -677,7 +676,7 @@ impl Refiner {
                 self.held.copy_from_slice(&self.challenge_held);
                 self.data.held.copy_from_slice(&self.held);
                 *pose = pose0;
-                other.map(|_| false)
+                other.map(|(f, _)| (false, f))
             }
         }
     }

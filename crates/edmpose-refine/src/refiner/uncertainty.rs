@@ -556,7 +556,7 @@ impl Refiner {
             let c0 = cands.len();
             if all {
                 for k in 0..self.settled_rivals.len() {
-                    if cands.len() + 1 >= RIVALS_MAX {
+                    if cands.len() >= RIVALS_MAX {
                         break;
                     }
                     cands.push(self.settled_rivals.joints(k), self.settled_rivals.pose(k));
@@ -732,8 +732,8 @@ pub fn recycle_ambiguities_into(spare: &mut Vec<Ambiguity>, from: &mut Vec<Ambig
     from.clear();
 }
 
-/// The most competitors one confidence scores.
-const RIVALS_MAX: usize = 64;
+/// The most competitors one confidence scores (its buffers' capacity).
+pub(super) const RIVALS_MAX: usize = 64;
 
 /// The variance about its mean of a mixture of the estimate (offset 0, log-weight 0) and
 /// rivals `c` at `offset(c)` with log-weights `−gap·|gap|/2` (`gaps[c]` in noise σ's; see
