@@ -406,15 +406,19 @@ fn the_gripper_opening_is_estimated_or_given() {
 /// 280 hypotheses, 58 full, 100 images (measured 191–262, 46–50, 84–92: the starts are
 /// compared at 16 turns of the gauge each, 75 layered renders of the base where a frame has
 /// alternatives; the challenges 40–42, 25–28 of them full: the camera moves with the
-/// challenger, and the gauge's turns are 14 layered renders of the base). The budgets are
-/// the README's and come down as renders are saved.
+/// challenger, and the gauge's turns are 14 layered renders of the base). Since 2026-12-20
+/// (later) a Gauss–Newton step the render rejects is followed by a finite-difference probe
+/// along the joints (14 renders, then its 3 trials; a state is probed once): calibrated 140
+/// hypotheses, 20 full, 65 images (measured 116–135, 14–17, 40–61), unknown camera 300,
+/// 58, 100 (measured 193–280, 47–52, 90–93). The budgets are the README's and come down as
+/// renders are saved.
 #[test]
 fn estimates_stay_within_their_render_budget() {
     for name in ["000000", "000007", "000042"] {
         let frame = fixture(&format!("realsense/{name}.json"));
         for (extra, budget) in [
-            (&["--camera-pose", "truth"][..], [125, 20, 60]),
-            (&[][..], [280, 58, 100]),
+            (&["--camera-pose", "truth"][..], [140, 20, 65]),
+            (&[][..], [300, 58, 100]),
         ] {
             let mut args = vec![
                 "estimate",
@@ -828,4 +832,31 @@ fn the_shoulder_is_challenged_by_the_full_objective() {
     let e = estimate_errors(&frame, "on", false);
     assert!(e[..3].iter().all(|&x| x < 3.0), "joints 1–3: {e:?}");
     assert!(e[3..6].iter().all(|&x| x < 3.0), "joints 4–6: {e:?}");
+}
+
+/// A Gauss–Newton step the render rejects is followed by a finite-difference probe of the
+/// objective at the same state. On the noisy Kinect dev frame 70 (`tests/fixtures/
+/// kinect-stall/`, an occluded, ragged mask) with a calibrated camera, the aliases' search
+/// puts the shoulder on the other elbow and Gauss–Newton stalls there: every damping of its
+/// step raises the rendered objective, so the loop only damps harder (objective 4665.3 after
+/// the second iteration and after the tenth; joints 1–3 180.1 / 156.9 / 184.7° off at
+/// `536c43e`). The probe's step lowers it, and the shoulder's challenge then takes the right
+/// elbow: joints 1–3 0.0 / 2.0 / 4.6° off, the objective 4224 (measured 2026-12-20).
+#[test]
+fn a_stalled_gauss_newton_step_is_probed_by_finite_differences() {
+    let frame = fixture("kinect-stall/000070.json");
+    let json = ok_json(&[
+        "estimate",
+        "--frame",
+        frame.to_str().unwrap(),
+        "--renderer",
+        "cpu",
+        "--camera-pose",
+        "truth",
+        "--json",
+    ]);
+    let e = joint_errors(&json, &frame);
+    assert!(e[0] < 3.0 && e[1] < 4.0 && e[2] < 8.0, "joints 1–3: {e:?}");
+    let f = objective(&json);
+    assert!(f[f.len() - 1] < 4400.0, "objective {f:?}");
 }

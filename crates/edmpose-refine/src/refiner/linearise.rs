@@ -197,6 +197,11 @@ impl Refiner {
     /// rendered in batches) give the gradient and the diagonal curvature; the system is that
     /// diagonal Newton model, with the curvature floored at `|g|/(4h)` where the
     /// pixel-quantised objective shows none (a step of at most four probe widths).
+    /// `joints_only`: the camera's columns (when free) are not probed. Columns not probed
+    /// (those, and the estimated held joints, which the Gauss–Newton system has last) take
+    /// no step: unit curvature, zero gradient. The system has the Gauss–Newton system's
+    /// shape, so alternating the two resizes nothing.
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn fd_system(
         &mut self,
         obs: &RefineEvidence,
@@ -205,10 +210,13 @@ impl Refiner {
         pose: &Isometry3<f64>,
         w: Weights,
         f0: f64,
+        joints_only: bool,
     ) -> Result<(), RefineError> {
         let free_pose = !obs.camera_known;
         let n = q.len();
-        let cols = n + if free_pose { 6 } else { 0 };
+        let first_held = n + if free_pose { 6 } else { 0 };
+        let cols = first_held + self.held_free.len();
+        let probed = if joints_only { n } else { first_held };
         let probe = |c: usize| -> f64 {
             if c < n {
                 FD_JOINT_RAD
@@ -224,7 +232,7 @@ impl Refiner {
         if self.step[slot].len() != cols {
             self.step[slot] = DVector::zeros(cols);
         }
-        for c in 0..cols {
+        for c in 0..probed {
             for sign in [1.0, -1.0] {
                 self.step[slot].fill(0.0);
                 self.step[slot][c] = sign * probe(c);
@@ -252,7 +260,10 @@ impl Refiner {
         let (h, g) = (&mut self.sys_h[slot], &mut self.sys_g[slot]);
         h.fill(0.0);
         g.fill(0.0);
-        for c in 0..cols {
+        for c in probed..cols {
+            h[(c, c)] = 1.0;
+        }
+        for c in 0..probed {
             let (fp, fm, d) = (values[2 * c], values[2 * c + 1], probe(c));
             // A probe clamped at a joint limit moved less: use the actual spacing.
             let (dp, dm) = if c < n {

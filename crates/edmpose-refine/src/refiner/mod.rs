@@ -80,6 +80,9 @@ pub struct Refiner {
     zoom_contour: Vec<usize>,
     /// The challenges' saved estimate (joints, held joints).
     challenge_q: Vec<f64>,
+    /// The last state whose finite-difference probe failed: its objective, camera, joints
+    /// and held joints (see `probe_trials`).
+    probed: (f64, Isometry3<f64>, Vec<f64>),
     challenge_held: Vec<f64>,
     /// A stepped challenger's held joints while the estimate's noise is measured.
     settled_held: Vec<f64>,
@@ -433,6 +436,7 @@ impl Refiner {
             zoom_contour: Vec::new(),
             kp_noise: (f64::NAN, 1.0),
             challenge_q: Vec::with_capacity(dof),
+            probed: (f64::NAN, Isometry3::identity(), Vec::with_capacity(dof + 8)),
             challenge_held: Vec::with_capacity(model.held_joints().len()),
             settled_held: Vec::with_capacity(model.held_joints().len()),
             settled_rivals: States::default(),
@@ -641,7 +645,7 @@ impl Refiner {
         } = self.begin(obs, mask, q, pose, true)?;
         match solver {
             Solver::GaussNewton => self.gn_system(obs, &cam, q, pose, w)?,
-            Solver::FiniteDifference => self.fd_system(obs, &cam, q, pose, w, f0)?,
+            Solver::FiniteDifference => self.fd_system(obs, &cam, q, pose, w, f0, false)?,
         };
         // Joints and camera (the held joints' entries, which only Gauss–Newton has, left out).
         let cols = q.len() + if obs.camera_known { 0 } else { 6 };
@@ -875,6 +879,55 @@ impl Refiner {
         Ok(accepted)
     }
 
+    /// After a Gauss–Newton step whose every damping the render rejected: the objective
+    /// linearised again by central finite differences at the same state, and one damped step
+    /// from that (fresh damping), as [`Self::damped_trials`] takes it. Why: the Gauss–Newton
+    /// model is the contour's; on a frame whose mask an occluder cuts or whose region term
+    /// disagrees with the contour's residuals, its step can point where the rendered
+    /// objective does not fall, and the loop then only damps harder at the same state (Kinect
+    /// frame 70, calibrated camera: stuck at 4665 for ten iterations on the shoulder's
+    /// other elbow, while the finite-difference solver reaches 4008 on the right one).
+    /// The probes see the objective itself. A state whose probe already failed is not probed
+    /// again (the same probes would fail the same way). Nothing with the finite-difference
+    /// solver (its step was that already).
+    #[allow(clippy::too_many_arguments)]
+    fn probe_trials(
+        &mut self,
+        obs: &RefineEvidence,
+        cam: &PinholeIntrinsics,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+        render_accepted: bool,
+    ) -> Result<Option<usize>, RefineError> {
+        if self.config.solver != Solver::GaussNewton {
+            return Ok(None);
+        }
+        let n = q.len();
+        let same = self.probed.0 == *current
+            && self.probed.1 == *pose
+            && self.probed.2.len() == n + self.held.len()
+            && self.probed.2[..n] == *q
+            && self.probed.2[n..] == *self.held;
+        if same {
+            return Ok(None);
+        }
+        self.fd_system(obs, cam, q, pose, w, *current, true)?;
+        let mut damping = Damping::new(1e-2, 1.0, 100.0, 1e-6, 1e6);
+        let (f0, pose0) = (*current, *pose);
+        let accepted =
+            self.damped_trials(obs, cam, q, pose, w, current, &mut damping, render_accepted)?;
+        if accepted.is_none() {
+            self.probed.0 = f0;
+            self.probed.1 = pose0;
+            self.probed.2.clear();
+            self.probed.2.extend_from_slice(q);
+            self.probed.2.extend_from_slice(&self.held);
+        }
+        Ok(accepted)
+    }
+
     /// The held joints at their start: the known values, the others at `held0` (empty: their
     /// defaults).
     fn reset_held_to(&mut self, held0: &[f64]) -> Result<(), RefineError> {
@@ -953,6 +1006,7 @@ impl Refiner {
         self.twin_counts.clear();
         self.settled_rivals.reset(q0.len());
         self.gauge_align = None;
+        self.probed.0 = f64::NAN;
         let RefineReport {
             joints: q,
             objective,
@@ -1026,7 +1080,9 @@ impl Refiner {
             // Linearise at the current render (slot 0).
             match self.config.solver {
                 Solver::GaussNewton => self.gn_system(obs, &cam, q, &pose, w)?,
-                Solver::FiniteDifference => self.fd_system(obs, &cam, q, &pose, w, current)?,
+                Solver::FiniteDifference => {
+                    self.fd_system(obs, &cam, q, &pose, w, current, false)?
+                }
             }
             if !global && it + 1 == iterations {
                 // Tracking: the confidence at the last linearisation (its full render is
@@ -1044,6 +1100,18 @@ impl Refiner {
                 &mut damping,
                 it + 1 < iterations,
             )?;
+            let accepted = match accepted {
+                None if global => self.probe_trials(
+                    obs,
+                    &cam,
+                    q,
+                    &mut pose,
+                    w,
+                    &mut current,
+                    it + 1 < iterations,
+                )?,
+                a => a,
+            };
             if let (Some(slot), true) = (accepted, it + 1 == iterations) {
                 // The last step: its silhouette is all the IoU needs.
                 final_slot = slot;

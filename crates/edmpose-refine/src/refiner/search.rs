@@ -698,7 +698,7 @@ impl Refiner {
         for _ in 0..TWIN_CHALLENGE_STEPS {
             match self.config.solver {
                 Solver::GaussNewton => self.gn_system(obs, cam, q, pose, w)?,
-                Solver::FiniteDifference => self.fd_system(obs, cam, q, pose, w, f)?,
+                Solver::FiniteDifference => self.fd_system(obs, cam, q, pose, w, f, false)?,
             }
             self.damped_trials(obs, cam, q, pose, w, &mut f, &mut damping, true)?;
         }
