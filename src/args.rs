@@ -262,6 +262,10 @@ pub struct InitArgs {
     /// least 16x16).
     #[arg(long, value_name = "WxH", default_value = "320x240", value_parser = parse_size)]
     pub refine_size: (u32, u32),
+    /// Local iterations of the finished estimate at the image's own resolution (the searches
+    /// ran at `--refine-size`; 0: none). Not in `track`.
+    #[arg(long, value_name = "N", default_value_t = edmpose::POLISH_ITERATIONS)]
+    pub polish: usize,
     /// `on`: after the last iteration, decide the tip joint's twins (the Panda hand's half and
     /// quarter turns) at the image's own resolution when the keypoints do not observe it;
     /// `off` skips that (faster, less accurate on joint 7).
@@ -340,6 +344,7 @@ impl InitArgs {
         config.refine.known_held = self.held_joint.clone();
         (config.refine.width, config.refine.height) = self.refine_size;
         config.refine.native_twins = self.native_twins.on();
+        config.polish_iterations = self.polish;
         config.refine.boundary_offset = self.boundary_offset.on();
         config.refine.keypoint_noise_weight = self.keypoint_noise.on();
         if !self.region_term.on() {

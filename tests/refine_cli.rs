@@ -410,15 +410,18 @@ fn the_gripper_opening_is_estimated_or_given() {
 /// (later) a Gauss–Newton step the render rejects is followed by a finite-difference probe
 /// along the joints (14 renders, then its 3 trials; a state is probed once): calibrated 140
 /// hypotheses, 20 full, 65 images (measured 116–135, 14–17, 40–61), unknown camera 300,
-/// 58, 100 (measured 193–280, 47–52, 90–93). The budgets are the README's and come down as
-/// renders are saved.
+/// 58, 100 (measured 193–280, 47–52, 90–93). And since then the estimate is polished at the
+/// image's own resolution (two local iterations at 640×480: 8–25 renders, each up to four
+/// images of pixels): calibrated 170, 22, 85 (measured 124–160, 16–19, 56–79), unknown
+/// 320, 66, 150 (measured 201–305, 55–60, 123–142). The budgets are the README's and come
+/// down as renders are saved.
 #[test]
 fn estimates_stay_within_their_render_budget() {
     for name in ["000000", "000007", "000042"] {
         let frame = fixture(&format!("realsense/{name}.json"));
         for (extra, budget) in [
-            (&["--camera-pose", "truth"][..], [140, 20, 65]),
-            (&[][..], [300, 58, 100]),
+            (&["--camera-pose", "truth"][..], [170, 22, 85]),
+            (&[][..], [320, 66, 150]),
         ] {
             let mut args = vec![
                 "estimate",
@@ -464,8 +467,9 @@ fn estimates_stay_within_their_render_budget() {
                 ms <= refine_ms && ms >= 0.9 * refine_ms,
                 "{name} {extra:?}: stages {ms} ms of {refine_ms} ms"
             );
-            // The hand's searches ran, and the gauge only with an unknown camera.
-            for s in ["prepare", "held", "tip", "steps", "confidence"] {
+            // The hand's searches ran, the polish at the image's resolution, and the gauge
+            // only with an unknown camera.
+            for s in ["prepare", "held", "tip", "steps", "confidence", "polish"] {
                 assert!(
                     stages.contains_key(s),
                     "{name} {extra:?}: no {s} in {stages:?}"
@@ -680,6 +684,10 @@ fn estimate_errors(frame: &Path, twins: &str, calibrated: bool) -> Vec<f64> {
         "cpu",
         "--native-twins",
         twins,
+        // The searches' and challenges' own answer, before the polish at the image's
+        // resolution moves every joint a little.
+        "--polish",
+        "0",
         "--json",
     ];
     if calibrated {
@@ -765,6 +773,10 @@ fn noisy_keypoints_are_weighted_by_their_noise() {
             "cpu",
             "--keypoint-noise",
             noise,
+            // The weighting's effect on the refinement itself (the polish weights the
+            // keypoints as the refinement measured them).
+            "--polish",
+            "0",
             "--json",
             json.to_str().unwrap(),
         ]);
@@ -845,7 +857,46 @@ fn the_shoulder_is_challenged_by_the_full_objective() {
 #[test]
 fn a_stalled_gauss_newton_step_is_probed_by_finite_differences() {
     let frame = fixture("kinect-stall/000070.json");
-    let json = ok_json(&[
+    let json = calibrated_estimate(&frame, &[]);
+    let e = joint_errors(&json, &frame);
+    assert!(e[0] < 3.0 && e[1] < 4.0 && e[2] < 8.0, "joints 1–3: {e:?}");
+    let f = objective(&json);
+    assert!(f[f.len() - 1] < 4400.0, "objective {f:?}");
+}
+
+/// The estimate polished at the image's own resolution (`--polish`, two local iterations at
+/// 640×480 by default, after the searches at 320×240). On these fixtures (calibrated camera)
+/// it brings every estimate closer to the truth: the mean error over the 7 joints went
+/// 0.16 → 0.10° (clean 000007), 0.37 → 0.17° (clean 000042) and 2.77 → 1.49° (noisy Kinect
+/// 000007, whose shoulder split 6.5° off came to 4.0°; measured 2026-12-20). The objective
+/// trace stays the refinement's (320×240), the stage `polish` carries its renders, and
+/// `--polish 0` leaves it out.
+#[test]
+fn the_estimate_is_polished_at_the_images_resolution() {
+    for name in [
+        "realsense/000007",
+        "realsense/000042",
+        "kinect-settled/000007",
+    ] {
+        let frame = fixture(&format!("{name}.json"));
+        let run = |polish: &str| calibrated_estimate(&frame, &["--polish", polish]);
+        let (off, on) = (run("0"), run("2"));
+        let mean = |j: &serde_json::Value| joint_errors(j, &frame).iter().sum::<f64>() / 7.0;
+        let (e_off, e_on) = (mean(&off), mean(&on));
+        assert!(
+            e_on < 0.8 * e_off,
+            "{name}: {e_off:.3}° unpolished, {e_on:.3}° polished"
+        );
+        assert_eq!(objective(&off), objective(&on), "{name}");
+        assert!(off["stages"].get("polish").is_none(), "{name}");
+        let polish = &on["stages"]["polish"];
+        assert!(polish["full"].as_u64().unwrap() >= 2, "{name}: {polish}");
+    }
+}
+
+/// `estimate --json` on `frame` with the truth's camera, the CPU rasterizer and `extra`.
+fn calibrated_estimate(frame: &Path, extra: &[&str]) -> serde_json::Value {
+    let mut args = vec![
         "estimate",
         "--frame",
         frame.to_str().unwrap(),
@@ -854,9 +905,7 @@ fn a_stalled_gauss_newton_step_is_probed_by_finite_differences() {
         "--camera-pose",
         "truth",
         "--json",
-    ]);
-    let e = joint_errors(&json, &frame);
-    assert!(e[0] < 3.0 && e[1] < 4.0 && e[2] < 8.0, "joints 1–3: {e:?}");
-    let f = objective(&json);
-    assert!(f[f.len() - 1] < 4400.0, "objective {f:?}");
+    ];
+    args.extend_from_slice(extra);
+    ok_json(&args)
 }

@@ -88,6 +88,11 @@ pub struct EstimatorConfig {
     pub camera_above_base: bool,
     /// The refiner's settings (resolution, robust loss, solver).
     pub refine: RefineConfig,
+    /// Local iterations of a finished estimate at the observed mask's own resolution (a
+    /// second refiner at the image's size; 0: none, and none when the image is at the
+    /// refinement's size already): the searches run at `refine`'s resolution, the last word
+    /// on every joint at the mask's. Not in [`Estimator::track`].
+    pub polish_iterations: usize,
     /// Local iterations per frame of [`Estimator::track`].
     pub track_iterations: usize,
     /// [`Estimator::track`] calls the fit lost, and re-initializes from the keypoints, when
@@ -118,6 +123,7 @@ impl EstimatorConfig {
             keypoint_fit: true,
             camera_above_base: true,
             refine: RefineConfig::default(),
+            polish_iterations: POLISH_ITERATIONS,
             track_iterations: 1,
             lost_iou: 0.75,
             lost_keypoint_px: 15.0,
@@ -326,6 +332,10 @@ pub struct Estimator {
     robot: Robot,
     init: Initializer,
     refiner: Option<Refiner>,
+    /// The refiner at the observed image's own size (`config.polish_iterations`), built for
+    /// the first image size that needs it.
+    polisher: Option<Refiner>,
+    polish_report: RefineReport,
     config: EstimatorConfig,
     data: KinematicsData,
     /// Per-call buffers, kept: a warm estimator allocates nothing in
@@ -442,6 +452,8 @@ impl Estimator {
             robot,
             init,
             refiner: None,
+            polisher: None,
+            polish_report: RefineReport::default(),
             config,
             data,
         };
@@ -757,11 +769,17 @@ impl Estimator {
             iterations,
             &mut self.report,
         )?;
+        let mut renders = refiner.render_count();
+        let polish = self.polish(obs, &robs)?;
         est.timing.refine_ms = t.elapsed().as_secs_f64() * 1e3;
-        est.renders = refiner.render_count();
         let report = &self.report;
         est.stages = report.stages;
         est.stages.charge(Stage::Starts, starts_ms, starts_renders);
+        if let Some((ms, r)) = polish {
+            est.stages.charge(Stage::Polish, ms, r);
+            renders += r;
+        }
+        est.renders = renders;
         est.joints.clear();
         est.joints.extend_from_slice(&report.joints);
         est.held.clear();
@@ -783,6 +801,73 @@ impl Estimator {
             est.refined_on = RefinedOn::KeypointsOnly;
         }
         Ok(())
+    }
+
+    /// The finished estimate in `self.report` polished at the observed mask's own resolution
+    /// (`config.polish_iterations` local iterations, the keypoints at the share of their
+    /// weight the estimate measured; see [`Refiner::polish_into`]): its joints, camera and
+    /// held joints replace the report's, which keeps its confidence, objective trace and IoU
+    /// (at the refinement's resolution). Why: the objective at the mask's resolution holds
+    /// the truth better than at 320×240 on every dev set, but the searches were made for the
+    /// coarser view (README, "The estimate polished at the mask's resolution"). Returns its
+    /// time and renders, `None` when it did not run.
+    fn polish(
+        &mut self,
+        obs: &Observation,
+        robs: &edmpose_refine::RefineEvidence,
+    ) -> Result<Option<(f64, RenderCount)>, Error> {
+        let size = (obs.intrinsics.width, obs.intrinsics.height);
+        let refine_size = (self.config.refine.width, self.config.refine.height);
+        if self.config.polish_iterations == 0
+            || obs.mask.is_none()
+            || !self.report.used_mask
+            || size == refine_size
+        {
+            return Ok(None);
+        }
+        let t = Instant::now();
+        let mut config = self.config.refine.clone();
+        (config.width, config.height) = size;
+        if self
+            .polisher
+            .as_ref()
+            .is_some_and(|p| p.config() != &config)
+        {
+            self.polisher = None;
+        }
+        if self.polisher.is_none() {
+            self.polisher = Some(self.robot.refiner(&self.init, config)?);
+        }
+        let polisher = self.polisher.as_mut().expect("just built");
+        polisher.reset_render_count();
+        let r = &self.report;
+        polisher.polish_into(
+            robs,
+            &r.joints,
+            &r.camera_from_base,
+            &r.held,
+            r.confidence.noise.keypoint_weight,
+            self.config.polish_iterations,
+            &mut self.polish_report,
+        )?;
+        let p = &self.polish_report;
+        // The competitors move with the estimate (each stays the same discrete step from it):
+        // the polish's change of every joint and of the camera applied to them too.
+        let moved = p.camera_from_base * self.report.camera_from_base.inverse();
+        for a in &mut self.report.confidence.ambiguities {
+            for (i, v) in a.alternative.iter_mut().enumerate() {
+                let limits = self.robot.model.joints()[i].limits;
+                *v = limits.clamp(*v + (p.joints[i] - self.report.joints[i]));
+            }
+            a.camera_from_base = moved * a.camera_from_base;
+        }
+        self.report.joints.clone_from(&p.joints);
+        self.report.camera_from_base = p.camera_from_base;
+        self.report.held.clone_from(&p.held);
+        Ok(Some((
+            t.elapsed().as_secs_f64() * 1e3,
+            polisher.render_count(),
+        )))
     }
 
     /// Track: refine locally from `previous` (`config.track_iterations` iterations, no
@@ -846,7 +931,11 @@ impl Estimator {
         if lost {
             // Into a spare estimate, swapped in on success: a failure leaves `state` as it was.
             let mut fresh = std::mem::take(&mut self.fresh);
+            // Without the polish at the mask's resolution: a tracker's re-acquisition is
+            // charged to its frame rate, and the next frames refine it anyway.
+            let polish = std::mem::replace(&mut self.config.polish_iterations, 0);
             let result = self.estimate_into(obs, &mut fresh);
+            self.config.polish_iterations = polish;
             if result.is_ok() {
                 std::mem::swap(state, &mut fresh);
                 state.source = Source::Reinitialized;
@@ -1120,6 +1209,12 @@ const UNDETERMINED_FRACTION: f64 = 0.5;
 
 /// The default of [`EstimatorConfig::observed_max_sigma_deg`].
 pub const OBSERVED_MAX_SIGMA_DEG: f64 = 2.0;
+
+/// Local iterations of an estimate polished at the mask's own resolution (the default of
+/// [`EstimatorConfig::polish_iterations`]): on the noisy dev sets with a calibrated camera a
+/// second iteration gained about half as much as the first (README, "The estimate polished at
+/// the mask's resolution").
+pub const POLISH_ITERATIONS: usize = 2;
 
 /// A refinement's (or the keypoints') confidence into `est`: the σ's, the ambiguities
 /// (reusing `est`'s buffers and `spare`'s), each ambiguous joint's σ at least the spread of

@@ -46,7 +46,7 @@ pub mod rng;
 
 pub use estimator::{
     Estimate, Estimator, EstimatorConfig, GivenStart, InitMode, Observation, RefinedOn, Source,
-    Timing, OBSERVED_MAX_SIGMA_DEG,
+    Timing, OBSERVED_MAX_SIGMA_DEG, POLISH_ITERATIONS,
 };
 pub use record::EstimateRecord;
 

@@ -254,11 +254,14 @@ pub enum Stage {
     NativeTwins,
     /// The final render, the σ's and the competitors.
     Confidence,
+    /// The estimate polished at the observed mask's own resolution (the estimator's second
+    /// refiner).
+    Polish,
 }
 
 impl Stage {
     /// Every stage, in order.
-    pub const ALL: [Stage; 11] = [
+    pub const ALL: [Stage; 12] = [
         Stage::Starts,
         Stage::Prepare,
         Stage::Gauge,
@@ -270,6 +273,7 @@ impl Stage {
         Stage::Challenges,
         Stage::NativeTwins,
         Stage::Confidence,
+        Stage::Polish,
     ];
 
     /// Its name in reports (`snake_case`).
@@ -286,6 +290,7 @@ impl Stage {
             Stage::Challenges => "challenges",
             Stage::NativeTwins => "native_twins",
             Stage::Confidence => "confidence",
+            Stage::Polish => "polish",
         }
     }
 }

@@ -250,6 +250,21 @@ struct Start {
     objective: f64,
 }
 
+/// What a refinement is for: it decides the searches, the keypoints' weight and the
+/// confidence.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Run {
+    /// An estimate: the global searches and challenges, the keypoints weighted by the noise
+    /// the start's fit shows, the confidence with every competitor.
+    Estimate,
+    /// Tracking: local iterations from the last frame's state, the tip twins' confidence.
+    Track,
+    /// A finished estimate polished (at another resolution): local iterations with the
+    /// keypoints at the given share of their weight (the estimate's), a stalled step probed,
+    /// no confidence (the estimate's stands).
+    Polish(f64),
+}
+
 impl Refiner {
     /// Build a refiner over `meshes` (use simplified ones), for a robot whose keypoints are
     /// `keypoint_links` and what they can tell about each joint, `observability` (the
@@ -493,7 +508,7 @@ impl Refiner {
         iterations: usize,
     ) -> Result<RefineReport, RefineError> {
         let mut report = RefineReport::default();
-        self.refine_with(obs, q0, pose0, &[], iterations, true, &mut report)?;
+        self.refine_with(obs, q0, pose0, &[], iterations, Run::Estimate, &mut report)?;
         Ok(report)
     }
 
@@ -507,7 +522,7 @@ impl Refiner {
         iterations: usize,
         report: &mut RefineReport,
     ) -> Result<(), RefineError> {
-        self.refine_with(obs, q0, pose0, &[], iterations, true, report)
+        self.refine_with(obs, q0, pose0, &[], iterations, Run::Estimate, report)
     }
 
     /// [`Self::refine_into`] with the held joints starting at `held0` (in
@@ -522,7 +537,7 @@ impl Refiner {
         iterations: usize,
         report: &mut RefineReport,
     ) -> Result<(), RefineError> {
-        self.refine_with(obs, q0, pose0, held0, iterations, true, report)
+        self.refine_with(obs, q0, pose0, held0, iterations, Run::Estimate, report)
     }
 
     /// The refinement objective of each of the `count` starts `start(0..count)` against the
@@ -642,7 +657,7 @@ impl Refiner {
             cam,
             w,
             objective: f0,
-        } = self.begin(obs, mask, q, pose, true)?;
+        } = self.begin(obs, mask, q, pose, Run::Estimate)?;
         match solver {
             Solver::GaussNewton => self.gn_system(obs, &cam, q, pose, w)?,
             Solver::FiniteDifference => self.fd_system(obs, &cam, q, pose, w, f0, false)?,
@@ -670,7 +685,7 @@ impl Refiner {
         mask: &[bool],
         q: &[f64],
         pose: &Isometry3<f64>,
-        from_fit: bool,
+        run: Run,
     ) -> Result<Start, RefineError> {
         self.set_mask(mask, obs.intrinsics)?;
         let cam = obs.intrinsics.scaled(self.config.width, self.config.height);
@@ -683,10 +698,14 @@ impl Refiner {
         let (s0, n_c) = self.silhouette_cost(0);
         let kp = self.keypoint_cost(obs, q, pose)?;
         self.kp_noise = (f64::NAN, 1.0);
-        if from_fit && self.config.keypoint_noise_weight {
-            if let Some(sigma) = self.keypoint_noise(obs, kp, n_kp) {
-                self.kp_noise = (sigma, (KEYPOINT_NOISE_FLOOR_PX / sigma).powi(2).min(1.0));
+        match run {
+            Run::Estimate if self.config.keypoint_noise_weight => {
+                if let Some(sigma) = self.keypoint_noise(obs, kp, n_kp) {
+                    self.kp_noise = (sigma, (KEYPOINT_NOISE_FLOOR_PX / sigma).powi(2).min(1.0));
+                }
             }
+            Run::Polish(share) => self.kp_noise = (f64::NAN, share),
+            _ => {}
         }
         let w = Weights::new(n_c, self.config.keypoint_balance * self.kp_noise.1, n_kp);
         let objective = w.objective(s0, kp);
@@ -731,7 +750,7 @@ impl Refiner {
         iterations: usize,
     ) -> Result<RefineReport, RefineError> {
         let mut report = RefineReport::default();
-        self.refine_with(obs, q0, pose0, held0, iterations, false, &mut report)?;
+        self.refine_with(obs, q0, pose0, held0, iterations, Run::Track, &mut report)?;
         Ok(report)
     }
 
@@ -745,7 +764,36 @@ impl Refiner {
         iterations: usize,
         report: &mut RefineReport,
     ) -> Result<(), RefineError> {
-        self.refine_with(obs, q0, pose0, held0, iterations, false, report)
+        self.refine_with(obs, q0, pose0, held0, iterations, Run::Track, report)
+    }
+
+    /// Polish a finished estimate (joints `q0`, camera `pose0`, held joints `held0`) by
+    /// `iterations` local Levenberg–Marquardt iterations at this refiner's resolution, the
+    /// keypoints at `keypoint_weight` of their configured balance (the estimate's share from
+    /// their measured noise), a stalled step probed: for a refiner at the observed mask's own
+    /// resolution after the searches ran at a coarser one. `report` gets the joints, camera,
+    /// held joints, objective trace and IoU; its confidence is left empty (the estimate's
+    /// stands).
+    #[allow(clippy::too_many_arguments)]
+    pub fn polish_into(
+        &mut self,
+        obs: &RefineEvidence,
+        q0: &[f64],
+        pose0: &Isometry3<f64>,
+        held0: &[f64],
+        keypoint_weight: f64,
+        iterations: usize,
+        report: &mut RefineReport,
+    ) -> Result<(), RefineError> {
+        self.refine_with(
+            obs,
+            q0,
+            pose0,
+            held0,
+            iterations,
+            Run::Polish(keypoint_weight),
+            report,
+        )
     }
 
     /// Render (`q`, `pose`) with the current held joints through `cam` fully (every target:
@@ -958,7 +1006,7 @@ impl Refiner {
         pose0: &Isometry3<f64>,
         held0: &[f64],
         iterations: usize,
-        global: bool,
+        run: Run,
         report: &mut RefineReport,
     ) -> Result<(), RefineError> {
         self.model.check_joints(q0)?;
@@ -973,7 +1021,7 @@ impl Refiner {
                 .zip(self.model.joints())
                 .map(|(v, j)| j.limits.clamp(*v)),
         );
-        let out = self.refine_clamped(obs, &start, pose0, iterations, global, report);
+        let out = self.refine_clamped(obs, &start, pose0, iterations, run, report);
         self.start_q = start;
         out
     }
@@ -984,9 +1032,10 @@ impl Refiner {
         q0: &[f64],
         pose0: &Isometry3<f64>,
         iterations: usize,
-        global: bool,
+        run: Run,
         report: &mut RefineReport,
     ) -> Result<(), RefineError> {
+        let global = run == Run::Estimate;
         report.held.clear();
         report.held.extend_from_slice(&self.held);
         report.stages.clear();
@@ -999,7 +1048,7 @@ impl Refiner {
             cam,
             w,
             objective: f0,
-        } = self.begin(obs, mask, q0, pose0, global)?;
+        } = self.begin(obs, mask, q0, pose0, run)?;
         meter.charge(&self.renderer, &mut stages, Stage::Prepare);
         let n_kp = obs.pixels.iter().filter(|p| p.is_some()).count().max(1);
         let iou_initial = self.iou(0);
@@ -1084,7 +1133,7 @@ impl Refiner {
                     self.fd_system(obs, &cam, q, &pose, w, current, false)?
                 }
             }
-            if !global && it + 1 == iterations {
+            if run == Run::Track && it + 1 == iterations {
                 // Tracking: the confidence at the last linearisation (its full render is
                 // there; the step from it is small).
                 self.uncertainty_at_slot0(obs, &cam, q, &pose, w, confidence)?;
@@ -1101,7 +1150,7 @@ impl Refiner {
                 it + 1 < iterations,
             )?;
             let accepted = match accepted {
-                None if global => self.probe_trials(
+                None if run != Run::Track => self.probe_trials(
                     obs,
                     &cam,
                     q,
@@ -1153,6 +1202,9 @@ impl Refiner {
             self.uncertainty_at_slot0(obs, &cam, q, &pose, w, confidence)?;
             self.competitors(obs, &cam, q, &pose, 0, true, confidence)?;
             meter.charge(&self.renderer, &mut stages, Stage::Confidence);
+        } else if let Run::Polish(_) = run {
+            report.iou_final = self.iou(final_slot);
+            meter.charge(&self.renderer, &mut stages, Stage::Polish);
         } else {
             if iterations == 0 {
                 self.uncertainty_at_slot0(obs, &cam, q, &pose, w, confidence)?;

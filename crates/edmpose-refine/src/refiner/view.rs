@@ -42,6 +42,25 @@ impl Refiner {
         self.last_mask_size = (intr.width, intr.height);
         self.zoom_key = None;
         let (w, h) = (self.config.width as usize, self.config.height as usize);
+        if (w, h) == (iw, ih) {
+            // At the image's own size every render pixel is one image pixel: the mask as it
+            // is (what the box filter below gives, without its sums).
+            self.observed_mask.copy_from_slice(mask);
+        } else {
+            self.box_filter(mask, iw, ih);
+        }
+        signed_distance(&self.observed_mask, w, h, &mut self.ws, &mut self.sdt_raw);
+        // The observed contour (mask pixels next to the background: `−0.5` in the field).
+        let contour = self.sdt_raw.iter().filter(|&&d| d == -0.5).count();
+        self.observed_contour_px = contour.max(50) as f64;
+        self.set_boundary_offset(0.0);
+        Ok(())
+    }
+
+    /// The image-resolution `mask` (`iw × ih`) box-filtered into `observed_mask` at the
+    /// render resolution: a render pixel is robot where at least half its image pixels are.
+    fn box_filter(&mut self, mask: &[bool], iw: usize, ih: usize) {
+        let (w, h) = (self.config.width as usize, self.config.height as usize);
         // Each render column's image columns, once per mask (not two divisions per pixel).
         self.box_cols.clear();
         self.box_cols.extend((0..w).map(|x| {
@@ -67,12 +86,6 @@ impl Refiner {
                 self.observed_mask[y * w + x] = 2 * on as usize >= all.max(1);
             }
         }
-        signed_distance(&self.observed_mask, w, h, &mut self.ws, &mut self.sdt_raw);
-        // The observed contour (mask pixels next to the background: `−0.5` in the field).
-        let contour = self.sdt_raw.iter().filter(|&&d| d == -0.5).count();
-        self.observed_contour_px = contour.max(50) as f64;
-        self.set_boundary_offset(0.0);
-        Ok(())
     }
 
     /// Set up the magnified view (`config.tip_zoom`) centred on the camera-frame point
