@@ -423,16 +423,7 @@ fn estimates_stay_within_their_render_budget() {
             (&["--camera-pose", "truth"][..], [170, 22, 85]),
             (&[][..], [320, 66, 150]),
         ] {
-            let mut args = vec![
-                "estimate",
-                "--frame",
-                frame.to_str().unwrap(),
-                "--renderer",
-                "cpu",
-                "--json",
-            ];
-            args.extend_from_slice(extra);
-            let json = ok_json(&args);
+            let json = cpu_estimate(&frame, extra);
             let count = |k: &str| json["renders"][k].as_u64().unwrap();
             let (full, partial) = (count("full"), count("partial"));
             let images = count("pixels") / (320 * 240);
@@ -857,7 +848,7 @@ fn the_shoulder_is_challenged_by_the_full_objective() {
 #[test]
 fn a_stalled_gauss_newton_step_is_probed_by_finite_differences() {
     let frame = fixture("kinect-stall/000070.json");
-    let json = calibrated_estimate(&frame, &[]);
+    let json = cpu_estimate(&frame, &["--camera-pose", "truth"]);
     let e = joint_errors(&json, &frame);
     assert!(e[0] < 3.0 && e[1] < 4.0 && e[2] < 8.0, "joints 1–3: {e:?}");
     let f = objective(&json);
@@ -879,7 +870,8 @@ fn the_estimate_is_polished_at_the_images_resolution() {
         "kinect-settled/000007",
     ] {
         let frame = fixture(&format!("{name}.json"));
-        let run = |polish: &str| calibrated_estimate(&frame, &["--polish", polish]);
+        let run =
+            |polish: &str| cpu_estimate(&frame, &["--camera-pose", "truth", "--polish", polish]);
         let (off, on) = (run("0"), run("2"));
         let mean = |j: &serde_json::Value| joint_errors(j, &frame).iter().sum::<f64>() / 7.0;
         let (e_off, e_on) = (mean(&off), mean(&on));
@@ -894,16 +886,14 @@ fn the_estimate_is_polished_at_the_images_resolution() {
     }
 }
 
-/// `estimate --json` on `frame` with the truth's camera, the CPU rasterizer and `extra`.
-fn calibrated_estimate(frame: &Path, extra: &[&str]) -> serde_json::Value {
+/// `estimate --json` on `frame` with the CPU rasterizer and `extra`.
+fn cpu_estimate(frame: &Path, extra: &[&str]) -> serde_json::Value {
     let mut args = vec![
         "estimate",
         "--frame",
         frame.to_str().unwrap(),
         "--renderer",
         "cpu",
-        "--camera-pose",
-        "truth",
         "--json",
     ];
     args.extend_from_slice(extra);

@@ -335,6 +335,8 @@ pub struct Estimator {
     /// The refiner at the observed image's own size (`config.polish_iterations`), built for
     /// the first image size that needs it.
     polisher: Option<Refiner>,
+    /// The refinement's settings the polisher was built from.
+    polish_source: RefineConfig,
     polish_report: RefineReport,
     config: EstimatorConfig,
     data: KinematicsData,
@@ -453,6 +455,7 @@ impl Estimator {
             init,
             refiner: None,
             polisher: None,
+            polish_source: RefineConfig::default(),
             polish_report: RefineReport::default(),
             config,
             data,
@@ -544,9 +547,20 @@ impl Estimator {
     /// CPU renderer (the wgpu backend allocates inside wgpu on every submission). On an error
     /// `out`'s contents are unspecified.
     pub fn estimate_into(&mut self, obs: &Observation, out: &mut Estimate) -> Result<(), Error> {
+        self.estimate_with(obs, true, out)
+    }
+
+    /// [`Self::estimate_into`], polished at the mask's resolution or not (`polish`: a
+    /// tracker's re-acquisition is not, it is charged to the frame rate).
+    fn estimate_with(
+        &mut self,
+        obs: &Observation,
+        polish: bool,
+        out: &mut Estimate,
+    ) -> Result<(), Error> {
         self.validate(obs)?;
         let start = self.start(obs)?;
-        self.refine_from(obs, &start, self.config.iterations, out)
+        self.refine_from(obs, &start, self.config.iterations, polish, out)
     }
 
     /// One estimate per iteration count, all from the same start (evaluation's
@@ -561,7 +575,7 @@ impl Estimator {
         let mut out = Vec::with_capacity(iterations.len());
         for &k in iterations {
             let mut e = Estimate::default();
-            self.refine_from(obs, &start, k, &mut e)?;
+            self.refine_from(obs, &start, k, true, &mut e)?;
             out.push(e);
         }
         Ok(out)
@@ -623,7 +637,7 @@ impl Estimator {
         let mut out = Vec::with_capacity(iterations.len());
         let result = iterations.iter().try_for_each(|&k| {
             let mut e = Estimate::default();
-            self.refine_from(obs, &start, k, &mut e)?;
+            self.refine_from(obs, &start, k, true, &mut e)?;
             out.push(e);
             Ok::<(), Error>(())
         });
@@ -636,6 +650,7 @@ impl Estimator {
         obs: &Observation,
         start: &Start,
         iterations: usize,
+        polish: bool,
         est: &mut Estimate,
     ) -> Result<(), Error> {
         let camera_known = obs.camera_from_base.is_some();
@@ -665,7 +680,7 @@ impl Estimator {
         est.renders = RenderCount::default();
         est.stages.clear();
         if iterations > 0 {
-            self.refine_start(obs, start, iterations, est)?;
+            self.refine_start(obs, start, iterations, polish, est)?;
         } else {
             let kobs = KeypointObservation {
                 keypoint_links: &self.robot.keypoint_links,
@@ -702,12 +717,14 @@ impl Estimator {
     }
 
     /// The refinement part of [`Self::refine_from`]: choose among the initializer's
-    /// hypotheses by silhouette, refine, and write the result into `est`.
+    /// hypotheses by silhouette, refine, polish when `polish` ([`Self::polish`]), and write
+    /// the result into `est`.
     fn refine_start(
         &mut self,
         obs: &Observation,
         start: &Start,
         iterations: usize,
+        polish: bool,
         est: &mut Estimate,
     ) -> Result<(), Error> {
         let camera_known = obs.camera_from_base.is_some();
@@ -770,7 +787,11 @@ impl Estimator {
             &mut self.report,
         )?;
         let mut renders = refiner.render_count();
-        let polish = self.polish(obs, &robs)?;
+        let polish = if polish {
+            self.polish(obs, &robs)?
+        } else {
+            None
+        };
         est.timing.refine_ms = t.elapsed().as_secs_f64() * 1e3;
         let report = &self.report;
         est.stages = report.stages;
@@ -826,19 +847,19 @@ impl Estimator {
             return Ok(None);
         }
         let t = Instant::now();
-        let mut config = self.config.refine.clone();
-        (config.width, config.height) = size;
-        if self
-            .polisher
-            .as_ref()
-            .is_some_and(|p| p.config() != &config)
-        {
-            self.polisher = None;
-        }
-        if self.polisher.is_none() {
+        // Built again only when the image size or the refinement's settings (which it has,
+        // but for its size) changed.
+        let stale = self.polisher.as_ref().is_none_or(|p| {
+            (p.config().width, p.config().height) != size
+                || self.polish_source != self.config.refine
+        });
+        if stale {
+            let mut config = self.config.refine.clone();
+            (config.width, config.height) = size;
             self.polisher = Some(self.robot.refiner(&self.init, config)?);
+            self.polish_source.clone_from(&self.config.refine);
         }
-        let polisher = self.polisher.as_mut().expect("just built");
+        let polisher = self.polisher.as_mut().expect("built");
         polisher.reset_render_count();
         let r = &self.report;
         polisher.polish_into(
@@ -933,9 +954,7 @@ impl Estimator {
             let mut fresh = std::mem::take(&mut self.fresh);
             // Without the polish at the mask's resolution: a tracker's re-acquisition is
             // charged to its frame rate, and the next frames refine it anyway.
-            let polish = std::mem::replace(&mut self.config.polish_iterations, 0);
-            let result = self.estimate_into(obs, &mut fresh);
-            self.config.polish_iterations = polish;
+            let result = self.estimate_with(obs, false, &mut fresh);
             if result.is_ok() {
                 std::mem::swap(state, &mut fresh);
                 state.source = Source::Reinitialized;

@@ -80,10 +80,9 @@ pub struct Refiner {
     zoom_contour: Vec<usize>,
     /// The challenges' saved estimate (joints, held joints).
     challenge_q: Vec<f64>,
-    /// The last state whose finite-difference probe failed: its objective, camera, joints
-    /// and held joints (see `probe_trials`).
-    probed: (f64, Isometry3<f64>, Vec<f64>),
     challenge_held: Vec<f64>,
+    /// The last state whose finite-difference probe failed (see `probe_trials`).
+    probed: ProbedState,
     /// A stepped challenger's held joints while the estimate's noise is measured.
     settled_held: Vec<f64>,
     /// This estimate's gauge and shoulder challengers as their steps left them, and the
@@ -248,6 +247,35 @@ struct Start {
     cam: PinholeIntrinsics,
     w: Weights,
     objective: f64,
+}
+
+/// A state (objective, camera, chain joints then held joints) whose finite-difference probe
+/// failed; a NaN objective matches none.
+#[derive(Debug)]
+struct ProbedState {
+    objective: f64,
+    pose: Isometry3<f64>,
+    joints: Vec<f64>,
+}
+
+impl ProbedState {
+    /// Whether (`objective`, `pose`, `q`, `held`) is this state.
+    fn is(&self, objective: f64, pose: &Isometry3<f64>, q: &[f64], held: &[f64]) -> bool {
+        let n = q.len();
+        self.objective == objective
+            && self.pose == *pose
+            && self.joints.len() == n + held.len()
+            && self.joints[..n] == *q
+            && self.joints[n..] == *held
+    }
+
+    fn set(&mut self, objective: f64, pose: &Isometry3<f64>, q: &[f64], held: &[f64]) {
+        self.objective = objective;
+        self.pose = *pose;
+        self.joints.clear();
+        self.joints.extend_from_slice(q);
+        self.joints.extend_from_slice(held);
+    }
 }
 
 /// What a refinement is for: it decides the searches, the keypoints' weight and the
@@ -451,8 +479,12 @@ impl Refiner {
             zoom_contour: Vec::new(),
             kp_noise: (f64::NAN, 1.0),
             challenge_q: Vec::with_capacity(dof),
-            probed: (f64::NAN, Isometry3::identity(), Vec::with_capacity(dof + 8)),
             challenge_held: Vec::with_capacity(model.held_joints().len()),
+            probed: ProbedState {
+                objective: f64::NAN,
+                pose: Isometry3::identity(),
+                joints: Vec::with_capacity(dof + model.held_joints().len()),
+            },
             settled_held: Vec::with_capacity(model.held_joints().len()),
             settled_rivals: States::default(),
             gauge_align: None,
@@ -952,13 +984,7 @@ impl Refiner {
         if self.config.solver != Solver::GaussNewton {
             return Ok(None);
         }
-        let n = q.len();
-        let same = self.probed.0 == *current
-            && self.probed.1 == *pose
-            && self.probed.2.len() == n + self.held.len()
-            && self.probed.2[..n] == *q
-            && self.probed.2[n..] == *self.held;
-        if same {
+        if self.probed.is(*current, pose, q, &self.held) {
             return Ok(None);
         }
         self.fd_system(obs, cam, q, pose, w, *current, true)?;
@@ -967,11 +993,7 @@ impl Refiner {
         let accepted =
             self.damped_trials(obs, cam, q, pose, w, current, &mut damping, render_accepted)?;
         if accepted.is_none() {
-            self.probed.0 = f0;
-            self.probed.1 = pose0;
-            self.probed.2.clear();
-            self.probed.2.extend_from_slice(q);
-            self.probed.2.extend_from_slice(&self.held);
+            self.probed.set(f0, &pose0, q, &self.held);
         }
         Ok(accepted)
     }
@@ -1055,7 +1077,7 @@ impl Refiner {
         self.twin_counts.clear();
         self.settled_rivals.reset(q0.len());
         self.gauge_align = None;
-        self.probed.0 = f64::NAN;
+        self.probed.objective = f64::NAN;
         let RefineReport {
             joints: q,
             objective,
