@@ -266,6 +266,12 @@ pub struct InitArgs {
     /// ran at `--refine-size`; 0: none). Not in `track`.
     #[arg(long, value_name = "N", default_value_t = edmpose::POLISH_ITERATIONS)]
     pub polish: usize,
+    /// `on`: with the polish, the estimate's listed ambiguities (the hand's twin, the
+    /// shoulder's other elbow or split, the gauge's turn) polished too, and the best taken
+    /// where the objective at the image's resolution prefers it by more than the frame's
+    /// noise; `off`: the estimate alone is polished.
+    #[arg(long, value_enum, default_value_t = Switch::On)]
+    pub polish_rivals: Switch,
     /// `on`: after the last iteration, decide the tip joint's twins (the Panda hand's half and
     /// quarter turns) at the image's own resolution when the keypoints do not observe it;
     /// `off` skips that (faster, less accurate on joint 7).
@@ -345,6 +351,7 @@ impl InitArgs {
         (config.refine.width, config.refine.height) = self.refine_size;
         config.refine.native_twins = self.native_twins.on();
         config.polish_iterations = self.polish;
+        config.polish_rivals = self.polish_rivals.on();
         config.refine.boundary_offset = self.boundary_offset.on();
         config.refine.keypoint_noise_weight = self.keypoint_noise.on();
         if !self.region_term.on() {

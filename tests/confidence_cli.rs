@@ -145,41 +145,64 @@ fn a_near_miss_competitor_widens_the_sigma() {
     assert_not_observed(&json, &["panda_joint1", "panda_joint3"]);
 }
 
-/// A noisy frame (Kinect set, frame 7) whose unknown-camera estimate keeps the shoulder on
-/// its other elbow (joints 1 and 3 about 170° off): the shoulder challenge stepped the alias
-/// to within 12° of the truth, 0.8σ better than the estimate but inside the margin a
-/// challenger must win by. The raw alias scores far behind (it is not aligned), so before the
-/// stepped challengers were competitors nothing was listed and joint 2 (5.6° off) was
+/// A noisy frame (Kinect set, frame 7) whose unknown-camera estimate at 320×240 keeps the
+/// shoulder on its other elbow (joints 1 and 3 about 170° off): the shoulder challenge stepped
+/// the alias to within 12° of the truth, 0.8σ better than the estimate but inside the margin
+/// a challenger must win by. The raw alias scores far behind (it is not aligned), so before
+/// the stepped challengers were competitors nothing was listed and joint 2 (5.6° off) was
 /// called observed. Now the stepped alias is the listed competitor, nearer the truth than the
-/// estimate, and joints 1–3 are not observed.
+/// estimate, and joints 1–3 are not observed (`--polish-rivals off`: the refinement's own
+/// answer). By default the polish then decides the listed rivals at the image's resolution:
+/// the alias wins there (joints 1 / 3 8.8 / 3.4° off, measured 2026-12-20), and the elbow it
+/// replaced is listed in its place, so joints 1–3 stay not observed.
 #[test]
 fn a_stepped_challenger_is_listed_as_a_competitor() {
     let frame = fixture("kinect-settled/000007.json");
     let truth = read_frame(&frame).unwrap();
-    let json = estimate(&frame, None, false);
+    let f = frame.to_str().unwrap();
+    let shoulder_of = |json: &serde_json::Value| {
+        let amb = json["ambiguities"].as_array().unwrap().clone();
+        amb.into_iter()
+            .find(|a| {
+                let j = a["joints"].as_array().unwrap();
+                j.contains(&serde_json::json!("panda_joint1"))
+                    && j.contains(&serde_json::json!("panda_joint3"))
+            })
+            .unwrap_or_else(|| panic!("no shoulder competitor in {}", json["ambiguities"]))
+    };
+    let off_truth = |alt: &serde_json::Value, name: &str| {
+        angle_difference(alt[name].as_f64().unwrap(), truth.joint(name).unwrap())
+            .abs()
+            .to_degrees()
+    };
+    let json = ok_json(&["estimate", "--frame", f, "--json", "--polish-rivals", "off"]);
     let es = errors_and_sigmas(&json, &frame);
     assert!(
         es[0].0 > 90.0 && es[2].0 > 90.0,
         "the fixture's shoulder is wrong: {es:?}"
     );
-    let amb = json["ambiguities"].as_array().unwrap();
-    let shoulder = amb
-        .iter()
-        .find(|a| {
-            let j = a["joints"].as_array().unwrap();
-            j.contains(&serde_json::json!("panda_joint1"))
-                && j.contains(&serde_json::json!("panda_joint3"))
-        })
-        .unwrap_or_else(|| panic!("no shoulder competitor in {amb:?}"));
+    let shoulder = shoulder_of(&json);
     assert!(shoulder["objective_gap"].as_f64().unwrap() < edmpose::refine::AMBIGUOUS_SIGMAS);
     for name in ["panda_joint1", "panda_joint3"] {
-        let alt = shoulder["alternative"][name].as_f64().unwrap();
-        let off = angle_difference(alt, truth.joint(name).unwrap())
-            .abs()
-            .to_degrees();
+        let off = off_truth(&shoulder["alternative"], name);
         assert!(
             off < 20.0,
             "{name}: the competitor is {off:.1}° from the truth"
+        );
+    }
+    assert_not_observed(&json, &["panda_joint1", "panda_joint2", "panda_joint3"]);
+    let json = estimate(&frame, None, false);
+    let es = errors_and_sigmas(&json, &frame);
+    assert!(
+        es[0].0 < 20.0 && es[2].0 < 20.0,
+        "the polish keeps the wrong elbow: {es:?}"
+    );
+    let shoulder = shoulder_of(&json);
+    for name in ["panda_joint1", "panda_joint3"] {
+        let off = off_truth(&shoulder["alternative"], name);
+        assert!(
+            off > 90.0,
+            "{name}: the replaced elbow is {off:.1}° from the truth"
         );
     }
     assert_not_observed(&json, &["panda_joint1", "panda_joint2", "panda_joint3"]);

@@ -886,6 +886,52 @@ fn the_estimate_is_polished_at_the_images_resolution() {
     }
 }
 
+/// The estimate's listed rivals decided at the image's resolution (`--polish-rivals`). On the
+/// noisy Azure dev frame 60 (`tests/fixtures/azure-rival/`, calibrated camera) the aliases'
+/// search puts the shoulder on the other elbow with the wrist 12° off, and at 320×240 the
+/// challenge keeps it; the confidence lists the right elbow. Polished too, it explains the
+/// mask at 640×480 clearly better and replaces the estimate: joints 1–3 179.8 / 147.2 /
+/// 174.3° → 0.1 / 0.2 / 0.5° off, and the replaced elbow is listed in its place (measured
+/// 2026-12-20). With an unknown camera (the default path), noisy Kinect frame 7
+/// (`tests/fixtures/kinect-settled/`): joints 1 / 3 169.3 / 174.7° → 8.8 / 3.4° off.
+#[test]
+fn the_listed_rivals_are_decided_at_the_images_resolution() {
+    let frame = fixture("azure-rival/000060.json");
+    let run = |rivals: &str, camera: &[&str]| {
+        let mut extra = vec!["--polish-rivals", rivals];
+        extra.extend_from_slice(camera);
+        cpu_estimate(&frame, &extra)
+    };
+    let truth = ["--camera-pose", "truth"];
+    let (off, on) = (run("off", &truth), run("on", &truth));
+    let (e_off, e_on) = (joint_errors(&off, &frame), joint_errors(&on, &frame));
+    assert!(e_off[..3].iter().all(|&x| x > 140.0), "without: {e_off:?}");
+    assert!(e_on[..3].iter().all(|&x| x < 2.0), "with: {e_on:?}");
+    // The trace stays the refinement's; the replaced elbow is the listed competitor.
+    assert_eq!(objective(&off), objective(&on));
+    let shoulder = on["ambiguities"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|a| a["joints"][0] == "panda_joint1")
+        .unwrap_or_else(|| panic!("no shoulder competitor: {}", on["ambiguities"]));
+    let alt = shoulder["alternative"]["panda_joint1"].as_f64().unwrap();
+    let est = on["joints"]["panda_joint1"].as_f64().unwrap();
+    let turn = (alt - est).rem_euclid(std::f64::consts::TAU).to_degrees();
+    assert!(
+        (turn - 180.0).abs() < 5.0,
+        "competitor {turn:.1}° from the estimate"
+    );
+    let frame = fixture("kinect-settled/000007.json");
+    let run = |rivals: &str| cpu_estimate(&frame, &["--polish-rivals", rivals]);
+    let (e_off, e_on) = (
+        joint_errors(&run("off"), &frame),
+        joint_errors(&run("on"), &frame),
+    );
+    assert!(e_off[0] > 150.0 && e_off[2] > 150.0, "without: {e_off:?}");
+    assert!(e_on[0] < 15.0 && e_on[2] < 8.0, "with: {e_on:?}");
+}
+
 /// `estimate --json` on `frame` with the CPU rasterizer and `extra`.
 fn cpu_estimate(frame: &Path, extra: &[&str]) -> serde_json::Value {
     let mut args = vec![

@@ -93,6 +93,10 @@ pub struct EstimatorConfig {
     /// refinement's size already): the searches run at `refine`'s resolution, the last word
     /// on every joint at the mask's. Not in [`Estimator::track`].
     pub polish_iterations: usize,
+    /// With the polish: the estimate's ambiguities (the competitors its confidence could not
+    /// rule out) polished too and the best of them taken where the objective at the mask's
+    /// resolution prefers it by more than the frame's noise ([`Refiner::polish_into`]).
+    pub polish_rivals: bool,
     /// Local iterations per frame of [`Estimator::track`].
     pub track_iterations: usize,
     /// [`Estimator::track`] calls the fit lost, and re-initializes from the keypoints, when
@@ -124,6 +128,7 @@ impl EstimatorConfig {
             camera_above_base: true,
             refine: RefineConfig::default(),
             polish_iterations: POLISH_ITERATIONS,
+            polish_rivals: true,
             track_iterations: 1,
             lost_iou: 0.75,
             lost_keypoint_px: 15.0,
@@ -862,25 +867,46 @@ impl Estimator {
         let polisher = self.polisher.as_mut().expect("built");
         polisher.reset_render_count();
         let r = &self.report;
-        polisher.polish_into(
+        // The rivals: every competitor the estimate's confidence could not rule out.
+        let rivals: &[edmpose_refine::Ambiguity] = if self.config.polish_rivals {
+            &r.confidence.ambiguities
+        } else {
+            &[]
+        };
+        let won = polisher.polish_into(
             robs,
             &r.joints,
             &r.camera_from_base,
             &r.held,
             r.confidence.noise.keypoint_weight,
             self.config.polish_iterations,
+            rivals,
             &mut self.polish_report,
         )?;
         let p = &self.polish_report;
         // The competitors move with the estimate (each stays the same discrete step from it):
-        // the polish's change of every joint and of the camera applied to them too.
+        // the polish's change of every joint and of the camera applied to them too; a rival
+        // that replaced the estimate lists the polished estimate it replaced instead, its gap
+        // the coarser refinement's seen from the other side (the confidence is that
+        // refinement's, where the two were within its noise: listed whatever the sign).
         let moved = p.camera_from_base * self.report.camera_from_base.inverse();
-        for a in &mut self.report.confidence.ambiguities {
-            for (i, v) in a.alternative.iter_mut().enumerate() {
-                let limits = self.robot.model.joints()[i].limits;
-                *v = limits.clamp(*v + (p.joints[i] - self.report.joints[i]));
+        let replaced = won.and_then(|k| polisher.replaced_estimate().map(|e| (k, e)));
+        for (k, a) in self.report.confidence.ambiguities.iter_mut().enumerate() {
+            match replaced {
+                Some((w, (q, pose, _))) if w == k => {
+                    a.alternative.clear();
+                    a.alternative.extend_from_slice(q);
+                    a.camera_from_base = pose;
+                    a.objective_gap = -a.objective_gap;
+                }
+                _ => {
+                    for (i, v) in a.alternative.iter_mut().enumerate() {
+                        let limits = self.robot.model.joints()[i].limits;
+                        *v = limits.clamp(*v + (p.joints[i] - self.report.joints[i]));
+                    }
+                    a.camera_from_base = moved * a.camera_from_base;
+                }
             }
-            a.camera_from_base = moved * a.camera_from_base;
         }
         self.report.joints.clone_from(&p.joints);
         self.report.camera_from_base = p.camera_from_base;

@@ -88,6 +88,16 @@ pub struct Refiner {
     /// This estimate's gauge and shoulder challengers as their steps left them, and the
     /// estimates they replaced: competitors at their own alignment, for the confidence.
     settled_rivals: States,
+    /// The rivals a polish challenges the estimate with ([`Self::polish_into`]), the one
+    /// that replaced it, and the polished estimate it replaced (slot 0; its held joints in
+    /// `polish_replaced_held`).
+    polish_rivals: States,
+    polish_won: Option<usize>,
+    polish_replaced: States,
+    polish_replaced_held: Vec<f64>,
+    /// The best stepped rival so far and its held joints.
+    rival_best: States,
+    rival_best_held: Vec<f64>,
     /// What this estimate's stepped gauge turn gained by its steps over its raw score
     /// (objective units) and the objective's silhouette weight `n_ref` then.
     gauge_align: Option<(f64, f64)>,
@@ -487,6 +497,12 @@ impl Refiner {
             },
             settled_held: Vec::with_capacity(model.held_joints().len()),
             settled_rivals: States::default(),
+            polish_rivals: States::default(),
+            polish_won: None,
+            polish_replaced: States::default(),
+            polish_replaced_held: Vec::new(),
+            rival_best: States::default(),
+            rival_best_held: Vec::new(),
             gauge_align: None,
             sigma_base: Vec::with_capacity(dof),
             rival_gaps: Vec::with_capacity(RIVALS_MAX),
@@ -803,9 +819,15 @@ impl Refiner {
     /// `iterations` local Levenberg–Marquardt iterations at this refiner's resolution, the
     /// keypoints at `keypoint_weight` of their configured balance (the estimate's share from
     /// their measured noise), a stalled step probed: for a refiner at the observed mask's own
-    /// resolution after the searches ran at a coarser one. `report` gets the joints, camera,
-    /// held joints, objective trace and IoU; its confidence is left empty (the estimate's
-    /// stands).
+    /// resolution after the searches ran at a coarser one. Then each of `rivals` (the
+    /// estimate's ambiguities: discrete competitors its confidence could not rule out at the
+    /// coarser resolution) takes as many Levenberg–Marquardt steps from its own state, and
+    /// the best of them replaces the polished estimate if its objective here is lower by more
+    /// than the frame's noise allows ([`AMBIGUOUS_SIGMAS`] of it, as the searches' challenges
+    /// demand). `report` gets the joints, camera, held joints, objective trace and IoU of the
+    /// result; its confidence is left empty (the estimate's stands). Returns the index of the
+    /// rival that replaced the estimate, if one did ([`Self::replaced_estimate`] then holds
+    /// the polished estimate it replaced).
     #[allow(clippy::too_many_arguments)]
     pub fn polish_into(
         &mut self,
@@ -815,8 +837,18 @@ impl Refiner {
         held0: &[f64],
         keypoint_weight: f64,
         iterations: usize,
+        rivals: &[Ambiguity],
         report: &mut RefineReport,
-    ) -> Result<(), RefineError> {
+    ) -> Result<Option<usize>, RefineError> {
+        self.polish_rivals.reset(q0.len());
+        for a in rivals {
+            self.model.check_joints(&a.alternative)?;
+            let r = self.polish_rivals.push(&a.alternative, a.camera_from_base);
+            for (v, j) in r.iter_mut().zip(self.model.joints()) {
+                *v = j.limits.clamp(*v);
+            }
+        }
+        self.polish_won = None;
         self.refine_with(
             obs,
             q0,
@@ -825,7 +857,20 @@ impl Refiner {
             iterations,
             Run::Polish(keypoint_weight),
             report,
-        )
+        )?;
+        Ok(self.polish_won)
+    }
+
+    /// After [`Self::polish_into`] returned a rival: the polished estimate it replaced
+    /// (joints, camera, held joints).
+    pub fn replaced_estimate(&self) -> Option<(&[f64], Isometry3<f64>, &[f64])> {
+        self.polish_won.map(|_| {
+            (
+                self.polish_replaced.joints(0),
+                self.polish_replaced.pose(0),
+                self.polish_replaced_held.as_slice(),
+            )
+        })
     }
 
     /// Render (`q`, `pose`) with the current held joints through `cam` fully (every target:
@@ -1226,6 +1271,14 @@ impl Refiner {
             meter.charge(&self.renderer, &mut stages, Stage::Confidence);
         } else if let Run::Polish(_) = run {
             report.iou_final = self.iou(final_slot);
+            if let Some(won) = self.rivals_challenge(obs, &cam, q, &mut pose, w, &mut current)? {
+                self.polish_won = Some(won);
+                if let Some(last) = objective.last_mut() {
+                    *last = current;
+                }
+                self.render_slot0(&cam, q, &pose)?;
+                report.iou_final = self.iou(0);
+            }
             meter.charge(&self.renderer, &mut stages, Stage::Polish);
         } else {
             if iterations == 0 {

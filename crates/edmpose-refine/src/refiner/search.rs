@@ -561,6 +561,82 @@ impl Refiner {
             .map(|(won, _)| won)
     }
 
+    /// The polish's rivals (`polish_rivals`: the estimate's ambiguities from the coarser
+    /// refinement) against the polished estimate (`q`, `pose`, the held joints, objective
+    /// `current` under `w`): each stepped by [`Self::settle_challenger`] from its own state
+    /// (the estimate's held joints), the best kept if it is below `current` by
+    /// [`Self::challenge_margin`] (`q`, `pose`, held joints and `current` updated, the
+    /// estimate saved in `polish_replaced`); else the estimate is restored. Returns the
+    /// winner's index. Why: at the mask's own resolution the objective holds the truth
+    /// better than at 320×240 (README, "The estimate polished at the mask's resolution"),
+    /// and a listed competitor is one the coarser view could not rule out; each rival is
+    /// compared with the estimate, not with the rival before it, so their order does not
+    /// matter.
+    pub(super) fn rivals_challenge(
+        &mut self,
+        obs: &RefineEvidence,
+        cam: &PinholeIntrinsics,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+    ) -> Result<Option<usize>, RefineError> {
+        if self.polish_rivals.is_empty() {
+            return Ok(None);
+        }
+        let n = q.len();
+        self.polish_replaced.reset(n);
+        self.polish_replaced.push(q, *pose);
+        self.polish_replaced_held.clear();
+        self.polish_replaced_held.extend_from_slice(&self.held);
+        self.rival_best.reset(n);
+        let rivals = std::mem::take(&mut self.polish_rivals);
+        let mut best: Option<(usize, f64)> = None;
+        let mut result = Ok(());
+        for r in 0..rivals.len() {
+            q.copy_from_slice(rivals.joints(r));
+            *pose = rivals.pose(r);
+            self.held.copy_from_slice(&self.polish_replaced_held);
+            self.data.held.copy_from_slice(&self.held);
+            match self.settle_challenger(obs, cam, q, pose, w) {
+                Ok(f) if f < *current && best.is_none_or(|(_, b)| f < b) => {
+                    best = Some((r, f));
+                    self.rival_best.reset(n);
+                    self.rival_best.push(q, *pose);
+                    self.rival_best_held.clear();
+                    self.rival_best_held.extend_from_slice(&self.held);
+                }
+                Ok(_) => {}
+                Err(e) => {
+                    result = Err(e);
+                    break;
+                }
+            }
+        }
+        self.polish_rivals = rivals;
+        // The estimate back (its held joints for the margin's render).
+        q.copy_from_slice(self.polish_replaced.joints(0));
+        *pose = self.polish_replaced.pose(0);
+        self.held.copy_from_slice(&self.polish_replaced_held);
+        self.data.held.copy_from_slice(&self.held);
+        result?;
+        let Some((r, f)) = best else {
+            return Ok(None);
+        };
+        let est_q = std::mem::take(&mut self.polish_replaced);
+        let margin = self.challenge_margin(cam, est_q.joints(0), pose, w);
+        self.polish_replaced = est_q;
+        if f >= *current - margin? {
+            return Ok(None);
+        }
+        q.copy_from_slice(self.rival_best.joints(0));
+        *pose = self.rival_best.pose(0);
+        self.held.copy_from_slice(&self.rival_best_held);
+        self.data.held.copy_from_slice(&self.held);
+        *current = f;
+        Ok(Some(r))
+    }
+
     /// What a discrete challenger must win by against the estimate (`q`, `pose`, the
     /// current held joints): more than the frame's noise allows between two states that
     /// explain it alike, `AMBIGUOUS_SIGMAS` of it (the silhouette term is about
@@ -629,7 +705,7 @@ impl Refiner {
     /// replaced) goes into `settled_rivals`, the confidence's competitors at their own
     /// alignment. Returns whether the challenger won, and its objective after its steps.
     #[allow(clippy::too_many_arguments)]
-    fn challenge_by_steps(
+    pub(super) fn challenge_by_steps(
         &mut self,
         obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
