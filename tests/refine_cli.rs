@@ -413,15 +413,19 @@ fn the_gripper_opening_is_estimated_or_given() {
 /// 58, 100 (measured 193–280, 47–52, 90–93). And since then the estimate is polished at the
 /// image's own resolution (two local iterations at 640×480: 8–25 renders, each up to four
 /// images of pixels): calibrated 170, 22, 85 (measured 124–160, 16–19, 56–79), unknown
-/// 320, 66, 150 (measured 201–305, 55–60, 123–142). The budgets are the README's and come
-/// down as renders are saved.
+/// 320, 66, 150 (measured 201–305, 55–60, 123–142). Since the fifteenth session the polish
+/// also weighs the estimate's listed rivals and the hand's turns at 640×480 (7 turns scored in
+/// one layered batch, two settled by two steps, the estimate settled where one is lower):
+/// calibrated 200, 28, 130 (measured 149–182, 20–24, 96–119), unknown 360, 72, 200 (measured
+/// 223–330, 60–64, 150–182). The budgets are the README's and come down as renders are
+/// saved.
 #[test]
 fn estimates_stay_within_their_render_budget() {
     for name in ["000000", "000007", "000042"] {
         let frame = fixture(&format!("realsense/{name}.json"));
         for (extra, budget) in [
-            (&["--camera-pose", "truth"][..], [170, 22, 85]),
-            (&[][..], [320, 66, 150]),
+            (&["--camera-pose", "truth"][..], [200, 28, 130]),
+            (&[][..], [360, 72, 200]),
         ] {
             let json = cpu_estimate(&frame, extra);
             let count = |k: &str| json["renders"][k].as_u64().unwrap();
@@ -930,6 +934,39 @@ fn the_listed_rivals_are_decided_at_the_images_resolution() {
     );
     assert!(e_off[0] > 150.0 && e_off[2] > 150.0, "without: {e_off:?}");
     assert!(e_on[0] < 15.0 && e_on[2] < 8.0, "with: {e_on:?}");
+}
+
+/// The hand's turns weighed at the image's resolution (the second round of
+/// `--polish-rivals`). On the noisy Kinect dev frame 27 (`tests/fixtures/kinect-turn/`,
+/// calibrated camera) the searches leave the hand 125.4° off and list no twin; of its turns by
+/// eighths of a turn the best, settled with the estimate stepped as far, explains the mask
+/// clearly better and wins the tip's pixels: 0.2° (measured 2026-12-20). With an unknown
+/// camera (the default path) on frame 45 joint 7 goes 187.8° → 2.7° off. No other joint moves
+/// by more than a few tenths of a degree on frame 27.
+#[test]
+fn the_hands_turns_are_weighed_at_the_images_resolution() {
+    let frame = fixture("kinect-turn/000027.json");
+    let run = |rivals: &str| {
+        cpu_estimate(
+            &frame,
+            &["--camera-pose", "truth", "--polish-rivals", rivals],
+        )
+    };
+    let (e_off, e_on) = (
+        joint_errors(&run("off"), &frame),
+        joint_errors(&run("on"), &frame),
+    );
+    assert!(e_off[6] > 90.0, "without: {e_off:?}");
+    assert!(e_on[6] < 3.0, "with: {e_on:?}");
+    assert!(e_on[..6].iter().all(|&x| x < 1.0), "with: {e_on:?}");
+    let frame = fixture("kinect-turn/000045.json");
+    let run = |rivals: &str| cpu_estimate(&frame, &["--polish-rivals", rivals]);
+    let (e_off, e_on) = (
+        joint_errors(&run("off"), &frame),
+        joint_errors(&run("on"), &frame),
+    );
+    assert!(e_off[6] > 150.0, "without: {e_off:?}");
+    assert!(e_on[6] < 6.0, "with: {e_on:?}");
 }
 
 /// `estimate --json` on `frame` with the CPU rasterizer and `extra`.

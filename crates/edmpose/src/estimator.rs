@@ -95,7 +95,9 @@ pub struct EstimatorConfig {
     pub polish_iterations: usize,
     /// With the polish: the estimate's ambiguities (the competitors its confidence could not
     /// rule out) polished too and the best of them taken where the objective at the mask's
-    /// resolution prefers it by more than the frame's noise ([`Refiner::polish_into`]).
+    /// resolution prefers it by more than the frame's noise; then the tip joint's turns
+    /// (when the keypoints do not observe it) weighed the same way
+    /// ([`edmpose_refine::Refiner::polish_into`]).
     pub polish_rivals: bool,
     /// Local iterations per frame of [`Estimator::track`].
     pub track_iterations: usize,
@@ -868,11 +870,10 @@ impl Estimator {
         polisher.reset_render_count();
         let r = &self.report;
         // The rivals: every competitor the estimate's confidence could not rule out.
-        let rivals: &[edmpose_refine::Ambiguity] = if self.config.polish_rivals {
-            &r.confidence.ambiguities
-        } else {
-            &[]
-        };
+        let rivals = self
+            .config
+            .polish_rivals
+            .then_some(r.confidence.ambiguities.as_slice());
         let won = polisher.polish_into(
             robs,
             &r.joints,

@@ -98,6 +98,13 @@ pub struct Refiner {
     /// The best stepped rival so far and its held joints.
     rival_best: States,
     rival_best_held: Vec<f64>,
+    /// A round of rivals' start (restored after each rival).
+    round_start: States,
+    round_start_held: Vec<f64>,
+    /// The tip's turns by their raw objective (scratch).
+    rival_order: Vec<usize>,
+    /// Whether this polish also weighs the tip joint's turns.
+    polish_tip_turns: bool,
     /// What this estimate's stepped gauge turn gained by its steps over its raw score
     /// (objective units) and the objective's silhouette weight `n_ref` then.
     gauge_align: Option<(f64, f64)>,
@@ -503,6 +510,10 @@ impl Refiner {
             polish_replaced_held: Vec::new(),
             rival_best: States::default(),
             rival_best_held: Vec::new(),
+            round_start: States::default(),
+            round_start_held: Vec::new(),
+            rival_order: Vec::with_capacity(search::POLISH_TIP_TURNS),
+            polish_tip_turns: false,
             gauge_align: None,
             sigma_base: Vec::with_capacity(dof),
             rival_gaps: Vec::with_capacity(RIVALS_MAX),
@@ -819,15 +830,17 @@ impl Refiner {
     /// `iterations` local Levenberg–Marquardt iterations at this refiner's resolution, the
     /// keypoints at `keypoint_weight` of their configured balance (the estimate's share from
     /// their measured noise), a stalled step probed: for a refiner at the observed mask's own
-    /// resolution after the searches ran at a coarser one. Then each of `rivals` (the
-    /// estimate's ambiguities: discrete competitors its confidence could not rule out at the
-    /// coarser resolution) takes as many Levenberg–Marquardt steps from its own state, and
-    /// the best of them replaces the polished estimate if its objective here is lower by more
+    /// resolution after the searches ran at a coarser one. With `rivals` (the estimate's
+    /// ambiguities: discrete competitors its confidence could not rule out at the coarser
+    /// resolution), each takes as many Levenberg–Marquardt steps from its own state, and the
+    /// best of them replaces the polished estimate if its objective here is lower by more
     /// than the frame's noise allows ([`AMBIGUOUS_SIGMAS`] of it, as the searches' challenges
-    /// demand). `report` gets the joints, camera, held joints, objective trace and IoU of the
-    /// result; its confidence is left empty (the estimate's stands). Returns the index of the
-    /// rival that replaced the estimate, if one did ([`Self::replaced_estimate`] then holds
-    /// the polished estimate it replaced).
+    /// demand); then, when the keypoints do not observe the tip joint, its turns by eighths
+    /// of a turn are weighed the same way, a winner also winning the tip's pixels (`None`:
+    /// neither). `report` gets the joints, camera, held joints, objective trace and IoU of
+    /// the result; its confidence is left empty (the estimate's stands). Returns the index
+    /// of the listed rival that replaced the estimate, if one did
+    /// ([`Self::replaced_estimate`] then holds the polished estimate it replaced).
     #[allow(clippy::too_many_arguments)]
     pub fn polish_into(
         &mut self,
@@ -837,11 +850,12 @@ impl Refiner {
         held0: &[f64],
         keypoint_weight: f64,
         iterations: usize,
-        rivals: &[Ambiguity],
+        rivals: Option<&[Ambiguity]>,
         report: &mut RefineReport,
     ) -> Result<Option<usize>, RefineError> {
         self.polish_rivals.reset(q0.len());
-        for a in rivals {
+        self.polish_tip_turns = rivals.is_some();
+        for a in rivals.unwrap_or_default() {
             self.model.check_joints(&a.alternative)?;
             let r = self.polish_rivals.push(&a.alternative, a.camera_from_base);
             for (v, j) in r.iter_mut().zip(self.model.joints()) {
@@ -1271,8 +1285,11 @@ impl Refiner {
             meter.charge(&self.renderer, &mut stages, Stage::Confidence);
         } else if let Run::Polish(_) = run {
             report.iou_final = self.iou(final_slot);
-            if let Some(won) = self.rivals_challenge(obs, &cam, q, &mut pose, w, &mut current)? {
-                self.polish_won = Some(won);
+            // The rivals, then the answer's own render for the IoU if they moved it.
+            let polished = current;
+            self.polish_won =
+                self.rivals_challenge(obs, &cam, mask, q, &mut pose, w, &mut current)?;
+            if current != polished {
                 if let Some(last) = objective.last_mut() {
                     *last = current;
                 }

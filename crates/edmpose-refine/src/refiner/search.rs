@@ -561,18 +561,103 @@ impl Refiner {
             .map(|(won, _)| won)
     }
 
-    /// The polish's rivals (`polish_rivals`: the estimate's ambiguities from the coarser
-    /// refinement) against the polished estimate (`q`, `pose`, the held joints, objective
-    /// `current` under `w`): each stepped by [`Self::settle_challenger`] from its own state
-    /// (the estimate's held joints), the best kept if it is below `current` by
-    /// [`Self::challenge_margin`] (`q`, `pose`, held joints and `current` updated, the
-    /// estimate saved in `polish_replaced`); else the estimate is restored. Returns the
-    /// winner's index. Why: at the mask's own resolution the objective holds the truth
-    /// better than at 320×240 (README, "The estimate polished at the mask's resolution"),
-    /// and a listed competitor is one the coarser view could not rule out; each rival is
-    /// compared with the estimate, not with the rival before it, so their order does not
-    /// matter.
+    /// The polish's rivals against the polished estimate (`q`, `pose`, the held joints,
+    /// objective `current` under `w`; `mask` the observed one), in two rounds, each taken by
+    /// [`Self::rivals_round`] (`q`, `pose`, held joints and `current` updated where a rival
+    /// wins):
+    /// 1. `polish_rivals`, the estimate's ambiguities from the coarser refinement (the polished
+    ///    estimate saved in `polish_replaced` first). Why: at the mask's own resolution the
+    ///    objective holds the truth better than at 320×240 (README, "The estimate polished at
+    ///    the mask's resolution"), and a listed competitor is one the coarser view could not
+    ///    rule out.
+    /// 2. When the keypoints do not observe the tip joint: the state after round 1 with the tip
+    ///    joint turned by each [`POLISH_TIP_TURNS`]th of a turn, scored as they are in one
+    ///    batch (only the hand moves), the [`POLISH_TIP_SETTLED`] best settled with the camera
+    ///    held, and the best of those kept only if it also beats the estimate stepped as far
+    ///    and wins the tip window's pixels ([`Self::tip_window_gap`]) by [`AMBIGUOUS_SIGMAS`].
+    ///    Why: from the truth the noisy sets' joint 7 holds within 4.5–6.7° with a calibrated
+    ///    camera, from the initializer it ended 16–18° off, the hand's turn lost in the
+    ///    searches at 320×240 and never listed (README, "The hand's turns at the mask's
+    ///    resolution").
+    ///
+    /// Returns the index of round 1's winner, if one won.
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn rivals_challenge(
+        &mut self,
+        obs: &RefineEvidence,
+        cam: &PinholeIntrinsics,
+        mask: &[bool],
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+    ) -> Result<Option<usize>, RefineError> {
+        let n = q.len();
+        self.polish_replaced.reset(n);
+        self.polish_replaced.push(q, *pose);
+        self.polish_replaced_held.clear();
+        self.polish_replaced_held.extend_from_slice(&self.held);
+        let rivals = std::mem::take(&mut self.polish_rivals);
+        let listed = RivalRound::Listed;
+        let won = self.rivals_round(obs, cam, q, pose, w, current, &rivals, listed);
+        self.polish_rivals = rivals;
+        let won = won?;
+        let tip = n - 1;
+        if !self.polish_tip_turns || !self.unobserved.contains(&tip) {
+            return Ok(won);
+        }
+        // The tip's turns, scored raw (every other joint as the estimate has it).
+        let limits = self.model.joints()[tip].limits;
+        let mut cands = std::mem::take(&mut self.cands);
+        cands.reset(n);
+        for v in 1..POLISH_TIP_TURNS {
+            let turn = v as f64 * std::f64::consts::TAU / POLISH_TIP_TURNS as f64;
+            let t = wrap_into_limits(q[tip] + turn, &limits);
+            if limits.contains(t) {
+                cands.push(q, *pose)[tip] = t;
+            }
+        }
+        let mut values = std::mem::take(&mut self.values);
+        let scored = self.objectives_of(obs, cam, &cands, w, &mut values);
+        let mut turned = std::mem::take(&mut self.bases);
+        turned.reset(n);
+        if scored.is_ok() {
+            let mut order = std::mem::take(&mut self.rival_order);
+            order.clear();
+            order.extend(0..values.len());
+            order.sort_by(|&a, &b| values[a].total_cmp(&values[b]));
+            // A turn that changes nothing the objective sees (the hand outside the image or
+            // hidden) has no evidence to weigh.
+            let seen = |k: usize| (values[k] - *current).abs() > 1e-9 * current.abs().max(1.0);
+            for &k in order.iter().filter(|&&k| seen(k)).take(POLISH_TIP_SETTLED) {
+                turned.push(cands.joints(k), cands.pose(k));
+            }
+            self.rival_order = order;
+        }
+        self.values = values;
+        self.cands = cands;
+        let round = scored.and_then(|()| {
+            let tip_round = RivalRound::TipTurns(mask);
+            self.rivals_round(obs, cam, q, pose, w, current, &turned, tip_round)
+        });
+        self.bases = turned;
+        round?;
+        Ok(won)
+    }
+
+    /// One round of [`Self::rivals_challenge`]: each of `rivals` settled from its own state
+    /// by [`Self::settle_challenger`] (the current held joints; for the tip's turns the camera
+    /// held: a turn of the hand moves nothing else, and with an unknown camera a free
+    /// camera let a turned hand win by moving it — clean dev set's joint 7 4.2 → 5.6°), the
+    /// best taking over the current state (`q`, `pose`, held joints, `current`) if it is
+    /// below `current` by [`Self::challenge_margin`]; for the tip's turns also below the
+    /// current state settled by as many steps (a turn starts from the polished estimate,
+    /// so its other joints had their steps twice: unsettled, calibrated Kinect frame 38's
+    /// estimate lost to a hand 64° off by 287 margins) and by the tip window's pixels. The
+    /// round's start is restored otherwise (settled, where it was). Returns the winner's
+    /// index.
+    #[allow(clippy::too_many_arguments)]
+    fn rivals_round(
         &mut self,
         obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
@@ -580,25 +665,34 @@ impl Refiner {
         pose: &mut Isometry3<f64>,
         w: Weights,
         current: &mut f64,
+        rivals: &States,
+        round: RivalRound<'_>,
     ) -> Result<Option<usize>, RefineError> {
-        if self.polish_rivals.is_empty() {
+        if rivals.is_empty() {
             return Ok(None);
         }
         let n = q.len();
-        self.polish_replaced.reset(n);
-        self.polish_replaced.push(q, *pose);
-        self.polish_replaced_held.clear();
-        self.polish_replaced_held.extend_from_slice(&self.held);
+        self.round_start.reset(n);
+        self.round_start.push(q, *pose);
+        self.round_start_held.clear();
+        self.round_start_held.extend_from_slice(&self.held);
         self.rival_best.reset(n);
-        let rivals = std::mem::take(&mut self.polish_rivals);
+        let tip_mask = match round {
+            RivalRound::Listed => None,
+            RivalRound::TipTurns(mask) => Some(mask),
+        };
+        let steps_obs = RefineEvidence {
+            camera_known: obs.camera_known || tip_mask.is_some(),
+            ..*obs
+        };
         let mut best: Option<(usize, f64)> = None;
         let mut result = Ok(());
         for r in 0..rivals.len() {
             q.copy_from_slice(rivals.joints(r));
             *pose = rivals.pose(r);
-            self.held.copy_from_slice(&self.polish_replaced_held);
+            self.held.copy_from_slice(&self.round_start_held);
             self.data.held.copy_from_slice(&self.held);
-            match self.settle_challenger(obs, cam, q, pose, w) {
+            match self.settle_challenger(&steps_obs, cam, q, pose, w) {
                 Ok(f) if f < *current && best.is_none_or(|(_, b)| f < b) => {
                     best = Some((r, f));
                     self.rival_best.reset(n);
@@ -613,21 +707,34 @@ impl Refiner {
                 }
             }
         }
-        self.polish_rivals = rivals;
-        // The estimate back (its held joints for the margin's render).
-        q.copy_from_slice(self.polish_replaced.joints(0));
-        *pose = self.polish_replaced.pose(0);
-        self.held.copy_from_slice(&self.polish_replaced_held);
+        // The round's start back (its held joints for the margin's render).
+        q.copy_from_slice(self.round_start.joints(0));
+        *pose = self.round_start.pose(0);
+        self.held.copy_from_slice(&self.round_start_held);
         self.data.held.copy_from_slice(&self.held);
         result?;
         let Some((r, f)) = best else {
             return Ok(None);
         };
-        let est_q = std::mem::take(&mut self.polish_replaced);
-        let margin = self.challenge_margin(cam, est_q.joints(0), pose, w);
-        self.polish_replaced = est_q;
-        if f >= *current - margin? {
+        let start = std::mem::take(&mut self.round_start);
+        let margin = self.challenge_margin(cam, start.joints(0), pose, w);
+        self.round_start = start;
+        let margin = margin?;
+        if f >= *current - margin {
             return Ok(None);
+        }
+        if let Some(mask) = tip_mask {
+            // The start stepped as far as the rival was.
+            *current = self.settle_challenger(&steps_obs, cam, q, pose, w)?;
+            if f >= *current - margin {
+                return Ok(None);
+            }
+            let best_q = std::mem::take(&mut self.rival_best);
+            let gap = self.tip_window_gap(obs, mask, q, best_q.joints(0), pose);
+            self.rival_best = best_q;
+            if gap? < AMBIGUOUS_SIGMAS {
+                return Ok(None);
+            }
         }
         q.copy_from_slice(self.rival_best.joints(0));
         *pose = self.rival_best.pose(0);
@@ -1195,6 +1302,36 @@ fn turn_distance(a: f64, b: f64) -> f64 {
     d.min(std::f64::consts::TAU - d)
 }
 
+/// Which rivals a round of [`Refiner::rivals_challenge`] weighs.
+#[derive(Clone, Copy)]
+enum RivalRound<'a> {
+    /// The estimate's listed ambiguities.
+    Listed,
+    /// The tip joint's turns, with the observed mask for the tip window's evidence.
+    TipTurns(&'a [bool]),
+}
+
+/// The tip joint's turns the polish weighs ([`Refiner::rivals_challenge`]): eighths of a turn,
+/// so the Panda hand's half and quarter turns (its twins) and the basins between them, as
+/// the tip search's coarse grid spans its range in 7 values.
+pub(super) const POLISH_TIP_TURNS: usize = 8;
+
+/// How many of the tip's turns, best as they are, the polish settles and weighs. Measured
+/// (README, "The hand's turns at the mask's resolution"): all seven, before the round's
+/// other two tests, took more wrong hands at three times the cost; one gained less
+/// (held-out Kinect-like joint 7 12.0° against 10.8° calibrated, 14.8° against 11.9°
+/// with an unknown camera).
+pub(super) const POLISH_TIP_SETTLED: usize = 2;
+
+/// Where [`Refiner::tip_window_silhouettes`] drew its window in the image.
+struct TipWindow {
+    ox: u32,
+    oy: u32,
+    width: u32,
+    image_width: u32,
+    area: usize,
+}
+
 /// The native-resolution window around the tip the twins are compared in (the image's own
 /// pixels; smaller images use all of theirs).
 const NATIVE_WINDOW: (u32, u32) = (320, 240);
@@ -1248,15 +1385,57 @@ impl Refiner {
                 }
             }
         }
-        // A window of the image at its own resolution around the tip (the render's pixel
-        // (x, y) is the image's (x + ox, y + oy)): the twins differ only there, and the links
-        // outside it are culled.
+        let win = match self.tip_window_silhouettes(obs, &cands, q, pose) {
+            Ok(w) => w,
+            Err(e) => {
+                self.cands = cands;
+                return Err(e);
+            }
+        };
+        let majority = NATIVE_MAJORITY;
+        let mut best = (0.0f64, 0usize);
+        for k in 1..cands.len() {
+            let (mine, theirs) = self.tip_window_count(mask, &win, k, 0);
+            let share = mine as f64 / (mine + theirs).max(1) as f64;
+            // Tracking only weighs the twins (for the confidence): the tracker carries the
+            // last frame's hand, and replaces it when a twin wins frame after frame.
+            if share >= majority && share > best.0 && !tracking {
+                best = (share, k);
+            }
+        }
+        // The evidence of every other candidate against the winner, for its confidence.
+        let mut counts = std::mem::take(&mut self.twin_counts);
+        counts.clear();
+        for k in (0..cands.len()).filter(|&k| k != best.1) {
+            let (mine, theirs) = self.tip_window_count(mask, &win, best.1, k);
+            counts.push((cands.joints(k)[tip_joint], mine, theirs));
+        }
+        self.twin_counts = counts;
+        let changed = best.1 != 0;
+        if changed {
+            q.copy_from_slice(cands.joints(best.1));
+        }
+        self.cands = cands;
+        Ok(changed)
+    }
+
+    /// The silhouettes of `cands` (rendered with the current held joints through `pose`) in
+    /// a window of the image at its own resolution around the tip of `centre` (the render's
+    /// pixel (x, y) is the image's (x + ox, y + oy); the links outside it culled), grown or
+    /// shrunk by the frame's boundary offset, into `twin_sil` (one window after another).
+    fn tip_window_silhouettes(
+        &mut self,
+        obs: &RefineEvidence,
+        cands: &States,
+        centre: &[f64],
+        pose: &Isometry3<f64>,
+    ) -> Result<TipWindow, RefineError> {
         let intr = obs.intrinsics;
         let (ww, wh) = (
             NATIVE_WINDOW.0.min(intr.width),
             NATIVE_WINDOW.1.min(intr.height),
         );
-        forward_kinematics(&self.model, &mut self.data, q)?;
+        forward_kinematics(&self.model, &mut self.data, centre)?;
         let tip = intr.project(&(pose * self.data.link_origin(self.model.tip_link())));
         let clampi = |v: f64, hi: u32| (v.round() as i64).clamp(0, i64::from(hi)) as u32;
         let ox = clampi(tip.x - f64::from(ww) / 2.0, intr.width - ww);
@@ -1268,23 +1447,15 @@ impl Refiner {
             height: wh,
             ..*intr
         };
-        let hyps = hypotheses(&cands, 0..cands.len(), &self.held);
-        let outs = match self
+        let hyps = hypotheses(cands, 0..cands.len(), &self.held);
+        let outs = self
             .renderer
-            .render_native(&self.model, &window, hyps.as_slice())
-        {
-            Ok(o) => o,
-            Err(e) => {
-                self.cands = cands;
-                return Err(e);
-            }
-        };
+            .render_native(&self.model, &window, hyps.as_slice())?;
         // The silhouettes as the mask would draw them: grown or shrunk by the frame's
         // boundary offset (in the image's pixels; none when it is under half a pixel), so a
         // mask drawn too wide does not count a twin's extra pixels in its margin as evidence.
         let area = (ww * wh) as usize;
-        let mut sil = std::mem::take(&mut self.twin_sil);
-        let mut tmp = std::mem::take(&mut self.twin_tmp);
+        let sil = &mut self.twin_sil;
         sil.clear();
         for o in outs {
             sil.extend(o.link.iter().map(|&l| l != 0));
@@ -1294,58 +1465,72 @@ impl Refiner {
         for k in 0..outs.len() {
             morph_window(
                 &mut sil[k * area..(k + 1) * area],
-                &mut tmp,
+                &mut self.twin_tmp,
                 ww as usize,
                 grow,
             );
         }
-        // Where a candidate and the current state differ, each pixel agrees with the mask
-        // for exactly one of them: the candidate must win a clear majority of those.
-        let count = |a: usize, b: usize| {
-            let (mut mine, mut theirs) = (0usize, 0usize);
-            let (sa, sb) = (
-                &sil[a * area..(a + 1) * area],
-                &sil[b * area..(b + 1) * area],
-            );
-            for (i, (&c, &r)) in sa.iter().zip(sb).enumerate() {
-                if c != r {
-                    let (x, y) = (i as u32 % ww + ox, i as u32 / ww + oy);
-                    let m = mask[(y * intr.width + x) as usize];
-                    if c == m {
-                        mine += 1;
-                    } else {
-                        theirs += 1;
-                    }
+        Ok(TipWindow {
+            ox,
+            oy,
+            width: ww,
+            image_width: intr.width,
+            area,
+        })
+    }
+
+    /// Where window silhouettes `a` and `b` ([`Self::tip_window_silhouettes`]) differ, each
+    /// pixel agrees with the observed `mask` for exactly one of them: how many for `a`, and
+    /// how many for `b`.
+    fn tip_window_count(
+        &self,
+        mask: &[bool],
+        win: &TipWindow,
+        a: usize,
+        b: usize,
+    ) -> (usize, usize) {
+        let area = win.area;
+        let (mut mine, mut theirs) = (0usize, 0usize);
+        let sil = &self.twin_sil;
+        let (sa, sb) = (
+            &sil[a * area..(a + 1) * area],
+            &sil[b * area..(b + 1) * area],
+        );
+        for (i, (&c, &r)) in sa.iter().zip(sb).enumerate() {
+            if c != r {
+                let (x, y) = (i as u32 % win.width + win.ox, i as u32 / win.width + win.oy);
+                if c == mask[(y * win.image_width + x) as usize] {
+                    mine += 1;
+                } else {
+                    theirs += 1;
                 }
             }
-            (mine, theirs)
-        };
-        let majority = NATIVE_MAJORITY;
-        let mut best = (0.0f64, 0usize);
-        for k in 1..outs.len() {
-            let (mine, theirs) = count(k, 0);
-            let share = mine as f64 / (mine + theirs).max(1) as f64;
-            // Tracking only weighs the twins (for the confidence): the tracker carries the
-            // last frame's hand, and replaces it when a twin wins frame after frame.
-            if share >= majority && share > best.0 && !tracking {
-                best = (share, k);
-            }
         }
-        // The evidence of every other candidate against the winner, for its confidence.
-        self.twin_counts.clear();
-        for k in (0..outs.len()).filter(|&k| k != best.1) {
-            let (mine, theirs) = count(best.1, k);
-            self.twin_counts
-                .push((cands.joints(k)[tip_joint], mine, theirs));
-        }
-        let changed = best.1 != 0;
-        if changed {
-            q.copy_from_slice(cands.joints(best.1));
-        }
-        self.twin_sil = sil;
-        self.twin_tmp = tmp;
-        self.cands = cands;
-        Ok(changed)
+        (mine, theirs)
+    }
+
+    /// The evidence in the tip's native window for `rival` against `est` (both rendered with
+    /// the current held joints through `pose`): the rival's excess of the pixels where the two
+    /// differ in standard deviations of a fair coin, each run of [`TWIN_RUN_PX`] pixels
+    /// counted once (the confidence's twin gap, [`Self::twin_gap`], from the other side).
+    pub(super) fn tip_window_gap(
+        &mut self,
+        obs: &RefineEvidence,
+        mask: &[bool],
+        est: &[f64],
+        rival: &[f64],
+        pose: &Isometry3<f64>,
+    ) -> Result<f64, RefineError> {
+        let mut pair = std::mem::take(&mut self.cands);
+        pair.reset(est.len());
+        pair.push(est, *pose);
+        pair.push(rival, *pose);
+        let win = self.tip_window_silhouettes(obs, &pair, est, pose);
+        self.cands = pair;
+        let win = win?;
+        let (mine, theirs) = self.tip_window_count(mask, &win, 1, 0);
+        let d = (mine + theirs).max(1) as f64;
+        Ok((mine as f64 - theirs as f64) / (d * uncertainty::TWIN_RUN_PX).sqrt())
     }
 }
 
