@@ -641,7 +641,20 @@ impl Refiner {
             self.rivals_round(obs, cam, q, pose, w, current, &turned, tip_round)
         });
         self.bases = turned;
-        round?;
+        // Where round 1's winner kept the hand (the other shoulder or gauge turn) and round 2
+        // turned it, the loser takes the answer's hand: it stays that one discrete step from
+        // the answer.
+        let half_step = std::f64::consts::PI / POLISH_TIP_TURNS as f64;
+        let kept_hand = won.is_some_and(|k| {
+            let (rival, replaced) = (
+                self.polish_rivals.joints(k)[tip],
+                self.polish_replaced.joints(0)[tip],
+            );
+            edmpose_robot::angle_difference(rival, replaced).abs() < half_step
+        });
+        if round?.is_some() && kept_hand {
+            self.polish_replaced.joints_mut(0)[tip] = q[tip];
+        }
         Ok(won)
     }
 
