@@ -894,7 +894,7 @@ impl Estimator {
         let replaced = won.and_then(|k| polisher.replaced_estimate().map(|e| (k, e)));
         for (k, a) in self.report.confidence.ambiguities.iter_mut().enumerate() {
             match replaced {
-                Some((w, (q, pose, _))) if w == k => {
+                Some((w, (q, pose))) if w == k => {
                     a.alternative.clear();
                     a.alternative.extend_from_slice(q);
                     a.camera_from_base = pose;

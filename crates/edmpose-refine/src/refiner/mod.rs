@@ -89,18 +89,14 @@ pub struct Refiner {
     /// estimates they replaced: competitors at their own alignment, for the confidence.
     settled_rivals: States,
     /// The rivals a polish challenges the estimate with ([`Self::polish_into`]), the one
-    /// that replaced it, and the polished estimate it replaced (slot 0; its held joints in
-    /// `polish_replaced_held`).
+    /// that replaced it, and the polished estimate it replaced.
     polish_rivals: States,
     polish_won: Option<usize>,
-    polish_replaced: States,
-    polish_replaced_held: Vec<f64>,
-    /// The best stepped rival so far and its held joints.
-    rival_best: States,
-    rival_best_held: Vec<f64>,
-    /// A round of rivals' start (restored after each rival).
-    round_start: States,
-    round_start_held: Vec<f64>,
+    polish_replaced: SavedState,
+    /// The best settled rival of a round so far, and the round's start (restored after
+    /// each rival).
+    rival_best: SavedState,
+    round_start: SavedState,
     /// The tip's turns by their raw objective (scratch).
     rival_order: Vec<usize>,
     /// Whether this polish also weighs the tip joint's turns.
@@ -266,32 +262,70 @@ struct Start {
     objective: f64,
 }
 
-/// A state (objective, camera, chain joints then held joints) whose finite-difference probe
-/// failed; a NaN objective matches none.
+/// A state kept to come back to or to compare with: chain joints, camera, held joints.
+#[derive(Debug)]
+struct SavedState {
+    joints: Vec<f64>,
+    pose: Isometry3<f64>,
+    held: Vec<f64>,
+}
+
+impl SavedState {
+    fn with_capacity(dof: usize, held: usize) -> Self {
+        Self {
+            joints: Vec::with_capacity(dof),
+            pose: Isometry3::identity(),
+            held: Vec::with_capacity(held),
+        }
+    }
+
+    /// Keep (`q`, `pose`, `held`).
+    fn save(&mut self, q: &[f64], pose: &Isometry3<f64>, held: &[f64]) {
+        self.joints.clear();
+        self.joints.extend_from_slice(q);
+        self.pose = *pose;
+        self.held.clear();
+        self.held.extend_from_slice(held);
+    }
+
+    /// Write the kept state into `q`, `pose` and the held joints (`held`, and the forward
+    /// kinematics' copy `data_held`).
+    fn restore(
+        &self,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        held: &mut [f64],
+        data_held: &mut [f64],
+    ) {
+        q.copy_from_slice(&self.joints);
+        *pose = self.pose;
+        held.copy_from_slice(&self.held);
+        data_held.copy_from_slice(&self.held);
+    }
+
+    /// Whether (`q`, `pose`, `held`) is the kept state.
+    fn is(&self, q: &[f64], pose: &Isometry3<f64>, held: &[f64]) -> bool {
+        self.pose == *pose && self.joints == q && self.held == held
+    }
+}
+
+/// A state whose finite-difference probe failed, and its objective; a NaN objective matches
+/// none.
 #[derive(Debug)]
 struct ProbedState {
     objective: f64,
-    pose: Isometry3<f64>,
-    joints: Vec<f64>,
+    state: SavedState,
 }
 
 impl ProbedState {
     /// Whether (`objective`, `pose`, `q`, `held`) is this state.
     fn is(&self, objective: f64, pose: &Isometry3<f64>, q: &[f64], held: &[f64]) -> bool {
-        let n = q.len();
-        self.objective == objective
-            && self.pose == *pose
-            && self.joints.len() == n + held.len()
-            && self.joints[..n] == *q
-            && self.joints[n..] == *held
+        self.objective == objective && self.state.is(q, pose, held)
     }
 
     fn set(&mut self, objective: f64, pose: &Isometry3<f64>, q: &[f64], held: &[f64]) {
         self.objective = objective;
-        self.pose = *pose;
-        self.joints.clear();
-        self.joints.extend_from_slice(q);
-        self.joints.extend_from_slice(held);
+        self.state.save(q, pose, held);
     }
 }
 
@@ -499,19 +533,15 @@ impl Refiner {
             challenge_held: Vec::with_capacity(model.held_joints().len()),
             probed: ProbedState {
                 objective: f64::NAN,
-                pose: Isometry3::identity(),
-                joints: Vec::with_capacity(dof + model.held_joints().len()),
+                state: SavedState::with_capacity(dof, model.held_joints().len()),
             },
             settled_held: Vec::with_capacity(model.held_joints().len()),
             settled_rivals: States::default(),
             polish_rivals: States::default(),
             polish_won: None,
-            polish_replaced: States::default(),
-            polish_replaced_held: Vec::new(),
-            rival_best: States::default(),
-            rival_best_held: Vec::new(),
-            round_start: States::default(),
-            round_start_held: Vec::new(),
+            polish_replaced: SavedState::with_capacity(dof, model.held_joints().len()),
+            rival_best: SavedState::with_capacity(dof, model.held_joints().len()),
+            round_start: SavedState::with_capacity(dof, model.held_joints().len()),
             rival_order: Vec::with_capacity(search::POLISH_TIP_TURNS),
             polish_tip_turns: false,
             gauge_align: None,
@@ -876,13 +906,12 @@ impl Refiner {
     }
 
     /// After [`Self::polish_into`] returned a rival: the polished estimate it replaced
-    /// (joints, camera, held joints).
-    pub fn replaced_estimate(&self) -> Option<(&[f64], Isometry3<f64>, &[f64])> {
+    /// (joints, camera).
+    pub fn replaced_estimate(&self) -> Option<(&[f64], Isometry3<f64>)> {
         self.polish_won.map(|_| {
             (
-                self.polish_replaced.joints(0),
-                self.polish_replaced.pose(0),
-                self.polish_replaced_held.as_slice(),
+                self.polish_replaced.joints.as_slice(),
+                self.polish_replaced.pose,
             )
         })
     }

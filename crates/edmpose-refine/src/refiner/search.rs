@@ -593,10 +593,7 @@ impl Refiner {
         current: &mut f64,
     ) -> Result<Option<usize>, RefineError> {
         let n = q.len();
-        self.polish_replaced.reset(n);
-        self.polish_replaced.push(q, *pose);
-        self.polish_replaced_held.clear();
-        self.polish_replaced_held.extend_from_slice(&self.held);
+        self.polish_replaced.save(q, pose, &self.held);
         let rivals = std::mem::take(&mut self.polish_rivals);
         let listed = RivalRound::Listed;
         let won = self.rivals_round(obs, cam, q, pose, w, current, &rivals, listed);
@@ -648,12 +645,12 @@ impl Refiner {
         let kept_hand = won.is_some_and(|k| {
             let (rival, replaced) = (
                 self.polish_rivals.joints(k)[tip],
-                self.polish_replaced.joints(0)[tip],
+                self.polish_replaced.joints[tip],
             );
             edmpose_robot::angle_difference(rival, replaced).abs() < half_step
         });
         if round?.is_some() && kept_hand {
-            self.polish_replaced.joints_mut(0)[tip] = q[tip];
+            self.polish_replaced.joints[tip] = q[tip];
         }
         Ok(won)
     }
@@ -684,12 +681,7 @@ impl Refiner {
         if rivals.is_empty() {
             return Ok(None);
         }
-        let n = q.len();
-        self.round_start.reset(n);
-        self.round_start.push(q, *pose);
-        self.round_start_held.clear();
-        self.round_start_held.extend_from_slice(&self.held);
-        self.rival_best.reset(n);
+        self.round_start.save(q, pose, &self.held);
         let tip_mask = match round {
             RivalRound::Listed => None,
             RivalRound::TipTurns(mask) => Some(mask),
@@ -703,15 +695,12 @@ impl Refiner {
         for r in 0..rivals.len() {
             q.copy_from_slice(rivals.joints(r));
             *pose = rivals.pose(r);
-            self.held.copy_from_slice(&self.round_start_held);
+            self.held.copy_from_slice(&self.round_start.held);
             self.data.held.copy_from_slice(&self.held);
             match self.settle_challenger(&steps_obs, cam, q, pose, w) {
                 Ok(f) if f < *current && best.is_none_or(|(_, b)| f < b) => {
                     best = Some((r, f));
-                    self.rival_best.reset(n);
-                    self.rival_best.push(q, *pose);
-                    self.rival_best_held.clear();
-                    self.rival_best_held.extend_from_slice(&self.held);
+                    self.rival_best.save(q, pose, &self.held);
                 }
                 Ok(_) => {}
                 Err(e) => {
@@ -721,18 +710,13 @@ impl Refiner {
             }
         }
         // The round's start back (its held joints for the margin's render).
-        q.copy_from_slice(self.round_start.joints(0));
-        *pose = self.round_start.pose(0);
-        self.held.copy_from_slice(&self.round_start_held);
-        self.data.held.copy_from_slice(&self.held);
+        self.round_start
+            .restore(q, pose, &mut self.held, &mut self.data.held);
         result?;
         let Some((r, f)) = best else {
             return Ok(None);
         };
-        let start = std::mem::take(&mut self.round_start);
-        let margin = self.challenge_margin(cam, start.joints(0), pose, w);
-        self.round_start = start;
-        let margin = margin?;
+        let margin = self.challenge_margin(cam, q, pose, w)?;
         if f >= *current - margin {
             return Ok(None);
         }
@@ -742,17 +726,15 @@ impl Refiner {
             if f >= *current - margin {
                 return Ok(None);
             }
-            let best_q = std::mem::take(&mut self.rival_best);
-            let gap = self.tip_window_gap(obs, mask, q, best_q.joints(0), pose);
-            self.rival_best = best_q;
+            let best_q = std::mem::take(&mut self.rival_best.joints);
+            let gap = self.tip_window_gap(obs, mask, q, &best_q, pose);
+            self.rival_best.joints = best_q;
             if gap? < AMBIGUOUS_SIGMAS {
                 return Ok(None);
             }
         }
-        q.copy_from_slice(self.rival_best.joints(0));
-        *pose = self.rival_best.pose(0);
-        self.held.copy_from_slice(&self.rival_best_held);
-        self.data.held.copy_from_slice(&self.held);
+        self.rival_best
+            .restore(q, pose, &mut self.held, &mut self.data.held);
         *current = f;
         Ok(Some(r))
     }
@@ -825,7 +807,7 @@ impl Refiner {
     /// replaced) goes into `settled_rivals`, the confidence's competitors at their own
     /// alignment. Returns whether the challenger won, and its objective after its steps.
     #[allow(clippy::too_many_arguments)]
-    pub(super) fn challenge_by_steps(
+    fn challenge_by_steps(
         &mut self,
         obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
