@@ -969,6 +969,27 @@ fn the_hands_turns_are_weighed_at_the_images_resolution() {
     assert!(e_on[6] < 6.0, "with: {e_on:?}");
 }
 
+/// A settled turn of the hand wins the tip window's pixels by their majority where the turns
+/// differ in enough pixels to be told apart, by 2σ where they do not. On the noisy Kinect dev
+/// frame 89 (`tests/fixtures/kinect-turn/`, calibrated camera) the hand is large: the settled
+/// half turn explains the mask better by 2.7 margins and takes 198 of the 374 pixels where the
+/// two differ, a 0.57σ excess; a 2σ test left joint 7 164.7° off, the majority takes it to
+/// 5.5° (measured 2026-12-21). On a small hand (`tests/fixtures/azure-small-hand/000018`, a
+/// frame of `synth-sequence --like dev-azure-random-noisy/000020.json --frames 10
+/// --amplitude-deg 50 --period 7 --noisy --seed 202`, calibrated) the turns differ in 32
+/// pixels, the objective prefers a half turn by 17 margins and the pixels 19:13: a majority
+/// test took it (156.4° off); the 2σ test keeps the estimate (29.8°).
+#[test]
+fn a_large_hands_turn_needs_only_the_pixels_majority() {
+    let frame = fixture("kinect-turn/000089.json");
+    let e = joint_errors(&cpu_estimate(&frame, &["--camera-pose", "truth"]), &frame);
+    assert!(e[6] < 10.0, "large hand: {e:?}");
+    assert!(e[..6].iter().all(|&x| x < 3.0), "large hand: {e:?}");
+    let frame = fixture("azure-small-hand/000018.json");
+    let e = joint_errors(&cpu_estimate(&frame, &["--camera-pose", "truth"]), &frame);
+    assert!(e[6] < 60.0, "small hand: {e:?}");
+}
+
 /// `estimate --json` on `frame` with the CPU rasterizer and `extra`.
 fn cpu_estimate(frame: &Path, extra: &[&str]) -> serde_json::Value {
     let mut args = vec![

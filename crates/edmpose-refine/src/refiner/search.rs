@@ -574,7 +574,9 @@ impl Refiner {
     ///    joint turned by each [`POLISH_TIP_TURNS`]th of a turn, scored as they are in one
     ///    batch (only the hand moves), the [`POLISH_TIP_SETTLED`] best settled with the camera
     ///    held, and the best of those kept only if it also beats the estimate stepped as far
-    ///    and wins the tip window's pixels ([`Self::tip_window_gap`]) by [`AMBIGUOUS_SIGMAS`].
+    ///    and wins the tip window's pixels ([`Self::tip_window_gap`]) by [`AMBIGUOUS_SIGMAS`]
+    ///    — or at all, where the turns differ in enough pixels to be told apart
+    ///    ([`TIP_DECIDABLE_SIGMAS`]).
     ///    Why: from the truth the noisy sets' joint 7 holds within 4.5–6.7° with a calibrated
     ///    camera, from the initializer it ended 16–18° off, the hand's turn lost in the
     ///    searches at 320×240 and never listed (README, "The hand's turns at the mask's
@@ -729,7 +731,11 @@ impl Refiner {
             let best_q = std::mem::take(&mut self.rival_best.joints);
             let gap = self.tip_window_gap(obs, mask, q, &best_q, pose);
             self.rival_best.joints = best_q;
-            if gap? < AMBIGUOUS_SIGMAS {
+            // Where the turns differ in enough pixels to be told apart, the objective decides
+            // and the pixels need only agree; elsewhere they must decide too.
+            let (gap, runs) = gap?;
+            let decidable = runs.sqrt() >= TIP_DECIDABLE_SIGMAS;
+            if gap < AMBIGUOUS_SIGMAS && !(decidable && gap > 0.0) {
                 return Ok(None);
             }
         }
@@ -1318,6 +1324,18 @@ pub(super) const POLISH_TIP_TURNS: usize = 8;
 /// with an unknown camera).
 pub(super) const POLISH_TIP_SETTLED: usize = 2;
 
+/// How well the tip window's pixels could at best tell a settled turn of the hand from the
+/// estimate (in the twin evidence's σ's, were every pixel where they differ on one side:
+/// `√runs`) for the turn to win the pixels merely by more than half of them rather than by
+/// [`AMBIGUOUS_SIGMAS`]: twice that, 16 runs ([`uncertainty::TWIN_RUN_PX`] each, 64 px at
+/// 4 px) of difference. Why: where the hand is large in the image (calibrated Kinect dev
+/// frames 17 and 89: 937 and 374 pixels differ) the settled objective took the right turn by
+/// 3–4 margins while the pixels' excess stayed under 1σ (a ragged mask blurs a region
+/// count), and the 2σ test threw it away; where the turns differ in a dozen or two pixels
+/// (held-out Azure-like frames 18 and 19) the objective's gain was spurious and only the
+/// pixels' verdict is worth anything (README, "The hand's turns where the hand is large").
+pub(super) const TIP_DECIDABLE_SIGMAS: f64 = 2.0 * AMBIGUOUS_SIGMAS;
+
 /// Where [`Refiner::tip_window_silhouettes`] drew its window in the image.
 struct TipWindow {
     ox: u32,
@@ -1507,7 +1525,8 @@ impl Refiner {
     /// The evidence in the tip's native window for `rival` against `est` (both rendered with
     /// the current held joints through `pose`): the rival's excess of the pixels where the two
     /// differ in standard deviations of a fair coin, each run of [`TWIN_RUN_PX`] pixels
-    /// counted once (the confidence's twin gap, [`Self::twin_gap`], from the other side).
+    /// counted once (the confidence's twin gap, [`Self::twin_gap`], from the other side), and
+    /// how many such runs there are.
     pub(super) fn tip_window_gap(
         &mut self,
         obs: &RefineEvidence,
@@ -1515,7 +1534,7 @@ impl Refiner {
         est: &[f64],
         rival: &[f64],
         pose: &Isometry3<f64>,
-    ) -> Result<f64, RefineError> {
+    ) -> Result<(f64, f64), RefineError> {
         let mut pair = std::mem::take(&mut self.cands);
         pair.reset(est.len());
         pair.push(est, *pose);
@@ -1525,7 +1544,11 @@ impl Refiner {
         let win = win?;
         let (mine, theirs) = self.tip_window_count(mask, &win, 1, 0);
         let d = (mine + theirs).max(1) as f64;
-        Ok((mine as f64 - theirs as f64) / (d * uncertainty::TWIN_RUN_PX).sqrt())
+        let runs = d / uncertainty::TWIN_RUN_PX;
+        Ok((
+            (mine as f64 - theirs as f64) / (d * uncertainty::TWIN_RUN_PX).sqrt(),
+            runs,
+        ))
     }
 }
 
