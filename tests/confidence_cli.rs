@@ -237,6 +237,34 @@ fn a_gauge_turn_is_credited_with_the_alignment_it_lacks() {
     );
 }
 
+/// The noisy Kinect frame 0 (`tests/fixtures/kinect-noisy/`) with an unknown camera: every
+/// joint but the gauge within 2°, joint 1 8.2° off, and the Laplace σ said 2.9° (the error
+/// 2.8σ out). Along the gauge's own line (joint 1 turned, the camera turned back) the
+/// objective at 320×240 is lowest a sixteenth of a turn's third (5.6°) from the estimate,
+/// towards the truth: the slice's spread about the estimate makes σ 5.6° (measured
+/// 2026-12-21), and joint 1 is not called observed. Without the slice the error is outside
+/// 2σ; with σ ten times larger it would be the range.
+#[test]
+fn the_gauges_slice_widens_its_sigma() {
+    let frame = fixture("kinect-noisy/000000.json");
+    let json = estimate(&frame, None, false);
+    let es = errors_and_sigmas(&json, &frame);
+    let (e1, s1) = es[0];
+    assert!(e1 > 5.0, "the fixture's gauge is off ({e1:.1}°)");
+    assert!(
+        e1 <= 2.0 * s1 && s1 < 12.0,
+        "joint 1: error {e1:.1}°, σ {s1:.1}°"
+    );
+    for (i, &(e, s)) in es.iter().enumerate().skip(1) {
+        assert!(
+            e < 2.0 && e <= 2.0 * s,
+            "joint {}: error {e:.1}°, σ {s:.1}°",
+            i + 1
+        );
+    }
+    assert_not_observed(&json, &["panda_joint1"]);
+}
+
 /// A stepped shoulder challenger is often the exact alias itself, stepped: it must not be
 /// listed a second time beside the alias (before it was not, the noisy offset fixture with a
 /// calibrated camera and the UR5's frame 3 with an unknown one listed one competitor twice).

@@ -205,7 +205,7 @@ pub struct Refiner {
     /// singular splits, tip twins, stepped challengers) and the estimate's (silhouette,
     /// keypoint) costs.
     rivals: States,
-    rival_groups: [(usize, usize); 5],
+    rival_groups: [(usize, usize); 6],
     rival_est: (f64, f64),
     /// A run of mask errors in the refinement's pixels for the rivals' gaps (0: not
     /// compared), and per rival the pixels where its render differs from the estimate's.
@@ -465,7 +465,7 @@ impl Refiner {
             twin_tmp: Vec::new(),
             kp_conf: KeypointConfidence::default(),
             rivals: States::default(),
-            rival_groups: [(0, 0); 5],
+            rival_groups: [(0, 0); 6],
             rival_est: (f64::NAN, f64::NAN),
             rival_run_px: 0.0,
             rival_differ: Vec::with_capacity(RIVALS_MAX),

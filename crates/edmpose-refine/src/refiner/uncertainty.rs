@@ -515,7 +515,7 @@ impl Refiner {
         };
         let n = q.len();
         let mut cands = std::mem::take(&mut self.rivals);
-        let mut groups = [(0usize, 0usize); 5];
+        let mut groups = [(0usize, 0usize); 6];
         let result = (|| -> Result<(), RefineError> {
             cands.reset(n);
             // 1. Exact aliases.
@@ -552,17 +552,42 @@ impl Refiner {
                 }
             }
             groups[3] = (t0, cands.len());
-            // 5. The challengers as their steps left them (and the estimates they replaced).
+            // 5. The challengers as their steps left them (and the estimates they replaced),
+            // leaving room for the gauge's slice.
+            let slice = if all && !obs.camera_known {
+                GAUGE_SLICE_DEG.len() * self.gauges.len()
+            } else {
+                0
+            };
             let c0 = cands.len();
             if all {
                 for k in 0..self.settled_rivals.len() {
-                    if cands.len() >= RIVALS_MAX {
+                    if cands.len() + slice >= RIVALS_MAX {
                         break;
                     }
                     cands.push(self.settled_rivals.joints(k), self.settled_rivals.pose(k));
                 }
             }
             groups[4] = (c0, cands.len());
+            // 6. The gauge's slice (unknown camera): each gauge joint turned a little either
+            // way, the camera turned back (only the base moves in the image). Last: only the
+            // σ's read it (`spread_rivals`), no ambiguity is listed from it.
+            let p0 = cands.len();
+            if slice > 0 {
+                forward_kinematics(&self.model, &mut self.data, q)?;
+                for gi in 0..self.gauges.len() {
+                    let g = self.gauges[gi];
+                    let limits = self.model.joints()[g].limits;
+                    for deg in GAUGE_SLICE_DEG {
+                        let turned = q[g] + deg.to_radians();
+                        if limits.contains(turned) {
+                            let counter = self.gauge_counter_turn(g, turned - q[g]);
+                            cands.push(q, pose * counter)[g] = turned;
+                        }
+                    }
+                }
+            }
+            groups[5] = (p0, cands.len());
             self.parts.clear();
             self.rival_differ.clear();
             for &(a, b) in &groups {
@@ -611,7 +636,9 @@ impl Refiner {
                 }));
             }
         }
-        for (gi, &(a, b)) in self.rival_groups.iter().enumerate() {
+        // The competitors (not the gauge's slice, the last group: a neighbour of the estimate
+        // on a continuous line, not another answer).
+        for (gi, &(a, b)) in self.rival_groups.iter().enumerate().take(SLICE_GROUP) {
             let best = (a..b).min_by(|&x, &y| gaps[x].total_cmp(&gaps[y]));
             let Some(c) = best.filter(|&c| gaps[c] < AMBIGUOUS_SIGMAS) else {
                 continue;
@@ -663,26 +690,36 @@ impl Refiner {
     /// its likelihood under the noise model relative to the estimate's, `exp(−gap·|gap|/2)`
     /// (`gap` in noise σ's, [`Self::gap_sigmas`]: two Gaussian hypotheses `d` σ's apart differ
     /// by `d²/2` in log-likelihood; a rival the evidence prefers, `gap < 0`, weighs more than
-    /// the estimate). The mixture's variance about its mean, in each joint's offset from the
-    /// estimate, adds to the joint's variance (capped at its uniform σ). A rival 2σ away
-    /// (the edge of ambiguity) moving a joint by Δ adds 0.32Δ to its σ in quadrature, one 3σ
-    /// away 0.10Δ, one 4σ away 0.02Δ: where the evidence barely rules a competitor out, the σ
-    /// says so even though no ambiguity is listed; a half-turn alias 2.8σ behind still adds
-    /// 24°. Why: with an unknown camera, the noisy dev sets' shoulder and gauge joints were
-    /// overconfident (0.73–0.75 of joint 1's errors within 2σ): their σ's knew nothing of
-    /// the competitors the evidence had only just ruled out (README, "The competitors'
-    /// spread in the σ"). Costs no render: the rivals are those already scored.
+    /// the estimate). The mixture's second moment about the estimate ([`mixture_spread`]),
+    /// in each joint's offset from it, adds to the joint's variance (capped at its uniform
+    /// σ). A rival 2σ away (the edge of ambiguity) moving a joint by Δ adds 0.35Δ to its σ in
+    /// quadrature, one 3σ away 0.10Δ, one 4σ away 0.02Δ: where the evidence barely rules a
+    /// competitor out, the σ says so even though no ambiguity is listed; a half-turn alias
+    /// 2.8σ behind still adds 25°. Why: with an unknown camera, the noisy dev sets' shoulder
+    /// and gauge joints were overconfident (0.73–0.75 of joint 1's errors within 2σ): their
+    /// σ's knew nothing of the competitors the evidence had only just ruled out (README, "The
+    /// competitors' spread in the σ").
+    ///
+    /// The gauge's slice (the last group) is the objective along the gauge's own line, where
+    /// the Laplace σ is its curvature at the estimate: its spread replaces the covariance's
+    /// where it is wider (the same quantity where the objective is quadratic about the
+    /// estimate; wider where it is flatter, or lowest off the estimate). Why: with an unknown
+    /// camera the base's few dozen pixels are all that see the gauge, and at 320×240 its
+    /// objective is often lowest a turn of several degrees from where the Gauss–Newton steps
+    /// stopped (README, "The gauge's slice in the σ"). Costs no render of its own: the rivals
+    /// and the slice are those already scored.
     fn spread_rivals(&mut self, q: &[f64], gaps: &[f64], report: &mut Confidence) {
         let n = q.len();
         if self.sigma_base.len() != n || report.joint_sigma.len() != n {
             return;
         }
+        let (p0, p1) = self.rival_groups[SLICE_GROUP];
         for (i, j) in self.model.joints().iter().enumerate() {
             let rivals = &self.rivals;
-            let var = mixture_variance(gaps, |c| {
-                edmpose_robot::angle_difference(rivals.joints(c)[i], q[i])
-            });
-            report.joint_sigma[i] = (self.sigma_base[i].powi(2) + var)
+            let offset = |c: usize| edmpose_robot::angle_difference(rivals.joints(c)[i], q[i]);
+            let spread = mixture_spread(&gaps[..p0], offset);
+            let slice = mixture_spread(&gaps[p0..p1], |c| offset(p0 + c));
+            report.joint_sigma[i] = (self.sigma_base[i].powi(2).max(slice) + spread)
                 .sqrt()
                 .min(uniform_sigma(&j.limits));
         }
@@ -711,6 +748,15 @@ impl Refiner {
     }
 }
 
+/// The gauge's slice, degrees: the turns of each gauge joint (camera turned back) whose
+/// objective [`Refiner::spread_rivals`] reads along the gauge's line. A sixteenth of a turn
+/// (the gauge turns' step, which the competitors already cover) in thirds: what the
+/// Gauss–Newton steps leave of the gauge's error on the noisy sets is 5–20°.
+pub(super) const GAUGE_SLICE_DEG: [f64; 6] = [-16.875, -11.25, -5.625, 5.625, 11.25, 16.875];
+
+/// The index of the gauge's slice among the competitors' groups (the last).
+pub(super) const SLICE_GROUP: usize = 5;
+
 /// The tip joint's twins: a half turn and a quarter turn either way.
 pub(super) const TWIN_TURNS: [f64; 3] = [
     std::f64::consts::PI,
@@ -735,23 +781,24 @@ pub fn recycle_ambiguities_into(spare: &mut Vec<Ambiguity>, from: &mut Vec<Ambig
 /// The most competitors one confidence scores (its buffers' capacity).
 pub(super) const RIVALS_MAX: usize = 64;
 
-/// The variance about its mean of a mixture of the estimate (offset 0, log-weight 0) and
+/// The second moment about the estimate (offset 0, log-weight 0) of a mixture of it and
 /// rivals `c` at `offset(c)` with log-weights `−gap·|gap|/2` (`gaps[c]` in noise σ's; see
-/// [`Refiner::spread_rivals`]). The weights are taken relative to the largest, so no gap
-/// overflows them.
-pub(super) fn mixture_variance(gaps: &[f64], offset: impl Fn(usize) -> f64) -> f64 {
+/// [`Refiner::spread_rivals`]): the expected squared distance of the truth from the reported
+/// value, which is what an error within 2σ measures (the variance about the mixture's mean
+/// would leave out how far that mean is from the estimate: a rival the evidence prefers,
+/// which a later decision overruled, would narrow the σ instead of widening it). The weights
+/// are taken relative to the largest, so no gap overflows them.
+pub(super) fn mixture_spread(gaps: &[f64], offset: impl Fn(usize) -> f64) -> f64 {
     let log_w = |g: f64| -0.5 * g * g.abs();
     let top = gaps.iter().map(|&g| log_w(g)).fold(0.0, f64::max);
-    let (mut total, mut m1, mut m2) = ((-top).exp(), 0.0, 0.0);
+    let (mut total, mut m2) = ((-top).exp(), 0.0);
     for (c, &g) in gaps.iter().enumerate() {
         let w = (log_w(g) - top).exp();
         let d = offset(c);
         total += w;
-        m1 += w * d;
         m2 += w * d * d;
     }
-    let mean = m1 / total;
-    (m2 / total - mean * mean).max(0.0)
+    m2 / total
 }
 
 /// The confidence of a keypoints-only estimate (the initializer's, or a refinement without a
@@ -945,7 +992,7 @@ pub(super) fn neighbour_correlation(
 
 #[cfg(test)]
 mod tests {
-    use super::mixture_variance;
+    use super::mixture_spread;
 
     /// No rival, or only rivals far outside the noise, adds nothing; a rival exactly as
     /// likely as the estimate (gap 0) Δ away is a fair two-point mixture, variance Δ²/4; at
@@ -955,26 +1002,35 @@ mod tests {
     #[test]
     fn rivals_spread_as_a_mixture_weighted_by_their_likelihood() {
         let delta = 0.4;
-        assert_eq!(mixture_variance(&[], |_| delta), 0.0);
-        assert!(mixture_variance(&[12.0], |_| delta) < 1e-30);
-        let tie = mixture_variance(&[0.0], |_| delta);
-        assert!((tie - delta * delta / 4.0).abs() < 1e-15, "{tie}");
+        assert_eq!(mixture_spread(&[], |_| delta), 0.0);
+        assert!(mixture_spread(&[12.0], |_| delta) < 1e-30);
+        // A tie: the truth as likely at Δ as at the estimate.
+        let tie = mixture_spread(&[0.0], |_| delta);
+        assert!((tie - delta * delta / 2.0).abs() < 1e-15, "{tie}");
         let p = (-2.0f64).exp() / (1.0 + (-2.0f64).exp());
-        let edge = mixture_variance(&[2.0], |_| delta);
+        let edge = mixture_spread(&[2.0], |_| delta);
+        assert!((edge - p * delta * delta).abs() < 1e-15, "{edge}");
+        // A preferred rival weighs as the estimate would against it: the truth is likelier
+        // there, so the spread about the estimate is the complement's.
+        let preferred = mixture_spread(&[-2.0], |_| delta);
         assert!(
-            (edge - p * (1.0 - p) * delta * delta).abs() < 1e-15,
-            "{edge}"
+            (preferred - (1.0 - p) * delta * delta).abs() < 1e-15,
+            "{preferred} vs {edge}"
         );
-        // A preferred rival weighs as the estimate would against it.
-        let preferred = mixture_variance(&[-2.0], |_| delta);
-        assert!((preferred - edge).abs() < 1e-15, "{preferred} vs {edge}");
-        let overwhelming = mixture_variance(&[-60.0], |_| delta);
+        // One the evidence overwhelmingly prefers: the estimate is Δ off.
+        let overwhelming = mixture_spread(&[-60.0], |_| delta);
         assert!(
-            overwhelming.is_finite() && overwhelming < 1e-30,
+            (overwhelming - delta * delta).abs() < 1e-15,
             "{overwhelming}"
         );
         // Two rivals either side at a tie: three equal points at −Δ, 0, Δ.
-        let sym = mixture_variance(&[0.0, 0.0], |c| if c == 0 { -delta } else { delta });
+        let sym = mixture_spread(&[0.0, 0.0], |c| if c == 0 { -delta } else { delta });
         assert!((sym - 2.0 * delta * delta / 3.0).abs() < 1e-15, "{sym}");
+        // Two on one side: the spread about the estimate, not about their mean.
+        let one_side = mixture_spread(&[0.0, 0.0], |c| if c == 0 { delta } else { 2.0 * delta });
+        assert!(
+            (one_side - 5.0 * delta * delta / 3.0).abs() < 1e-15,
+            "{one_side}"
+        );
     }
 }
