@@ -990,6 +990,25 @@ fn a_large_hands_turn_needs_only_the_pixels_majority() {
     assert!(e[6] < 60.0, "small hand: {e:?}");
 }
 
+/// A near-singular shoulder's other splits keep the elbow's tilt. On the noisy Azure dev
+/// frame 16 (`tests/fixtures/azure-split/`, calibrated camera, joint 2 4.4° from singular)
+/// the estimate sat on a split 116° off (joints 1 and 3) while the right split, raw, scored
+/// three times its objective: turning joint 1 turned the elbow's tilt with it. With joint 2
+/// turned to keep the tilt (`tilt_after_split`) the shoulder challenge takes the right split
+/// (joints 1–6 within 1.1°, measured 2026-12-21). The default product path, frame 32
+/// (unknown camera, joint 2 0.4° from singular): joints 1 and 3 were 155° and 159° off,
+/// now 4.6° and 0.0°.
+#[test]
+fn a_near_singular_shoulders_splits_keep_the_elbows_tilt() {
+    let frame = fixture("azure-split/000016.json");
+    let e = joint_errors(&cpu_estimate(&frame, &["--camera-pose", "truth"]), &frame);
+    assert!(e[..6].iter().all(|&x| x < 3.0), "calibrated: {e:?}");
+    let frame = fixture("azure-split/000032.json");
+    let e = joint_errors(&cpu_estimate(&frame, &[]), &frame);
+    assert!(e[0] < 10.0 && e[2] < 3.0, "unknown camera: {e:?}");
+    assert!(e[1..6].iter().all(|&x| x < 3.0), "unknown camera: {e:?}");
+}
+
 /// `estimate --json` on `frame` with the CPU rasterizer and `extra`.
 fn cpu_estimate(frame: &Path, extra: &[&str]) -> serde_json::Value {
     let mut args = vec![

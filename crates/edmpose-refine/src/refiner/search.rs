@@ -1107,7 +1107,15 @@ impl Refiner {
 
     /// Push onto `cands` every other split of each singular pair of `q` (two joints whose
     /// axes coincide): one turned by δ, the other back by δ, δ over a full turn in 22.5°
-    /// steps, both inside their limits.
+    /// steps, both inside their limits. Where one joint lies between the pair (the Panda's
+    /// joint 2 between 1 and 3), its tilt off the singular configuration is kept as nearly
+    /// as one joint can ([`tilt_after_split`]): the pair is only near-singular (within
+    /// `SINGULAR_AXIS_SIN`), and a plain split turns the tilt's direction with the first
+    /// joint, which moves the elbow and every keypoint after it, so the raw split scores far
+    /// behind the answer it stands for. Why: on the noisy sets with a calibrated camera, the
+    /// shoulder 116–122° off on a wrong split (joint 2 3–4° from singular) had its right
+    /// split scored at three times the estimate's objective, never stepped (README, "The
+    /// shoulder's splits keep the elbow's tilt").
     pub(super) fn push_singular_splits(
         &mut self,
         q: &[f64],
@@ -1127,11 +1135,21 @@ impl Refiner {
                     continue;
                 }
                 let sign = za.dot(&zb).signum();
+                // The joint between, and how far it tilts the second axis off the first
+                // (signed about its own axis): turning it back by that makes them coincide.
+                let middle = (k == i + 2).then(|| {
+                    let zm = self.data.base_from_joint[i + 1].rotation * Vector3::z();
+                    let za = sign * za;
+                    (i + 1, za.cross(&zb).dot(&zm).atan2(za.dot(&zb)))
+                });
                 for v in 1..16 {
                     let delta = v as f64 * std::f64::consts::PI / 8.0;
                     let t = cands.push(q, *pose);
                     t[i] = wrap_into_limits(q[i] + delta, &joints[i].limits);
                     t[k] = wrap_into_limits(q[k] - sign * delta, &joints[k].limits);
+                    if let Some((m, tilt)) = middle {
+                        t[m] = joints[m].limits.clamp(tilt_after_split(q[m], tilt, delta));
+                    }
                     if !joints[i].limits.contains(t[i]) || !joints[k].limits.contains(t[k]) {
                         cands.pop();
                     }
@@ -1581,9 +1599,19 @@ fn morph_window(window: &mut [bool], tmp: &mut Vec<bool>, width: usize, steps: i
     }
 }
 
+/// The middle joint of a near-singular pair after the pair is split by `delta`: its value
+/// `q_m` tilts the second axis `tilt` off the first (radians, signed about its own axis).
+/// The tilt's direction turns with the split, and one joint can keep only its component
+/// along the new tilt plane, `tilt·cos δ`: at a half turn that is the other elbow (the exact
+/// alias, `−tilt`), at small splits nearly the same tilt. A plain split (the joint left as
+/// it was) moves the tilted axis by `2·|tilt|·sin(δ/2)`, this by `|tilt·sin δ|`.
+pub(super) fn tilt_after_split(q_m: f64, tilt: f64, delta: f64) -> f64 {
+    q_m - tilt * (1.0 - delta.cos())
+}
+
 #[cfg(test)]
 mod tests {
-    use super::morph_window;
+    use super::{morph_window, tilt_after_split};
 
     fn block(w: usize, h: usize, x0: usize, y0: usize, side: usize) -> Vec<bool> {
         (0..w * h)
@@ -1592,6 +1620,41 @@ mod tests {
                 (x0..x0 + side).contains(&x) && (y0..y0 + side).contains(&y)
             })
             .collect()
+    }
+
+    /// A shoulder near its singularity (joint 1 about z, joint 2 about joint 1's x, tilted
+    /// 4°): splitting joints 1 and 3 with joint 2 turned by `tilt_after_split` keeps the
+    /// tilted axis nearer where it was than leaving joint 2 alone, by the predicted
+    /// `|tilt·sin δ|` against `2·|tilt|·sin(δ/2)`, and a half turn is the exact alias.
+    #[test]
+    fn a_split_keeps_the_elbows_tilt() {
+        use nalgebra::{Rotation3, Vector3};
+        let axis = |q1: f64, q2: f64| {
+            Rotation3::from_axis_angle(&Vector3::z_axis(), q1)
+                * Rotation3::from_axis_angle(&Vector3::x_axis(), q2)
+                * Vector3::z()
+        };
+        let (q1, q2) = (0.7f64, 4f64.to_radians());
+        let z3 = axis(q1, q2);
+        for v in 1..16 {
+            let delta = v as f64 * std::f64::consts::PI / 8.0;
+            let kept = tilt_after_split(q2, q2, delta);
+            let moved = (axis(q1 + delta, kept) - z3).norm();
+            let plain = (axis(q1 + delta, q2) - z3).norm();
+            let predicted = (q2 * delta.sin()).abs();
+            assert!(
+                (moved - predicted).abs() < 0.02 * q2,
+                "δ {delta}: {moved} vs {predicted}"
+            );
+            assert!(
+                (plain - 2.0 * q2 * (delta / 2.0).sin()).abs() < 0.02 * q2,
+                "δ {delta}: plain {plain}"
+            );
+            assert!(moved <= plain + 1e-12, "δ {delta}: {moved} > {plain}");
+        }
+        let alias = tilt_after_split(q2, q2, std::f64::consts::PI);
+        assert!((alias + q2).abs() < 1e-15, "the other elbow: {alias}");
+        assert!((axis(q1 + std::f64::consts::PI, alias) - z3).norm() < 1e-12);
     }
 
     /// One 4-neighbour step grows a 3×3 block into a 5×5 less its corners (21 pixels) and
