@@ -1178,10 +1178,23 @@ impl Refiner {
         pose: &Isometry3<f64>,
         cands: &mut States,
     ) -> usize {
+        let turns = (1..STARTS_GAUGE_TURNS)
+            .map(|v| v as f64 * std::f64::consts::TAU / STARTS_GAUGE_TURNS as f64);
+        self.push_gauge_turns_by(g, q, pose, turns, cands)
+    }
+
+    /// [`Self::push_gauge_turns`] by the turns `deltas` (radians).
+    pub(super) fn push_gauge_turns_by(
+        &self,
+        g: usize,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        deltas: impl Iterator<Item = f64>,
+        cands: &mut States,
+    ) -> usize {
         let limits = self.model.joints()[g].limits;
         let mut pushed = 0;
-        for v in 1..STARTS_GAUGE_TURNS {
-            let delta = v as f64 * std::f64::consts::TAU / STARTS_GAUGE_TURNS as f64;
+        for delta in deltas {
             let turned = wrap_into_limits(q[g] + delta, &limits);
             if !limits.contains(turned) {
                 continue;

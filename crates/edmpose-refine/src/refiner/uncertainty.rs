@@ -576,15 +576,8 @@ impl Refiner {
             if slice > 0 {
                 forward_kinematics(&self.model, &mut self.data, q)?;
                 for gi in 0..self.gauges.len() {
-                    let g = self.gauges[gi];
-                    let limits = self.model.joints()[g].limits;
-                    for deg in GAUGE_SLICE_DEG {
-                        let turned = q[g] + deg.to_radians();
-                        if limits.contains(turned) {
-                            let counter = self.gauge_counter_turn(g, turned - q[g]);
-                            cands.push(q, pose * counter)[g] = turned;
-                        }
-                    }
+                    let turns = GAUGE_SLICE_DEG.iter().map(|d| d.to_radians());
+                    self.push_gauge_turns_by(self.gauges[gi], q, pose, turns, &mut cands);
                 }
             }
             groups[5] = (p0, cands.len());
