@@ -1009,6 +1009,20 @@ fn a_near_singular_shoulders_splits_keep_the_elbows_tilt() {
     assert!(e[1..6].iter().all(|&x| x < 3.0), "unknown camera: {e:?}");
 }
 
+/// The shoulder challenge weighs splits of a pair further from singular than the restart's
+/// raw sweep does. On the noisy Kinect dev frame 8 (`tests/fixtures/kinect-split/`,
+/// calibrated camera, joint 2 6.9° from singular) the shoulder reached the challenge 18.6°
+/// off on a split, the second joint's origin 3.7 cm off the first's axis: outside the raw
+/// sweep's 2 cm, so no split was scored, and the exact alias of that wrong split won later
+/// (joints 1 / 3 162° off). Inside the axis test's own cone the stepped split wins (joints
+/// 1–6 within 1.3°, measured 2026-12-21; joint 7 is still off).
+#[test]
+fn the_shoulder_challenge_weighs_splits_in_the_singular_cone() {
+    let frame = fixture("kinect-split/000008.json");
+    let e = joint_errors(&cpu_estimate(&frame, &["--camera-pose", "truth"]), &frame);
+    assert!(e[..6].iter().all(|&x| x < 3.0), "calibrated: {e:?}");
+}
+
 /// `estimate --json` on `frame` with the CPU rasterizer and `extra`.
 fn cpu_estimate(frame: &Path, extra: &[&str]) -> serde_json::Value {
     let mut args = vec![

@@ -106,7 +106,9 @@ pub(super) const CONTOUR_EDGE_PX: f64 = 0.5;
 /// pixels that happen to read 0. (1 px was measured too: noisy sets worse, README.)
 pub(super) const REGION_L1_FLOOR_PX: f64 = 0.5;
 
-/// Two joint axes count as coincident (a singular configuration) within these.
+/// Two joint axes count as coincident (a singular configuration) within these: the sine of
+/// the angle between them, and for the restart's raw sweep the second joint's origin off the
+/// first's axis (the stepped searches take the same cone instead: `push_singular_splits`).
 pub(super) const SINGULAR_AXIS_SIN: f64 = 0.2;
 pub(super) const SINGULAR_OFFSET_M: f64 = 0.02;
 /// A split along a singular pair must lower the objective by 5 % to be taken.

@@ -548,7 +548,7 @@ impl Refiner {
         cands.reset(q.len());
         let listed = self
             .push_aliases(q, pose, obs.camera_known, &mut cands)
-            .and_then(|()| self.push_singular_splits(q, pose, &mut cands));
+            .and_then(|()| self.push_singular_splits(q, pose, &mut cands, true));
         if let Err(e) = listed {
             self.cands = cands;
             return Err(e);
@@ -1070,7 +1070,7 @@ impl Refiner {
     ) -> Result<(), RefineError> {
         let mut cands = std::mem::take(&mut self.cands);
         cands.reset(q.len());
-        if let Err(e) = self.push_singular_splits(q, pose, &mut cands) {
+        if let Err(e) = self.push_singular_splits(q, pose, &mut cands, false) {
             self.cands = cands;
             return Err(e);
         }
@@ -1116,11 +1116,21 @@ impl Refiner {
     /// shoulder 116–122° off on a wrong split (joint 2 3–4° from singular) had its right
     /// split scored at three times the estimate's objective, never stepped (README, "The
     /// shoulder's splits keep the elbow's tilt").
+    ///
+    /// A pair is singular when its axes are within `SINGULAR_AXIS_SIN` and the second
+    /// joint's origin lies near the first's axis: `wide`, within the same cone
+    /// (`SINGULAR_AXIS_SIN` of the distance between them), for splits that are stepped and
+    /// weighed by the noise (the shoulder challenge, the confidence); else within
+    /// `SINGULAR_OFFSET_M`, for the restart's raw sweep, which takes a split unstepped on a
+    /// 5 % margin. Why: further from singular a split is a candidate the steps must still
+    /// settle; in the raw sweep too, the wide cone took a held-out calibrated frame to its
+    /// other elbow (README, "The shoulder's splits keep the elbow's tilt").
     pub(super) fn push_singular_splits(
         &mut self,
         q: &[f64],
         pose: &Isometry3<f64>,
         cands: &mut States,
+        wide: bool,
     ) -> Result<(), RefineError> {
         forward_kinematics(&self.model, &mut self.data, q)?;
         let n = q.len();
@@ -1131,7 +1141,12 @@ impl Refiner {
                 let (za, zb) = (a.rotation * Vector3::z(), b.rotation * Vector3::z());
                 let offset = b.translation.vector - a.translation.vector;
                 let off_axis = (offset - za * za.dot(&offset)).norm();
-                if za.cross(&zb).norm() > SINGULAR_AXIS_SIN || off_axis > SINGULAR_OFFSET_M {
+                let reach = if wide {
+                    SINGULAR_AXIS_SIN * offset.norm()
+                } else {
+                    SINGULAR_OFFSET_M
+                };
+                if za.cross(&zb).norm() > SINGULAR_AXIS_SIN || off_axis > reach {
                     continue;
                 }
                 let sign = za.dot(&zb).signum();

@@ -535,7 +535,7 @@ impl Refiner {
             // 3. Singular splits.
             let s0 = cands.len();
             if all {
-                self.push_singular_splits(q, pose, &mut cands)?;
+                self.push_singular_splits(q, pose, &mut cands, true)?;
             }
             groups[2] = (s0, cands.len());
             // 4. The tip joint's twins.
