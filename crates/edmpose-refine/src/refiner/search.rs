@@ -548,7 +548,7 @@ impl Refiner {
         cands.reset(q.len());
         let listed = self
             .push_aliases(q, pose, obs.camera_known, &mut cands)
-            .and_then(|()| self.push_singular_splits(q, pose, &mut cands, true));
+            .and_then(|()| self.push_singular_splits(q, pose, &mut cands, SplitReach::Stepped));
         if let Err(e) = listed {
             self.cands = cands;
             return Err(e);
@@ -1070,7 +1070,7 @@ impl Refiner {
     ) -> Result<(), RefineError> {
         let mut cands = std::mem::take(&mut self.cands);
         cands.reset(q.len());
-        if let Err(e) = self.push_singular_splits(q, pose, &mut cands, false) {
+        if let Err(e) = self.push_singular_splits(q, pose, &mut cands, SplitReach::Raw) {
             self.cands = cands;
             return Err(e);
         }
@@ -1118,19 +1118,13 @@ impl Refiner {
     /// shoulder's splits keep the elbow's tilt").
     ///
     /// A pair is singular when its axes are within `SINGULAR_AXIS_SIN` and the second
-    /// joint's origin lies near the first's axis: `wide`, within the same cone
-    /// (`SINGULAR_AXIS_SIN` of the distance between them), for splits that are stepped and
-    /// weighed by the noise (the shoulder challenge, the confidence); else within
-    /// `SINGULAR_OFFSET_M`, for the restart's raw sweep, which takes a split unstepped on a
-    /// 5 % margin. Why: further from singular a split is a candidate the steps must still
-    /// settle; in the raw sweep too, the wide cone took a held-out calibrated frame to its
-    /// other elbow (README, "The shoulder's splits keep the elbow's tilt").
+    /// joint's origin lies near the first's axis, as far as `reach` says ([`SplitReach`]).
     pub(super) fn push_singular_splits(
         &mut self,
         q: &[f64],
         pose: &Isometry3<f64>,
         cands: &mut States,
-        wide: bool,
+        reach: SplitReach,
     ) -> Result<(), RefineError> {
         forward_kinematics(&self.model, &mut self.data, q)?;
         let n = q.len();
@@ -1141,12 +1135,11 @@ impl Refiner {
                 let (za, zb) = (a.rotation * Vector3::z(), b.rotation * Vector3::z());
                 let offset = b.translation.vector - a.translation.vector;
                 let off_axis = (offset - za * za.dot(&offset)).norm();
-                let reach = if wide {
-                    SINGULAR_AXIS_SIN * offset.norm()
-                } else {
-                    SINGULAR_OFFSET_M
+                let off_max = match reach {
+                    SplitReach::Stepped => SINGULAR_AXIS_SIN * offset.norm(),
+                    SplitReach::Raw => SINGULAR_OFFSET_M,
                 };
-                if za.cross(&zb).norm() > SINGULAR_AXIS_SIN || off_axis > reach {
+                if za.cross(&zb).norm() > SINGULAR_AXIS_SIN || off_axis > off_max {
                     continue;
                 }
                 let sign = za.dot(&zb).signum();
@@ -1625,6 +1618,21 @@ fn morph_window(window: &mut [bool], tmp: &mut Vec<bool>, width: usize, steps: i
             }
         }
     }
+}
+
+/// How far from its first joint's axis [`Refiner::push_singular_splits`] lets a pair's second
+/// joint lie and still count the pair singular.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum SplitReach {
+    /// Within `SINGULAR_OFFSET_M`: for the restart's raw sweep, which takes a split
+    /// unstepped on a 5 % margin.
+    Raw,
+    /// Within the axis test's own cone (`SINGULAR_AXIS_SIN` of the distance between them):
+    /// for splits that are stepped and weighed by the noise (the shoulder challenge, the
+    /// confidence). Why not the raw sweep too: further from singular a split is a candidate
+    /// the steps must still settle, and there the cone took a held-out calibrated frame to
+    /// its other elbow (README, "The shoulder's splits keep the elbow's tilt").
+    Stepped,
 }
 
 /// The middle joint of a near-singular pair after the pair is split by `delta`: its value

@@ -535,7 +535,7 @@ impl Refiner {
             // 3. Singular splits.
             let s0 = cands.len();
             if all {
-                self.push_singular_splits(q, pose, &mut cands, true)?;
+                self.push_singular_splits(q, pose, &mut cands, search::SplitReach::Stepped)?;
             }
             groups[2] = (s0, cands.len());
             // 4. The tip joint's twins.
@@ -988,10 +988,10 @@ mod tests {
     use super::mixture_spread;
 
     /// No rival, or only rivals far outside the noise, adds nothing; a rival exactly as
-    /// likely as the estimate (gap 0) Δ away is a fair two-point mixture, variance Δ²/4; at
-    /// the edge of ambiguity (2σ) its weight is e⁻²; a rival the evidence prefers by any
-    /// margin is no more than certain, so the variance tends to Δ²·p(1−p) with p → 1 and stays
-    /// finite where its weight would overflow.
+    /// likely as the estimate (gap 0) Δ away is a fair two-point mixture, spread Δ²/2 about
+    /// the estimate; at the edge of ambiguity (2σ) its weight is e⁻²; a rival the evidence
+    /// prefers is weighted as the estimate would be against it, and one it prefers
+    /// overwhelmingly puts the whole Δ² on the estimate without overflowing its weight.
     #[test]
     fn rivals_spread_as_a_mixture_weighted_by_their_likelihood() {
         let delta = 0.4;
