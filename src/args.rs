@@ -105,6 +105,14 @@ pub enum Command {
         /// raise; results do not depend on it.
         #[arg(long)]
         jobs: Option<usize>,
+        /// Also score each estimate's silhouette and the ground truth's against the observed
+        /// mask at the mask's own resolution (full meshes): per frame `mask_iou`, and per
+        /// result the failures (a joint before the last more than 10° off, or the last more
+        /// than 30°) split by what the mask prefers where the two silhouettes differ: the
+        /// truth (the search lost it), the estimate (the evidence prefers the wrong answer) or
+        /// neither beyond the pixels' noise. A diagnostic: the truth only scores.
+        #[arg(long)]
+        mask_iou: bool,
     },
     /// Track through a folder's frames in order: the first estimated, each next one refined
     /// from the previous estimate (re-initialized when the fit is lost).

@@ -47,6 +47,10 @@ pub struct PerFrame {
     pub observed: Vec<bool>,
     pub ambiguous: Vec<bool>,
     pub noise: NoiseRecord,
+    /// With `eval --mask-iou`: the estimate's and the ground truth's IoU with the observed
+    /// mask at its own resolution.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mask_iou: Option<crate::score::MaskIou>,
 }
 
 /// The frame's noise model as the estimate saw it.

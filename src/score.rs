@@ -32,6 +32,59 @@ pub struct FrameScore {
     pub noise: edmpose::refine::NoiseModel,
     /// Per joint: whether a competitor within the noise changes it.
     pub ambiguous: Vec<bool>,
+    /// With `eval --mask-iou`: the estimate's and the ground truth's IoU with the observed
+    /// mask at its own resolution (full meshes).
+    pub mask_iou: Option<MaskIou>,
+}
+
+/// One estimate's and the truth's overlap with the observed mask, and the mask's vote where
+/// their silhouettes differ.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct MaskIou {
+    pub estimate: f64,
+    pub truth: f64,
+    /// Pixels where the estimate's silhouette and the truth's differ, and of those, the ones
+    /// where the mask agrees with the truth.
+    pub differ_px: usize,
+    pub truth_px: usize,
+}
+
+impl MaskIou {
+    /// Which the mask prefers where the two silhouettes differ: `Some(true)` the truth,
+    /// `Some(false)` the estimate, `None` neither, when the margin between the two counts is
+    /// within √(pixels that differ), what it would be if each of those pixels were a coin
+    /// flip (a sign test: a few ragged pixels do not decide).
+    pub fn prefers_truth(&self) -> Option<bool> {
+        let (a, d) = (self.truth_px as f64, self.differ_px as f64);
+        let margin = 2.0 * a - d;
+        (margin.abs() > d.sqrt()).then_some(margin > 0.0)
+    }
+}
+
+/// With `eval --mask-iou`: the result's failures (a joint before the last more than
+/// [`FAILURE_DEG`] off, or the last more than [`WRONG_DEG`]) split by what the observed mask
+/// prefers where the estimate's and the truth's silhouettes differ ([`MaskIou::prefers_truth`]).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct FailureSplit {
+    pub failures: usize,
+    /// The truth fits the mask better: the search lost it.
+    pub truth_fits_better: usize,
+    /// The estimate fits the mask better: the evidence prefers the wrong answer.
+    pub estimate_fits_better: usize,
+    /// Neither, beyond the pixels' own noise: the mask cannot tell them apart.
+    pub tie: usize,
+}
+
+/// A joint before the last this far off (degrees) makes the frame a failure for
+/// [`FailureSplit`] (the last joint, the hand's turn, at [`WRONG_DEG`]).
+pub const FAILURE_DEG: f64 = 10.0;
+
+/// Whether a frame with these joint errors (degrees, chain order) is a failure for
+/// [`FailureSplit`].
+pub fn is_failure(errors: &[f64]) -> bool {
+    errors
+        .split_last()
+        .is_some_and(|(last, rest)| *last > WRONG_DEG || rest.iter().any(|&e| e > FAILURE_DEG))
 }
 
 /// Score an estimate of one frame (`aliases`: the estimate's exact keypoint aliases; `ms`:
@@ -128,6 +181,7 @@ pub fn score_frame(
         ambiguous: (0..joints.len())
             .map(|i| estimate.ambiguities.iter().any(|a| a.joints.contains(&i)))
             .collect(),
+        mask_iou: None,
     })
 }
 
@@ -171,6 +225,10 @@ pub struct ResultRow {
     /// (NaN when none is that far off).
     #[serde(deserialize_with = "edmpose::record::f64_or_nan")]
     pub wrong_flagged_fraction: f64,
+    /// With `eval --mask-iou` (over the frames it scored): the failures and how many of them
+    /// the truth fits the mask better.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failure_split: Option<FailureSplit>,
 }
 
 /// A joint estimate this far off (degrees) is wrong, not merely imprecise: the confidence
@@ -234,7 +292,26 @@ pub fn aggregate(robot: &Robot, iterations: usize, scores: &[FrameScore]) -> Res
             v.iter().sum::<f64>() / v.len() as f64
         }
     };
+    let scored: Vec<(&FrameScore, MaskIou)> = scores
+        .iter()
+        .filter_map(|s| s.mask_iou.map(|m| (s, m)))
+        .collect();
+    let failure_split = (!scored.is_empty()).then(|| {
+        let failed = || {
+            scored
+                .iter()
+                .filter(|(s, _)| is_failure(&s.joint_error_deg))
+        };
+        let prefers = |p: Option<bool>| failed().filter(|(_, m)| m.prefers_truth() == p).count();
+        FailureSplit {
+            failures: failed().count(),
+            truth_fits_better: prefers(Some(true)),
+            estimate_fits_better: prefers(Some(false)),
+            tie: prefers(None),
+        }
+    });
     ResultRow {
+        failure_split,
         calibration,
         observed_fraction: observed_count as f64 / total,
         mae_deg_unobserved: mean_or_nan(&unobserved),
@@ -272,5 +349,38 @@ pub fn aggregate(robot: &Robot, iterations: usize, scores: &[FrameScore]) -> Res
             }
             m
         },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{is_failure, MaskIou};
+
+    /// A failure: a joint before the last more than 10° off, or the last more than 30°.
+    #[test]
+    fn failures_are_a_joint_past_its_bound() {
+        assert!(!is_failure(&[9.9, 0.0, 29.9]));
+        assert!(is_failure(&[10.1, 0.0, 0.0]));
+        assert!(is_failure(&[0.0, 0.0, 30.1]));
+        assert!(!is_failure(&[]));
+    }
+
+    /// The mask's vote where the silhouettes differ decides only beyond √(pixels that differ).
+    #[test]
+    fn the_masks_vote_needs_more_than_the_pixels_noise() {
+        let vote = |differ_px, truth_px| {
+            MaskIou {
+                estimate: 0.0,
+                truth: 0.0,
+                differ_px,
+                truth_px,
+            }
+            .prefers_truth()
+        };
+        assert_eq!(vote(100, 56), Some(true)); // margin 12 > 10
+        assert_eq!(vote(100, 55), None); // margin 10
+        assert_eq!(vote(100, 44), Some(false));
+        assert_eq!(vote(0, 0), None);
+        assert_eq!(vote(4, 4), Some(true));
     }
 }

@@ -1036,3 +1036,84 @@ fn cpu_estimate(frame: &Path, extra: &[&str]) -> serde_json::Value {
     args.extend_from_slice(extra);
     ok_json(&args)
 }
+
+/// `eval --mask-iou` scores the estimate's and the truth's silhouettes against the observed
+/// mask at its own resolution, and splits the failures by which fits it better. On a noisy
+/// calibrated frame whose initializer has the hand a half turn off (a failure the truth
+/// overlaps better), the refined estimate is no failure and overlaps the mask nearly as well
+/// as the truth; without the flag neither field is written.
+#[test]
+fn eval_mask_iou_splits_failures_by_the_masks_evidence() {
+    let dir = temp("mask-iou");
+    let json = dir.join("eval.json");
+    let set = fixture("azure-twin");
+    let args = |extra: &[&str]| -> serde_json::Value {
+        let mut a = vec![
+            "eval",
+            "--dataset",
+            set.to_str().unwrap(),
+            "--iterations",
+            "0,3",
+            "--camera-pose",
+            "truth",
+            "--renderer",
+            "cpu",
+            "--json",
+            json.to_str().unwrap(),
+        ];
+        a.extend_from_slice(extra);
+        run_ok(&a);
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()
+    };
+    let doc = args(&["--mask-iou"]);
+    let ds = &doc["datasets"][0];
+    let iou = |run: usize, who: &str| {
+        ds["per_frame"][run]["frames"][0]["mask_iou"][who]
+            .as_f64()
+            .unwrap()
+    };
+    let (truth0, truth3) = (iou(0, "truth"), iou(1, "truth"));
+    assert_eq!(
+        truth0, truth3,
+        "the truth's IoU does not depend on the estimate"
+    );
+    // The model matches the (ragged) mask, and the start is visibly worse than the answer.
+    assert!(truth0 > 0.95, "truth IoU {truth0}");
+    let (start, refined) = (iou(0, "estimate"), iou(1, "estimate"));
+    assert!(start < truth0 - 0.03, "start {start} vs truth {truth0}");
+    assert!(
+        refined > start + 0.03 && refined > truth0 - 0.02,
+        "refined {refined}, start {start}, truth {truth0}"
+    );
+    let split = |run: usize| {
+        let f = &ds["results"][run]["failure_split"];
+        [
+            "failures",
+            "truth_fits_better",
+            "estimate_fits_better",
+            "tie",
+        ]
+        .map(|k| f[k].as_u64().unwrap())
+    };
+    assert_eq!(
+        split(0),
+        [1, 1, 0, 0],
+        "the start's half turn: a failure the truth fits better"
+    );
+    assert_eq!(split(1), [0, 0, 0, 0]);
+    // The start's silhouette differs from the truth's in hundreds of pixels, and the mask
+    // sides with the truth on most of them.
+    let vote = &ds["per_frame"][0]["frames"][0]["mask_iou"];
+    let (differ, agree) = (
+        vote["differ_px"].as_u64().unwrap(),
+        vote["truth_px"].as_u64().unwrap(),
+    );
+    assert!(
+        differ > 200 && agree * 4 > differ * 3,
+        "{agree} of {differ}"
+    );
+    let plain = args(&[]);
+    let ds = &plain["datasets"][0];
+    assert!(ds["per_frame"][1]["frames"][0].get("mask_iou").is_none());
+    assert!(ds["results"][1].get("failure_split").is_none());
+}

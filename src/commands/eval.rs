@@ -26,6 +26,8 @@ pub struct EvalOutputs<'a> {
     pub plot_calibration: Option<&'a std::path::Path>,
     pub max_frames: Option<usize>,
     pub jobs: Option<usize>,
+    /// Score the estimates' and the truth's silhouettes against the mask (`--mask-iou`).
+    pub mask_iou: bool,
 }
 
 pub fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutputs) -> Result<()> {
@@ -44,10 +46,20 @@ pub fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutp
         let mut estimators = (0..jobs)
             .map(|_| args.estimator_with_threads(robot, init, &iterations, threads))
             .collect::<Result<Vec<_>>>()?;
+        // Per worker, with `--mask-iou`: a renderer at the mask's resolution (full meshes),
+        // built for the first frame of each size.
+        let mut oracles: Vec<Option<MaskOracle>> = (0..jobs).map(|_| None).collect();
+        let meshes = if outs.mask_iou {
+            edmpose::robot::load_visual_meshes(&robot.model)?
+        } else {
+            Vec::new()
+        };
         for dir in datasets {
             let mut frames = edmpose::dataset::list_frames(dir)?;
             frames.truncate(outs.max_frames.unwrap_or(usize::MAX));
-            let score = |estimator: &mut edmpose::Estimator, path: &PathBuf| {
+            let score = |estimator: &mut edmpose::Estimator,
+                         oracle: &mut Option<MaskOracle>,
+                         path: &PathBuf| {
                 let frame = LoadedFrame::read(robot, path, None)?;
                 let camera_from_base = args.camera_pose(robot, &frame)?;
                 let mask = if iterations.iter().any(|&k| k > 0) {
@@ -58,15 +70,47 @@ pub fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutp
                 let obs = observation(&frame, mask.as_deref(), camera_from_base);
                 let ests = estimate_frame(robot, estimator, &frame, &obs, &iterations)
                     .with_context(|| format!("estimating {}", path.display()))?;
+                let mut mask_iou = match (&mask, outs.mask_iou) {
+                    (Some(mask), true) => {
+                        let o = MaskOracle::ready(oracle, robot, &meshes, &frame, threads, args)?;
+                        let truth = o.iou(
+                            mask,
+                            &frame.intrinsics,
+                            &frame.true_joints(robot)?,
+                            &frame.true_held(robot),
+                            &frame.true_camera_from_base(robot)?,
+                        )?;
+                        o.keep_as_truth();
+                        Some((o, truth))
+                    }
+                    _ => None,
+                };
                 ests.iter()
                     .map(|e| {
-                        Ok(crate::score::score_frame(
+                        let mut s = crate::score::score_frame(
                             robot,
                             &frame,
                             e,
                             &estimator.aliases_of(&e.joints),
                             e.timing.initializer_ms + e.timing.refine_ms,
-                        )?)
+                        )?;
+                        if let (Some((o, truth)), Some(mask)) = (&mut mask_iou, &mask) {
+                            let estimate = o.iou(
+                                mask,
+                                &frame.intrinsics,
+                                &e.joints,
+                                &e.held,
+                                &e.camera_from_base,
+                            )?;
+                            let (differ_px, truth_px) = o.vote(mask);
+                            s.mask_iou = Some(crate::score::MaskIou {
+                                estimate,
+                                truth: *truth,
+                                differ_px,
+                                truth_px,
+                            });
+                        }
+                        Ok(s)
                     })
                     .collect::<Result<Vec<crate::score::FrameScore>>>()
             };
@@ -76,13 +120,14 @@ pub fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutp
             std::thread::scope(|scope| {
                 let handles: Vec<_> = estimators
                     .iter_mut()
+                    .zip(oracles.iter_mut())
                     .enumerate()
-                    .map(|(w, estimator)| {
+                    .map(|(w, (estimator, oracle))| {
                         let (frames, score) = (&frames, &score);
                         scope.spawn(move || {
                             (w..frames.len())
                                 .step_by(jobs)
-                                .map(|i| (i, score(estimator, &frames[i])))
+                                .map(|i| (i, score(estimator, oracle, &frames[i])))
                                 .collect::<Vec<_>>()
                         })
                     })
@@ -176,6 +221,7 @@ pub fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutp
                                 observed: s.observed.clone(),
                                 ambiguous: s.ambiguous.clone(),
                                 noise: s.noise.into(),
+                                mask_iou: s.mask_iou,
                             })
                             .collect(),
                     })
@@ -351,6 +397,22 @@ pub fn print_table(
             r.wrong_flagged_fraction * 100.0
         );
     }
+    for r in rows {
+        if let Some(f) = r.failure_split {
+            println!(
+                "{:>5}  failures (a joint before the last > {:.0}° off, or the last > {:.0}°): {}; \
+                 where the silhouettes differ the mask prefers the truth in {} (the search lost \
+                 it), the estimate in {} (the evidence is wrong), neither in {} (a tie)",
+                r.iterations,
+                crate::score::FAILURE_DEG,
+                crate::score::WRONG_DEG,
+                f.failures,
+                f.truth_fits_better,
+                f.estimate_fits_better,
+                f.tie
+            );
+        }
+    }
     for h in robot.model.held_joints() {
         let values: Vec<String> = rows
             .iter()
@@ -372,4 +434,93 @@ pub fn print_table(
         "(mean absolute error, degrees; * = not observed by the input; alias = observed error \
          up to the exact keypoint aliases)"
     );
+}
+
+/// `eval --mask-iou`'s renderer: silhouettes at the observed mask's own resolution with the
+/// full meshes, scored by their IoU with it.
+struct MaskOracle {
+    renderer: edmpose::render::SilhouetteRenderer,
+    out: Vec<edmpose::render::RenderOutput>,
+    /// The truth's silhouette (after [`Self::keep_as_truth`]).
+    truth: Vec<bool>,
+    size: (u32, u32),
+}
+
+impl MaskOracle {
+    /// `slot`'s renderer, (re)built for `frame`'s image size.
+    fn ready<'a>(
+        slot: &'a mut Option<MaskOracle>,
+        robot: &Robot,
+        meshes: &[edmpose::robot::LinkMesh],
+        frame: &LoadedFrame,
+        threads: usize,
+        args: &InitArgs,
+    ) -> Result<&'a mut MaskOracle> {
+        let size = (frame.intrinsics.width, frame.intrinsics.height);
+        if slot.as_ref().is_none_or(|o| o.size != size) {
+            let backend = match args.backend() {
+                edmpose::render::BackendKind::Cpu => {
+                    edmpose::render::RenderBackend::Cpu { threads }
+                }
+                kind => edmpose::render::RenderBackend::open(kind)?,
+            };
+            let renderer = edmpose::render::SilhouetteRenderer::with_backend(
+                backend,
+                &robot.model,
+                meshes,
+                size.0,
+                size.1,
+                1,
+            )?;
+            *slot = Some(MaskOracle {
+                renderer,
+                out: vec![edmpose::render::RenderOutput::new(size.0, size.1)],
+                truth: Vec::new(),
+                size,
+            });
+        }
+        Ok(slot.as_mut().expect("built"))
+    }
+
+    /// The last render's silhouette kept as the truth's.
+    fn keep_as_truth(&mut self) {
+        self.truth.clear();
+        self.truth.extend(self.out[0].link.iter().map(|&l| l != 0));
+    }
+
+    /// Where the last render's silhouette and the truth's differ: how many pixels, and how
+    /// many of those `mask` agrees with the truth on.
+    fn vote(&self, mask: &[bool]) -> (usize, usize) {
+        let (mut differ, mut truth) = (0, 0);
+        for ((&l, &t), &m) in self.out[0].link.iter().zip(&self.truth).zip(mask) {
+            if (l != 0) != t {
+                differ += 1;
+                truth += usize::from(t == m);
+            }
+        }
+        (differ, truth)
+    }
+
+    /// The IoU of the silhouette of (`q`, `held`, `camera_from_base`) with `mask`.
+    fn iou(
+        &mut self,
+        mask: &[bool],
+        intrinsics: &edmpose::geometry::PinholeIntrinsics,
+        q: &[f64],
+        held: &[f64],
+        camera_from_base: &nalgebra::Isometry3<f64>,
+    ) -> Result<f64> {
+        self.renderer.render(
+            intrinsics,
+            &[edmpose::render::Hypothesis::new(q, *camera_from_base).with_held(held)],
+            &mut self.out,
+            edmpose::render::Readback::Silhouette,
+        )?;
+        let (mut inter, mut union) = (0usize, 0usize);
+        for (&l, &m) in self.out[0].link.iter().zip(mask) {
+            inter += usize::from(l != 0 && m);
+            union += usize::from(l != 0 || m);
+        }
+        Ok(inter as f64 / union.max(1) as f64)
+    }
 }

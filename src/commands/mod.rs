@@ -83,6 +83,7 @@ pub fn run(cli: Cli) -> Result<()> {
             plot_calibration,
             max_frames,
             jobs,
+            mask_iou,
         } => eval::eval(
             &robot.load()?,
             &init,
@@ -93,6 +94,7 @@ pub fn run(cli: Cli) -> Result<()> {
                 plot_calibration: plot_calibration.as_deref(),
                 max_frames,
                 jobs,
+                mask_iou,
             },
         ),
         Command::Track {
