@@ -51,13 +51,16 @@ pub struct MaskIou {
 
 impl MaskIou {
     /// Which the mask prefers where the two silhouettes differ: `Some(true)` the truth,
-    /// `Some(false)` the estimate, `None` neither, when the margin between the two counts is
-    /// within √(pixels that differ), what it would be if each of those pixels were a coin
-    /// flip (a sign test: a few ragged pixels do not decide).
+    /// `Some(false)` the estimate, `None` neither. The refiner's own test for the hand's twins
+    /// at the image's resolution: the excess of the pixels that agree with one of them in
+    /// standard deviations of a fair coin, each run of [`edmpose::refine::TWIN_RUN_PX`]
+    /// pixels counted once (a ragged boundary's neighbouring pixels are wrong together),
+    /// decided beyond [`edmpose::refine::AMBIGUOUS_SIGMAS`].
     pub fn prefers_truth(&self) -> Option<bool> {
         let (a, d) = (self.truth_px as f64, self.differ_px as f64);
         let margin = 2.0 * a - d;
-        (margin.abs() > d.sqrt()).then_some(margin > 0.0)
+        let sigma = (d * edmpose::refine::TWIN_RUN_PX).sqrt();
+        (margin.abs() > edmpose::refine::AMBIGUOUS_SIGMAS * sigma).then_some(margin > 0.0)
     }
 }
 
@@ -365,7 +368,8 @@ mod tests {
         assert!(!is_failure(&[]));
     }
 
-    /// The mask's vote where the silhouettes differ decides only beyond √(pixels that differ).
+    /// The mask's vote where the silhouettes differ decides only beyond twice the spread of
+    /// a fair coin over runs of 4 pixels: 2·√(4·differ) = 40 of 100 differing pixels.
     #[test]
     fn the_masks_vote_needs_more_than_the_pixels_noise() {
         let vote = |differ_px, truth_px| {
@@ -377,10 +381,11 @@ mod tests {
             }
             .prefers_truth()
         };
-        assert_eq!(vote(100, 56), Some(true)); // margin 12 > 10
-        assert_eq!(vote(100, 55), None); // margin 10
-        assert_eq!(vote(100, 44), Some(false));
+        assert_eq!(vote(100, 71), Some(true)); // margin 42 > 40
+        assert_eq!(vote(100, 70), None); // margin 40
+        assert_eq!(vote(100, 29), Some(false));
         assert_eq!(vote(0, 0), None);
-        assert_eq!(vote(4, 4), Some(true));
+        assert_eq!(vote(16, 16), None); // margin 16 = 2·√64
+        assert_eq!(vote(17, 17), Some(true));
     }
 }

@@ -19,7 +19,7 @@ pub use render::RenderCount;
 use render::*;
 pub use uncertainty::{
     recycle_ambiguities_into, uniform_sigma, Ambiguity, KeypointConfidence, NoiseModel,
-    AMBIGUOUS_SIGMAS, KEYPOINT_NOISE_FLOOR_PX, MAX_NEIGHBOUR_CORRELATION,
+    AMBIGUOUS_SIGMAS, KEYPOINT_NOISE_FLOOR_PX, MAX_NEIGHBOUR_CORRELATION, TWIN_RUN_PX,
 };
 use uncertainty::{UncBuffers, RIVALS_MAX, TWIN_TURNS};
 

@@ -758,8 +758,8 @@ pub(super) const TWIN_TURNS: [f64; 3] = [
 ];
 
 /// Length of a run of mask errors at the image's resolution, pixels: the twin evidence counts
-/// each such run once.
-pub(super) const TWIN_RUN_PX: f64 = 4.0;
+/// each such run once (neighbouring pixels of a ragged boundary are wrong together).
+pub const TWIN_RUN_PX: f64 = 4.0;
 
 /// Move `from`'s ambiguities into the pool `spare` (their buffers are reused), as many as it
 /// has room for; the rest are dropped. A pool that grew would allocate after warm-up: a
