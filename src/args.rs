@@ -277,8 +277,9 @@ pub struct InitArgs {
     /// `on`: with the polish, the estimate's listed ambiguities (the hand's twin, the
     /// shoulder's other elbow or split, the gauge's turn) polished too, and the best taken
     /// where the objective at the image's resolution prefers it by more than the frame's
-    /// noise; then the hand's turns by eighths of a turn weighed the same way (when the
-    /// keypoints do not observe it); `off`: the estimate alone is polished.
+    /// noise; then, with an unknown camera, the gauge turned half a sweep step either way,
+    /// and the hand's turns by eighths of a turn (when the keypoints do not observe it), each
+    /// weighed the same way; `off`: the estimate alone is polished.
     #[arg(long, value_enum, default_value_t = Switch::On)]
     pub polish_rivals: Switch,
     /// `on`: after the last iteration, decide the tip joint's twins (the Panda hand's half and

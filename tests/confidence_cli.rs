@@ -212,11 +212,15 @@ fn a_stepped_challenger_is_listed_as_a_competitor() {
 /// The raw gauge turns score as they are, unaligned, and read more than 2σ behind; the
 /// stepped turn of the gauge challenge gained by its steps what puts the 22.5° turn within
 /// the noise. So that turn is listed (before it was not, and joint 1's σ was 5.1°, the error
-/// at its 2σ edge) and joint 1's σ spans it (13.0°, measured).
+/// at its 2σ edge) and joint 1's σ spans it (13.0°, measured). The polish's rounds are off:
+/// its gauge half step at the mask's resolution puts this frame's joint 1 within 2.4°
+/// (README, "The gauge's half step at the mask's resolution"), and the confidence is the
+/// 320×240 refinement's either way.
 #[test]
 fn a_gauge_turn_is_credited_with_the_alignment_it_lacks() {
     let frame = fixture("kinect-gauge-turn/000080.json");
-    let json = estimate(&frame, None, false);
+    let f = frame.to_str().unwrap();
+    let json = ok_json(&["estimate", "--frame", f, "--json", "--polish-rivals", "off"]);
     let (e1, s1) = errors_and_sigmas(&json, &frame)[0];
     assert!(e1 > 5.0, "the fixture's gauge is off ({e1:.1}°)");
     let amb = json["ambiguities"].as_array().unwrap();

@@ -417,15 +417,17 @@ fn the_gripper_opening_is_estimated_or_given() {
 /// also weighs the estimate's listed rivals and the hand's turns at 640×480 (7 turns scored in
 /// one layered batch, two settled by two steps, the estimate settled where one is lower):
 /// calibrated 200, 28, 130 (measured 149–182, 20–24, 96–119), unknown 360, 72, 200 (measured
-/// 223–330, 60–64, 150–182). The budgets are the README's and come down as renders are
-/// saved.
+/// 223–330, 60–64, 150–182). Since the eighteenth session, with an unknown camera, the
+/// polish's gauge half step (two turns of the gauge scored at 640×480, the better settled by
+/// two steps): unknown 380, 84, 250 (measured 239–347, 69–72, 192–223). The budgets are the
+/// README's and come down as renders are saved.
 #[test]
 fn estimates_stay_within_their_render_budget() {
     for name in ["000000", "000007", "000042"] {
         let frame = fixture(&format!("realsense/{name}.json"));
         for (extra, budget) in [
             (&["--camera-pose", "truth"][..], [200, 28, 130]),
-            (&[][..], [360, 72, 200]),
+            (&[][..], [380, 84, 250]),
         ] {
             let json = cpu_estimate(&frame, extra);
             let count = |k: &str| json["renders"][k].as_u64().unwrap();
@@ -1116,4 +1118,35 @@ fn eval_mask_iou_splits_failures_by_the_masks_evidence() {
     let ds = &plain["datasets"][0];
     assert!(ds["per_frame"][1]["frames"][0].get("mask_iou").is_none());
     assert!(ds["results"][1].get("failure_split").is_none());
+}
+
+/// With an unknown camera the polish turns the gauge half the gauge sweep's step either way
+/// at the mask's resolution (camera turned back), the better turn settled and kept by the
+/// frame's noise: the 320×240 searches left noisy Kinect frame 24's joint 1 12.3° off, where
+/// the whole robot's silhouette at 640×480 still tells it (measured 0.6°). With the polish's
+/// rivals off the round does not run and joint 1 stays where the searches left it (measured
+/// 8.9°).
+#[test]
+fn the_polish_takes_the_gauges_half_step() {
+    let frame = fixture("kinect-half-step/000024.json");
+    let f = frame.to_str().unwrap();
+    let on = ok_json(&["estimate", "--frame", f, "--renderer", "cpu", "--json"]);
+    let j1 = worst(&on, &frame, 1..=1);
+    assert!(j1 < 3.0, "joint 1 {j1:.1}° off with the half steps");
+    assert!(worst_1_to_6(&on, &frame) < 3.0);
+    let off = ok_json(&[
+        "estimate",
+        "--frame",
+        f,
+        "--renderer",
+        "cpu",
+        "--polish-rivals",
+        "off",
+        "--json",
+    ]);
+    let j1_off = worst(&off, &frame, 1..=1);
+    assert!(
+        j1_off > 8.0,
+        "joint 1 {j1_off:.1}° off without the polish's rounds"
+    );
 }

@@ -99,8 +99,9 @@ pub struct Refiner {
     round_start: SavedState,
     /// The tip's turns by their raw objective (scratch).
     rival_order: Vec<usize>,
-    /// Whether this polish also weighs the tip joint's turns.
-    polish_tip_turns: bool,
+    /// Whether this polish also weighs the turns after its listed rivals (the gauge's half
+    /// steps, the tip joint's turns): with the rivals on.
+    polish_turns: bool,
     /// What this estimate's stepped gauge turn gained by its steps over its raw score
     /// (objective units) and the objective's silhouette weight `n_ref` then.
     gauge_align: Option<(f64, f64)>,
@@ -543,7 +544,7 @@ impl Refiner {
             rival_best: SavedState::with_capacity(dof, model.held_joints().len()),
             round_start: SavedState::with_capacity(dof, model.held_joints().len()),
             rival_order: Vec::with_capacity(search::POLISH_TIP_TURNS),
-            polish_tip_turns: false,
+            polish_turns: false,
             gauge_align: None,
             sigma_base: Vec::with_capacity(dof),
             rival_gaps: Vec::with_capacity(RIVALS_MAX),
@@ -884,7 +885,7 @@ impl Refiner {
         report: &mut RefineReport,
     ) -> Result<Option<usize>, RefineError> {
         self.polish_rivals.reset(q0.len());
-        self.polish_tip_turns = rivals.is_some();
+        self.polish_turns = rivals.is_some();
         for a in rivals.unwrap_or_default() {
             self.model.check_joints(&a.alternative)?;
             let r = self.polish_rivals.push(&a.alternative, a.camera_from_base);

@@ -570,7 +570,16 @@ impl Refiner {
     ///    objective holds the truth better than at 320×240 (README, "The estimate polished at
     ///    the mask's resolution"), and a listed competitor is one the coarser view could not
     ///    rule out.
-    /// 2. When the keypoints do not observe the tip joint: the state after round 1 with the tip
+    /// 2. With an unknown camera: the state after round 1 with its gauge joint turned by half
+    ///    the gauge sweep's step either way ([`POLISH_GAUGE_TURN`], the camera turned back so
+    ///    every keypoint stays put), the better of the two as it is settled and kept as
+    ///    round 1 keeps a rival. Why: the gauge searches at 320×240 step in sixteenths of a
+    ///    turn and leave the gauge up to half a step off, where the whole robot's silhouette
+    ///    at the mask's resolution still tells it (`eval --mask-iou`: on the noisy Kinect set,
+    ///    frames with joint 1 10–35° off whose truth the mask prefers by 2–16 σ); unknown-camera
+    ///    Kinect joint 1 12.1 → 10.1° (README, "The gauge's half step at the mask's
+    ///    resolution").
+    /// 3. When the keypoints do not observe the tip joint: the state after round 2 with the tip
     ///    joint turned by each [`POLISH_TIP_TURNS`]th of a turn, scored as they are in one
     ///    batch (only the hand moves), the [`POLISH_TIP_SETTLED`] best settled with the camera
     ///    held, and the best of those kept only if it also beats the estimate stepped as far
@@ -601,8 +610,12 @@ impl Refiner {
         let won = self.rivals_round(obs, cam, q, pose, w, current, &rivals, listed);
         self.polish_rivals = rivals;
         let won = won?;
+        if !self.polish_turns {
+            return Ok(won);
+        }
+        self.gauge_half_steps(obs, cam, q, pose, w, current)?;
         let tip = n - 1;
-        if !self.polish_tip_turns || !self.unobserved.contains(&tip) {
+        if !self.unobserved.contains(&tip) {
             return Ok(won);
         }
         // The tip's turns, scored raw (every other joint as the estimate has it).
@@ -640,7 +653,7 @@ impl Refiner {
             self.rivals_round(obs, cam, q, pose, w, current, &turned, tip_round)
         });
         self.bases = turned;
-        // Where round 1's winner kept the hand (the other shoulder or gauge turn) and round 2
+        // Where round 1's winner kept the hand (the other shoulder or gauge turn) and round 3
         // turned it, the loser takes the answer's hand: it stays that one discrete step from
         // the answer.
         let half_step = std::f64::consts::PI / POLISH_TIP_TURNS as f64;
@@ -655,6 +668,44 @@ impl Refiner {
             self.polish_replaced.joints[tip] = q[tip];
         }
         Ok(won)
+    }
+
+    /// Round 2 of [`Self::rivals_challenge`]: with an unknown camera, the gauge joint of
+    /// (`q`, `pose`) turned by ±[`POLISH_GAUGE_TURN`] (camera turned back), the better of the
+    /// two as it is weighed as a listed rival is (settled, kept by the frame's noise).
+    /// Returns whether it took over.
+    fn gauge_half_steps(
+        &mut self,
+        obs: &RefineEvidence,
+        cam: &PinholeIntrinsics,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+    ) -> Result<bool, RefineError> {
+        let Some(&g) = self.gauges.first().filter(|_| !obs.camera_known) else {
+            return Ok(false);
+        };
+        forward_kinematics(&self.model, &mut self.data, q)?;
+        let n = q.len();
+        let mut cands = std::mem::take(&mut self.cands);
+        cands.reset(n);
+        let turns = [-POLISH_GAUGE_TURN, POLISH_GAUGE_TURN].into_iter();
+        self.push_gauge_turns_by(g, q, pose, turns, &mut cands);
+        let mut values = std::mem::take(&mut self.values);
+        let scored = self.objectives_of(obs, cam, &cands, w, &mut values);
+        let mut better = std::mem::take(&mut self.bases);
+        better.reset(n);
+        if let Some(b) = (0..values.len()).min_by(|&a, &b| values[a].total_cmp(&values[b])) {
+            better.push(cands.joints(b), cands.pose(b));
+        }
+        self.values = values;
+        self.cands = cands;
+        let round = scored.and_then(|()| {
+            self.rivals_round(obs, cam, q, pose, w, current, &better, RivalRound::Listed)
+        });
+        self.bases = better;
+        Ok(round?.is_some())
     }
 
     /// One round of [`Self::rivals_challenge`]: each of `rivals` settled from its own state
@@ -1350,6 +1401,11 @@ enum RivalRound<'a> {
     /// The tip joint's turns, with the observed mask for the tip window's evidence.
     TipTurns(&'a [bool]),
 }
+
+/// The polish's turn of the gauge joint either way ([`Refiner::rivals_challenge`], round 2):
+/// half the step of the gauge's sweeps at the refinement's resolution (sixteenths of a turn,
+/// [`STARTS_GAUGE_TURNS`]), the farthest they can leave it off.
+pub(super) const POLISH_GAUGE_TURN: f64 = std::f64::consts::PI / STARTS_GAUGE_TURNS as f64;
 
 /// The tip joint's turns the polish weighs ([`Refiner::rivals_challenge`]): eighths of a turn,
 /// so the Panda hand's half and quarter turns (its twins) and the basins between them, as
