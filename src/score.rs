@@ -52,15 +52,14 @@ pub struct MaskIou {
 impl MaskIou {
     /// Which the mask prefers where the two silhouettes differ: `Some(true)` the truth,
     /// `Some(false)` the estimate, `None` neither. The refiner's own test for the hand's twins
-    /// at the image's resolution: the excess of the pixels that agree with one of them in
-    /// standard deviations of a fair coin, each run of [`edmpose::refine::TWIN_RUN_PX`]
-    /// pixels counted once (a ragged boundary's neighbouring pixels are wrong together),
-    /// decided beyond [`edmpose::refine::AMBIGUOUS_SIGMAS`].
+    /// at the image's resolution ([`edmpose::refine::pixel_vote_sigmas`]: runs of 4 pixels
+    /// counted once), decided beyond [`edmpose::refine::AMBIGUOUS_SIGMAS`].
     pub fn prefers_truth(&self) -> Option<bool> {
-        let (a, d) = (self.truth_px as f64, self.differ_px as f64);
-        let margin = 2.0 * a - d;
-        let sigma = (d * edmpose::refine::TWIN_RUN_PX).sqrt();
-        (margin.abs() > edmpose::refine::AMBIGUOUS_SIGMAS * sigma).then_some(margin > 0.0)
+        let gap = edmpose::refine::pixel_vote_sigmas(
+            self.truth_px,
+            self.differ_px.saturating_sub(self.truth_px),
+        );
+        (gap.abs() > edmpose::refine::AMBIGUOUS_SIGMAS).then_some(gap > 0.0)
     }
 }
 

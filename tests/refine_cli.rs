@@ -1129,21 +1129,11 @@ fn eval_mask_iou_splits_failures_by_the_masks_evidence() {
 #[test]
 fn the_polish_takes_the_gauges_half_step() {
     let frame = fixture("kinect-half-step/000024.json");
-    let f = frame.to_str().unwrap();
-    let on = ok_json(&["estimate", "--frame", f, "--renderer", "cpu", "--json"]);
+    let on = cpu_estimate(&frame, &[]);
     let j1 = worst(&on, &frame, 1..=1);
     assert!(j1 < 3.0, "joint 1 {j1:.1}° off with the half steps");
     assert!(worst_1_to_6(&on, &frame) < 3.0);
-    let off = ok_json(&[
-        "estimate",
-        "--frame",
-        f,
-        "--renderer",
-        "cpu",
-        "--polish-rivals",
-        "off",
-        "--json",
-    ]);
+    let off = cpu_estimate(&frame, &["--polish-rivals", "off"]);
     let j1_off = worst(&off, &frame, 1..=1);
     assert!(
         j1_off > 8.0,

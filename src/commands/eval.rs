@@ -441,7 +441,8 @@ pub fn print_table(
 struct MaskOracle {
     renderer: edmpose::render::SilhouetteRenderer,
     out: Vec<edmpose::render::RenderOutput>,
-    /// The truth's silhouette (after [`Self::keep_as_truth`]).
+    /// The last render's silhouette, and the truth's (after [`Self::keep_as_truth`]).
+    silhouette: Vec<bool>,
     truth: Vec<bool>,
     size: (u32, u32),
 }
@@ -475,6 +476,7 @@ impl MaskOracle {
             *slot = Some(MaskOracle {
                 renderer,
                 out: vec![edmpose::render::RenderOutput::new(size.0, size.1)],
+                silhouette: Vec::new(),
                 truth: Vec::new(),
                 size,
             });
@@ -484,16 +486,15 @@ impl MaskOracle {
 
     /// The last render's silhouette kept as the truth's.
     fn keep_as_truth(&mut self) {
-        self.truth.clear();
-        self.truth.extend(self.out[0].link.iter().map(|&l| l != 0));
+        self.truth.clone_from(&self.silhouette);
     }
 
     /// Where the last render's silhouette and the truth's differ: how many pixels, and how
     /// many of those `mask` agrees with the truth on.
     fn vote(&self, mask: &[bool]) -> (usize, usize) {
         let (mut differ, mut truth) = (0, 0);
-        for ((&l, &t), &m) in self.out[0].link.iter().zip(&self.truth).zip(mask) {
-            if (l != 0) != t {
+        for ((&s, &t), &m) in self.silhouette.iter().zip(&self.truth).zip(mask) {
+            if s != t {
                 differ += 1;
                 truth += usize::from(t == m);
             }
@@ -516,11 +517,9 @@ impl MaskOracle {
             &mut self.out,
             edmpose::render::Readback::Silhouette,
         )?;
-        let (mut inter, mut union) = (0usize, 0usize);
-        for (&l, &m) in self.out[0].link.iter().zip(mask) {
-            inter += usize::from(l != 0 && m);
-            union += usize::from(l != 0 || m);
-        }
-        Ok(inter as f64 / union.max(1) as f64)
+        self.silhouette.clear();
+        self.silhouette
+            .extend(self.out[0].link.iter().map(|&l| l != 0));
+        Ok(edmpose::render::metrics::iou(&self.silhouette, mask))
     }
 }

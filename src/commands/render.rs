@@ -91,15 +91,11 @@ pub fn render(robot: &Robot, req: RenderRequest) -> Result<()> {
     // A ground-truth render beside the frame's own mask: how well the model matches it.
     if let Some(f) = frame.as_ref().filter(|f| f.frame.mask_path().exists()) {
         let mask = edmpose::frame::read_mask(&f.frame.mask_path(), &f.intrinsics)?;
-        let (mut inter, mut union) = (0usize, 0usize);
-        for (&l, &m) in out.link.iter().zip(&mask) {
-            inter += usize::from(l != 0 && m);
-            union += usize::from(l != 0 || m);
-        }
+        let silhouette: Vec<bool> = out.link.iter().map(|&l| l != 0).collect();
         println!(
             "IoU with {}: {:.4}",
             f.frame.mask_path().display(),
-            inter as f64 / union.max(1) as f64
+            edmpose::render::metrics::iou(&silhouette, &mask)
         );
     }
     if let Some(path) = req.overlay {

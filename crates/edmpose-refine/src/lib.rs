@@ -27,8 +27,8 @@ mod refiner;
 pub mod silhouette;
 
 pub use refiner::{
-    recycle_ambiguities_into, uniform_sigma, Ambiguity, Confidence, KeypointConfidence, NoiseModel,
-    RefineConfig, RefineError, RefineEvidence, RefineReport, Refiner, RenderCount, Solver, Stage,
-    StageCost, StageProfile, AMBIGUOUS_SIGMAS, KEYPOINT_NOISE_FLOOR_PX, MAX_NEIGHBOUR_CORRELATION,
-    TWIN_RUN_PX,
+    pixel_vote_sigmas, recycle_ambiguities_into, uniform_sigma, Ambiguity, Confidence,
+    KeypointConfidence, NoiseModel, RefineConfig, RefineError, RefineEvidence, RefineReport,
+    Refiner, RenderCount, Solver, Stage, StageCost, StageProfile, AMBIGUOUS_SIGMAS,
+    KEYPOINT_NOISE_FLOOR_PX, MAX_NEIGHBOUR_CORRELATION,
 };

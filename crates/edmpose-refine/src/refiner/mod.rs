@@ -18,8 +18,8 @@ pub use config::{
 pub use render::RenderCount;
 use render::*;
 pub use uncertainty::{
-    recycle_ambiguities_into, uniform_sigma, Ambiguity, KeypointConfidence, NoiseModel,
-    AMBIGUOUS_SIGMAS, KEYPOINT_NOISE_FLOOR_PX, MAX_NEIGHBOUR_CORRELATION, TWIN_RUN_PX,
+    pixel_vote_sigmas, recycle_ambiguities_into, uniform_sigma, Ambiguity, KeypointConfidence,
+    NoiseModel, AMBIGUOUS_SIGMAS, KEYPOINT_NOISE_FLOOR_PX, MAX_NEIGHBOUR_CORRELATION,
 };
 use uncertainty::{UncBuffers, RIVALS_MAX, TWIN_TURNS};
 

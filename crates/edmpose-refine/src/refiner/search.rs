@@ -1638,12 +1638,8 @@ impl Refiner {
         self.cands = pair;
         let win = win?;
         let (mine, theirs) = self.tip_window_count(mask, &win, 1, 0);
-        let d = (mine + theirs).max(1) as f64;
-        let runs = d / uncertainty::TWIN_RUN_PX;
-        Ok((
-            (mine as f64 - theirs as f64) / (d * uncertainty::TWIN_RUN_PX).sqrt(),
-            runs,
-        ))
+        let runs = (mine + theirs).max(1) as f64 / uncertainty::TWIN_RUN_PX;
+        Ok((pixel_vote_sigmas(mine, theirs), runs))
     }
 }
 

@@ -721,18 +721,13 @@ impl Refiner {
     /// The gap of the tip twin at `value` from the native-resolution evidence of the last
     /// twin decision, if it saw that value against this state: the pixels where twin and
     /// estimate differ each agree with the mask for one of them; the estimate's excess in
-    /// standard deviations of a fair coin over those pixels, each run of [`TWIN_RUN_PX`]
-    /// pixels counted once (mask errors come in runs, not single pixels).
+    /// standard deviations of a fair coin over those pixels ([`pixel_vote_sigmas`]).
     fn twin_gap(&self, value: f64) -> Option<f64> {
         let &(_, mine, theirs) = self
             .twin_counts
             .iter()
             .find(|(v, _, _)| (v - value).abs() < 1e-9)?;
-        let d = (mine + theirs) as f64;
-        if d == 0.0 {
-            return Some(0.0);
-        }
-        Some((mine as f64 - theirs as f64) / (d * TWIN_RUN_PX).sqrt())
+        Some(pixel_vote_sigmas(mine, theirs))
     }
 
     /// `report`'s ambiguities back into the pool (their buffers are reused).
@@ -759,7 +754,20 @@ pub(super) const TWIN_TURNS: [f64; 3] = [
 
 /// Length of a run of mask errors at the image's resolution, pixels: the twin evidence counts
 /// each such run once (neighbouring pixels of a ragged boundary are wrong together).
-pub const TWIN_RUN_PX: f64 = 4.0;
+pub(super) const TWIN_RUN_PX: f64 = 4.0;
+
+/// The mask's vote between two silhouettes at the image's resolution: over the pixels where
+/// they differ, `mine` agree with the mask for the first and `theirs` for the second; the
+/// first's excess in standard deviations of a fair coin, each run of 4 pixels (`TWIN_RUN_PX`)
+/// counted once (mask errors come in runs, not single pixels). 0 where they do not differ.
+/// The twin decisions weigh it against [`AMBIGUOUS_SIGMAS`]; so does `eval --mask-iou`.
+pub fn pixel_vote_sigmas(mine: usize, theirs: usize) -> f64 {
+    let d = (mine + theirs) as f64;
+    if d == 0.0 {
+        return 0.0;
+    }
+    (mine as f64 - theirs as f64) / (d * TWIN_RUN_PX).sqrt()
+}
 
 /// Move `from`'s ambiguities into the pool `spare` (their buffers are reused), as many as it
 /// has room for; the rest are dropped. A pool that grew would allocate after warm-up: a
