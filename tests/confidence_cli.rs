@@ -487,10 +487,12 @@ fn synth_sequence_noisy_corrupts_like_the_noisy_sets() {
 
 /// Tracking acts on the confidence: over a noisy generated video (80 frames like the noisy
 /// fixture, seed 7, calibrated camera) the hand's twin is weighed at the image's resolution
-/// in every frame where it is within the noise, and taken when it wins three frames running.
-/// Measured 2026-12-15: joint 7 wrong (> 30°) in 6 frames, at most 3 in a row (mean 13.6°);
-/// carrying the first choice, as before, it was wrong 21 frames in a row (mean 48.2°). The
-/// frames where it is wrong do not call it observed.
+/// in every frame where it is within the noise, and taken when it wins three frames running
+/// (two, where together they say so as strongly). Measured 2026-12-15: joint 7 wrong (> 30°)
+/// in 6 frames, at most 3 in a row (mean 13.6°); carrying the first choice, as before, it was
+/// wrong 21 frames in a row (mean 48.2°). Measured 2026-12-22: 4 frames, at most 2 in a row
+/// (mean 11.0°); with the three-frame rule alone, 6 in a row after a re-acquisition that
+/// landed a quarter turn off. The frames where it is wrong do not call it observed.
 #[test]
 fn tracking_does_not_carry_a_wrong_hand_twin() {
     let dir = std::env::temp_dir().join(format!("edmpose-track-twin-{}", std::process::id()));
@@ -548,9 +550,9 @@ fn tracking_does_not_carry_a_wrong_hand_twin() {
         }
     }
     assert!(
-        longest <= 5,
+        longest <= 3,
         "joint 7 wrong {longest} frames in a row: {e7:?}"
     );
-    assert!(mean < 25.0, "joint 7 mean error {mean:.1}°");
+    assert!(mean < 16.0, "joint 7 mean error {mean:.1}°");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -370,8 +370,10 @@ pub struct Estimator {
     spare: Vec<Ambiguity>,
     /// The tracked state's σ's before this frame's.
     prev_sigma: Vec<f64>,
-    /// Tracked frames in a row whose hand twin explained the evidence clearly better.
+    /// Tracked frames in a row whose hand twin explained the evidence clearly better, and
+    /// the log-likelihood ratio those frames gave it (`gap²/2` each).
     twin_streak: usize,
+    twin_evidence: f64,
     /// What it was loaded from, to refuse later changes of it.
     built_with: BuiltWith,
     /// The chain joints' names, shared by every estimate.
@@ -452,6 +454,7 @@ impl Estimator {
             spare: Vec::with_capacity(16),
             prev_sigma: Vec::with_capacity(dof),
             twin_streak: 0,
+            twin_evidence: 0.0,
             built_with: BuiltWith::of(&config),
             joint_names: robot
                 .model
@@ -1002,18 +1005,26 @@ impl Estimator {
                 .map(|(a, b)| edmpose_robot::angle_difference(*a, *b)),
         );
         // The hand's twin: taken when it explains the evidence better by more than the noise
-        // in TWIN_PERSISTENCE frames running (one ragged or occluded frame does not turn the
-        // hand; a wrong choice is not carried forever either).
+        // in TWIN_PERSISTENCE frames running, or in two running whose log-likelihood ratio
+        // (`gap²/2` a frame) together is as much as those frames' least (one ragged or
+        // occluded frame does not turn the hand; a wrong choice is not carried forever, nor
+        // for three frames when two say so many times over: see `TWIN_PERSISTENCE`).
         let tip = report.joints.len().saturating_sub(1);
         let better_twin = report.confidence.ambiguities.iter().position(|a| {
             a.joints == [tip] && a.objective_gap <= -edmpose_refine::AMBIGUOUS_SIGMAS
         });
-        self.twin_streak = if better_twin.is_some() {
-            self.twin_streak + 1
+        if let Some(k) = better_twin {
+            self.twin_streak += 1;
+            self.twin_evidence += 0.5 * report.confidence.ambiguities[k].objective_gap.powi(2);
         } else {
-            0
-        };
-        let take_twin = better_twin.filter(|_| self.twin_streak >= TWIN_PERSISTENCE);
+            self.twin_streak = 0;
+            self.twin_evidence = 0.0;
+        }
+        let enough = TWIN_PERSISTENCE as f64 * 0.5 * edmpose_refine::AMBIGUOUS_SIGMAS.powi(2);
+        let take_twin = better_twin.filter(|_| {
+            self.twin_streak >= TWIN_PERSISTENCE
+                || (self.twin_streak >= 2 && self.twin_evidence >= enough)
+        });
         // A joint this frame does not determine keeps its predicted value, its σ growing
         // from the last frame's.
         let growth = self.config.track_sigma_growth_deg.to_radians();
@@ -1025,6 +1036,7 @@ impl Estimator {
         if let Some(k) = take_twin {
             state.joints[tip] = report.confidence.ambiguities[k].alternative[tip];
             self.twin_streak = 0;
+            self.twin_evidence = 0.0;
         }
         apply_confidence(
             &self.robot.model,
@@ -1246,7 +1258,12 @@ fn keypoint_rms(
     })
 }
 
-/// Tracked frames in a row a hand twin must win by more than the noise to be taken.
+/// Tracked frames in a row a hand twin must win by more than the noise to be taken (two
+/// suffice when their log-likelihood ratio is as large as these frames' at the noise's
+/// margin). Why two: on the noisy 80-frame video a re-acquisition landed with the hand a
+/// quarter turn off, the next two frames preferred the turn by 4.5 and 18.7σ, and the third,
+/// with the hand rolled half-way by then, by 1.5σ only: the hand was carried wrong for six
+/// frames (README, "The wrist's turns").
 const TWIN_PERSISTENCE: usize = 3;
 
 /// A tracked joint whose σ is at least this fraction of its range's uniform σ is not
