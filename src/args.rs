@@ -287,6 +287,12 @@ pub struct InitArgs {
     /// `off` skips that (faster, less accurate on joint 7).
     #[arg(long, value_enum, default_value_t = Switch::On)]
     pub native_twins: Switch,
+    /// `on`: after the last iteration, challenge the wrist's first joint (the Panda's joint 5,
+    /// the UR5's wrist 1) by its turns in sixteenths of a turn, the best stepped and kept
+    /// where the objective prefers it by more than the frame's noise; `off` skips that
+    /// (faster, less accurate on noisy wrist keypoints).
+    #[arg(long, value_enum, default_value_t = Switch::On)]
+    pub wrist_turns: Switch,
     /// `on`: estimate per frame how far the observed mask's boundary is off all round (drawn
     /// too wide or too thin, as a segmentation network does) and take that out of the
     /// silhouette term when it is significant; `off` reads the mask as it is.
@@ -360,6 +366,7 @@ impl InitArgs {
         config.refine.known_held = self.held_joint.clone();
         (config.refine.width, config.refine.height) = self.refine_size;
         config.refine.native_twins = self.native_twins.on();
+        config.refine.wrist_turns = self.wrist_turns.on();
         config.polish_iterations = self.polish;
         config.polish_rivals = self.polish_rivals.on();
         config.refine.boundary_offset = self.boundary_offset.on();

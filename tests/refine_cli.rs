@@ -419,14 +419,17 @@ fn the_gripper_opening_is_estimated_or_given() {
 /// calibrated 200, 28, 130 (measured 149–182, 20–24, 96–119), unknown 360, 72, 200 (measured
 /// 223–330, 60–64, 150–182). Since the eighteenth session, with an unknown camera, the
 /// polish's gauge half step (two turns of the gauge scored at 640×480, the better settled by
-/// two steps): unknown 380, 84, 250 (measured 239–347, 69–72, 192–223). The budgets are the
+/// two steps): unknown 380, 84, 250 (measured 239–347, 69–72, 192–223). Since the
+/// nineteenth session the wrist's turns are in the challenges (15 turns of joint 5 scored in
+/// layered batches, the best stepped twice): calibrated 225, 30, 135 (measured 173–205,
+/// 22–26, 103–127), unknown unchanged (measured 262–371, 79–82, 204–236). The budgets are the
 /// README's and come down as renders are saved.
 #[test]
 fn estimates_stay_within_their_render_budget() {
     for name in ["000000", "000007", "000042"] {
         let frame = fixture(&format!("realsense/{name}.json"));
         for (extra, budget) in [
-            (&["--camera-pose", "truth"][..], [200, 28, 130]),
+            (&["--camera-pose", "truth"][..], [225, 30, 135]),
             (&[][..], [380, 84, 250]),
         ] {
             let json = cpu_estimate(&frame, extra);
@@ -1118,6 +1121,35 @@ fn eval_mask_iou_splits_failures_by_the_masks_evidence() {
     let ds = &plain["datasets"][0];
     assert!(ds["per_frame"][1]["frames"][0].get("mask_iou").is_none());
     assert!(ds["results"][1].get("failure_split").is_none());
+}
+
+/// The wrist's turns (`--wrist-turns`): on noisy Azure dev frame 69
+/// (`tests/fixtures/azure-wrist/`), the wrist keypoints leave joint 5 42–46° off and the hand's
+/// searches then fit joint 7 to that wrong place (135° off); the wrist challenge's best turn,
+/// stepped, takes both back, with a calibrated camera and with an unknown one (the default
+/// path). The shoulder's exact alias on this frame is the mask's own preference (from the
+/// truth too) and is not asserted.
+#[test]
+fn the_wrist_challenge_turns_the_forearm_back() {
+    let frame = fixture("azure-wrist/000069.json");
+    for camera in [&["--camera-pose", "truth"][..], &[]] {
+        let on = cpu_estimate(&frame, camera);
+        let (j5, j7) = (worst(&on, &frame, 5..=5), worst(&on, &frame, 7..=7));
+        assert!(
+            j5 < 5.0,
+            "{camera:?}: joint 5 {j5:.1}° off with the wrist's turns"
+        );
+        assert!(
+            j7 < 10.0,
+            "{camera:?}: joint 7 {j7:.1}° off with the wrist's turns"
+        );
+        let off = cpu_estimate(&frame, &[camera, &["--wrist-turns", "off"]].concat());
+        let j5_off = worst(&off, &frame, 5..=5);
+        assert!(
+            j5_off > 20.0,
+            "{camera:?}: joint 5 {j5_off:.1}° off without the wrist's turns"
+        );
+    }
 }
 
 /// With an unknown camera the polish turns the gauge half the gauge sweep's step either way

@@ -38,6 +38,11 @@ pub struct RefineConfig {
     /// after the last iteration, when the keypoints do not observe it (default on; off saves
     /// a window render per twin, ~10 ms on two CPU cores).
     pub native_twins: bool,
+    /// Challenge the wrist's first joint (the chain's third from last on an arm of six or
+    /// more joints: the Panda's joint 5, the UR5's wrist 1) after the last iteration by its
+    /// turns in sixteenths of a turn, the best stepped and kept by the frame's noise (default
+    /// on; see `Refiner::wrist_challenge`; off saves ~20 ms on two CPU cores).
+    pub wrist_turns: bool,
     /// Estimate the observed mask's boundary offset per frame (a mask drawn too wide or too
     /// thin all round, as segmentation gives) and take it out of the silhouette term when it
     /// is significant (default on; see `boundary.rs`).
@@ -158,6 +163,7 @@ impl Default for RefineConfig {
             cpu_threads: 0,
             known_held: Vec::new(),
             native_twins: true,
+            wrist_turns: true,
             boundary_offset: true,
             keypoint_noise_weight: true,
             region_weight: 1.0,

@@ -1280,8 +1280,9 @@ impl Refiner {
             meter.charge(&self.renderer, &mut stages, Stage::Steps);
         }
         if global {
-            // The tip joint's half-turn twin, then the gauge's best other turn, against the
-            // estimate, by the full objective after their own steps; then the twins decided
+            // The tip joint's half-turn twin, then the gauge's best other turn, the shoulder's
+            // other configurations and the wrist's turns, against the estimate, by the full
+            // objective after their own steps; then the twins decided
             // at the image's own resolution;
             // then the chosen state rendered fully for the final IoU, the confidence and the
             // competitors.
@@ -1297,6 +1298,14 @@ impl Refiner {
             }
             if iterations > 0
                 && self.shoulder_challenge(obs, &cam, q, &mut pose, w, &mut current)?
+            {
+                if let Some(last) = objective.last_mut() {
+                    *last = current;
+                }
+            }
+            if iterations > 0
+                && self.config.wrist_turns
+                && self.wrist_challenge(obs, &cam, q, &mut pose, w, &mut current)?
             {
                 if let Some(last) = objective.last_mut() {
                     *last = current;

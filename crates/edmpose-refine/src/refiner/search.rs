@@ -561,6 +561,49 @@ impl Refiner {
             .map(|(won, _)| won)
     }
 
+    /// The wrist's first joint ([`wrist_joint`]) challenged by the full objective: the
+    /// estimate with that joint turned by each [`WRIST_TURNS`]th of a turn (inside its
+    /// limits), scored as they are, the best stepped and compared as
+    /// [`Self::shoulder_challenge`] compares its alternatives, by the same margin (the loser a
+    /// competitor for the confidence). Why: the joint swings the hand about the forearm and
+    /// the keypoints see it only through the wrist's offset (the Panda's link 7 origin, 8.8 cm
+    /// off its axis), which noisy or occluded wrist keypoints can leave tens of degrees off,
+    /// where the hand's searches then fit the hand's turn to the wrong place and no other
+    /// search turns it back. On the noisy Azure set with a calibrated camera, from the
+    /// initializer's joint 5 frame 69 ended 42° off (joint 7 135°), while the same
+    /// refinement started at the truth's joint 5 alone found both (README, "The wrist's
+    /// turns").
+    pub(super) fn wrist_challenge(
+        &mut self,
+        obs: &RefineEvidence,
+        cam: &PinholeIntrinsics,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+    ) -> Result<bool, RefineError> {
+        let n = q.len();
+        let Some(j) = wrist_joint(n).filter(|j| !self.unobserved.contains(j)) else {
+            return Ok(false);
+        };
+        let limits = self.model.joints()[j].limits;
+        let mut cands = std::mem::take(&mut self.cands);
+        cands.reset(n);
+        for k in 1..WRIST_TURNS {
+            let turn = k as f64 * std::f64::consts::TAU / WRIST_TURNS as f64;
+            let t = wrap_into_limits(q[j] + turn, &limits);
+            if limits.contains(t) {
+                cands.push(q, *pose)[j] = t;
+            }
+        }
+        if cands.is_empty() {
+            self.cands = cands;
+            return Ok(false);
+        }
+        self.challenge_by_best(obs, cam, q, pose, w, current, cands)
+            .map(|(won, _)| won)
+    }
+
     /// The polish's rivals against the polished estimate (`q`, `pose`, the held joints,
     /// objective `current` under `w`; `mask` the observed one), in two rounds, each taken by
     /// [`Self::rivals_round`] (`q`, `pose`, held joints and `current` updated where a rival
@@ -1392,6 +1435,18 @@ fn turn_distance(a: f64, b: f64) -> f64 {
     let d = (a - b).rem_euclid(std::f64::consts::TAU);
     d.min(std::f64::consts::TAU - d)
 }
+
+/// The wrist's first joint of a chain of `n` joints, which [`Refiner::wrist_challenge`]
+/// turns: the third from last on an arm of six or more (a three-joint wrist after the arm's
+/// three), none on a shorter chain.
+pub(super) fn wrist_joint(n: usize) -> Option<usize> {
+    (n >= 6).then(|| n - 3)
+}
+
+/// The wrist challenge's turns: sixteenths of a turn, as the gauge's sweep, so that one turn
+/// lands within 11.25° of any error, which the challenger's two steps settle (the noisy
+/// sets' joint-5 errors were 14–170°).
+pub(super) const WRIST_TURNS: usize = 16;
 
 /// Which rivals a round of [`Refiner::rivals_challenge`] weighs.
 #[derive(Clone, Copy)]
