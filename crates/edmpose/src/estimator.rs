@@ -570,6 +570,10 @@ impl Estimator {
         out: &mut Estimate,
     ) -> Result<(), Error> {
         self.validate(obs)?;
+        // A new estimate (re)starts the track: the twin evidence gathered for the last
+        // tracked state's hand is not evidence about this one's.
+        self.twin_streak = 0;
+        self.twin_evidence = 0.0;
         let start = self.start(obs)?;
         self.refine_from(obs, &start, self.config.iterations, polish, out)
     }
