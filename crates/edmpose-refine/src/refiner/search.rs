@@ -586,16 +586,9 @@ impl Refiner {
         let Some(j) = wrist_joint(n).filter(|j| !self.unobserved.contains(j)) else {
             return Ok(false);
         };
-        let limits = self.model.joints()[j].limits;
         let mut cands = std::mem::take(&mut self.cands);
         cands.reset(n);
-        for k in 1..WRIST_TURNS {
-            let turn = k as f64 * std::f64::consts::TAU / WRIST_TURNS as f64;
-            let t = wrap_into_limits(q[j] + turn, &limits);
-            if limits.contains(t) {
-                cands.push(q, *pose)[j] = t;
-            }
-        }
+        self.push_joint_turns(q, pose, j, WRIST_TURNS, &mut cands);
         if cands.is_empty() {
             self.cands = cands;
             return Ok(false);
@@ -662,16 +655,9 @@ impl Refiner {
             return Ok(won);
         }
         // The tip's turns, scored raw (every other joint as the estimate has it).
-        let limits = self.model.joints()[tip].limits;
         let mut cands = std::mem::take(&mut self.cands);
         cands.reset(n);
-        for v in 1..POLISH_TIP_TURNS {
-            let turn = v as f64 * std::f64::consts::TAU / POLISH_TIP_TURNS as f64;
-            let t = wrap_into_limits(q[tip] + turn, &limits);
-            if limits.contains(t) {
-                cands.push(q, *pose)[tip] = t;
-            }
-        }
+        self.push_joint_turns(q, pose, tip, POLISH_TIP_TURNS, &mut cands);
         let mut values = std::mem::take(&mut self.values);
         let scored = self.objectives_of(obs, cam, &cands, w, &mut values);
         let mut turned = std::mem::take(&mut self.bases);
@@ -1345,6 +1331,27 @@ impl Refiner {
                 Ok(())
             },
         )
+    }
+
+    /// `q` at `pose` with joint `j` turned by each `steps`th of a turn (`1 … steps − 1` of
+    /// them, wrapped into its limits; those the limits exclude left out), into `cands`: the
+    /// wrist's turns and the polish's turns of the tip.
+    pub(super) fn push_joint_turns(
+        &self,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        j: usize,
+        steps: usize,
+        cands: &mut States,
+    ) {
+        let limits = self.model.joints()[j].limits;
+        for k in 1..steps {
+            let turn = k as f64 * std::f64::consts::TAU / steps as f64;
+            let t = wrap_into_limits(q[j] + turn, &limits);
+            if limits.contains(t) {
+                cands.push(q, *pose)[j] = t;
+            }
+        }
     }
 
     /// `q` at `pose` followed by each of its exact aliases, into `out`, every one inside the
