@@ -712,8 +712,9 @@ impl Refiner {
             let offset = |c: usize| edmpose_robot::angle_difference(rivals.joints(c)[i], q[i]);
             let spread = mixture_spread(&gaps[..p0], offset);
             let slice = mixture_spread(&gaps[p0..p1], |c| offset(p0 + c));
-            report.joint_sigma[i] = (self.sigma_base[i].powi(2).max(slice) + spread)
-                .sqrt()
+            let sigma = (self.sigma_base[i].powi(2).max(slice) + spread).sqrt();
+            report.joint_sigma[i] = sigma
+                .max(ambiguous_span_sigma(&gaps[..p0], offset))
                 .min(uniform_sigma(&j.limits));
         }
     }
@@ -781,6 +782,25 @@ pub fn recycle_ambiguities_into(spare: &mut Vec<Ambiguity>, from: &mut Vec<Ambig
 
 /// The most competitors one confidence scores (its buffers' capacity).
 pub(super) const RIVALS_MAX: usize = 64;
+
+/// The σ of a uniform distribution over the interval that the estimate and every rival the
+/// evidence does not rule out (`gaps[c]` below [`AMBIGUOUS_SIGMAS`]) span either side of the
+/// estimate: `max |offset(c)| / √3` (0 without such a rival). Why: the mixture weighs each
+/// rival by the Gaussian reading of its gap, but a rival inside the noise is one the evidence
+/// cannot tell from the estimate, and on the noisy sets those gaps overstate the evidence
+/// (README, "Do the gaps mean what they say?"). The listed ambiguity (the closest rival of
+/// its group) already gets this floor; with an unknown camera the truth is often another
+/// rival of the same group, further out: a gauge turned by a half turn where the closest
+/// listed turn is a quarter (README, "Every rival inside the noise spans the σ").
+pub(super) fn ambiguous_span_sigma(gaps: &[f64], offset: impl Fn(usize) -> f64) -> f64 {
+    let span = gaps
+        .iter()
+        .enumerate()
+        .filter(|&(_, &g)| g < AMBIGUOUS_SIGMAS)
+        .map(|(c, _)| offset(c).abs())
+        .fold(0.0, f64::max);
+    span / 3f64.sqrt()
+}
 
 /// The second moment about the estimate (offset 0, log-weight 0) of a mixture of it and
 /// rivals `c` at `offset(c)` with log-weights `−gap·|gap|/2` (`gaps[c]` in noise σ's; see
@@ -993,7 +1013,22 @@ pub(super) fn neighbour_correlation(
 
 #[cfg(test)]
 mod tests {
-    use super::mixture_spread;
+    use super::{ambiguous_span_sigma, mixture_spread, AMBIGUOUS_SIGMAS};
+
+    /// Every rival inside the noise spans the σ, the farthest setting it; one at or past
+    /// the edge of ambiguity, or the evidence's rivals far behind, do not; one the evidence
+    /// prefers (a negative gap) does.
+    #[test]
+    fn every_rival_inside_the_noise_spans_the_sigma() {
+        let offsets = [0.3, -2.5, 1.0];
+        let at = |c: usize| offsets[c];
+        assert_eq!(ambiguous_span_sigma(&[], at), 0.0);
+        assert_eq!(ambiguous_span_sigma(&[5.0, 9.0, 3.0], at), 0.0);
+        let s = ambiguous_span_sigma(&[1.5, 1.9, 0.2], at);
+        assert!((s - 2.5 / 3f64.sqrt()).abs() < 1e-15, "{s}");
+        let edge = ambiguous_span_sigma(&[1.5, AMBIGUOUS_SIGMAS, -4.0], at);
+        assert!((edge - 1.0 / 3f64.sqrt()).abs() < 1e-15, "{edge}");
+    }
 
     /// No rival, or only rivals far outside the noise, adds nothing; a rival exactly as
     /// likely as the estimate (gap 0) Δ away is a fair two-point mixture, spread Δ²/2 about
