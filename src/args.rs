@@ -293,6 +293,12 @@ pub struct InitArgs {
     /// (faster, less accurate on noisy wrist keypoints).
     #[arg(long, value_enum, default_value_t = Switch::On)]
     pub wrist_turns: Switch,
+    /// `on`: after the last iteration, challenge the estimate by the initializer's other
+    /// starts (other basins its keypoint fit could not rule out, each at its best gauge
+    /// turn), the best stepped and kept where the objective prefers it by more than the
+    /// frame's noise; `off` refines the chosen start alone.
+    #[arg(long, value_enum, default_value_t = Switch::On)]
+    pub starts_challenge: Switch,
     /// `on`: estimate per frame how far the observed mask's boundary is off all round (drawn
     /// too wide or too thin, as a segmentation network does) and take that out of the
     /// silhouette term when it is significant; `off` reads the mask as it is.
@@ -367,6 +373,7 @@ impl InitArgs {
         (config.refine.width, config.refine.height) = self.refine_size;
         config.refine.native_twins = self.native_twins.on();
         config.refine.wrist_turns = self.wrist_turns.on();
+        config.refine.starts_challenge = self.starts_challenge.on();
         config.polish_iterations = self.polish;
         config.polish_rivals = self.polish_rivals.on();
         config.refine.boundary_offset = self.boundary_offset.on();

@@ -789,6 +789,7 @@ impl Estimator {
             if best > 0 && scores[best] < ALTERNATIVE_MARGIN * scores[0] {
                 chosen = best;
             }
+            refiner.challenge_other_starts(chosen);
         }
         let starts_ms = starts_at.elapsed().as_secs_f64() * 1e3;
         let starts_renders = refiner.render_count();

@@ -43,6 +43,11 @@ pub struct RefineConfig {
     /// turns in sixteenths of a turn, the best stepped and kept by the frame's noise (default
     /// on; see `Refiner::wrist_challenge`; off saves ~20 ms on two CPU cores).
     pub wrist_turns: bool,
+    /// Challenge the estimate after the last iteration by the initializer's other starts (its
+    /// other basins, as `Refiner::score_starts` scored them; the caller names the one it
+    /// refines with `Refiner::challenge_other_starts`), the best stepped and kept by the
+    /// frame's noise (default on; see `Refiner::starts_challenge`).
+    pub starts_challenge: bool,
     /// Estimate the observed mask's boundary offset per frame (a mask drawn too wide or too
     /// thin all round, as segmentation gives) and take it out of the silhouette term when it
     /// is significant (default on; see `boundary.rs`).
@@ -164,6 +169,7 @@ impl Default for RefineConfig {
             known_held: Vec::new(),
             native_twins: true,
             wrist_turns: true,
+            starts_challenge: true,
             boundary_offset: true,
             keypoint_noise_weight: true,
             region_weight: 1.0,

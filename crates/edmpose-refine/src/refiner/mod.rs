@@ -190,9 +190,16 @@ pub struct Refiner {
     res_abs: Vec<f64>,
     /// The contour pixels' indices, in raster order, beside `res_img`.
     res_idx: Vec<usize>,
-    /// `score_starts`'s candidates' starts, and each start's best objective.
+    /// `score_starts`'s candidates' starts, and each start's best objective and the
+    /// candidate that scored it.
     start_owner: Vec<usize>,
     start_best: Vec<f64>,
+    start_best_at: Vec<usize>,
+    /// Each start of the last `score_starts` at its best (its best gauge turn with an unknown
+    /// camera), and the one the caller refines ([`Self::challenge_other_starts`]): the next
+    /// estimate's other starts challenge it ([`Self::starts_challenge`]).
+    start_rivals: States,
+    start_chosen: Option<usize>,
     parts: Vec<(f64, f64)>,
     spare_ambiguities: Vec<Ambiguity>,
     twin_counts: Vec<(f64, usize, usize)>,
@@ -459,6 +466,9 @@ impl Refiner {
             res_idx: Vec::with_capacity(n),
             start_owner: Vec::new(),
             start_best: Vec::new(),
+            start_best_at: Vec::new(),
+            start_rivals: States::default(),
+            start_chosen: None,
             parts: Vec::with_capacity(32),
             spare_ambiguities: Vec::with_capacity(8),
             twin_counts: Vec::with_capacity(BATCH as usize),
@@ -666,6 +676,7 @@ impl Refiner {
         // keypoint where it was).
         let mut cands = std::mem::take(&mut self.cands);
         let mut owner = std::mem::take(&mut self.start_owner);
+        self.start_chosen = None;
         let result = (|| {
             let n = self.model.dof();
             cands.reset(n);
@@ -686,6 +697,8 @@ impl Refiner {
             // `out` holds the keypoint terms; the best objective per start replaces each.
             self.start_best.clear();
             self.start_best.resize(count, f64::INFINITY);
+            self.start_best_at.clear();
+            self.start_best_at.resize(count, 0);
             let mut weights: Option<Weights> = None;
             let mut first = 0;
             while first < cands.len() {
@@ -707,6 +720,7 @@ impl Refiner {
                 )?;
                 for (slot, &k) in owner[first..end].iter().enumerate() {
                     let (s, n_c) = self.silhouette_cost(slot);
+                    let c = first + slot;
                     let share = match self.keypoint_noise(obs, out[0], n_kp) {
                         Some(sigma) if self.config.keypoint_noise_weight => {
                             (KEYPOINT_NOISE_FLOOR_PX / sigma).powi(2).min(1.0)
@@ -715,16 +729,35 @@ impl Refiner {
                     };
                     let balance = self.config.keypoint_balance * share;
                     let w = *weights.get_or_insert_with(|| Weights::new(n_c, balance, n_kp));
-                    self.start_best[k] = self.start_best[k].min(w.objective(s, out[k]));
+                    let f = w.objective(s, out[k]);
+                    if f < self.start_best[k] {
+                        self.start_best[k] = f;
+                        self.start_best_at[k] = c;
+                    }
                 }
                 first = end;
             }
             out.copy_from_slice(&self.start_best);
+            self.start_rivals.reset(n);
+            for &c in &self.start_best_at {
+                self.start_rivals.push(cands.joints(c), cands.pose(c));
+            }
             Ok(())
         })();
         self.cands = cands;
         self.start_owner = owner;
         result
+    }
+
+    /// Let the next estimate ([`Self::refine_held_into`] and the like, the run after this
+    /// call) be challenged by the other starts of the last [`Self::score_starts`], each at its
+    /// best as scored there, when it refines start `chosen` of them: with an unknown camera,
+    /// after the last iteration, the best of them stepped twice and kept where the objective
+    /// prefers it by the frame's 2σ margin ([`RefineConfig::starts_challenge`]). Any
+    /// refinement consumes this; without it, or after a new `score_starts`, no start
+    /// challenges.
+    pub fn challenge_other_starts(&mut self, chosen: usize) {
+        self.start_chosen = (chosen < self.start_rivals.len()).then_some(chosen);
     }
 
     /// The gradient of the refinement objective at (`q`, `pose`) as `solver` sees it:
@@ -1147,6 +1180,7 @@ impl Refiner {
         report: &mut RefineReport,
     ) -> Result<(), RefineError> {
         let global = run == Run::Estimate;
+        let start_chosen = self.start_chosen.take();
         report.held.clear();
         report.held.extend_from_slice(&self.held);
         report.stages.clear();
@@ -1280,12 +1314,26 @@ impl Refiner {
             meter.charge(&self.renderer, &mut stages, Stage::Steps);
         }
         if global {
-            // The tip joint's half-turn twin, then the gauge's best other turn, the shoulder's
+            // The initializer's other starts (other basins its keypoint fit could not rule
+            // out), the best of them stepped, against the estimate by the full objective;
+            // then the tip joint's half-turn twin, the gauge's best other turn, the shoulder's
             // other configurations and the wrist's turns, against the estimate, by the full
             // objective after their own steps; then the twins decided
             // at the image's own resolution;
             // then the chosen state rendered fully for the final IoU, the confidence and the
             // competitors.
+            // With an unknown camera only: a calibrated camera leaves the keypoint fit eight
+            // degrees of freedom of its fourteen, and there the other starts the challenge
+            // took were the mask's ties (README, "The initializer's other basins, stepped").
+            let start_chosen =
+                start_chosen.filter(|_| self.config.starts_challenge && !obs.camera_known);
+            if let (true, Some(chosen)) = (iterations > 0, start_chosen) {
+                if self.starts_challenge(obs, &cam, q, &mut pose, w, &mut current, chosen)? {
+                    if let Some(last) = objective.last_mut() {
+                        *last = current;
+                    }
+                }
+            }
             if iterations > 0 && self.twin_challenge(obs, &cam, q, &mut pose, w, &mut current)? {
                 if let Some(last) = objective.last_mut() {
                     *last = current;

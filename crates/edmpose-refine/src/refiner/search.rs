@@ -526,6 +526,45 @@ impl Refiner {
         Ok(won)
     }
 
+    /// The initializer's other starts challenged by the full objective: each start of the
+    /// last `score_starts` but the `chosen` one (which the estimate in `q`, `pose` was refined
+    /// from), at its best gauge turn as scored there, scored again against the estimate as
+    /// they are (the joints the keypoints do not observe set to the estimate's), the best of
+    /// them stepped and compared as [`Self::gauge_challenge`] compares its turn, by the same
+    /// margin (the loser a competitor for the confidence). Why: the
+    /// starts are chosen raw, where a start in the truth's basin but a few degrees off scores
+    /// no better than a wrong basin's; with an unknown camera the keypoints leave the fit
+    /// three degrees of freedom and several basins within their noise (README, "The
+    /// initializer's other basins, stepped").
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn starts_challenge(
+        &mut self,
+        obs: &RefineEvidence,
+        cam: &PinholeIntrinsics,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+        chosen: usize,
+    ) -> Result<bool, RefineError> {
+        let mut cands = std::mem::take(&mut self.cands);
+        cands.reset(q.len());
+        for k in (0..self.start_rivals.len()).filter(|&k| k != chosen) {
+            let t = cands.push(self.start_rivals.joints(k), self.start_rivals.pose(k));
+            // The joints the keypoints do not observe are the starts' defaults: the
+            // estimate's searches have found them since.
+            for &j in &self.unobserved {
+                t[j] = q[j];
+            }
+        }
+        if cands.is_empty() {
+            self.cands = cands;
+            return Ok(false);
+        }
+        self.challenge_by_best(obs, cam, q, pose, w, current, cands)
+            .map(|(won, _)| won)
+    }
+
     /// The shoulder's other configurations challenged by the full objective: the estimate's
     /// exact aliases (the Panda's joints 1–3 turned to the other elbow: every keypoint on an
     /// axis stays put) and, at a singular pair, its other splits (joints 1 and 3 turned

@@ -4,7 +4,10 @@
 use super::*;
 
 impl Initializer {
-    /// From all fits tried (`pool`), up to `max_alternatives` nearly as good as the best and
+    /// From all fits tried (`pool`), up to `max_alternatives` (`max_alternatives_unknown_camera`
+    /// when `!camera_known`) nearly as good as the best (an
+    /// RMS within `alternative_rms_ratio` of it, `alternative_margin_px` above it, or within
+    /// `noise_rms`, the RMS a fit consistent with the keypoints' noise has) and
     /// in other basins, into `out.alternatives`: a free joint differs by more than 10° from
     /// the best and from each kept one, exact aliases counted as the same basin (the refiner
     /// tries those anyway); with `side_prior`, only fits whose camera sees the base from its
@@ -14,6 +17,8 @@ impl Initializer {
         &self,
         pool: &StateList,
         best_rms: f64,
+        noise_rms: f64,
+        camera_known: bool,
         free: &[bool],
         side_prior: bool,
         tmp: &mut Vec<f64>,
@@ -21,7 +26,13 @@ impl Initializer {
         out: &mut InitialEstimate,
     ) {
         let limit = (best_rms * self.config.alternative_rms_ratio)
-            .max(best_rms + self.config.alternative_margin_px);
+            .max(best_rms + self.config.alternative_margin_px)
+            .max(noise_rms);
+        let max = if camera_known {
+            self.config.max_alternatives
+        } else {
+            self.config.max_alternatives_unknown_camera
+        };
         order.clear();
         order.extend((0..pool.len()).filter(|&k| {
             pool.score(k).is_finite()
@@ -61,7 +72,7 @@ impl Initializer {
         } = out;
         spare.append(alternatives);
         for &k in order.iter() {
-            if alternatives.len() >= self.config.max_alternatives {
+            if alternatives.len() >= max {
                 break;
             }
             let q = pool.joints(k);

@@ -379,7 +379,21 @@ impl Initializer {
         out.camera_from_base = pose;
         out.reprojection_rms_px = rms;
         out.hypotheses = tried;
-        self.distinct_alternatives(pool, rms, &options.free_joints, side_prior, tmp, order, out);
+        let coordinates = 2 * obs.pixels.iter().filter(|p| p.is_some()).count();
+        let fitted = options.free_joints.iter().filter(|&&f| f).count()
+            + if options.free_pose { 6 } else { 0 };
+        let noise = noise_consistent_rms(rms, coordinates, fitted);
+        self.distinct_alternatives(
+            pool,
+            rms,
+            noise,
+            camera_known,
+            &options.free_joints,
+            side_prior,
+            tmp,
+            order,
+            out,
+        );
         Ok(())
     }
 }
@@ -476,4 +490,48 @@ fn halton(mut i: usize, b: usize) -> f64 {
         i /= b;
     }
     r
+}
+
+/// The RMS reprojection (per keypoint, pixels) of a fit that explains the keypoints as well as
+/// their noise allows, read from the best fit's `best_rms` over `coordinates` residuals with
+/// `fitted` parameters: the noise's variance per coordinate is the best fit's sum of squares
+/// over its residual degrees of freedom, so the RMS is `best_rms · √(m / (m − p))`; infinite
+/// where the fit has none left (every fit then explains the keypoints exactly as well). Why:
+/// with an unknown camera seven keypoints (14 coordinates) meet 11 fitted parameters (five
+/// joints and the camera), the best fit absorbs most of the noise, and another basin — on the
+/// noisy dev sets often the truth's — reprojects at twice the best fit's RMS and still within
+/// the noise (README, "The initializer's other basins, stepped").
+pub(super) fn noise_consistent_rms(best_rms: f64, coordinates: usize, fitted: usize) -> f64 {
+    if coordinates <= fitted {
+        return f64::INFINITY;
+    }
+    best_rms * (coordinates as f64 / (coordinates - fitted) as f64).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::noise_consistent_rms;
+
+    /// Seven keypoints (14 coordinates): with an unknown camera (five joints and the camera,
+    /// 11 parameters) three residual degrees of freedom are left, so the noise reprojects at
+    /// √(14/3) ≈ 2.16 times the best fit's RMS; with a calibrated camera (six joints) at
+    /// √(14/8) ≈ 1.32 times, below the fixed ratio the alternatives already allow (1.5); a
+    /// fit with no residual freedom bounds nothing.
+    #[test]
+    fn the_noise_reprojects_above_the_best_fit_by_the_parameters_it_fitted() {
+        let unknown = noise_consistent_rms(1.0, 14, 11);
+        assert!(
+            (unknown - (14.0f64 / 3.0).sqrt()).abs() < 1e-12,
+            "{unknown}"
+        );
+        let known = noise_consistent_rms(2.0, 14, 6);
+        assert!(
+            (known - 2.0 * (14.0f64 / 8.0).sqrt()).abs() < 1e-12,
+            "{known}"
+        );
+        assert!(known / 2.0 < 1.5 && unknown > 2.0);
+        assert_eq!(noise_consistent_rms(1.0, 12, 12), f64::INFINITY);
+        assert_eq!(noise_consistent_rms(1.0, 10, 11), f64::INFINITY);
+        assert_eq!(noise_consistent_rms(0.0, 14, 11), 0.0);
+    }
 }

@@ -47,9 +47,14 @@ pub struct InitializerConfig {
     /// basin or the keypoints are noisy: try `rescue_starts` spread-out starts too.
     pub rescue_rms_px: f64,
     pub rescue_starts: usize,
-    /// How many [`InitialEstimate::alternatives`] to keep, and how close to the best fit
-    /// they must be.
+    /// How many [`InitialEstimate::alternatives`] to keep with a calibrated camera, with an
+    /// unknown one, and how close to the best fit they must be (also within the keypoints'
+    /// noise as the best fit implies it: `hypotheses::noise_consistent_rms`). An unknown
+    /// camera leaves the fit three residual degrees of freedom of fourteen where a calibrated
+    /// one leaves eight, so more basins reproject within the noise and the refinement's mask
+    /// chooses among more (README, "The initializer's other basins, stepped").
     pub max_alternatives: usize,
+    pub max_alternatives_unknown_camera: usize,
     pub alternative_rms_ratio: f64,
     pub alternative_margin_px: f64,
     /// With an unknown camera, keep only fits whose camera is on the robot's side of the
@@ -74,6 +79,7 @@ impl Default for InitializerConfig {
             rescue_rms_px: 1.0,
             rescue_starts: 96,
             max_alternatives: 4,
+            max_alternatives_unknown_camera: 8,
             alternative_rms_ratio: 1.5,
             alternative_margin_px: 1.0,
             camera_above_base: true,
@@ -333,7 +339,11 @@ impl Initializer {
 
     /// An estimate to fill with [`Self::estimate_into`], its buffers sized for this robot.
     pub fn empty_estimate(&self) -> InitialEstimate {
-        let (dof, max) = (self.model.dof(), self.config.max_alternatives);
+        let dof = self.model.dof();
+        let max = self
+            .config
+            .max_alternatives
+            .max(self.config.max_alternatives_unknown_camera);
         InitialEstimate {
             joints: Vec::with_capacity(dof),
             regressor_joints: Vec::with_capacity(dof),
