@@ -552,9 +552,13 @@ impl Refiner {
         for k in (0..self.start_rivals.len()).filter(|&k| k != chosen) {
             let t = cands.push(self.start_rivals.joints(k), self.start_rivals.pose(k));
             // The joints the keypoints do not observe are the starts' defaults: the
-            // estimate's searches have found them since.
+            // estimate's searches have found them since. A start is scored as given, a
+            // challenger only inside the limits (as the refinement brings its start inside).
             for &j in &self.unobserved {
                 t[j] = q[j];
+            }
+            for (v, joint) in t.iter_mut().zip(self.model.joints()) {
+                *v = joint.limits.clamp(*v);
             }
         }
         if cands.is_empty() {
