@@ -554,6 +554,14 @@ pub fn apply_step_into(
     }
 }
 
+/// The keypoints' noise per coordinate (pixels) that a fit's residual implies: its sum of
+/// squares `sum_sq` over `coordinates` residuals, `fitted` parameters fitted to them, over
+/// the residual degrees of freedom (`√(Σr² / (m − p))`, the unbiased estimate); `None` where
+/// none are left (the fit explains any keypoints exactly, so its residual says nothing).
+pub fn residual_noise(sum_sq: f64, coordinates: usize, fitted: usize) -> Option<f64> {
+    (coordinates > fitted).then(|| (sum_sq / (coordinates - fitted) as f64).sqrt())
+}
+
 /// Camera-frame keypoints behind the camera make a pose useless: count them.
 pub fn keypoints_behind(
     data: &KinematicsData,

@@ -854,11 +854,10 @@ impl Refiner {
         } else {
             (observed + 6).saturating_sub(self.gauges.len())
         };
-        let coordinates = 2 * n_kp;
-        if coordinates <= fitted || (kp_cost / n_kp as f64).sqrt() > SEARCH_START_RMS_PX {
+        if (kp_cost / n_kp as f64).sqrt() > SEARCH_START_RMS_PX {
             return None;
         }
-        Some((2.0 * kp_cost / (coordinates - fitted) as f64).sqrt())
+        edmpose_geometry::keypoint_fit::residual_noise(2.0 * kp_cost, 2 * n_kp, fitted)
     }
 
     /// Local refinement only (no global searches): for tracking, where the start is the

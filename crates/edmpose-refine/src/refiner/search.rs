@@ -561,10 +561,6 @@ impl Refiner {
                 *v = joint.limits.clamp(*v);
             }
         }
-        if cands.is_empty() {
-            self.cands = cands;
-            return Ok(false);
-        }
         self.challenge_by_best(obs, cam, q, pose, w, current, cands)
             .map(|(won, _)| won)
     }
@@ -595,10 +591,6 @@ impl Refiner {
         if let Err(e) = listed {
             self.cands = cands;
             return Err(e);
-        }
-        if cands.is_empty() {
-            self.cands = cands;
-            return Ok(false);
         }
         self.challenge_by_best(obs, cam, q, pose, w, current, cands)
             .map(|(won, _)| won)
@@ -632,10 +624,6 @@ impl Refiner {
         let mut cands = std::mem::take(&mut self.cands);
         cands.reset(n);
         self.push_joint_turns(q, pose, j, WRIST_TURNS, &mut cands);
-        if cands.is_empty() {
-            self.cands = cands;
-            return Ok(false);
-        }
         self.challenge_by_best(obs, cam, q, pose, w, current, cands)
             .map(|(won, _)| won)
     }
@@ -891,7 +879,8 @@ impl Refiner {
     /// The best of `cands` (the challengers of the estimate in `q`, `pose`; the buffer goes
     /// back to `self.cands`) by the objective as they are, then stepped and kept by
     /// [`Self::challenge_by_steps`] by the frame's noise. Returns whether it won and what
-    /// its steps gained over its raw objective (NaN without a challenger).
+    /// its steps gained over its raw objective (NaN without a challenger: empty `cands`
+    /// render nothing and lose, so callers need not check).
     #[allow(clippy::too_many_arguments)]
     fn challenge_by_best(
         &mut self,

@@ -861,15 +861,11 @@ impl KeypointConfidence {
         let (r, j) = self.ws[slot].residuals_and_jacobian(model, data, obs, q, pose, opts)?;
         let cols = j.ncols();
         let free = observed.iter().filter(|&&o| o).count();
-        let m = r.len();
-        let dof = m.saturating_sub(cols);
-        let sigma = if dof == 0 {
-            KEYPOINT_NOISE_FLOOR_PX.max((r.norm_squared() / m.max(1) as f64).sqrt())
-        } else {
-            (r.norm_squared() / dof as f64)
-                .sqrt()
-                .max(KEYPOINT_NOISE_FLOOR_PX)
-        };
+        let (m, sum_sq) = (r.len(), r.norm_squared());
+        // Without residual degrees of freedom, the RMS residual (at the noise floor).
+        let sigma = edmpose_geometry::keypoint_fit::residual_noise(sum_sq, m, cols)
+            .unwrap_or_else(|| (sum_sq / m.max(1) as f64).sqrt())
+            .max(KEYPOINT_NOISE_FLOOR_PX);
         if self.h[slot].shape() != (cols, cols) {
             self.h[slot] = DMatrix::zeros(cols, cols);
         }

@@ -502,10 +502,11 @@ fn halton(mut i: usize, b: usize) -> f64 {
 /// noisy dev sets often the truth's — reprojects at twice the best fit's RMS and still within
 /// the noise (README, "The initializer's other basins, stepped").
 pub(super) fn noise_consistent_rms(best_rms: f64, coordinates: usize, fitted: usize) -> f64 {
-    if coordinates <= fitted {
-        return f64::INFINITY;
-    }
-    best_rms * (coordinates as f64 / (coordinates - fitted) as f64).sqrt()
+    // The per-keypoint RMS of two coordinates each at the noise the best fit's residual
+    // implies (its sum of squares: `best_rms²` per keypoint).
+    let sum_sq = best_rms * best_rms * (coordinates / 2) as f64;
+    edmpose_geometry::keypoint_fit::residual_noise(sum_sq, coordinates, fitted)
+        .map_or(f64::INFINITY, |sigma| sigma * std::f64::consts::SQRT_2)
 }
 
 #[cfg(test)]
