@@ -20,7 +20,7 @@ fn bench(c: &mut Criterion) {
     let q = frame.true_joints(&robot).unwrap();
     let pose = frame.true_camera_from_base(&robot).unwrap();
     let full = load_visual_meshes(&robot.model).unwrap();
-    let lod = simplify_meshes(&full, 0.15);
+    let lod = simplify_meshes(&full, edmpose::REFINEMENT_MESH_RATIO);
     let mut group = c.benchmark_group("render");
     group.sample_size(20);
     use BackendKind::{Cpu, Gpu};

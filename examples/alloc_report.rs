@@ -65,8 +65,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         mask: Some(&mask),
         camera_from_base: None,
     };
-    let meshes =
-        edmpose::render::simplify_meshes(&edmpose::robot::load_visual_meshes(&robot.model)?, 0.15);
+    let meshes = robot.refinement_meshes()?;
     let cam = frame.intrinsics.scaled(320, 240);
     let q = frame.true_joints(&robot)?;
     let pose = frame.true_camera_from_base(&robot)?;

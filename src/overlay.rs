@@ -121,7 +121,7 @@ pub fn render_silhouette(
     camera_from_base: &nalgebra::Isometry3<f64>,
     renderer: edmpose::render::BackendKind,
 ) -> Result<(RenderOutput, String), Error> {
-    let meshes = edmpose::robot::load_visual_meshes(&robot.model)?;
+    let meshes = robot.visual_meshes()?;
     let mut renderer = edmpose::render::SilhouetteRenderer::with_backend(
         edmpose::render::RenderBackend::open(renderer)?,
         &robot.model,

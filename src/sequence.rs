@@ -9,7 +9,7 @@ use edmpose::geometry::PinholeIntrinsics;
 use edmpose::render::{
     BackendKind, Hypothesis, Readback, RenderBackend, RenderOutput, SilhouetteRenderer,
 };
-use edmpose::robot::{forward_kinematics, load_visual_meshes, KinematicsData};
+use edmpose::robot::{forward_kinematics, KinematicsData};
 use nalgebra::Isometry3;
 
 use edmpose::frame::matrix_rows;
@@ -191,7 +191,7 @@ pub fn write_sequence(robot: &Robot, config: &SequenceConfig, out: &Path) -> Res
         serde_json::to_string_pretty(&settings).expect("json") + "\n",
     )
     .map_err(io)?;
-    let meshes = load_visual_meshes(&robot.model)?;
+    let meshes = robot.visual_meshes()?;
     let mut renderer = SilhouetteRenderer::with_backend(
         RenderBackend::open(BackendKind::Auto)?,
         &robot.model,

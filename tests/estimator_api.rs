@@ -313,3 +313,38 @@ fn the_rescue_starts_find_the_exact_fit_from_the_best_fits_camera() {
     // Every rescue start is fitted (none is dropped for want of a pose).
     assert_eq!(with.hypotheses, without.hypotheses + config.rescue_starts);
 }
+
+/// The mesh files are parsed and simplified once per robot, and every clone (an estimator's
+/// two refiners, `eval`'s workers, the overlay) shares them: the same meshes, bit for bit, as
+/// reading and simplifying the files directly.
+#[test]
+fn a_robots_meshes_are_read_once_and_shared_by_its_clones() {
+    let robot = edmpose::Robot::load(&default_robot_urdf(), None).unwrap();
+    let twin = robot.clone();
+    let simplified = twin.refinement_meshes().unwrap();
+    let full = robot.visual_meshes().unwrap();
+    // Filled through the clone, read through the original: one cache.
+    assert!(std::sync::Arc::ptr_eq(
+        &simplified,
+        &robot.refinement_meshes().unwrap()
+    ));
+    assert!(std::sync::Arc::ptr_eq(
+        &full,
+        &twin.visual_meshes().unwrap()
+    ));
+    let direct = edmpose::robot::load_visual_meshes(&robot.model).unwrap();
+    let direct_simplified =
+        edmpose::render::simplify_meshes(&direct, edmpose::REFINEMENT_MESH_RATIO);
+    let same = |a: &[edmpose::robot::LinkMesh], b: &[edmpose::robot::LinkMesh]| {
+        a.len() == b.len()
+            && a.iter().zip(b).all(|(x, y)| {
+                x.link == y.link && x.positions == y.positions && x.indices == y.indices
+            })
+    };
+    assert!(same(&full, &direct));
+    assert!(same(&simplified, &direct_simplified));
+    let tris = |m: &[edmpose::robot::LinkMesh]| m.iter().map(|l| l.triangle_count()).sum::<usize>();
+    // About 15 % of the triangles (meshoptimizer stops near its target).
+    let share = tris(&simplified) as f64 / tris(&full) as f64;
+    assert!((0.12..0.18).contains(&share), "{share}");
+}

@@ -50,9 +50,9 @@ pub fn eval(robot: &Robot, args: &InitArgs, datasets: &[PathBuf], outs: EvalOutp
         // built for the first frame of each size.
         let mut oracles: Vec<Option<MaskOracle>> = (0..jobs).map(|_| None).collect();
         let meshes = if outs.mask_iou {
-            edmpose::robot::load_visual_meshes(&robot.model)?
+            robot.visual_meshes()?
         } else {
-            Vec::new()
+            Default::default()
         };
         for dir in datasets {
             let mut frames = edmpose::dataset::list_frames(dir)?;

@@ -37,6 +37,7 @@
 #![warn(missing_docs)]
 
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, OnceLock};
 
 pub mod background;
 pub mod estimator;
@@ -59,7 +60,7 @@ pub use edmpose_robot as robot;
 
 use edmpose_geometry::point_set::PointSetError;
 use edmpose_geometry::PointSetModel;
-use edmpose_robot::{KeypointMap, RobotError, RobotModel};
+use edmpose_robot::{KeypointMap, LinkMesh, RobotError, RobotModel};
 
 /// Errors of the facade.
 #[derive(Debug, thiserror::Error)]
@@ -199,6 +200,32 @@ pub struct Robot {
     pub keypoint_links: Vec<usize>,
     /// The distance-geometric point set the regressor predicts the EDM of.
     pub point_set: PointSetModel,
+    /// Its visual meshes, read and simplified at the first call that needs them and shared
+    /// by every clone (an estimator builds two refiners; `eval` one estimator per worker).
+    meshes: Arc<MeshCache>,
+}
+
+/// Share of the visual meshes' triangles the refinement renders ([`Robot::refinement_meshes`]).
+pub const REFINEMENT_MESH_RATIO: f32 = 0.15;
+
+/// The visual meshes as the files give them and simplified for the refinement, each made once.
+#[derive(Default)]
+struct MeshCache {
+    full: OnceLock<Arc<Vec<LinkMesh>>>,
+    simplified: OnceLock<Arc<Vec<LinkMesh>>>,
+}
+
+impl std::fmt::Debug for MeshCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let count = |m: &OnceLock<Arc<Vec<LinkMesh>>>| {
+            m.get()
+                .map(|m| m.iter().map(LinkMesh::triangle_count).sum::<usize>())
+        };
+        f.debug_struct("MeshCache")
+            .field("full_triangles", &count(&self.full))
+            .field("simplified_triangles", &count(&self.simplified))
+            .finish()
+    }
 }
 
 impl Robot {
@@ -232,7 +259,37 @@ impl Robot {
             keypoints,
             keypoint_links,
             point_set,
+            meshes: Arc::default(),
         })
+    }
+
+    /// The visual meshes as the URDF's files give them (one per link with geometry, link
+    /// frame), parsed at the first call and shared by this robot's clones after it: parsing
+    /// the Panda's OBJ files takes about 0.1 s, which every refiner, overlay and `eval
+    /// --mask-iou` oracle used to pay again.
+    pub fn visual_meshes(&self) -> Result<Arc<Vec<LinkMesh>>, Error> {
+        if let Some(m) = self.meshes.full.get() {
+            return Ok(Arc::clone(m));
+        }
+        let full = Arc::new(edmpose_robot::load_visual_meshes(&self.model)?);
+        // Another thread may have set it meanwhile: the same files, the same meshes.
+        Ok(Arc::clone(self.meshes.full.get_or_init(|| full)))
+    }
+
+    /// [`Self::visual_meshes`] simplified to [`REFINEMENT_MESH_RATIO`] of their triangles
+    /// (meshoptimizer, deterministic), made once: what the refiners render.
+    pub fn refinement_meshes(&self) -> Result<Arc<Vec<LinkMesh>>, Error> {
+        if let Some(m) = self.meshes.simplified.get() {
+            return Ok(Arc::clone(m));
+        }
+        let full = self.visual_meshes()?;
+        let simplified = Arc::new(edmpose_render::simplify_meshes(
+            &full,
+            REFINEMENT_MESH_RATIO,
+        ));
+        Ok(Arc::clone(
+            self.meshes.simplified.get_or_init(|| simplified),
+        ))
     }
 
     /// The regressor weights beside the URDF by the naming convention
@@ -270,23 +327,24 @@ impl Robot {
         )?)
     }
 
-    /// The render-and-compare refiner for this robot (simplified meshes, 15 % of the
-    /// triangles), with the initializer's aliases and observed joints.
+    /// The render-and-compare refiner for this robot ([`Self::refinement_meshes`]), with the
+    /// initializer's aliases and observed joints.
     pub fn refiner(
         &self,
         init: &edmpose_regress::Initializer,
         config: edmpose_refine::RefineConfig,
     ) -> Result<edmpose_refine::Refiner, Error> {
-        // Each mesh file parsed once: simplified for the refinement, as it is for the
-        // decisions at the image's resolution.
-        let full = edmpose_robot::load_visual_meshes(&self.model)?;
-        let meshes = edmpose_render::simplify_meshes(&full, 0.15);
+        // The mesh files parsed and simplified once per robot (an estimator builds a second
+        // refiner for the polish): the simplified ones for the refinement, the full ones for
+        // the decisions at the image's resolution.
+        let full = self.visual_meshes()?;
+        let meshes = self.refinement_meshes()?;
         let backend = edmpose_render::RenderBackend::open(config.renderer)?;
         Ok(edmpose_refine::Refiner::with_full_meshes(
             backend,
             &self.model,
             &meshes,
-            full,
+            full.as_ref().clone(),
             self.keypoint_links.clone(),
             init.observability(),
             config,
