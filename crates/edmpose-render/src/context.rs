@@ -76,6 +76,17 @@ impl GpuContext {
     /// [`RenderError::NoAdapter`] (with what to install) when there is none;
     /// [`RenderError::UnsupportedAdapter`] when the only one cannot render the targets.
     pub fn new() -> Result<Self, RenderError> {
+        Ok(Self::select(false)?.expect("a device for every adapter"))
+    }
+
+    /// The adapter [`Self::new`] would open, with its device only when it is not a software
+    /// one (`Ok(None)`: the best adapter is lavapipe or llvmpipe, which `BackendKind::Auto`
+    /// passes over for the CPU rasterizer, so no device is made for it).
+    pub fn hardware() -> Result<Option<Self>, RenderError> {
+        Self::select(true)
+    }
+
+    fn select(hardware_only: bool) -> Result<Option<Self>, RenderError> {
         if std::env::var_os("XDG_RUNTIME_DIR").is_none()
             && std::env::var_os("NODEVICE_SELECT").is_none()
         {
@@ -109,6 +120,9 @@ impl GpuContext {
                 continue;
             }
             let adapter_info = adapter.get_info();
+            if hardware_only && adapter_info.device_type == wgpu::DeviceType::Cpu {
+                return Ok(None);
+            }
             let (device, queue) =
                 pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
                     label: Some("edmpose"),
@@ -120,11 +134,11 @@ impl GpuContext {
                     adapter: adapter_info.name.clone(),
                     message: e.to_string(),
                 })?;
-            return Ok(Self {
+            return Ok(Some(Self {
                 device,
                 queue,
                 adapter_info,
-            });
+            }));
         }
         Err(refused.unwrap_or(RenderError::NoAdapter))
     }

@@ -10,6 +10,10 @@ use crate::gpu::GpuRenderer;
 use crate::types::{Hypothesis, Readback, RenderOutput, RenderTally};
 use crate::{GpuContext, RenderError};
 
+/// Set when `BackendKind::Auto` found no hardware adapter (none, a software one, or one that
+/// failed to open): later `Auto` opens take the CPU rasterizer without probing.
+static NO_HARDWARE_ADAPTER: std::sync::OnceLock<()> = std::sync::OnceLock::new();
+
 /// Where a [`SilhouetteRenderer`] rasterizes.
 #[derive(Debug)]
 pub enum RenderBackend {
@@ -22,9 +26,10 @@ pub enum RenderBackend {
 
 impl RenderBackend {
     /// `gpu` opens the best adapter ([`GpuContext::new`]); `cpu` needs nothing; `auto` opens
-    /// the best adapter and keeps it if it is a hardware GPU, else (a software adapter such as
-    /// lavapipe, which is slower than the CPU rasterizer, or none at all) takes the CPU
-    /// rasterizer.
+    /// the best adapter if it is a hardware GPU ([`GpuContext::hardware`]), else (a software
+    /// adapter such as lavapipe, which is slower than the CPU rasterizer, or none at all)
+    /// takes the CPU rasterizer, without making a device for the software adapter, and
+    /// without probing again in this process.
     ///
     /// # Errors
     /// [`RenderError::NoAdapter`] (or `UnsupportedAdapter`) for `gpu` on a machine without a
@@ -33,11 +38,16 @@ impl RenderBackend {
         Ok(match kind {
             BackendKind::Gpu => Self::Gpu(Box::new(GpuContext::new()?)),
             BackendKind::Cpu => Self::Cpu { threads: 0 },
-            BackendKind::Auto => match GpuContext::new() {
-                Ok(ctx) if ctx.adapter_info.device_type != wgpu::DeviceType::Cpu => {
-                    Self::Gpu(Box::new(ctx))
+            // Once a process has found no hardware adapter it does not look again (an
+            // estimator opens two refiners, `eval` two per worker; each probe took 10–50 ms
+            // on lavapipe): adapters do not appear while it runs.
+            BackendKind::Auto if NO_HARDWARE_ADAPTER.get().is_some() => Self::Cpu { threads: 0 },
+            BackendKind::Auto => match GpuContext::hardware() {
+                Ok(Some(ctx)) => Self::Gpu(Box::new(ctx)),
+                _ => {
+                    let _ = NO_HARDWARE_ADAPTER.set(());
+                    Self::Cpu { threads: 0 }
                 }
-                _ => Self::Cpu { threads: 0 },
             },
         })
     }
@@ -199,5 +209,43 @@ impl SilhouetteRenderer {
             Backend::Gpu(r) => r.render(intrinsics, hypotheses, outputs, readback),
             Backend::Cpu(r) => r.render(intrinsics, hypotheses, outputs, readback),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `auto` keeps exactly the adapters `gpu` would open that are not software ones, and
+    /// `GpuContext::hardware` makes no device for a software adapter (on CI: lavapipe).
+    #[test]
+    fn auto_takes_a_hardware_adapter_and_passes_over_a_software_one() {
+        let best = GpuContext::new();
+        let hardware = GpuContext::hardware();
+        let expect_gpu = match &best {
+            Ok(ctx) if ctx.adapter_info.device_type == wgpu::DeviceType::Cpu => {
+                assert!(matches!(hardware, Ok(None)), "{:?}", ctx.adapter_info);
+                false
+            }
+            Ok(ctx) => {
+                let h = hardware
+                    .as_ref()
+                    .expect("opens")
+                    .as_ref()
+                    .expect("hardware");
+                assert_eq!(h.adapter_info.name, ctx.adapter_info.name);
+                true
+            }
+            Err(_) => {
+                assert!(hardware.is_err());
+                false
+            }
+        };
+        // Twice: the second from the remembered outcome where there is no hardware adapter.
+        for _ in 0..2 {
+            let auto = RenderBackend::open(BackendKind::Auto).unwrap();
+            assert_eq!(matches!(auto, RenderBackend::Gpu(_)), expect_gpu);
+        }
+        assert_eq!(NO_HARDWARE_ADAPTER.get().is_some(), !expect_gpu);
     }
 }
