@@ -2,11 +2,14 @@
 //! the public refinement calls and the Levenberg–Marquardt loop that schedules the searches.
 
 mod boundary;
+mod challenges;
 mod config;
 mod cost;
 mod linearise;
+mod native;
 mod render;
 mod search;
+mod tip;
 mod uncertainty;
 mod view;
 
@@ -553,7 +556,7 @@ impl Refiner {
             polish_replaced: SavedState::with_capacity(dof, model.held_joints().len()),
             rival_best: SavedState::with_capacity(dof, model.held_joints().len()),
             round_start: SavedState::with_capacity(dof, model.held_joints().len()),
-            rival_order: Vec::with_capacity(search::POLISH_TIP_TURNS),
+            rival_order: Vec::with_capacity(challenges::POLISH_TIP_TURNS),
             polish_turns: false,
             gauge_align: None,
             sigma_base: Vec::with_capacity(dof),
