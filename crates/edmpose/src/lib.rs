@@ -266,7 +266,8 @@ impl Robot {
     /// The visual meshes as the URDF's files give them (one per link with geometry, link
     /// frame), parsed at the first call and shared by this robot's clones after it: parsing
     /// the Panda's OBJ files takes about 0.1 s, which every refiner, overlay and `eval
-    /// --mask-iou` oracle used to pay again.
+    /// --mask-iou` oracle used to pay again. The cache belongs to the model the robot was
+    /// loaded with: for another URDF load another `Robot` rather than replacing `model`.
     pub fn visual_meshes(&self) -> Result<Arc<Vec<LinkMesh>>, Error> {
         if let Some(m) = self.meshes.full.get() {
             return Ok(Arc::clone(m));
