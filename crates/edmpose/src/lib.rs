@@ -345,7 +345,7 @@ impl Robot {
             backend,
             &self.model,
             &meshes,
-            full.as_ref().clone(),
+            full,
             self.keypoint_links.clone(),
             init.observability(),
             config,

@@ -379,7 +379,7 @@ impl Refiner {
             backend,
             model,
             meshes,
-            full,
+            std::sync::Arc::new(full),
             keypoint_links,
             observability,
             config,
@@ -388,12 +388,12 @@ impl Refiner {
 
     /// [`Self::new`] with the visual meshes as they are given (`full`: for the decisions at
     /// the image's own resolution), not loaded again: a caller that simplified `meshes` from
-    /// them saves parsing every mesh file twice.
+    /// them saves parsing every mesh file twice, and refiners built from one set share it.
     pub fn with_full_meshes(
         backend: RenderBackend,
         model: &RobotModel,
         meshes: &[LinkMesh],
-        full: Vec<LinkMesh>,
+        full: std::sync::Arc<Vec<LinkMesh>>,
         keypoint_links: Vec<usize>,
         observability: &Observability,
         config: RefineConfig,

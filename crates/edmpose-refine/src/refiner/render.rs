@@ -45,8 +45,9 @@ pub(super) struct CountingRenderer {
     native: Option<SilhouetteRenderer>,
     native_since: RenderTally,
     native_outputs: Vec<RenderOutput>,
-    /// The full meshes the native renderer is built from.
-    meshes: Vec<LinkMesh>,
+    /// The full meshes the native renderer is built from (shared: the caller's own, not a
+    /// copy per refiner).
+    meshes: std::sync::Arc<Vec<LinkMesh>>,
     /// Its threads (as [`RefineConfig::cpu_threads`]).
     native_threads: usize,
 }
@@ -57,7 +58,7 @@ impl CountingRenderer {
     /// `native_threads`: the native renderer's CPU threads (0: one per core).
     pub(super) fn new(
         renderer: SilhouetteRenderer,
-        full: Vec<LinkMesh>,
+        full: std::sync::Arc<Vec<LinkMesh>>,
         native_threads: usize,
     ) -> Self {
         Self {
