@@ -76,6 +76,15 @@ fn bench(c: &mut Criterion) {
             Readback::Silhouette,
         ),
         (
+            "cpu lod 320x240 batch 16 coverage",
+            Cpu,
+            &lod,
+            320,
+            240,
+            16,
+            Readback::Coverage,
+        ),
+        (
             "cpu lod 320x240 batch 8 hand turns silhouette only",
             Cpu,
             &lod,

@@ -797,10 +797,69 @@ impl Lane {
             let link = l as u32 + 1;
             let culled = mesh.link_culled[l];
             let tris = mesh.link_triangles[l].clone();
-            for (i, tri) in mesh.indices[tris.start * 3..tris.end * 3]
-                .chunks_exact(3)
-                .enumerate()
+            let indices = &mesh.indices[tris.start * 3..tris.end * 3];
+            let mut first = 0;
+            // Four triangles' set-up at once (their vertices, the tests that reject them and
+            // their pixel boxes, lane by lane the scalar arithmetic of `one` below, so the
+            // same triangles with the same boxes), then each kept one drawn in order.
+            #[cfg(target_arch = "x86_64")]
             {
+                let bounds = Bounds {
+                    right: w - 1.0,
+                    top,
+                    bottom,
+                    width: target.width,
+                    y0,
+                    y1,
+                };
+                while first + 4 <= indices.len() / 3 {
+                    let quad = &indices[first * 3..first * 3 + 12];
+                    let set = setup4(&self.screen, quad, first, culled, &bounds);
+                    let mut todo = set.draw | set.clip;
+                    while todo != 0 {
+                        let lane = todo.trailing_zeros() as usize;
+                        todo &= todo - 1;
+                        let tri = &quad[lane * 3..lane * 3 + 3];
+                        let v = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
+                        if set.clip & (1 << lane) != 0 {
+                            target.cull = if first + lane < culled { 1.0 } else { 0.0 };
+                            clip_and_raster(
+                                &target,
+                                k,
+                                &frames[l],
+                                &mesh.positions,
+                                v,
+                                link,
+                                inv_depth,
+                                &mut band,
+                            );
+                            continue;
+                        }
+                        let [a, b, c] = v.map(|i| {
+                            let p = self.screen[i];
+                            [p[0], p[1], p[2]]
+                        });
+                        let p = &mesh.positions;
+                        let corners = if points {
+                            [p[v[0]], p[v[1]], p[v[2]]]
+                        } else {
+                            [[0.0; 3]; 3]
+                        };
+                        raster_box(
+                            &target,
+                            &[a, b, c],
+                            &corners,
+                            link,
+                            set.area[lane],
+                            set.boxes[lane],
+                            inv_depth,
+                            &mut band,
+                        );
+                    }
+                    first += 4;
+                }
+            }
+            for (i, tri) in indices.chunks_exact(3).enumerate().skip(first) {
                 // Closed parts first, wound so that their back faces' area is positive.
                 target.cull = if i < culled { 1.0 } else { 0.0 };
                 let v = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
@@ -825,43 +884,235 @@ impl Lane {
                     };
                     raster(&target, &[a, b, c], &corners, link, inv_depth, &mut band);
                 } else if behind < 3 {
-                    // The camera-frame corners again (the same arithmetic as the pass above):
-                    // only a triangle crossing the near plane needs them.
-                    let verts = v.map(|i| ClipVertex {
-                        camera: transform(&frames[l], &mesh.positions[i]),
-                        link: mesh.positions[i],
-                    });
-                    // Sutherland–Hodgman against z = near: a triangle or a quad.
-                    let mut poly = [ClipVertex::default(); 4];
-                    let mut n = 0;
-                    for e in 0..3 {
-                        let (a, b) = (verts[e], verts[(e + 1) % 3]);
-                        let (ina, inb) = (a.camera[2] >= NEAR_M, b.camera[2] >= NEAR_M);
-                        if ina {
-                            poly[n] = a;
-                            n += 1;
-                        }
-                        if ina != inb {
-                            let s = (NEAR_M - a.camera[2]) / (b.camera[2] - a.camera[2]);
-                            poly[n] = lerp_vertex(&a, &b, s);
-                            n += 1;
-                        }
-                    }
-                    let proj = |c: &ClipVertex| project(k.fx, k.fy, k.cx, k.cy, &c.camera);
-                    for j in 1..n.saturating_sub(1) {
-                        let tri = [poly[0], poly[j], poly[j + 1]];
-                        raster(
-                            &target,
-                            &[proj(&tri[0]), proj(&tri[1]), proj(&tri[2])],
-                            &[tri[0].link, tri[1].link, tri[2].link],
-                            link,
-                            inv_depth,
-                            &mut band,
-                        );
-                    }
+                    clip_and_raster(
+                        &target,
+                        k,
+                        &frames[l],
+                        &mesh.positions,
+                        v,
+                        link,
+                        inv_depth,
+                        &mut band,
+                    );
                 }
             }
         }
+    }
+}
+
+/// A triangle crossing the near plane (corners `v` of `positions`, in the link's frame `t`):
+/// clipped against `z = near` (Sutherland–Hodgman: a triangle or a quad) and rasterized.
+#[allow(clippy::too_many_arguments)]
+fn clip_and_raster(
+    target: &Target,
+    k: &Intrinsics,
+    t: &Frame,
+    positions: &[[f32; 3]],
+    v: [usize; 3],
+    link: u32,
+    inv_depth: &mut [f32],
+    band: &mut Band,
+) {
+    // The camera-frame corners again (the same arithmetic as the vertex pass): only a
+    // triangle crossing the near plane needs them.
+    let verts = v.map(|i| ClipVertex {
+        camera: transform(t, &positions[i]),
+        link: positions[i],
+    });
+    let mut poly = [ClipVertex::default(); 4];
+    let mut n = 0;
+    for e in 0..3 {
+        let (a, b) = (verts[e], verts[(e + 1) % 3]);
+        let (ina, inb) = (a.camera[2] >= NEAR_M, b.camera[2] >= NEAR_M);
+        if ina {
+            poly[n] = a;
+            n += 1;
+        }
+        if ina != inb {
+            let s = (NEAR_M - a.camera[2]) / (b.camera[2] - a.camera[2]);
+            poly[n] = lerp_vertex(&a, &b, s);
+            n += 1;
+        }
+    }
+    let proj = |c: &ClipVertex| project(k.fx, k.fy, k.cx, k.cy, &c.camera);
+    for j in 1..n.saturating_sub(1) {
+        let tri = [poly[0], poly[j], poly[j + 1]];
+        raster(
+            target,
+            &[proj(&tri[0]), proj(&tri[1]), proj(&tri[2])],
+            &[tri[0].link, tri[1].link, tri[2].link],
+            link,
+            inv_depth,
+            band,
+        );
+    }
+}
+
+/// What [`setup4`] tests a triangle against: the image's last column, the band's first and
+/// last rows as pixel centres, and as integers the width and the rows `[y0, y1)`.
+#[cfg(target_arch = "x86_64")]
+struct Bounds {
+    right: f32,
+    top: f32,
+    bottom: f32,
+    width: i64,
+    y0: i64,
+    y1: i64,
+}
+
+/// [`setup4`]'s verdict on four consecutive triangles: the lanes to draw (with their signed
+/// areas and clipped pixel boxes `[x0, x1, y0, y1]`) and the lanes that cross the near
+/// plane (to clip), as bits; every other lane draws nothing.
+#[cfg(target_arch = "x86_64")]
+struct Setup4 {
+    draw: u32,
+    clip: u32,
+    area: [f32; 4],
+    boxes: [[i64; 4]; 4],
+}
+
+/// Four consecutive triangles (`quad`: their corners' indices; `first`: the first one's
+/// index in its link, below `culled` it is culled by its winding) set up in SSE lanes: the
+/// near-plane count, the off-image test of the triangle loop, then [`raster`]'s area test
+/// and pixel box, each lane the same arithmetic as the scalar code (so the same verdicts and
+/// boxes). Areas are only compared where finite; a triangle with a non-finite corner has a
+/// non-finite area and is not drawn, as in [`raster`].
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn setup4(
+    screen: &[[f32; 4]],
+    quad: &[u32],
+    first: usize,
+    culled: usize,
+    bounds: &Bounds,
+) -> Setup4 {
+    use std::arch::x86_64::{
+        __m128, __m128i, _mm_add_epi32, _mm_add_ps, _mm_and_ps, _mm_and_si128, _mm_andnot_ps,
+        _mm_andnot_si128, _mm_castps_si128, _mm_castsi128_ps, _mm_cmpeq_ps, _mm_cmpgt_epi32,
+        _mm_cmpgt_ps, _mm_cmplt_ps, _mm_cmpnlt_ps, _mm_cvtepi32_ps, _mm_cvttps_epi32, _mm_loadu_ps,
+        _mm_max_ps, _mm_min_ps, _mm_movehl_ps, _mm_movelh_ps, _mm_movemask_ps, _mm_mul_ps,
+        _mm_or_ps, _mm_or_si128, _mm_set1_epi32, _mm_set1_ps, _mm_setr_ps, _mm_setzero_ps,
+        _mm_storeu_ps, _mm_storeu_si128, _mm_sub_epi32, _mm_sub_ps, _mm_unpackhi_ps,
+        _mm_unpacklo_ps,
+    };
+    const LIMIT: f32 = (1 << 30) as f32;
+    let vertex = |i: u32| -> __m128 {
+        let p = &screen[i as usize];
+        // SAFETY: SSE; the load reads the four floats of one vertex record.
+        unsafe { _mm_loadu_ps(p.as_ptr()) }
+    };
+    // SAFETY: SSE2 is part of x86_64; every store writes four lanes into four.
+    unsafe {
+        // Corner `c` of the four triangles, transposed to (u, v, 1/z, behind) × 4 lanes.
+        let corner = |c: usize| -> [__m128; 4] {
+            let (r0, r1, r2, r3) = (
+                vertex(quad[c]),
+                vertex(quad[3 + c]),
+                vertex(quad[6 + c]),
+                vertex(quad[9 + c]),
+            );
+            let (t0, t1) = (_mm_unpacklo_ps(r0, r1), _mm_unpacklo_ps(r2, r3));
+            let (t2, t3) = (_mm_unpackhi_ps(r0, r1), _mm_unpackhi_ps(r2, r3));
+            [
+                _mm_movelh_ps(t0, t1),
+                _mm_movehl_ps(t1, t0),
+                _mm_movelh_ps(t2, t3),
+                _mm_movehl_ps(t3, t2),
+            ]
+        };
+        let (a, b, c) = (corner(0), corner(1), corner(2));
+        let zero = _mm_setzero_ps();
+        let behind = _mm_add_ps(_mm_add_ps(a[3], b[3]), c[3]);
+        let in_front = _mm_cmpeq_ps(behind, zero);
+        let crossing = _mm_andnot_ps(in_front, _mm_cmplt_ps(behind, _mm_set1_ps(3.0)));
+        let all3 = |f: &dyn Fn(__m128) -> __m128| _mm_and_ps(_mm_and_ps(f(a[0]), f(b[0])), f(c[0]));
+        let all3y =
+            |f: &dyn Fn(__m128) -> __m128| _mm_and_ps(_mm_and_ps(f(a[1]), f(b[1])), f(c[1]));
+        let (right, top, bottom) = (
+            _mm_set1_ps(bounds.right),
+            _mm_set1_ps(bounds.top),
+            _mm_set1_ps(bounds.bottom),
+        );
+        let off = _mm_or_ps(
+            _mm_or_ps(
+                all3(&|x| _mm_cmplt_ps(x, zero)),
+                all3y(&|y| _mm_cmplt_ps(y, top)),
+            ),
+            _mm_or_ps(
+                all3(&|x| _mm_cmpgt_ps(x, right)),
+                all3y(&|y| _mm_cmpgt_ps(y, bottom)),
+            ),
+        );
+        let area = _mm_sub_ps(
+            _mm_mul_ps(_mm_sub_ps(b[0], a[0]), _mm_sub_ps(c[1], a[1])),
+            _mm_mul_ps(_mm_sub_ps(b[1], a[1]), _mm_sub_ps(c[0], a[0])),
+        );
+        let cull = _mm_setr_ps(
+            f32::from(u8::from(first < culled)),
+            f32::from(u8::from(first + 1 < culled)),
+            f32::from(u8::from(first + 2 < culled)),
+            f32::from(u8::from(first + 3 < culled)),
+        );
+        let magnitude = _mm_andnot_ps(_mm_set1_ps(-0.0), area);
+        let area_ok = _mm_and_ps(
+            _mm_and_ps(
+                _mm_cmpnlt_ps(magnitude, _mm_set1_ps(1e-12)),
+                _mm_cmplt_ps(magnitude, _mm_set1_ps(f32::INFINITY)),
+            ),
+            _mm_cmpnlt_ps(zero, _mm_mul_ps(area, cull)),
+        );
+        // The pixel box: ⌈min⌉ and ⌊max⌋ of the corners, as `pixel_box` computes them.
+        let (lo_x, hi_x) = (
+            _mm_min_ps(_mm_min_ps(a[0], b[0]), c[0]),
+            _mm_max_ps(_mm_max_ps(a[0], b[0]), c[0]),
+        );
+        let (lo_y, hi_y) = (
+            _mm_min_ps(_mm_min_ps(a[1], b[1]), c[1]),
+            _mm_max_ps(_mm_max_ps(a[1], b[1]), c[1]),
+        );
+        let clamp = |v: __m128| _mm_min_ps(_mm_max_ps(v, _mm_set1_ps(-LIMIT)), _mm_set1_ps(LIMIT));
+        let ceil = |v: __m128| -> __m128i {
+            let v = clamp(v);
+            let t = _mm_cvttps_epi32(v);
+            _mm_sub_epi32(t, _mm_castps_si128(_mm_cmplt_ps(_mm_cvtepi32_ps(t), v)))
+        };
+        let floor = |v: __m128| -> __m128i {
+            let v = clamp(v);
+            let t = _mm_cvttps_epi32(v);
+            _mm_add_epi32(t, _mm_castps_si128(_mm_cmpgt_ps(_mm_cvtepi32_ps(t), v)))
+        };
+        let max_i = |a: __m128i, b: __m128i| {
+            let m = _mm_cmpgt_epi32(a, b);
+            _mm_or_si128(_mm_and_si128(m, a), _mm_andnot_si128(m, b))
+        };
+        let min_i = |a: __m128i, b: __m128i| {
+            let m = _mm_cmpgt_epi32(a, b);
+            _mm_or_si128(_mm_and_si128(m, b), _mm_andnot_si128(m, a))
+        };
+        let x0 = max_i(ceil(lo_x), _mm_set1_epi32(0));
+        let x1 = min_i(floor(hi_x), _mm_set1_epi32((bounds.width - 1) as i32));
+        let y0 = max_i(ceil(lo_y), _mm_set1_epi32(bounds.y0 as i32));
+        let y1 = min_i(floor(hi_y), _mm_set1_epi32((bounds.y1 - 1) as i32));
+        let empty = _mm_or_si128(_mm_cmpgt_epi32(x0, x1), _mm_cmpgt_epi32(y0, y1));
+        let draw = _mm_andnot_ps(
+            _mm_or_ps(off, _mm_castsi128_ps(empty)),
+            _mm_and_ps(in_front, area_ok),
+        );
+        let mut out = Setup4 {
+            draw: _mm_movemask_ps(draw) as u32,
+            clip: _mm_movemask_ps(crossing) as u32,
+            area: [0.0; 4],
+            boxes: [[0; 4]; 4],
+        };
+        _mm_storeu_ps(out.area.as_mut_ptr(), area);
+        let mut corners = [[0i32; 4]; 4];
+        for (o, v) in corners.iter_mut().zip([x0, x1, y0, y1]) {
+            _mm_storeu_si128(o.as_mut_ptr().cast(), v);
+        }
+        for (lane, b) in out.boxes.iter_mut().enumerate() {
+            *b = [0, 1, 2, 3].map(|e| i64::from(corners[e][lane]));
+        }
+        out
     }
 }
 
@@ -1285,6 +1536,23 @@ fn raster(
     if x0 > x1 || y0 > y1 {
         return;
     }
+    raster_box(t, s, in_link, link, area, [x0, x1, y0, y1], inv_depth, out);
+}
+
+/// [`raster`] past its tests: a triangle of signed `area` (finite, not culled) whose pixel
+/// box, clipped to the image and the band, is `[x0, x1, y0, y1]` (not empty).
+#[inline]
+#[allow(clippy::too_many_arguments)]
+fn raster_box(
+    t: &Target,
+    s: &[[f32; 3]; 3],
+    in_link: &[[f32; 3]; 3],
+    link: u32,
+    area: f32,
+    [x0, x1, y0, y1]: [i64; 4],
+    inv_depth: &mut [f32],
+    out: &mut Band,
+) {
     // A coverage render writes every covered pixel nearer than the far plane, which all of a
     // triangle's pixels are when its corners are well inside it (its depths interpolate
     // theirs); else each pixel's depth is checked against the far plane alone.
@@ -1632,6 +1900,94 @@ mod tests {
             covered_lanes > lanes / 20 && covered_lanes < lanes / 2,
             "{covered_lanes}/{lanes}"
         );
+    }
+
+    /// The four-triangle set-up is the scalar one, lane by lane: which triangles are drawn,
+    /// clipped or dropped (behind the near plane, off the image or the band, degenerate, culled
+    /// by their winding, an empty pixel box, a non-finite corner), and the drawn ones' areas
+    /// and pixel boxes bit for bit. Random triangles of every size, across the image's and the
+    /// band's edges, the culled range ending inside a quad.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn four_triangle_setup_is_the_scalar_setup() {
+        let mut rnd = {
+            let mut u = uniform(0x9e37_79b9_7f4a_7c15u64);
+            move || u() as f32
+        };
+        let (width, y0, y1) = (64i64, 10i64, 40i64);
+        let bounds = Bounds {
+            right: width as f32 - 1.0,
+            top: y0 as f32,
+            bottom: (y1 - 1) as f32,
+            width,
+            y0,
+            y1,
+        };
+        let mut tally = [0usize; 3];
+        for q in 0..4000 {
+            let spread = [2.0, 8.0, 40.0, 200.0][q % 4];
+            let screen: Vec<[f32; 4]> = (0..12)
+                .map(|_| {
+                    let mut v = [
+                        rnd() * spread - spread / 4.0 + rnd() * 60.0,
+                        rnd() * spread - spread / 4.0 + rnd() * 50.0,
+                        0.5 + rnd(),
+                        f32::from(u8::from(rnd() < 0.05)),
+                    ];
+                    match (rnd() * 200.0) as u32 {
+                        0 => v[0] = f32::NAN,
+                        1 => v[1] = f32::INFINITY,
+                        2 => v[0] = v[0].round(),
+                        _ => {}
+                    }
+                    v
+                })
+                .collect();
+            // Some quads repeat a corner: degenerate triangles.
+            let quad: Vec<u32> = (0..12u32)
+                .map(|i| if q % 7 == 0 && i % 3 == 2 { i - 1 } else { i })
+                .collect();
+            let first = 4 * (q % 5);
+            let culled = (q * 3) % 23;
+            let set = setup4(&screen, &quad, first, culled, &bounds);
+            for lane in 0..4 {
+                let [a, b, c] = [0, 1, 2].map(|k| screen[quad[lane * 3 + k] as usize]);
+                let behind = (a[3] + b[3] + c[3]) as usize;
+                assert_eq!(set.clip & (1 << lane) != 0, behind > 0 && behind < 3);
+                let off = (a[0] < 0.0 && b[0] < 0.0 && c[0] < 0.0)
+                    || (a[1] < bounds.top && b[1] < bounds.top && c[1] < bounds.top)
+                    || (a[0] > bounds.right && b[0] > bounds.right && c[0] > bounds.right)
+                    || (a[1] > bounds.bottom && b[1] > bounds.bottom && c[1] > bounds.bottom);
+                let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+                let cull = if first + lane < culled { 1.0 } else { 0.0 };
+                let area_ok = !(area.abs() < 1e-12 || !area.is_finite() || area * cull > 0.0);
+                let (mut lo, mut hi) = ([a[0], a[1]], [a[0], a[1]]);
+                for p in [b, c] {
+                    lo = [lo[0].min(p[0]), lo[1].min(p[1])];
+                    hi = [hi[0].max(p[0]), hi[1].max(p[1])];
+                }
+                let [cx, cy, fx, fy] = pixel_box([lo[0], lo[1], hi[0], hi[1]]);
+                let bx = [cx.max(0), fx.min(width - 1), cy.max(y0), fy.min(y1 - 1)];
+                let draw = behind == 0 && !off && area_ok && bx[0] <= bx[1] && bx[2] <= bx[3];
+                assert_eq!(set.draw & (1 << lane) != 0, draw, "quad {q} lane {lane}");
+                if draw {
+                    assert_eq!(
+                        set.area[lane].to_bits(),
+                        area.to_bits(),
+                        "quad {q} lane {lane}"
+                    );
+                    assert_eq!(set.boxes[lane], bx, "quad {q} lane {lane}");
+                }
+                let verdict = match (draw, behind > 0) {
+                    (true, _) => 0,
+                    (false, true) => 1,
+                    (false, false) => 2,
+                };
+                tally[verdict] += 1;
+            }
+        }
+        // Every verdict is exercised.
+        assert!(tally.iter().all(|&n| n > 500), "{tally:?}");
     }
 
     #[test]
