@@ -1612,23 +1612,25 @@ fn raster_box(
             // on a row's last one to three pixels (most rows of the refinement's triangles are
             // that short) the lanes past its end are masked off.
             let (covered, b) = weights4(s, &r, inv_area, x as f32);
-            let covered = covered & ((1 << (xe - x + 1).min(4)) - 1);
-            #[allow(clippy::needless_range_loop)] // `lane` indexes three arrays and the bits.
-            for lane in 0..4 {
-                if covered & (1 << lane) != 0 {
-                    let bl = [b[0][lane], b[1][lane], b[2][lane]];
-                    write_fragment(
-                        t,
-                        coverage,
-                        s,
-                        in_link,
-                        link,
-                        row + (x + lane as i64) as usize,
-                        bl,
-                        inv_depth,
-                        out,
-                    );
+            let mut covered = covered & ((1 << (xe - x + 1).min(4)) - 1);
+            let px = row + x as usize;
+            if coverage == Some(true) {
+                // All of the triangle nearer than the far plane: a covered pixel is only its
+                // link written (what `write_fragment` does), four at once where all are.
+                if covered == 0b1111 {
+                    out.link[px..px + 4].fill(link);
+                    covered = 0;
                 }
+                while covered != 0 {
+                    out.link[px + covered.trailing_zeros() as usize] = link;
+                    covered &= covered - 1;
+                }
+            }
+            while covered != 0 {
+                let lane = covered.trailing_zeros() as usize;
+                covered &= covered - 1;
+                let bl = [b[0][lane], b[1][lane], b[2][lane]];
+                write_fragment(t, coverage, s, in_link, link, px + lane, bl, inv_depth, out);
             }
             x += 4;
         }
