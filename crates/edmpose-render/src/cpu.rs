@@ -799,9 +799,10 @@ impl Lane {
             let tris = mesh.link_triangles[l].clone();
             let indices = &mesh.indices[tris.start * 3..tris.end * 3];
             let mut first = 0;
-            // Four triangles' set-up at once (their vertices, the tests that reject them and
-            // their pixel boxes, lane by lane the scalar arithmetic of `one` below, so the
-            // same triangles with the same boxes), then each kept one drawn in order.
+            // Four triangles' set-up at once (their corners, the tests that drop them and
+            // their pixel boxes, each lane the scalar loop's arithmetic below, so the same
+            // triangles with the same boxes), then each kept one drawn, in order. The last
+            // one to three triangles of the link take the scalar loop.
             #[cfg(target_arch = "x86_64")]
             {
                 let bounds = Bounds {
