@@ -840,16 +840,10 @@ impl Lane {
                             let p = self.screen[i];
                             [p[0], p[1], p[2]]
                         });
-                        let p = &mesh.positions;
-                        let corners = if points {
-                            [p[v[0]], p[v[1]], p[v[2]]]
-                        } else {
-                            [[0.0; 3]; 3]
-                        };
                         raster_box(
                             &target,
                             &[a, b, c],
-                            &corners,
+                            &link_corners(points, &mesh.positions, v),
                             link,
                             set.area[lane],
                             set.boxes[lane],
@@ -876,13 +870,7 @@ impl Lane {
                     {
                         continue;
                     }
-                    // The link-frame corners only where the surface point is read back.
-                    let p = &mesh.positions;
-                    let corners = if points {
-                        [p[v[0]], p[v[1]], p[v[2]]]
-                    } else {
-                        [[0.0; 3]; 3]
-                    };
+                    let corners = link_corners(points, &mesh.positions, v);
                     raster(&target, &[a, b, c], &corners, link, inv_depth, &mut band);
                 } else if behind < 3 {
                     clip_and_raster(
@@ -898,6 +886,17 @@ impl Lane {
                 }
             }
         }
+    }
+}
+
+/// The link-frame corners `v` of `positions` where the surface point is read back
+/// (`points`), else zeros (unread).
+#[inline]
+fn link_corners(points: bool, positions: &[[f32; 3]], v: [usize; 3]) -> [[f32; 3]; 3] {
+    if points {
+        v.map(|i| positions[i])
+    } else {
+        [[0.0; 3]; 3]
     }
 }
 

@@ -70,10 +70,11 @@ impl Refiner {
             return Ok(false);
         };
         forward_kinematics(&self.model, &mut self.data, q)?;
-        let mut cands = std::mem::take(&mut self.cands);
-        cands.reset(q.len());
-        self.push_gauge_turns(g, q, pose, &mut cands);
-        let (won, gain) = self.challenge_by_best(obs, cam, q, pose, w, current, cands)?;
+        let (won, gain) =
+            self.challenge_by_best(obs, cam, q, pose, w, current, |this, q, pose, cands| {
+                this.push_gauge_turns(g, q, pose, cands);
+                Ok(())
+            })?;
         // What the stepped turn gained by its steps over its raw score: the confidence
         // reads every other raw turn's gap as if it would gain as much.
         self.gauge_align = (gain > 0.0).then_some((gain, w.n_ref));
@@ -101,22 +102,23 @@ impl Refiner {
         current: &mut f64,
         chosen: usize,
     ) -> Result<bool, RefineError> {
-        let mut cands = std::mem::take(&mut self.cands);
-        cands.reset(q.len());
-        for k in (0..self.start_rivals.len()).filter(|&k| k != chosen) {
-            let t = cands.push(self.start_rivals.joints(k), self.start_rivals.pose(k));
-            // The joints the keypoints do not observe are the starts' defaults: the
-            // estimate's searches have found them since. A start is scored as given, a
-            // challenger only inside the limits (as the refinement brings its start inside).
-            for &j in &self.unobserved {
-                t[j] = q[j];
+        self.challenge_by_best(obs, cam, q, pose, w, current, |this, q, _, cands| {
+            for k in (0..this.start_rivals.len()).filter(|&k| k != chosen) {
+                let t = cands.push(this.start_rivals.joints(k), this.start_rivals.pose(k));
+                // The joints the keypoints do not observe are the starts' defaults: the
+                // estimate's searches have found them since. A start is scored as given, a
+                // challenger only inside the limits (as the refinement brings its start
+                // inside).
+                for &j in &this.unobserved {
+                    t[j] = q[j];
+                }
+                for (v, joint) in t.iter_mut().zip(this.model.joints()) {
+                    *v = joint.limits.clamp(*v);
+                }
             }
-            for (v, joint) in t.iter_mut().zip(self.model.joints()) {
-                *v = joint.limits.clamp(*v);
-            }
-        }
-        self.challenge_by_best(obs, cam, q, pose, w, current, cands)
-            .map(|(won, _)| won)
+            Ok(())
+        })
+        .map(|(won, _)| won)
     }
 
     /// The shoulder's other configurations challenged by the full objective: the estimate's
@@ -137,17 +139,12 @@ impl Refiner {
         w: Weights,
         current: &mut f64,
     ) -> Result<bool, RefineError> {
-        let mut cands = std::mem::take(&mut self.cands);
-        cands.reset(q.len());
-        let listed = self
-            .push_aliases(q, pose, obs.camera_known, &mut cands)
-            .and_then(|()| self.push_singular_splits(q, pose, &mut cands, SplitReach::Stepped));
-        if let Err(e) = listed {
-            self.cands = cands;
-            return Err(e);
-        }
-        self.challenge_by_best(obs, cam, q, pose, w, current, cands)
-            .map(|(won, _)| won)
+        let camera_known = obs.camera_known;
+        self.challenge_by_best(obs, cam, q, pose, w, current, |this, q, pose, cands| {
+            this.push_aliases(q, pose, camera_known, cands)?;
+            this.push_singular_splits(q, pose, cands, SplitReach::Stepped)
+        })
+        .map(|(won, _)| won)
     }
 
     /// The wrist's first joint ([`wrist_joint`]) challenged by the full objective: the
@@ -175,11 +172,11 @@ impl Refiner {
         let Some(j) = wrist_joint(n).filter(|j| !self.unobserved.contains(j)) else {
             return Ok(false);
         };
-        let mut cands = std::mem::take(&mut self.cands);
-        cands.reset(n);
-        self.push_joint_turns(q, pose, j, WRIST_TURNS, &mut cands);
-        self.challenge_by_best(obs, cam, q, pose, w, current, cands)
-            .map(|(won, _)| won)
+        self.challenge_by_best(obs, cam, q, pose, w, current, |this, q, pose, cands| {
+            this.push_joint_turns(q, pose, j, WRIST_TURNS, cands);
+            Ok(())
+        })
+        .map(|(won, _)| won)
     }
 
     /// The polish's rivals against the polished estimate (`q`, `pose`, the held joints,
@@ -430,11 +427,12 @@ impl Refiner {
         Ok(0.5 * AMBIGUOUS_SIGMAS.powi(2) * unit)
     }
 
-    /// The best of `cands` (the challengers of the estimate in `q`, `pose`; the buffer goes
-    /// back to `self.cands`) by the objective as they are, then stepped and kept by
-    /// [`Self::challenge_by_steps`] by the frame's noise. Returns whether it won and what
-    /// its steps gained over its raw objective (NaN without a challenger: empty `cands`
-    /// render nothing and lose, so callers need not check).
+    /// The challengers of the estimate in `q`, `pose` that `fill` pushes (given the estimate;
+    /// into the candidate buffer, which goes back to `self.cands` on every path, errors
+    /// included), the best of them by the objective as they are, then stepped and kept by
+    /// [`Self::challenge_by_steps`] by the frame's noise. Returns whether it won and what its
+    /// steps gained over its raw objective (NaN without a challenger: an empty list renders
+    /// nothing and loses, so callers need not check).
     #[allow(clippy::too_many_arguments)]
     fn challenge_by_best(
         &mut self,
@@ -444,8 +442,14 @@ impl Refiner {
         pose: &mut Isometry3<f64>,
         w: Weights,
         current: &mut f64,
-        cands: States,
+        fill: impl FnOnce(&mut Self, &[f64], &Isometry3<f64>, &mut States) -> Result<(), RefineError>,
     ) -> Result<(bool, f64), RefineError> {
+        let mut cands = std::mem::take(&mut self.cands);
+        cands.reset(q.len());
+        if let Err(e) = fill(self, q, pose, &mut cands) {
+            self.cands = cands;
+            return Err(e);
+        }
         let mut values = std::mem::take(&mut self.values);
         let scored = self.objectives_of(obs, cam, &cands, w, &mut values);
         let best = (0..values.len()).min_by(|&a, &b| values[a].total_cmp(&values[b]));

@@ -24,9 +24,7 @@ impl Refiner {
         if self.unobserved.is_empty() || self.config.tip_zoom <= 1.0 {
             return Ok(());
         }
-        forward_kinematics(&self.model, &mut self.data, q)?;
-        let tip = pose * self.data.link_origin(self.model.tip_link());
-        let Some(zoom) = self.zoom_on(obs, mask, &tip) else {
+        let Some(zoom) = self.zoom_on_tip(obs, mask, q, pose)? else {
             return Ok(());
         };
         let zsdt = std::mem::take(&mut self.zoom_sdt);
@@ -80,9 +78,7 @@ impl Refiner {
             return Ok(());
         }
         self.data.held.copy_from_slice(&self.held);
-        forward_kinematics(&self.model, &mut self.data, q)?;
-        let tip = pose * self.data.link_origin(self.model.tip_link());
-        let Some(zoom) = self.zoom_on(obs, mask, &tip) else {
+        let Some(zoom) = self.zoom_on_tip(obs, mask, q, pose)? else {
             return Ok(());
         };
         let zsdt = std::mem::take(&mut self.zoom_sdt);

@@ -88,6 +88,20 @@ impl Refiner {
         }
     }
 
+    /// [`Self::zoom_on`] the tip link of (`q`, `pose`) (forward kinematics with the held
+    /// joints in `self.data`): the tip's searches' view.
+    pub(super) fn zoom_on_tip(
+        &mut self,
+        obs: &RefineEvidence,
+        mask: &[bool],
+        q: &[f64],
+        pose: &Isometry3<f64>,
+    ) -> Result<Option<PinholeIntrinsics>, RefineError> {
+        forward_kinematics(&self.model, &mut self.data, q)?;
+        let tip = pose * self.data.link_origin(self.model.tip_link());
+        Ok(self.zoom_on(obs, mask, &tip))
+    }
+
     /// Set up the magnified view (`config.tip_zoom`) centred on the camera-frame point
     /// `centre`: its pinhole, the observed mask resampled into it (`zoom_mask`), the mask's
     /// signed distances (`zoom_sdt`) and its contour pixels (`zoom_contour`). `None` when
