@@ -338,8 +338,10 @@ impl Damping {
 const KEYPOINT_FIT_DAMPING: Damping = Damping::new(1e-3, 0.3, 10.0, 1e-9, 1e9);
 
 /// The damped Gauss–Newton / Levenberg–Marquardt step: `step = −(H + λ·(diag H + floor))⁻¹ g`
-/// by Cholesky, factoring in `buffer` (kept between calls: no allocation once it has `H`'s
-/// size). `false` (and `step` unspecified) when the damped matrix is not positive definite.
+/// by Cholesky: on the stack up to [`crate::cholesky::MAX_FIXED`] parameters, else factoring
+/// in `buffer` (kept between calls: no allocation once it has `H`'s size), the same bits
+/// either way. `false` (and `step` unspecified) when the damped matrix is not positive
+/// definite.
 pub fn damped_step(
     buffer: &mut DMatrix<f64>,
     h: &DMatrix<f64>,
@@ -349,6 +351,19 @@ pub fn damped_step(
     step: &mut DVector<f64>,
 ) -> bool {
     let n = h.nrows();
+    if step.len() != n {
+        *step = DVector::zeros(n);
+    }
+    if let Some(solved) = crate::cholesky::damped_solve(
+        n,
+        h.as_slice(),
+        g.as_slice(),
+        lambda,
+        floor,
+        step.as_mut_slice(),
+    ) {
+        return solved;
+    }
     let mut damped = std::mem::replace(buffer, DMatrix::zeros(0, 0));
     if damped.shape() != (n, n) {
         damped = DMatrix::zeros(n, n);

@@ -9,11 +9,13 @@
 //! points and their pixels, and the rigid (Kabsch) fit of two point sets ([`pose`]); and the
 //! flat lists of configurations the searches above it fill ([`StateList`]); and what a robot's
 //! keypoints can tell about each joint ([`Observability`]: observed joints, camera gauges,
-//! exact aliases). All f64, no
+//! exact aliases); and the damped normal-equation solve every Levenberg–Marquardt loop runs
+//! ([`cholesky`]). All f64, no
 //! allocation per call once its workspaces are warm; it depends only on the robot model.
 
 pub mod backward;
 pub mod camera;
+pub mod cholesky;
 pub mod edm;
 pub mod ik_layer;
 pub mod keypoint_fit;

@@ -193,7 +193,7 @@ pub fn refine_pnp(
     let mut pose = initial;
     let mut current = cost(&pose);
     // The project's damping schedule (uncapped growth: a rejected step damps 10× more until
-    // one lowers the cost); the 6×6 system is solved on the stack.
+    // one lowers the cost); the 6×6 system is solved on the stack ([`crate::cholesky`]).
     let mut damping = crate::keypoint_fit::Damping::new(1e-3, 0.3, 10.0, 1e-9, f64::INFINITY);
     for _ in 0..iterations {
         let mut h = Matrix6::<f64>::zeros();
@@ -227,14 +227,19 @@ pub fn refine_pnp(
         }
         let mut improved = false;
         for _ in 0..8 {
-            let mut damped = h;
-            for k in 0..6 {
-                damped[(k, k)] += damping.lambda * (h[(k, k)] + 1e-9);
-            }
-            let Some(step) = damped.cholesky().map(|c| c.solve(&(-g))) else {
+            let mut step = Vector6::<f64>::zeros();
+            let solved = crate::cholesky::damped_solve(
+                6,
+                h.as_slice(),
+                g.as_slice(),
+                damping.lambda,
+                1e-9,
+                step.as_mut_slice(),
+            );
+            if solved != Some(true) {
                 damping.rejected();
                 continue;
-            };
+            }
             let candidate = twist_exp(&step) * pose;
             let c = cost(&candidate);
             if c < current {
