@@ -323,10 +323,14 @@ impl Initializer {
                 }
             }
             for c in 0..cands.len() {
-                let starts_for_c = [
-                    Some(bp),
-                    self.pose_for(cands.joints(c), input, Pnp::ClosedForm).ok(),
-                ];
+                // From the best fit's camera, and (an unknown camera) from the candidate's own
+                // PnP; a calibrated camera is both, and one fit.
+                let own_pose = if camera_known {
+                    None
+                } else {
+                    self.pose_for(cands.joints(c), input, Pnp::ClosedForm).ok()
+                };
+                let starts_for_c = [Some(bp), own_pose];
                 for pose in starts_for_c.into_iter().flatten() {
                     tried += 1;
                     let (fp, rms) =
