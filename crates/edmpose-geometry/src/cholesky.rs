@@ -38,7 +38,22 @@ pub fn damped_solve(
     dispatch!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16)
 }
 
-/// [`damped_solve`] at a size known at compile time.
+/// [`damped_solve`] at a size known at compile time (`N ≥ 1`): `true` with `step` written,
+/// `false` where the damped matrix is not positive definite.
+///
+/// # Panics
+/// When `h`, `g` or `step` is shorter than `N·N`, `N`, `N`.
+#[inline]
+pub fn damped_solve_fixed<const N: usize>(
+    h: &[f64],
+    g: &[f64],
+    lambda: f64,
+    floor: f64,
+    step: &mut [f64],
+) -> bool {
+    fixed::<N>(h, g, lambda, floor, step)
+}
+
 #[inline(always)]
 fn fixed<const N: usize>(h: &[f64], g: &[f64], lambda: f64, floor: f64, step: &mut [f64]) -> bool {
     let h = &h[..N * N];

@@ -228,15 +228,14 @@ pub fn refine_pnp(
         let mut improved = false;
         for _ in 0..8 {
             let mut step = Vector6::<f64>::zeros();
-            let solved = crate::cholesky::damped_solve(
-                6,
+            let solved = crate::cholesky::damped_solve_fixed::<6>(
                 h.as_slice(),
                 g.as_slice(),
                 damping.lambda,
                 1e-9,
                 step.as_mut_slice(),
             );
-            if solved != Some(true) {
+            if !solved {
                 damping.rejected();
                 continue;
             }
