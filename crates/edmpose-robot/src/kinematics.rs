@@ -42,6 +42,12 @@ pub struct KinematicsData {
     /// The values of the model's held joints ([`RobotModel::held_joints`]) that
     /// [`forward_kinematics`] uses; their defaults until changed.
     pub held: Vec<f64>,
+    /// Per chain joint: the angle its rotation was last computed at (NaN: never) and that
+    /// rotation, `Rz(q)·joint_from_link`. A joint a fit holds still (the Panda's seventh, an
+    /// unknown camera's gauge) keeps its angle over thousands of calls: its sine and cosine
+    /// are then read, not computed again (the same bits).
+    motion_q: Vec<f64>,
+    motion: Vec<UnitQuaternion<f64>>,
 }
 
 impl KinematicsData {
@@ -51,6 +57,8 @@ impl KinematicsData {
             base_from_joint: vec![Isometry3::identity(); model.dof()],
             q: vec![0.0; model.dof()],
             held: model.held_defaults(),
+            motion_q: vec![f64::NAN; model.dof()],
+            motion: vec![UnitQuaternion::identity(); model.dof()],
         }
     }
 
@@ -100,7 +108,13 @@ pub fn forward_kinematics(
         let motion = match link.motion {
             LinkMotion::Chain { index } => {
                 data.base_from_joint[index] = base_from_joint;
-                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q[index]) * link.joint_from_link
+                if data.motion_q[index].to_bits() != q[index].to_bits() {
+                    data.motion[index] =
+                        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q[index])
+                            * link.joint_from_link;
+                    data.motion_q[index] = q[index];
+                }
+                data.motion[index]
             }
             LinkMotion::Held {
                 index,
@@ -120,8 +134,13 @@ pub fn forward_kinematics(
             }
             LinkMotion::Fixed | LinkMotion::Root => link.joint_from_link,
         };
-        data.base_from_link[l] =
-            base_from_joint * Isometry3::from_parts(Translation3::identity(), motion);
+        // `base_from_joint · (rotation by motion)`: nalgebra turns the right factor's zero
+        // translation by the left's rotation (exactly +0 in every coordinate) and adds it;
+        // adding the +0 alone gives the same bits without the turn.
+        data.base_from_link[l] = Isometry3::from_parts(
+            Translation3::from(base_from_joint.translation.vector + Vector3::zeros()),
+            base_from_joint.rotation * motion,
+        );
     }
     Ok(())
 }
