@@ -1,6 +1,6 @@
-//! The CPU rasterizer's helper threads allocate nothing per call either: this binary holds one
-//! test, so while it is armed the counting allocator counts the allocations of every thread
-//! (the caller's and the rasterizer's helpers), not only the calling one as
+//! The CPU rasterizer's and the initializer's helper threads allocate nothing per call
+//! either: this binary holds one test, so while it is armed the counting allocator counts the
+//! allocations of every thread (the caller's and the helpers), not only the calling one as
 //! `tests/allocations.rs` does.
 
 mod common;

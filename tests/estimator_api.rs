@@ -314,6 +314,79 @@ fn the_rescue_starts_find_the_exact_fit_from_the_best_fits_camera() {
     assert_eq!(with.hypotheses, without.hypotheses + config.rescue_starts);
 }
 
+/// The initializer's batches of hypotheses (the starts' poses and fits, the rescue's fits)
+/// spread over helper threads give the estimate one thread gives, bit for bit: the joints,
+/// camera, RMS, hypothesis count and every alternative. The frames include a rescue that
+/// finds a better fit with an unknown camera (its camera moves, so the rest of its batch is
+/// fitted again from it) and noisy keypoints (the rescue runs its whole course), both camera
+/// modes; the same initializer is reused across frames as a controller would.
+#[test]
+fn the_initializers_threads_do_not_change_its_estimate() {
+    let robot = edmpose::Robot::load(&default_robot_urdf(), None).unwrap();
+    let frames = [
+        "realsense-reflection/000001.json",
+        "kinect-noisy/000000.json",
+        "azure-split/000016.json",
+        "realsense/000042.json",
+    ];
+    // Every fit tried is listed as an alternative (any RMS, any number), so that every
+    // rescue fit, not only the best, is compared.
+    let with_threads = |threads: usize| {
+        robot
+            .initializer(
+                None,
+                edmpose::regress::InitializerConfig {
+                    threads,
+                    alternative_margin_px: 1e9,
+                    max_alternatives: 500,
+                    max_alternatives_unknown_camera: 500,
+                    ..Default::default()
+                },
+            )
+            .unwrap()
+    };
+    let mut inits = [with_threads(1), with_threads(2), with_threads(3)];
+    let bits = |e: &edmpose::regress::InitialEstimate| {
+        let pose = |p: &nalgebra::Isometry3<f64>| {
+            let (t, r) = (p.translation.vector, p.rotation.coords);
+            vec![t.x, t.y, t.z, r.x, r.y, r.z, r.w]
+        };
+        let mut v: Vec<u64> = e.joints.iter().map(|x| x.to_bits()).collect();
+        v.extend(pose(&e.camera_from_base).iter().map(|x| x.to_bits()));
+        v.push(e.reprojection_rms_px.to_bits());
+        v.push(e.hypotheses as u64);
+        for a in &e.alternatives {
+            v.extend(a.joints.iter().map(|x| x.to_bits()));
+            v.extend(pose(&a.camera_from_base).iter().map(|x| x.to_bits()));
+            v.push(a.rms_px.to_bits());
+        }
+        v
+    };
+    let mut rescued = false;
+    for name in frames {
+        let frame = LoadedFrame::read(&robot, &fixture(name), None).unwrap();
+        for known in [false, true] {
+            let input = edmpose::regress::KeypointInput {
+                pixels: &frame.pixels,
+                intrinsics: &frame.intrinsics,
+                camera_from_base: known.then(|| frame.true_camera_from_base(&robot).unwrap()),
+            };
+            let one = inits[0].estimate(&input).unwrap();
+            for init in &mut inits[1..] {
+                let many = init.estimate(&input).unwrap();
+                assert_eq!(bits(&one), bits(&many), "{name}, camera known: {known}");
+            }
+            rescued |= !known
+                && name.starts_with("realsense-reflection")
+                && one.reprojection_rms_px < 0.01;
+        }
+    }
+    assert!(
+        rescued,
+        "the reflection frame's rescue should find the exact fit"
+    );
+}
+
 /// The mesh files are parsed and simplified once per robot, and every clone (an estimator's
 /// two refiners, `eval`'s workers, the overlay) shares them: the same meshes, bit for bit, as
 /// reading and simplifying the files directly.

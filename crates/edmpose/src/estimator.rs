@@ -1180,6 +1180,8 @@ impl Estimator {
             ));
         }
         if self.config.init == InitMode::Regressor {
+            // The initializer spreads its hypotheses over the rasterizer's share of the cores.
+            self.init.config_mut().threads = self.config.refine.cpu_threads;
             self.init.estimate_into(&input, &mut self.init_out)?;
             let e = &self.init_out;
             self.start_q.extend_from_slice(&e.joints);

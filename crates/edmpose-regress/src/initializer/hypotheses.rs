@@ -2,6 +2,7 @@
 //! 1D minimum (depth flip), basin hopping from the best, and the rescue starts (a Halton
 //! sequence over the free joints' ranges) when the best still reprojects badly.
 
+use super::workers::JobKind;
 use super::*;
 
 impl Initializer {
@@ -85,6 +86,46 @@ impl Initializer {
         out.copy_from_slice(q);
         out[i] = theta;
         true
+    }
+
+    /// Entries `range` of `starts` posed into `out`: each start at its camera
+    /// ([`Pnp::Full`]), then with `flip_hypotheses` each free joint's depth flip
+    /// ([`Self::flip_joint`]) at its own. A start whose keypoints admit no pose is dropped,
+    /// not fatal: the last such error is returned.
+    pub(super) fn pose_starts(
+        &mut self,
+        starts: &StateList,
+        range: std::ops::Range<usize>,
+        input: &KeypointInput,
+        options: &FitOptions,
+        out: &mut StateList,
+    ) -> Option<InitError> {
+        let n = self.model.dof();
+        let mut tmp = std::mem::take(&mut self.buffers.flip);
+        tmp.clear();
+        tmp.resize(n, 0.0);
+        let mut last_err = None;
+        for k in range {
+            let pose = match self.pose_for(starts.joints(k), input, Pnp::Full) {
+                Ok(p) => p,
+                Err(e) => {
+                    last_err = Some(e);
+                    continue;
+                }
+            };
+            out.push(starts.joints(k), pose);
+            if self.config.flip_hypotheses {
+                for i in (0..n).filter(|&i| options.free_joints[i]) {
+                    if self.flip_joint(starts.joints(k), i, &pose, input, &mut tmp) {
+                        if let Ok(fp) = self.pose_for(&tmp, input, Pnp::Full) {
+                            out.push(&tmp, fp);
+                        }
+                    }
+                }
+            }
+        }
+        self.buffers.flip = tmp;
+        last_err
     }
 
     /// The camera pose for joints `q`: the calibrated one, else PnP of their keypoints, with
@@ -175,6 +216,8 @@ impl Initializer {
             pool,
             fits,
             cands,
+            batch,
+            fitted,
             best_q,
             tmp,
             order,
@@ -185,6 +228,8 @@ impl Initializer {
             &mut *pool,
             &mut *fits,
             &mut *cands,
+            &mut *batch,
+            &mut *fitted,
         ] {
             l.reset(n);
         }
@@ -222,38 +267,21 @@ impl Initializer {
                 gauge_mid(t, &self.observability.gauge, &self.mid);
             }
         }
-        let free = &options.free_joints;
-        let mut last_err = None;
-        for k in 0..starts.len() {
-            // A hypothesis whose keypoints admit no pose is dropped, not fatal.
-            let pose = match self.pose_for(starts.joints(k), input, Pnp::Full) {
-                Ok(p) => p,
-                Err(e) => {
-                    last_err = Some(e);
-                    continue;
-                }
-            };
-            posed.push(starts.joints(k), pose);
-            if self.config.flip_hypotheses {
-                for i in (0..n).filter(|&i| free[i]) {
-                    if self.flip_joint(starts.joints(k), i, &pose, input, tmp) {
-                        if let Ok(fp) = self.pose_for(tmp, input, Pnp::Full) {
-                            posed.push(tmp, fp);
-                        }
-                    }
-                }
-            }
-        }
+        // Each start posed (and its depth flips), then each posed start fitted: independent
+        // hypotheses, in one batch each.
+        let dropped = self.run_batch(JobKind::Poses, slot, starts, input, options, posed)?;
         if posed.is_empty() {
-            return Err(last_err.expect("a start failed"));
+            return Err(dropped.expect("a start failed"));
         }
+        self.run_batch(JobKind::Fits, slot, posed, input, options, fitted)?;
         let mut tried = 0;
-        for k in 0..posed.len() {
+        for k in 0..fitted.len() {
             tried += 1;
-            let (fp, rms) =
-                self.fit_start(slot, obs, posed.joints(k), &posed.pose(k), options, pool)?;
-            fits.push_scored(self.fit_ws[slot].joints(), fp, rms);
+            let (q, fp, rms) = (fitted.joints(k), fitted.pose(k), fitted.score(k));
+            pool.push_scored(q, fp, rms);
+            fits.push_scored(q, fp, rms);
         }
+        let free = &options.free_joints;
         // With an unknown camera, only fits that see the base from its mounting side count
         // (`camera_above_base`), when any of the first fits does. When the best sees it from
         // below, its depth reflection (which reprojects the keypoints alike) is fitted too.
@@ -352,19 +380,48 @@ impl Initializer {
         // from the best fit's camera (so far), which already puts the keypoints within a few
         // pixels: PnP of a configuration drawn at random would pose an arm that matches
         // nothing, and cost (with its multi-start fallback) three times the fit.
+        //
+        // A start is the best fit so far with its free joints drawn, at its camera: batches
+        // of starts are fitted at once, and where a fit becomes the best and so changes the
+        // later starts (an unknown camera moves; the held joints never do), the fits after it
+        // in its batch are dropped and fitted again from it: the fits one thread gives, in
+        // its order.
         if br > self.config.rescue_rms_px {
-            for r in 0..self.config.rescue_starts {
-                tmp.copy_from_slice(best_q);
-                for i in (0..n).filter(|&i| free[i]) {
-                    let (lo, hi) = self.model.joints()[i].limits.search_range();
-                    tmp[i] = lo + (hi - lo) * halton(r + 1, PRIMES[i % PRIMES.len()]);
+            let total = self.config.rescue_starts;
+            let chunk = RESCUE_BATCH_PER_THREAD * self.batch_threads();
+            let mut r = 0;
+            while r < total {
+                let end = if self.batch_threads() > 1 {
+                    (r + chunk).min(total)
+                } else {
+                    r + 1
+                };
+                batch.reset(n);
+                for s in r..end {
+                    let t = batch.push(best_q, bp);
+                    for i in (0..n).filter(|&i| free[i]) {
+                        let (lo, hi) = self.model.joints()[i].limits.search_range();
+                        t[i] = lo + (hi - lo) * halton(s + 1, PRIMES[i % PRIMES.len()]);
+                    }
                 }
-                tried += 1;
-                let (fp, rms) = self.fit_start(slot, obs, tmp, &bp, options, pool)?;
-                if rms < br * 0.8 && admissible(&fp) {
-                    best_q.copy_from_slice(self.fit_ws[slot].joints());
-                    (bp, br) = (fp, rms);
+                self.run_batch(JobKind::Fits, slot, batch, input, options, fitted)?;
+                let mut next = end;
+                for (k, s) in (r..end).enumerate() {
+                    tried += 1;
+                    let (q, fp, rms) = (fitted.joints(k), fitted.pose(k), fitted.score(k));
+                    pool.push_scored(q, fp, rms);
+                    if rms < br * 0.8 && admissible(&fp) {
+                        let moved = !same_pose(&fp, &bp)
+                            || (0..n).any(|i| !free[i] && q[i].to_bits() != best_q[i].to_bits());
+                        best_q.copy_from_slice(q);
+                        (bp, br) = (fp, rms);
+                        if moved {
+                            next = s + 1;
+                            break;
+                        }
+                    }
                 }
+                r = next;
             }
         }
         options.iterations = self.config.polish_iterations;
@@ -483,6 +540,21 @@ pub(super) enum Pnp {
 const START_PNP_STEPS: usize = 20;
 
 const PRIMES: [usize; 8] = [2, 3, 5, 7, 11, 13, 17, 19];
+
+/// Rescue starts per thread in one batch: where a fit becomes the best with an unknown camera
+/// the rest of its batch is fitted again (a rescue finds a better fit a few times per frame
+/// at most), so a batch is kept short; long enough that handing it over (a few µs) is small
+/// against its fits (10–20 µs each).
+const RESCUE_BATCH_PER_THREAD: usize = 8;
+
+/// The same pose, bit for bit.
+fn same_pose(a: &Isometry3<f64>, b: &Isometry3<f64>) -> bool {
+    let bits = |p: &Isometry3<f64>| {
+        let (t, r) = (p.translation.vector, p.rotation.coords);
+        [t.x, t.y, t.z, r.x, r.y, r.z, r.w].map(f64::to_bits)
+    };
+    bits(a) == bits(b)
+}
 
 /// The `i`-th element of the van der Corput sequence in base `b` (one coordinate of a Halton
 /// sequence), in [0, 1).

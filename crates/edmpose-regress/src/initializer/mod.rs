@@ -3,7 +3,8 @@
 //! this module holds the types, the set-up and the pipeline (`estimate_into`); what keypoints
 //! can tell is the geometry crate's `Observability`; `regressor.rs` the paper's path,
 //! `mirror.rs` the mirror hypothesis, `hypotheses.rs` the fitted starts, depth flips, basin
-//! hopping and rescue starts, `alternatives.rs` the distinct near-best fits.
+//! hopping and rescue starts, `alternatives.rs` the distinct near-best fits, `workers.rs` the
+//! helper threads a batch of independent hypotheses is spread over.
 
 use edmpose_geometry::edm::unpack_upper;
 use std::sync::Arc;
@@ -29,6 +30,8 @@ mod hypotheses;
 pub use hypotheses::camera_above_base;
 mod mirror;
 mod regressor;
+mod workers;
+pub use workers::MAX_INIT_THREADS;
 
 /// Settings of the initializer.
 #[derive(Debug, Clone)]
@@ -66,6 +69,11 @@ pub struct InitializerConfig {
     /// Off for a robot seen from below its base (on a narrow pedestal, or through a glass
     /// table).
     pub camera_above_base: bool,
+    /// Threads the independent hypotheses of an estimate (the starts' poses and fits, the
+    /// rescue's fits) are spread over: the calling thread and persistent helpers, each with
+    /// its own copy of the initializer (0: one per core; at most [`MAX_INIT_THREADS`]; 1:
+    /// all on the calling thread). The estimate does not depend on it, bit for bit.
+    pub threads: usize,
 }
 
 impl Default for InitializerConfig {
@@ -83,6 +91,7 @@ impl Default for InitializerConfig {
             alternative_rms_ratio: 1.5,
             alternative_margin_px: 1.0,
             camera_above_base: true,
+            threads: 0,
         }
     }
 }
@@ -101,6 +110,8 @@ pub enum InitError {
     Robot(#[from] RobotError),
     #[error("weights do not match the robot: {0}")]
     ModelMismatch(String),
+    #[error("an initializer helper thread failed (a bug in edmpose)")]
+    Worker,
 }
 
 /// What the initializer reads.
@@ -176,6 +187,8 @@ pub struct Initializer {
     fixed_options: FitOptions,
     buffers: Buffers,
     scratch: Scratch,
+    /// Helper threads for the batches of hypotheses (`config.threads`).
+    workers: workers::Workers,
 }
 
 /// Buffers of the regressor, the mirror and PnP.
@@ -199,6 +212,8 @@ struct Buffers {
     lm_factor: DMatrix<f64>,
     pnp_points: Vec<Point3<f64>>,
     pnp_pixels: Vec<Vector2<f64>>,
+    /// A depth flip's joints while the starts are posed.
+    flip: Vec<f64>,
 }
 
 /// The hypotheses of one estimate: starts, starts with their poses, every fit (the
@@ -211,6 +226,9 @@ struct Scratch {
     pool: StateList,
     fits: StateList,
     cands: StateList,
+    /// A batch of starts handed to [`Initializer::run_batch`], and its fits.
+    batch: StateList,
+    fitted: StateList,
     best_q: Vec<f64>,
     tmp: Vec<f64>,
     order: Vec<usize>,
@@ -282,6 +300,7 @@ impl Initializer {
             mirror_links,
             buffers,
             scratch: Scratch::default(),
+            workers: Default::default(),
             mlp_scratch: MlpScratch::new(&mlp),
             features: vec![0.0; info.input_len()],
             output: vec![0.0; info.output_len()],
