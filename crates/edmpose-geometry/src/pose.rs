@@ -161,6 +161,10 @@ pub fn solve_pnp_closed_form(
 const PNP_SCOUT_STEPS: usize = 6;
 const PNP_SCOUT_KEPT: usize = 4;
 
+/// Up to this many points, [`refine_pnp`] keeps the camera-frame points of its cost for the
+/// next Jacobian (a robot's keypoints are 6–20).
+const PNP_CACHED_POINTS: usize = 32;
+
 /// A PnP step this small ends [`refine_pnp`] (a millionth of a pixel for a point a metre
 /// away at a focal length of 1000 px): what remains is rounding.
 pub const PNP_STEP_TOL: f64 = 1e-10;
@@ -176,12 +180,21 @@ pub fn refine_pnp(
     intrinsics: &PinholeIntrinsics,
     iterations: usize,
 ) -> PnpSolution {
-    let cost = |t: &Isometry3<f64>| -> f64 {
+    // The points in the camera frame at the current pose, kept from its cost for the next
+    // Jacobian (the same products: the pose is the same), when there are few enough.
+    let cached = points_in_base.len() <= PNP_CACHED_POINTS;
+    let mut at_pose = [Point3::origin(); PNP_CACHED_POINTS];
+    let mut at_trial = [Point3::origin(); PNP_CACHED_POINTS];
+    let cost = |t: &Isometry3<f64>, keep: &mut [Point3<f64>; PNP_CACHED_POINTS]| -> f64 {
         points_in_base
             .iter()
             .zip(pixels)
-            .map(|(x, u)| {
+            .enumerate()
+            .map(|(k, (x, u))| {
                 let p = t * x;
+                if cached {
+                    keep[k] = p;
+                }
                 if p.z <= 1e-9 {
                     1e12
                 } else {
@@ -191,15 +204,15 @@ pub fn refine_pnp(
             .sum()
     };
     let mut pose = initial;
-    let mut current = cost(&pose);
+    let mut current = cost(&pose, &mut at_pose);
     // The project's damping schedule (uncapped growth: a rejected step damps 10× more until
     // one lowers the cost); the 6×6 system is solved on the stack ([`crate::cholesky`]).
     let mut damping = crate::keypoint_fit::Damping::new(1e-3, 0.3, 10.0, 1e-9, f64::INFINITY);
     for _ in 0..iterations {
         let mut h = Matrix6::<f64>::zeros();
         let mut g = Vector6::<f64>::zeros();
-        for (x, u) in points_in_base.iter().zip(pixels) {
-            let p = pose * x;
+        for (k, (x, u)) in points_in_base.iter().zip(pixels).enumerate() {
+            let p = if cached { at_pose[k] } else { pose * x };
             if p.z <= 1e-9 {
                 continue;
             }
@@ -240,8 +253,9 @@ pub fn refine_pnp(
                 continue;
             }
             let candidate = twist_exp(&step) * pose;
-            let c = cost(&candidate);
+            let c = cost(&candidate, &mut at_trial);
             if c < current {
+                std::mem::swap(&mut at_pose, &mut at_trial);
                 // Converged: the step is rounding, or lowers the error by a part in 1e10 (a
                 // ten-thousandth of a pixel's worth on a fit a few pixels off).
                 improved = step.norm() >= PNP_STEP_TOL && current - c > 1e-10 * current;
