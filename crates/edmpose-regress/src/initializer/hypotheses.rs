@@ -216,6 +216,8 @@ impl Initializer {
             pool,
             fits,
             cands,
+            owned,
+            hop_seq,
             batch,
             fitted,
             best_q,
@@ -228,6 +230,7 @@ impl Initializer {
             &mut *pool,
             &mut *fits,
             &mut *cands,
+            &mut *owned,
             &mut *batch,
             &mut *fitted,
         ] {
@@ -350,25 +353,51 @@ impl Initializer {
                     c[i + 1] = wrap_into_limits(-best_q[i + 1], &j[i + 1].limits);
                 }
             }
+            // Each candidate from the best fit's camera, and (an unknown camera) from its own
+            // closed-form PnP, which no fit changes (one batch; a calibrated camera is both,
+            // and one fit). The fits from the best fit's camera change where a fit becomes
+            // the best and moves it: they go in batches, the rest of one fitted again from
+            // the new best (as for the rescue below).
+            if !camera_known {
+                self.run_batch(JobKind::ClosedPoses, slot, cands, input, options, owned)?;
+            }
+            hop_seq.clear();
             for c in 0..cands.len() {
-                // From the best fit's camera, and (an unknown camera) from the candidate's own
-                // PnP; a calibrated camera is both, and one fit.
-                let own_pose = if camera_known {
-                    None
+                hop_seq.push((c, false));
+                if !camera_known && owned.score(c).is_finite() {
+                    hop_seq.push((c, true));
+                }
+            }
+            let mut done = 0;
+            while done < hop_seq.len() {
+                let end = if self.batch_threads() > 1 {
+                    (done + BATCH_PER_THREAD * self.batch_threads()).min(hop_seq.len())
                 } else {
-                    self.pose_for(cands.joints(c), input, Pnp::ClosedForm).ok()
+                    done + 1
                 };
-                let starts_for_c = [Some(bp), own_pose];
-                for pose in starts_for_c.into_iter().flatten() {
+                batch.reset(n);
+                for &(c, own) in &hop_seq[done..end] {
+                    let pose = if own { owned.pose(c) } else { bp };
+                    batch.push(cands.joints(c), pose);
+                }
+                self.run_batch(JobKind::Fits, slot, batch, input, options, fitted)?;
+                let mut next = end;
+                for k in 0..end - done {
                     tried += 1;
-                    let (fp, rms) =
-                        self.fit_start(slot, obs, cands.joints(c), &pose, options, pool)?;
+                    let (q, fp, rms) = (fitted.joints(k), fitted.pose(k), fitted.score(k));
+                    pool.push_scored(q, fp, rms);
                     if rms < br * 0.999 - 1e-9 && admissible(&fp) {
-                        best_q.copy_from_slice(self.fit_ws[slot].joints());
+                        let moved = !same_pose(&fp, &bp);
+                        best_q.copy_from_slice(q);
                         (bp, br) = (fp, rms);
                         improved = true;
+                        if moved {
+                            next = done + k + 1;
+                            break;
+                        }
                     }
                 }
+                done = next;
             }
             if !improved {
                 break;
@@ -388,7 +417,7 @@ impl Initializer {
         // its order.
         if br > self.config.rescue_rms_px {
             let total = self.config.rescue_starts;
-            let chunk = RESCUE_BATCH_PER_THREAD * self.batch_threads();
+            let chunk = BATCH_PER_THREAD * self.batch_threads();
             let mut r = 0;
             while r < total {
                 let end = if self.batch_threads() > 1 {
@@ -541,11 +570,11 @@ const START_PNP_STEPS: usize = 20;
 
 const PRIMES: [usize; 8] = [2, 3, 5, 7, 11, 13, 17, 19];
 
-/// Rescue starts per thread in one batch: where a fit becomes the best with an unknown camera
-/// the rest of its batch is fitted again (a rescue finds a better fit a few times per frame
-/// at most), so a batch is kept short; long enough that handing it over (a few µs) is small
-/// against its fits (10–20 µs each).
-const RESCUE_BATCH_PER_THREAD: usize = 8;
+/// Fits per thread in one batch of the basin hops' and the rescue's starts: where a fit
+/// becomes the best with an unknown camera the rest of its batch is fitted again (that
+/// happens a few times per frame at most), so a batch is kept short; long enough that
+/// handing it over (a few µs) is small against its fits (10–20 µs each).
+const BATCH_PER_THREAD: usize = 8;
 
 /// The same pose, bit for bit.
 fn same_pose(a: &Isometry3<f64>, b: &Isometry3<f64>) -> bool {

@@ -226,6 +226,10 @@ struct Scratch {
     pool: StateList,
     fits: StateList,
     cands: StateList,
+    /// A basin hop's candidates' own cameras (score NaN: none), and the order its starts
+    /// are fitted in (candidate, from its own camera).
+    owned: StateList,
+    hop_seq: Vec<(usize, bool)>,
     /// A batch of starts handed to [`Initializer::run_batch`], and its fits.
     batch: StateList,
     fitted: StateList,

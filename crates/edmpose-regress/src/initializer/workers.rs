@@ -1,5 +1,5 @@
 //! The initializer's helper threads: a batch of independent hypotheses (the starts' poses,
-//! their fits, the rescue's fits) split in contiguous shares over the calling thread and
+//! their fits, the basin hops' cameras and fits, the rescue's fits) split in contiguous shares over the calling thread and
 //! persistent helpers, each with its own copy of the initializer, so that the results, put
 //! back in order, are the ones one thread gives, bit for bit (tested). A helper is handed its
 //! share and its inputs by swapping owned buffers under a lock (futexes on Linux): nothing
@@ -7,6 +7,7 @@
 
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 
+use super::hypotheses::Pnp;
 use super::*;
 
 /// The most threads a batch is spread over (a batch is 10–100 hypotheses of 10–100 µs: more
@@ -22,6 +23,9 @@ pub(super) enum JobKind {
     Poses,
     /// Each start (joints and camera) fitted to the keypoints: joints, camera and RMS.
     Fits,
+    /// Each start's camera by closed-form PnP ([`Pnp::ClosedForm`]): the start at it with
+    /// score 0, or (no pose) at the identity with score NaN.
+    ClosedPoses,
 }
 
 /// A share of a batch and its inputs (owned copies), and where its results come back.
@@ -342,6 +346,17 @@ impl Initializer {
                 Ok(None)
             }
             JobKind::Poses => Ok(self.pose_starts(starts, range, input, options, out)),
+            JobKind::ClosedPoses => {
+                for k in range {
+                    match self.pose_for(starts.joints(k), input, Pnp::ClosedForm) {
+                        Ok(p) => out.push_scored(starts.joints(k), p, 0.0),
+                        Err(_) => {
+                            out.push_scored(starts.joints(k), Isometry3::identity(), f64::NAN)
+                        }
+                    };
+                }
+                Ok(None)
+            }
         }
     }
 }
