@@ -1,5 +1,6 @@
-//! One image through the initializer on one core: features + MLP + cMDS + IK layer + PnP
-//! (the paper's path, `--keypoint-fit off`), and the full initializer with the keypoint fit.
+//! One image through the initializer: features + MLP + cMDS + IK layer + PnP (the paper's
+//! path, `--keypoint-fit off`), and the full initializer with the keypoint fit, on one
+//! thread and with its hypotheses spread over two (`InitializerConfig::threads`).
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use edmpose::frame::LoadedFrame;
@@ -27,12 +28,23 @@ fn bench(c: &mut Criterion) {
     c.bench_function("initializer: features+MLP+cMDS+IK+PnP", |b| {
         b.iter(|| paper.estimate(std::hint::black_box(&input)).unwrap())
     });
-    let mut full = robot
-        .initializer(None, InitializerConfig::default())
-        .unwrap();
-    c.bench_function("initializer: + multi-hypothesis keypoint fit", |b| {
-        b.iter(|| full.estimate(std::hint::black_box(&input)).unwrap())
-    });
+    for (name, threads) in [
+        ("initializer: + multi-hypothesis keypoint fit", 1),
+        ("initializer: + multi-hypothesis keypoint fit, 2 threads", 2),
+    ] {
+        let mut full = robot
+            .initializer(
+                None,
+                InitializerConfig {
+                    threads,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
+        c.bench_function(name, |b| {
+            b.iter(|| full.estimate(std::hint::black_box(&input)).unwrap())
+        });
+    }
 }
 
 criterion_group!(benches, bench);
