@@ -47,11 +47,14 @@ pub(super) struct Job {
     pub panicked: bool,
 }
 
+/// A helper's handoff: `Idle` → (caller) `Ready` → (helper takes the job) `Busy` → `Done`
+/// → (caller takes the results) `Idle`; `Exit` ends the thread.
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
 enum State {
     #[default]
     Idle,
     Ready,
+    Busy,
     Done,
     Exit,
 }
@@ -100,6 +103,7 @@ impl Helper {
                             return;
                         }
                         std::mem::swap(&mut s.job, &mut local);
+                        s.state = State::Busy;
                     }
                     let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                         init.run_job(&mut local);
@@ -117,9 +121,18 @@ impl Helper {
         })
     }
 
-    /// Hand `job` over (it comes back, with its results, from [`Self::finish`]).
+    /// Hand `job` over (it comes back, with its results, from [`Self::finish`]). A share
+    /// handed over before and never taken back (its caller unwound) is waited for and
+    /// dropped first, so that its results cannot be taken for this one's.
     fn start(&self, job: &mut Job) {
         let mut s = lock(&self.handoff.shared);
+        while s.state == State::Ready || s.state == State::Busy {
+            s = self
+                .handoff
+                .changed
+                .wait(s)
+                .unwrap_or_else(PoisonError::into_inner);
+        }
         std::mem::swap(&mut s.job, job);
         s.state = State::Ready;
         self.handoff.changed.notify_all();
@@ -212,11 +225,14 @@ impl Initializer {
     ) -> Result<Option<InitError>, InitError> {
         let n = starts.len();
         let dof = self.model.dof();
-        let threads = self.batch_threads().min(n.max(1));
-        if threads > 1 {
-            self.ensure_helpers(threads);
-        }
-        let helpers = self.workers.helpers.len().min(threads.saturating_sub(1));
+        // The helpers the configuration asks for (kept when a batch is too small to use
+        // them all: starting a thread allocates), then as many as the batch has entries.
+        let configured = self.batch_threads();
+        self.ensure_helpers(configured);
+        let threads = configured.min(n.max(1));
+        let helpers = (self.workers.helpers.len())
+            .min(self.workers.jobs.len())
+            .min(threads.saturating_sub(1));
         let shares = helpers + 1;
         let cut = |j: usize| j * n / shares;
         let mut jobs = std::mem::take(&mut self.workers.jobs);
