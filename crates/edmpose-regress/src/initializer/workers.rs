@@ -169,6 +169,9 @@ impl Drop for Helper {
 pub(super) struct Workers {
     helpers: Vec<Helper>,
     jobs: Vec<Job>,
+    /// A helper could not be started: the batches stay on fewer threads (not tried again
+    /// for every batch).
+    spawn_failed: bool,
 }
 
 impl Clone for Workers {
@@ -198,12 +201,12 @@ impl Initializer {
         if self.workers.helpers.len() > want {
             self.workers.helpers.truncate(want);
         }
-        while self.workers.helpers.len() < want {
+        while self.workers.helpers.len() < want && !self.workers.spawn_failed {
             let mut copy = self.clone();
             copy.config.threads = 1;
             match Helper::spawn(copy, self.workers.helpers.len() + 1) {
                 Ok(h) => self.workers.helpers.push(h),
-                Err(_) => break,
+                Err(_) => self.workers.spawn_failed = true,
             }
         }
         self.workers
