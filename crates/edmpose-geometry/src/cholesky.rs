@@ -30,7 +30,7 @@ pub fn damped_solve(
     macro_rules! dispatch {
         ($($k:literal)*) => {
             match n {
-                $($k => Some(fixed::<$k>(h, g, lambda, floor, step)),)*
+                $($k => Some(damped_solve_fixed::<$k>(h, g, lambda, floor, step)),)*
                 _ => None,
             }
         };
@@ -43,7 +43,7 @@ pub fn damped_solve(
 ///
 /// # Panics
 /// When `h`, `g` or `step` is shorter than `N·N`, `N`, `N`.
-#[inline]
+#[inline(always)]
 pub fn damped_solve_fixed<const N: usize>(
     h: &[f64],
     g: &[f64],
@@ -51,11 +51,6 @@ pub fn damped_solve_fixed<const N: usize>(
     floor: f64,
     step: &mut [f64],
 ) -> bool {
-    fixed::<N>(h, g, lambda, floor, step)
-}
-
-#[inline(always)]
-fn fixed<const N: usize>(h: &[f64], g: &[f64], lambda: f64, floor: f64, step: &mut [f64]) -> bool {
     let h = &h[..N * N];
     // `a[c][r]`: column c, row r, as nalgebra stores it.
     let mut a = [[0.0f64; N]; N];

@@ -368,37 +368,36 @@ impl Initializer {
                     hop_seq.push((c, true));
                 }
             }
-            let mut done = 0;
-            while done < hop_seq.len() {
-                let end = if self.batch_threads() > 1 {
-                    (done + BATCH_PER_THREAD * self.batch_threads()).min(hop_seq.len())
-                } else {
-                    done + 1
-                };
-                batch.reset(n);
-                for &(c, own) in &hop_seq[done..end] {
-                    let pose = if own { owned.pose(c) } else { bp };
+            let mut best = Best {
+                q: best_q,
+                pose: bp,
+                rms: br,
+            };
+            tried += self.fit_in_order(
+                slot,
+                input,
+                options,
+                hop_seq.len(),
+                &mut best,
+                (batch, fitted),
+                |s, best, _, batch| {
+                    let (c, own) = hop_seq[s];
+                    let pose = if own { owned.pose(c) } else { best.pose };
                     batch.push(cands.joints(c), pose);
-                }
-                self.run_batch(JobKind::Fits, slot, batch, input, options, fitted)?;
-                let mut next = end;
-                for k in 0..end - done {
-                    tried += 1;
+                },
+                |fitted, k, best| {
                     let (q, fp, rms) = (fitted.joints(k), fitted.pose(k), fitted.score(k));
                     pool.push_scored(q, fp, rms);
-                    if rms < br * 0.999 - 1e-9 && admissible(&fp) {
-                        let moved = !same_pose(&fp, &bp);
-                        best_q.copy_from_slice(q);
-                        (bp, br) = (fp, rms);
+                    if rms < best.rms * 0.999 - 1e-9 && admissible(&fp) {
                         improved = true;
-                        if moved {
-                            next = done + k + 1;
-                            break;
-                        }
+                        // Only the fits from the best fit's camera change with it.
+                        best.take(q, fp, rms)
+                    } else {
+                        false
                     }
-                }
-                done = next;
-            }
+                },
+            )?;
+            (bp, br) = (best.pose, best.rms);
             if !improved {
                 break;
             }
@@ -416,42 +415,40 @@ impl Initializer {
         // in its batch are dropped and fitted again from it: the fits one thread gives, in
         // its order.
         if br > self.config.rescue_rms_px {
-            let total = self.config.rescue_starts;
-            let chunk = BATCH_PER_THREAD * self.batch_threads();
-            let mut r = 0;
-            while r < total {
-                let end = if self.batch_threads() > 1 {
-                    (r + chunk).min(total)
-                } else {
-                    r + 1
-                };
-                batch.reset(n);
-                for s in r..end {
-                    let t = batch.push(best_q, bp);
+            let mut best = Best {
+                q: best_q,
+                pose: bp,
+                rms: br,
+            };
+            tried += self.fit_in_order(
+                slot,
+                input,
+                options,
+                self.config.rescue_starts,
+                &mut best,
+                (batch, fitted),
+                |s, best, model, batch| {
+                    let t = batch.push(best.q, best.pose);
                     for i in (0..n).filter(|&i| free[i]) {
-                        let (lo, hi) = self.model.joints()[i].limits.search_range();
+                        let (lo, hi) = model.joints()[i].limits.search_range();
                         t[i] = lo + (hi - lo) * halton(s + 1, PRIMES[i % PRIMES.len()]);
                     }
-                }
-                self.run_batch(JobKind::Fits, slot, batch, input, options, fitted)?;
-                let mut next = end;
-                for (k, s) in (r..end).enumerate() {
-                    tried += 1;
+                },
+                |fitted, k, best| {
                     let (q, fp, rms) = (fitted.joints(k), fitted.pose(k), fitted.score(k));
                     pool.push_scored(q, fp, rms);
-                    if rms < br * 0.8 && admissible(&fp) {
-                        let moved = !same_pose(&fp, &bp)
-                            || (0..n).any(|i| !free[i] && q[i].to_bits() != best_q[i].to_bits());
-                        best_q.copy_from_slice(q);
-                        (bp, br) = (fp, rms);
-                        if moved {
-                            next = s + 1;
-                            break;
-                        }
+                    if rms < best.rms * 0.8 && admissible(&fp) {
+                        // The later starts are the best's held joints (which no fit moves)
+                        // at its camera.
+                        let held =
+                            (0..n).any(|i| !free[i] && q[i].to_bits() != best.q[i].to_bits());
+                        best.take(q, fp, rms) || held
+                    } else {
+                        false
                     }
-                }
-                r = next;
-            }
+                },
+            )?;
+            bp = best.pose;
         }
         options.iterations = self.config.polish_iterations;
         let (pose, rms) = fit_keypoints_in(
@@ -569,6 +566,70 @@ pub(super) enum Pnp {
 const START_PNP_STEPS: usize = 20;
 
 const PRIMES: [usize; 8] = [2, 3, 5, 7, 11, 13, 17, 19];
+
+/// The best fit so far of [`Initializer::fit_hypotheses`], as [`Initializer::fit_in_order`]
+/// hands it to its starts and its fits.
+struct Best<'a> {
+    q: &'a mut [f64],
+    pose: Isometry3<f64>,
+    rms: f64,
+}
+
+impl Best<'_> {
+    /// `q`, `pose`, `rms` become the best; whether the camera moved.
+    fn take(&mut self, q: &[f64], pose: Isometry3<f64>, rms: f64) -> bool {
+        let moved = !same_pose(&pose, &self.pose);
+        self.q.copy_from_slice(q);
+        (self.pose, self.rms) = (pose, rms);
+        moved
+    }
+}
+
+impl Initializer {
+    /// `count` starts fitted and taken in the order one thread makes them, in batches
+    /// ([`BATCH_PER_THREAD`] a thread; one at a time on one thread): `start(s, best, model,
+    /// batch)` pushes start `s` as it is from the best fit so far, `take(fitted, k, best)`
+    /// takes batch entry `k`'s fit (in order) and says whether it changed what the later
+    /// starts are, in which case the rest of its batch is fitted again from it. Returns the
+    /// fits taken (`count`).
+    #[allow(clippy::too_many_arguments)]
+    fn fit_in_order(
+        &mut self,
+        slot: usize,
+        input: &KeypointInput,
+        options: &FitOptions,
+        count: usize,
+        best: &mut Best,
+        (batch, fitted): (&mut StateList, &mut StateList),
+        mut start: impl FnMut(usize, &Best, &RobotModel, &mut StateList),
+        mut take: impl FnMut(&StateList, usize, &mut Best) -> bool,
+    ) -> Result<usize, InitError> {
+        let threads = self.batch_threads();
+        let per_batch = if threads > 1 {
+            BATCH_PER_THREAD * threads
+        } else {
+            1
+        };
+        let mut done = 0;
+        while done < count {
+            let end = (done + per_batch).min(count);
+            batch.reset(self.model.dof());
+            for s in done..end {
+                start(s, best, &self.model, batch);
+            }
+            self.run_batch(JobKind::Fits, slot, batch, input, options, fitted)?;
+            let mut next = end;
+            for k in 0..end - done {
+                if take(fitted, k, best) {
+                    next = done + k + 1;
+                    break;
+                }
+            }
+            done = next;
+        }
+        Ok(count)
+    }
+}
 
 /// Fits per thread in one batch of the basin hops' and the rescue's starts: where a fit
 /// becomes the best with an unknown camera the rest of its batch is fitted again (that

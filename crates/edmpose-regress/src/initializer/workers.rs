@@ -75,6 +75,16 @@ fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
     m.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
+impl Handoff {
+    /// The shared slot, once `stop(state)` no longer holds (waiting on the condition
+    /// variable meanwhile).
+    fn wait_while(&self, stop: impl FnMut(&mut Shared) -> bool) -> MutexGuard<'_, Shared> {
+        self.changed
+            .wait_while(lock(&self.shared), stop)
+            .unwrap_or_else(PoisonError::into_inner)
+    }
+}
+
 /// One persistent helper thread with its own initializer.
 #[derive(Debug)]
 struct Helper {
@@ -92,13 +102,8 @@ impl Helper {
                 let mut local = Job::default();
                 loop {
                     {
-                        let mut s = lock(&theirs.shared);
-                        while s.state != State::Ready && s.state != State::Exit {
-                            s = theirs
-                                .changed
-                                .wait(s)
-                                .unwrap_or_else(PoisonError::into_inner);
-                        }
+                        let mut s = theirs
+                            .wait_while(|s| s.state != State::Ready && s.state != State::Exit);
                         if s.state == State::Exit {
                             return;
                         }
@@ -125,14 +130,9 @@ impl Helper {
     /// handed over before and never taken back (its caller unwound) is waited for and
     /// dropped first, so that its results cannot be taken for this one's.
     fn start(&self, job: &mut Job) {
-        let mut s = lock(&self.handoff.shared);
-        while s.state == State::Ready || s.state == State::Busy {
-            s = self
-                .handoff
-                .changed
-                .wait(s)
-                .unwrap_or_else(PoisonError::into_inner);
-        }
+        let mut s = self
+            .handoff
+            .wait_while(|s| s.state == State::Ready || s.state == State::Busy);
         std::mem::swap(&mut s.job, job);
         s.state = State::Ready;
         self.handoff.changed.notify_all();
@@ -140,14 +140,7 @@ impl Helper {
 
     /// Wait for the share handed over last and take it back into `job`.
     fn finish(&self, job: &mut Job) {
-        let mut s = lock(&self.handoff.shared);
-        while s.state != State::Done {
-            s = self
-                .handoff
-                .changed
-                .wait(s)
-                .unwrap_or_else(PoisonError::into_inner);
-        }
+        let mut s = self.handoff.wait_while(|s| s.state != State::Done);
         std::mem::swap(&mut s.job, job);
         s.state = State::Idle;
     }
