@@ -1217,3 +1217,22 @@ fn the_polish_takes_the_gauges_half_step() {
         "joint 1 {j1_off:.1}° off without the polish's rounds"
     );
 }
+
+/// The polish walks the gauge by half steps while each wins (`--polish-gauge-steps`, default
+/// 3): with an unknown camera the 320×240 searches leave noisy Kinect dev frame 39's joint 1
+/// (`tests/fixtures/kinect-gauge-walk/`) 33° off, three half steps of 11.25° from the truth.
+/// One half step (the old round) took it to 22° (measured 22.1°); the walk takes it to the
+/// truth (measured 0.6°), where the next half step loses by the frame's noise.
+#[test]
+fn the_polish_walks_the_gauge() {
+    let frame = fixture("kinect-gauge-walk/000039.json");
+    let walk = cpu_estimate(&frame, &[]);
+    let j1 = worst(&walk, &frame, 1..=1);
+    assert!(j1 < 3.0, "joint 1 {j1:.1}° off with the walk");
+    let one = cpu_estimate(&frame, &["--polish-gauge-steps", "1"]);
+    let j1_one = worst(&one, &frame, 1..=1);
+    assert!(
+        (15.0..30.0).contains(&j1_one),
+        "joint 1 {j1_one:.1}° off after one half step"
+    );
+}

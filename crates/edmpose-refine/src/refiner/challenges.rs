@@ -191,12 +191,15 @@ impl Refiner {
     /// 2. With an unknown camera: the state after round 1 with its gauge joint turned by half
     ///    the gauge sweep's step either way ([`POLISH_GAUGE_TURN`], the camera turned back so
     ///    every keypoint stays put), the better of the two as it is settled and kept as
-    ///    round 1 keeps a rival. Why: the gauge searches at 320×240 step in sixteenths of a
-    ///    turn and leave the gauge up to half a step off, where the whole robot's silhouette
-    ///    at the mask's resolution still tells it (`eval --mask-iou`: on the noisy Kinect set,
-    ///    frames with joint 1 10–35° off whose truth the mask prefers by 2–16 σ); unknown-camera
-    ///    Kinect joint 1 12.1 → 10.1° (README, "The gauge's half step at the mask's
-    ///    resolution").
+    ///    round 1 keeps a rival; after a win, again from there, up to
+    ///    [`RefineConfig::polish_gauge_steps`] times. Why: the gauge searches at 320×240 step
+    ///    in sixteenths of a turn and leave the gauge up to half a step off, where the whole
+    ///    robot's silhouette at the mask's resolution still tells it (`eval --mask-iou`: on
+    ///    the noisy Kinect set, frames with joint 1 10–35° off whose truth the mask prefers by
+    ///    2–16 σ); unknown-camera Kinect joint 1 12.1 → 10.1° (README, "The gauge's half step
+    ///    at the mask's resolution"). They also leave it a whole step or more off, where one
+    ///    half step wins and the next would too: the walk, noisy Kinect joint 1 9.2 → 8.1°
+    ///    (README, "The gauge's walk at the mask's resolution").
     /// 3. When the keypoints do not observe the tip joint: the state after round 2 with the tip
     ///    joint turned by each [`POLISH_TIP_TURNS`]th of a turn, scored as they are in one
     ///    batch (only the hand moves), the [`POLISH_TIP_SETTLED`] best settled with the camera
@@ -231,7 +234,11 @@ impl Refiner {
         if !self.polish_turns {
             return Ok(won);
         }
-        self.gauge_half_steps(obs, cam, q, pose, w, current)?;
+        for _ in 0..self.config.polish_gauge_steps {
+            if !self.gauge_half_steps(obs, cam, q, pose, w, current)? {
+                break;
+            }
+        }
         let tip = n - 1;
         if !self.unobserved.contains(&tip) {
             return Ok(won);
