@@ -123,19 +123,31 @@ fn the_nearly_symmetric_hand_reports_its_twin() {
 }
 
 /// A noisy frame (Azure set, frame 88) whose unknown-camera estimate lands on a wrong split
-/// of the shoulder (joints 1 and 3 about 34° and 29° off, their sum nearly right). No rival
+/// of the shoulder (joints 1 and 3 about 33° and 29° off, their sum nearly right). No rival
 /// is within the 2σ of an ambiguity, so none is listed, but the exact alias (joints 1–3 to
 /// the other elbow) scores 2.8σ behind, about a 2 % chance under the noise model, and the
-/// competitors' mixture spread widens both σ's to 24.0° (measured; the covariance alone
-/// said 4.3°, so the errors were 8σ out). Neither joint is called observed.
+/// competitors' mixture spread widens both σ's to 24–29° (measured; the covariance alone
+/// said 4.3°, so the errors were 8σ out). Neither joint is called observed. That is the
+/// 320×240 refinement's answer, which the confidence describes: since the twenty-fourth
+/// session the polish then walks the split by half steps (`--polish-walk-steps`, README
+/// "The polish's walks") to 10 / 5° off (measured), so the confidence is checked with the
+/// walks off, and the walk itself with them on.
 #[test]
 fn a_near_miss_competitor_widens_the_sigma() {
     let frame = fixture("azure-spread/000088.json");
-    let json = estimate(&frame, None, false);
+    let f = frame.to_str().unwrap();
+    let json = ok_json(&[
+        "estimate",
+        "--frame",
+        f,
+        "--json",
+        "--polish-walk-steps",
+        "0",
+    ]);
     let es = errors_and_sigmas(&json, &frame);
     for (i, name) in [(0, "panda_joint1"), (2, "panda_joint3")] {
         let (e, s) = es[i];
-        assert!(e > 10.0, "{name}: the fixture's estimate is off ({e:.1}°)");
+        assert!(e > 20.0, "{name}: the fixture's estimate is off ({e:.1}°)");
         assert!(e <= 2.0 * s, "{name}: error {e:.1}° outside 2σ, σ {s:.1}°");
         assert!(
             s < 60.0,
@@ -143,6 +155,18 @@ fn a_near_miss_competitor_widens_the_sigma() {
         );
     }
     assert_not_observed(&json, &["panda_joint1", "panda_joint3"]);
+    // The walk of the split (measured 10.1 / 4.7°), its σ's the refinement's.
+    let walked = estimate(&frame, None, false);
+    let ws = errors_and_sigmas(&walked, &frame);
+    for (i, name) in [(0, "panda_joint1"), (2, "panda_joint3")] {
+        let ((e, s), (walked_e, walked_s)) = (es[i], ws[i]);
+        assert!(
+            walked_e < 15.0 && walked_e < 0.5 * e,
+            "{name}: {walked_e:.1}° off after the split's walk, {e:.1}° without"
+        );
+        assert_eq!(s, walked_s, "{name}: the σ is the refinement's");
+    }
+    assert_not_observed(&walked, &["panda_joint1", "panda_joint3"]);
 }
 
 /// A noisy frame (Kinect set, frame 7) whose unknown-camera estimate at 320×240 keeps the

@@ -1179,9 +1179,12 @@ fn the_initializers_other_basins_reach_the_refinement() {
 
 /// The other starts challenge the estimate (`--starts-challenge`): with an unknown camera,
 /// clean RealSense dev frame 36 (`tests/fixtures/realsense-other-start/`) is refined from
-/// the initializer's best start to a gauge 12.5° off; another start, at its best gauge turn
+/// the initializer's best start to a gauge 24° off; another start, at its best gauge turn
 /// and stepped, explains the mask better by more than the frame's noise and takes it to
-/// 2.7°. Off, the gauge stays where the chosen start's searches left it.
+/// 8.6°, and the polish's half step to 2.7°. Off, with one half step of the polish (the
+/// walk of the twenty-fourth session held to one step, so that the challenge is what is
+/// tested), the gauge ends 12.5° off. The default walk reaches the truth from either (1.3°
+/// with the challenge off).
 #[test]
 fn the_other_starts_challenge_the_estimate() {
     let frame = fixture("realsense-other-start/000036.json");
@@ -1189,11 +1192,27 @@ fn the_other_starts_challenge_the_estimate() {
     let j1 = worst(&on, &frame, 1..=1);
     assert!(j1 < 6.0, "joint 1 {j1:.1}° off with the other starts");
     assert!(worst_1_to_6(&on, &frame) < 6.0);
-    let off = cpu_estimate(&frame, &["--starts-challenge", "off"]);
+    let one_step = ["--polish-walk-steps", "1"];
+    let on_one = cpu_estimate(&frame, &one_step);
+    let j1_on = worst(&on_one, &frame, 1..=1);
+    assert!(
+        j1_on < 6.0,
+        "joint 1 {j1_on:.1}° off with the other starts, one half step"
+    );
+    let off = cpu_estimate(
+        &frame,
+        &[&one_step[..], &["--starts-challenge", "off"]].concat(),
+    );
     let j1_off = worst(&off, &frame, 1..=1);
     assert!(
         j1_off > 9.0,
-        "joint 1 {j1_off:.1}° off without the other starts"
+        "joint 1 {j1_off:.1}° off without the other starts, one half step"
+    );
+    let walked = cpu_estimate(&frame, &["--starts-challenge", "off"]);
+    let j1_walked = worst(&walked, &frame, 1..=1);
+    assert!(
+        j1_walked < 3.0,
+        "joint 1 {j1_walked:.1}° off without the other starts, walked"
     );
 }
 
@@ -1218,7 +1237,7 @@ fn the_polish_takes_the_gauges_half_step() {
     );
 }
 
-/// The polish walks the gauge by half steps while each wins (`--polish-gauge-steps`, default
+/// The polish walks the gauge by half steps while each wins (`--polish-walk-steps`, default
 /// 3): with an unknown camera the 320×240 searches leave noisy Kinect dev frame 39's joint 1
 /// (`tests/fixtures/kinect-gauge-walk/`) 33° off, three half steps of 11.25° from the truth.
 /// One half step (the old round) took it to 22° (measured 22.1°); the walk takes it to the
@@ -1229,7 +1248,7 @@ fn the_polish_walks_the_gauge() {
     let walk = cpu_estimate(&frame, &[]);
     let j1 = worst(&walk, &frame, 1..=1);
     assert!(j1 < 3.0, "joint 1 {j1:.1}° off with the walk");
-    let one = cpu_estimate(&frame, &["--polish-gauge-steps", "1"]);
+    let one = cpu_estimate(&frame, &["--polish-walk-steps", "1"]);
     let j1_one = worst(&one, &frame, 1..=1);
     assert!(
         (15.0..30.0).contains(&j1_one),

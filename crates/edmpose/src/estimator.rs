@@ -95,8 +95,8 @@ pub struct EstimatorConfig {
     pub polish_iterations: usize,
     /// With the polish: the estimate's ambiguities (the competitors its confidence could not
     /// rule out) polished too and the best of them taken where the objective at the mask's
-    /// resolution prefers it by more than the frame's noise; then, with an unknown camera, the
-    /// gauge's half steps, and the tip joint's turns (when the keypoints do not observe it),
+    /// resolution prefers it by more than the frame's noise; then the walks by half steps
+    /// (with an unknown camera the gauge's, then the singular splits'), and the tip joint's turns (when the keypoints do not observe it),
     /// each weighed the same way
     /// ([`edmpose_refine::Refiner::polish_into`]).
     pub polish_rivals: bool,

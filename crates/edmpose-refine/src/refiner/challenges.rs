@@ -188,18 +188,22 @@ impl Refiner {
     ///    objective holds the truth better than at 320×240 (README, "The estimate polished at
     ///    the mask's resolution"), and a listed competitor is one the coarser view could not
     ///    rule out.
-    /// 2. With an unknown camera: the state after round 1 with its gauge joint turned by half
-    ///    the gauge sweep's step either way ([`POLISH_GAUGE_TURN`], the camera turned back so
-    ///    every keypoint stays put), the better of the two as it is settled and kept as
-    ///    round 1 keeps a rival; after a win, again from there, up to
-    ///    [`RefineConfig::polish_gauge_steps`] times. Why: the gauge searches at 320×240 step
-    ///    in sixteenths of a turn and leave the gauge up to half a step off, where the whole
-    ///    robot's silhouette at the mask's resolution still tells it (`eval --mask-iou`: on
-    ///    the noisy Kinect set, frames with joint 1 10–35° off whose truth the mask prefers by
-    ///    2–16 σ); unknown-camera Kinect joint 1 12.1 → 10.1° (README, "The gauge's half step
-    ///    at the mask's resolution"). They also leave it a whole step or more off, where one
-    ///    half step wins and the next would too: the walk, noisy Kinect joint 1 9.2 → 8.1°
-    ///    (README, "The gauge's walk at the mask's resolution").
+    /// 2. The walks ([`Self::half_step`]), each at most [`RefineConfig::polish_walk_steps`]
+    ///    half steps of the sweeps at 320×240 ([`POLISH_GAUGE_TURN`]), the next tried only
+    ///    after a win, first the gauge's, then the splits':
+    ///    - with an unknown camera the gauge joint turned either way, the camera turned back
+    ///      so every keypoint stays put. Why: the gauge searches at 320×240 step in
+    ///      sixteenths of a turn and leave the gauge up to half a step off, where the whole
+    ///      robot's silhouette at the mask's resolution still tells it (`eval --mask-iou`:
+    ///      on the noisy Kinect set, frames with joint 1 10–35° off whose truth the mask
+    ///      prefers by 2–16 σ); unknown-camera Kinect joint 1 12.1 → 10.1° (README, "The
+    ///      gauge's half step at the mask's resolution"). They also leave it a whole step or
+    ///      more off, where one half step wins and the next would too: noisy Kinect joint 1
+    ///      9.2 → 8.1° with the walk;
+    ///    - each singular pair's split (the Panda's joints 1 and 3 at joint 2 ≈ 0), in
+    ///      either camera mode. Why: the split's sweep at 320×240 leaves it a step or so off
+    ///      on the noisy sets (joints 1 and 3 each 22–35° off, their sum right); noisy Kinect
+    ///      frame 8 with an unknown camera 22 / 23° → 0 / 0° (README, "The polish's walks").
     /// 3. When the keypoints do not observe the tip joint: the state after round 2 with the tip
     ///    joint turned by each [`POLISH_TIP_TURNS`]th of a turn, scored as they are in one
     ///    batch (only the hand moves), the [`POLISH_TIP_SETTLED`] best settled with the camera
@@ -234,9 +238,11 @@ impl Refiner {
         if !self.polish_turns {
             return Ok(won);
         }
-        for _ in 0..self.config.polish_gauge_steps {
-            if !self.gauge_half_steps(obs, cam, q, pose, w, current)? {
-                break;
+        for walk in [Walk::Gauge, Walk::Split] {
+            for _ in 0..self.config.polish_walk_steps {
+                if !self.half_step(obs, cam, q, pose, w, current, walk)? {
+                    break;
+                }
             }
         }
         let tip = n - 1;
@@ -288,11 +294,17 @@ impl Refiner {
         Ok(won)
     }
 
-    /// Round 2 of [`Self::rivals_challenge`]: with an unknown camera, the gauge joint of
-    /// (`q`, `pose`) turned by ±[`POLISH_GAUGE_TURN`] (camera turned back), the better of the
-    /// two as it is weighed as a listed rival is (settled, kept by the frame's noise).
-    /// Returns whether it took over.
-    fn gauge_half_steps(
+    /// One step of round 2 of [`Self::rivals_challenge`], a walk of (`q`, `pose`) by half
+    /// the sweeps' step ([`POLISH_GAUGE_TURN`]) either way, the better of the two turns as it
+    /// is weighed as a listed rival is (settled, kept by the frame's noise):
+    /// - [`Walk::Gauge`], with an unknown camera: the gauge joint turned, the camera turned
+    ///   back so that every keypoint stays put;
+    /// - [`Walk::Split`]: each singular pair's split (one joint turned by δ, the other back),
+    ///   the links between the pair the only evidence.
+    ///
+    /// Returns whether a turn took over (false where there is nothing to turn).
+    #[allow(clippy::too_many_arguments)]
+    fn half_step(
         &mut self,
         obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
@@ -300,16 +312,31 @@ impl Refiner {
         pose: &mut Isometry3<f64>,
         w: Weights,
         current: &mut f64,
+        walk: Walk,
     ) -> Result<bool, RefineError> {
-        let Some(&g) = self.gauges.first().filter(|_| !obs.camera_known) else {
-            return Ok(false);
-        };
-        forward_kinematics(&self.model, &mut self.data, q)?;
         let n = q.len();
         let mut cands = std::mem::take(&mut self.cands);
         cands.reset(n);
-        let turns = [-POLISH_GAUGE_TURN, POLISH_GAUGE_TURN].into_iter();
-        self.push_gauge_turns_by(g, q, pose, turns, &mut cands);
+        let turns = [-POLISH_GAUGE_TURN, POLISH_GAUGE_TURN];
+        let filled = match walk {
+            Walk::Gauge => match self.gauges.first().filter(|_| !obs.camera_known) {
+                Some(&g) => match forward_kinematics(&self.model, &mut self.data, q) {
+                    Ok(()) => {
+                        self.push_gauge_turns_by(g, q, pose, turns.into_iter(), &mut cands);
+                        Ok(())
+                    }
+                    Err(e) => Err(e.into()),
+                },
+                None => Ok(()),
+            },
+            Walk::Split => {
+                self.push_singular_splits_by(q, pose, &mut cands, SplitReach::Stepped, &turns)
+            }
+        };
+        if filled.is_err() || cands.is_empty() {
+            self.cands = cands;
+            return filled.map(|()| false);
+        }
         let mut values = std::mem::take(&mut self.values);
         let scored = self.objectives_of(obs, cam, &cands, w, &mut values);
         let mut better = std::mem::take(&mut self.bases);
@@ -586,6 +613,15 @@ enum RivalRound<'a> {
     Listed,
     /// The tip joint's turns, with the observed mask for the tip window's evidence.
     TipTurns(&'a [bool]),
+}
+
+/// What a step of the polish's walks ([`Refiner::rivals_challenge`], round 2) turns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Walk {
+    /// The gauge joint, the camera turned back (an unknown camera only).
+    Gauge,
+    /// Each singular pair's split.
+    Split,
 }
 
 /// The polish's turn of the gauge joint either way ([`Refiner::rivals_challenge`], round 2):

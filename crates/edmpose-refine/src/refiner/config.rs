@@ -48,12 +48,12 @@ pub struct RefineConfig {
     /// refines with `Refiner::challenge_other_starts`), the best stepped and kept by the
     /// frame's noise (default on; see `Refiner::starts_challenge`).
     pub starts_challenge: bool,
-    /// With an unknown camera, how many times the polish may turn the gauge joint by half
-    /// the gauge sweep's step (`Refiner::polish_into` with rivals), each turn kept only where
-    /// it wins by the frame's noise and the next tried only after a win: so the gauge can
-    /// walk up to this many half steps from where the 320×240 searches left it (default 3:
-    /// a step and a half of their sweep; 0: none). See `Refiner::rivals_challenge`.
-    pub polish_gauge_steps: usize,
+    /// How many half steps of the 320×240 sweeps (11.25°) the polish may walk the gauge
+    /// joint (an unknown camera) and then each singular pair's split
+    /// (`Refiner::polish_into` with rivals), each turn kept only where it wins by the frame's
+    /// noise and the next tried only after a win (default 3: a step and a half of the
+    /// sweeps; 0: none). See `Refiner::rivals_challenge`.
+    pub polish_walk_steps: usize,
     /// Estimate the observed mask's boundary offset per frame (a mask drawn too wide or too
     /// thin all round, as segmentation gives) and take it out of the silhouette term when it
     /// is significant (default on; see `boundary.rs`).
@@ -176,7 +176,7 @@ impl Default for RefineConfig {
             native_twins: true,
             wrist_turns: true,
             starts_challenge: true,
-            polish_gauge_steps: 3,
+            polish_walk_steps: 3,
             boundary_offset: true,
             keypoint_noise_weight: true,
             region_weight: 1.0,

@@ -246,6 +246,19 @@ impl Refiner {
         cands: &mut States,
         reach: SplitReach,
     ) -> Result<(), RefineError> {
+        self.push_singular_splits_by(q, pose, cands, reach, &SPLIT_SWEEP)
+    }
+
+    /// [`Self::push_singular_splits`] with the splits' turns `deltas` (radians) instead of a
+    /// full turn's sixteenths.
+    pub(super) fn push_singular_splits_by(
+        &mut self,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        cands: &mut States,
+        reach: SplitReach,
+        deltas: &[f64],
+    ) -> Result<(), RefineError> {
         forward_kinematics(&self.model, &mut self.data, q)?;
         let n = q.len();
         let joints = self.model.joints();
@@ -270,8 +283,7 @@ impl Refiner {
                     let za = sign * za;
                     (i + 1, za.cross(&zb).dot(&zm).atan2(za.dot(&zb)))
                 });
-                for v in 1..16 {
-                    let delta = v as f64 * std::f64::consts::PI / 8.0;
+                for &delta in deltas {
                     let t = cands.push(q, *pose);
                     t[i] = wrap_into_limits(q[i] + delta, &joints[i].limits);
                     t[k] = wrap_into_limits(q[k] - sign * delta, &joints[k].limits);
@@ -476,6 +488,18 @@ pub(super) fn bin_centre(limits: &edmpose_robot::JointLimits, v: usize, k: usize
     let (lo, hi) = limits.search_range();
     nearest_within_limits(lo + (hi - lo) * (v as f64 + 0.5) / k as f64, limits)
 }
+
+/// The splits [`Refiner::push_singular_splits`] sweeps: sixteenths of a turn, 22.5° to
+/// 337.5°.
+const SPLIT_SWEEP: [f64; 15] = {
+    let mut deltas = [0.0; 15];
+    let mut v = 1;
+    while v < 16 {
+        deltas[v - 1] = v as f64 * std::f64::consts::PI / 8.0;
+        v += 1;
+    }
+    deltas
+};
 
 /// How far from its first joint's axis [`Refiner::push_singular_splits`] lets a pair's second
 /// joint lie and still count the pair singular.
