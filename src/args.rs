@@ -277,17 +277,19 @@ pub struct InitArgs {
     /// `on`: with the polish, the estimate's listed ambiguities (the hand's twin, the
     /// shoulder's other elbow or split, the gauge's turn) polished too, and the best taken
     /// where the objective at the image's resolution prefers it by more than the frame's
-    /// noise; then the walks by half sweep steps (`--polish-walk-steps`: with an unknown
+    /// noise; then the walks by half sweep steps (`--walk-steps`: with an unknown
     /// camera the gauge's, then each singular split's), and the hand's turns by eighths of a
     /// turn (when the keypoints do not observe it), each
     /// weighed the same way; `off`: the estimate alone is polished.
     #[arg(long, value_enum, default_value_t = Switch::On)]
     pub polish_rivals: Switch,
-    /// With `--polish-rivals on`: how many half steps of the sweeps (11.25°) the polish may
-    /// walk the gauge joint (an unknown camera: the camera turned back) and each singular
-    /// pair's split, each kept only where it wins by the frame's noise (0: none).
-    #[arg(long, value_name = "N", default_value_t = edmpose::refine::RefineConfig::default().polish_walk_steps)]
-    pub polish_walk_steps: usize,
+    /// How many half steps of the sweeps (11.25°) each walk may take, each kept only where it
+    /// wins by the frame's noise: with `--polish-rivals on` the polish's walks of the gauge
+    /// joint (an unknown camera: the camera turned back) and of each singular pair's split;
+    /// with a calibrated camera also the estimate's walk of the split after its challenges
+    /// (0: no walks).
+    #[arg(long, value_name = "N", default_value_t = edmpose::refine::RefineConfig::default().walk_steps)]
+    pub walk_steps: usize,
     /// `on`: after the last iteration, decide the tip joint's twins (the Panda hand's half and
     /// quarter turns) at the image's own resolution when the keypoints do not observe it;
     /// `off` skips that (faster, less accurate on joint 7).
@@ -380,7 +382,7 @@ impl InitArgs {
         config.refine.native_twins = self.native_twins.on();
         config.refine.wrist_turns = self.wrist_turns.on();
         config.refine.starts_challenge = self.starts_challenge.on();
-        config.refine.polish_walk_steps = self.polish_walk_steps;
+        config.refine.walk_steps = self.walk_steps;
         config.polish_iterations = self.polish;
         config.polish_rivals = self.polish_rivals.on();
         config.refine.boundary_offset = self.boundary_offset.on();

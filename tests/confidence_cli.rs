@@ -129,21 +129,14 @@ fn the_nearly_symmetric_hand_reports_its_twin() {
 /// competitors' mixture spread widens both σ's to 24–29° (measured; the covariance alone
 /// said 4.3°, so the errors were 8σ out). Neither joint is called observed. That is the
 /// 320×240 refinement's answer, which the confidence describes: since the twenty-fourth
-/// session the polish then walks the split by half steps (`--polish-walk-steps`, README
+/// session the polish then walks the split by half steps (`--walk-steps`, README
 /// "The polish's walks") to 10 / 5° off (measured), so the confidence is checked with the
 /// walks off, and the walk itself with them on.
 #[test]
 fn a_near_miss_competitor_widens_the_sigma() {
     let frame = fixture("azure-spread/000088.json");
     let f = frame.to_str().unwrap();
-    let json = ok_json(&[
-        "estimate",
-        "--frame",
-        f,
-        "--json",
-        "--polish-walk-steps",
-        "0",
-    ]);
+    let json = ok_json(&["estimate", "--frame", f, "--json", "--walk-steps", "0"]);
     let es = errors_and_sigmas(&json, &frame);
     for (i, name) in [(0, "panda_joint1"), (2, "panda_joint3")] {
         let (e, s) = es[i];

@@ -1192,7 +1192,7 @@ fn the_other_starts_challenge_the_estimate() {
     let j1 = worst(&on, &frame, 1..=1);
     assert!(j1 < 6.0, "joint 1 {j1:.1}° off with the other starts");
     assert!(worst_1_to_6(&on, &frame) < 6.0);
-    let one_step = ["--polish-walk-steps", "1"];
+    let one_step = ["--walk-steps", "1"];
     let on_one = cpu_estimate(&frame, &one_step);
     let j1_on = worst(&on_one, &frame, 1..=1);
     assert!(
@@ -1237,7 +1237,7 @@ fn the_polish_takes_the_gauges_half_step() {
     );
 }
 
-/// The polish walks the gauge by half steps while each wins (`--polish-walk-steps`, default
+/// The polish walks the gauge by half steps while each wins (`--walk-steps`, default
 /// 3): with an unknown camera the 320×240 searches leave noisy Kinect dev frame 39's joint 1
 /// (`tests/fixtures/kinect-gauge-walk/`) 33° off, three half steps of 11.25° from the truth.
 /// One half step (the old round) took it to 22° (measured 22.1°); the walk takes it to the
@@ -1248,10 +1248,28 @@ fn the_polish_walks_the_gauge() {
     let walk = cpu_estimate(&frame, &[]);
     let j1 = worst(&walk, &frame, 1..=1);
     assert!(j1 < 3.0, "joint 1 {j1:.1}° off with the walk");
-    let one = cpu_estimate(&frame, &["--polish-walk-steps", "1"]);
+    let one = cpu_estimate(&frame, &["--walk-steps", "1"]);
     let j1_one = worst(&one, &frame, 1..=1);
     assert!(
         (15.0..30.0).contains(&j1_one),
         "joint 1 {j1_one:.1}° off after one half step"
     );
+}
+
+/// With a calibrated camera the estimate walks its singular split by half steps after its
+/// challenges (`--walk-steps`): noisy Kinect dev frame 94
+/// (`tests/fixtures/kinect-split-walk/`) is left by the 320×240 searches on a split whose
+/// polish then took the other elbow, joints 1 and 3 164° and 163° off (measured with
+/// `--walk-steps 0`, and the same with the polish's walks alone, before the estimate's own
+/// walk); walked first, every joint is within 1.1° (measured).
+#[test]
+fn the_estimate_walks_the_split_with_a_calibrated_camera() {
+    let frame = fixture("kinect-split-walk/000094.json");
+    let calibrated = ["--camera-pose", "truth"];
+    let walked = cpu_estimate(&frame, &calibrated);
+    let worst_walked = worst(&walked, &frame, 1..=7);
+    assert!(worst_walked < 3.0, "{worst_walked:.1}° off with the walks");
+    let still = cpu_estimate(&frame, &[&calibrated[..], &["--walk-steps", "0"]].concat());
+    let j1 = worst(&still, &frame, 1..=1);
+    assert!(j1 > 90.0, "joint 1 {j1:.1}° off without the walks");
 }

@@ -188,7 +188,7 @@ impl Refiner {
     ///    objective holds the truth better than at 320×240 (README, "The estimate polished at
     ///    the mask's resolution"), and a listed competitor is one the coarser view could not
     ///    rule out.
-    /// 2. The walks ([`Self::half_step`]), each at most [`RefineConfig::polish_walk_steps`]
+    /// 2. The walks ([`Self::half_step`]), each at most [`RefineConfig::walk_steps`]
     ///    half steps of the sweeps at 320×240 ([`POLISH_GAUGE_TURN`]), the next tried only
     ///    after a win, first the gauge's, then the splits':
     ///    - with an unknown camera the gauge joint turned either way, the camera turned back
@@ -239,7 +239,7 @@ impl Refiner {
             return Ok(won);
         }
         for walk in [Walk::Gauge, Walk::Split] {
-            for _ in 0..self.config.polish_walk_steps {
+            for _ in 0..self.config.walk_steps {
                 if !self.half_step(obs, cam, q, pose, w, current, walk)? {
                     break;
                 }
@@ -304,7 +304,7 @@ impl Refiner {
     ///
     /// Returns whether a turn took over (false where there is nothing to turn).
     #[allow(clippy::too_many_arguments)]
-    fn half_step(
+    pub(super) fn half_step(
         &mut self,
         obs: &RefineEvidence,
         cam: &PinholeIntrinsics,
@@ -617,7 +617,7 @@ enum RivalRound<'a> {
 
 /// What a step of the polish's walks ([`Refiner::rivals_challenge`], round 2) turns.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Walk {
+pub(super) enum Walk {
     /// The gauge joint, the camera turned back (an unknown camera only).
     Gauge,
     /// Each singular pair's split.

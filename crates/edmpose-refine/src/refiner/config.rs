@@ -48,12 +48,13 @@ pub struct RefineConfig {
     /// refines with `Refiner::challenge_other_starts`), the best stepped and kept by the
     /// frame's noise (default on; see `Refiner::starts_challenge`).
     pub starts_challenge: bool,
-    /// How many half steps of the 320×240 sweeps (11.25°) the polish may walk the gauge
-    /// joint (an unknown camera) and then each singular pair's split
-    /// (`Refiner::polish_into` with rivals), each turn kept only where it wins by the frame's
-    /// noise and the next tried only after a win (default 3: a step and a half of the
-    /// sweeps; 0: none). See `Refiner::rivals_challenge`.
-    pub polish_walk_steps: usize,
+    /// How many half steps of the 320×240 sweeps (11.25°) each walk may take: the polish's
+    /// walks of the gauge joint (an unknown camera) and then of each singular pair's split
+    /// (`Refiner::polish_into` with rivals), and with a calibrated camera the estimate's own
+    /// walk of the split after its challenges. Each turn is kept only where it wins by the
+    /// frame's noise, and the next is tried only after a win (default 3: a step and a half
+    /// of the sweeps; 0: no walks). See `Refiner::rivals_challenge` and `Refiner::half_step`.
+    pub walk_steps: usize,
     /// Estimate the observed mask's boundary offset per frame (a mask drawn too wide or too
     /// thin all round, as segmentation gives) and take it out of the silhouette term when it
     /// is significant (default on; see `boundary.rs`).
@@ -176,7 +177,7 @@ impl Default for RefineConfig {
             native_twins: true,
             wrist_turns: true,
             starts_challenge: true,
-            polish_walk_steps: 3,
+            walk_steps: 3,
             boundary_offset: true,
             keypoint_noise_weight: true,
             region_weight: 1.0,

@@ -4,6 +4,7 @@
 //! searches scheduled between them, and for an estimate the challenges and the confidence
 //! after them; each stage charged its time and renders.
 
+use super::challenges::Walk;
 use super::*;
 
 impl Refiner {
@@ -374,6 +375,22 @@ impl Refiner {
             {
                 if let Some(last) = objective.last_mut() {
                     *last = current;
+                }
+            }
+            // With a calibrated camera, the singular split walked by half steps of its sweep
+            // while each wins (as the polish walks it at the mask's resolution): the sweep and
+            // the challenge leave it a step off, and the polish's rivals and twins then start
+            // from the wrong shoulder. Not with an unknown camera, where joint 1 is also the
+            // gauge that the gauge's searches set: there the coarse split walk moved it against
+            // them and measured worse (README, "The polish's walks").
+            if iterations > 0 && obs.camera_known {
+                for _ in 0..self.config.walk_steps {
+                    if !self.half_step(obs, &cam, q, &mut pose, w, &mut current, Walk::Split)? {
+                        break;
+                    }
+                    if let Some(last) = objective.last_mut() {
+                        *last = current;
+                    }
                 }
             }
             meter.charge(&self.renderer, &mut stages, Stage::Challenges);
