@@ -294,9 +294,10 @@ impl Refiner {
         Ok(won)
     }
 
-    /// One step of round 2 of [`Self::rivals_challenge`], a walk of (`q`, `pose`) by half
-    /// the sweeps' step ([`POLISH_GAUGE_TURN`]) either way, the better of the two turns as it
-    /// is weighed as a listed rival is (settled, kept by the frame's noise):
+    /// One step of a walk (round 2 of [`Self::rivals_challenge`], and with a calibrated
+    /// camera the estimate's own split walk after its challenges): (`q`, `pose`) turned by
+    /// half the sweeps' step ([`POLISH_GAUGE_TURN`]) either way, the better of the two turns
+    /// as it is weighed as a listed rival is (settled, kept by the frame's noise):
     /// - [`Walk::Gauge`], with an unknown camera: the gauge joint turned, the camera turned
     ///   back so that every keypoint stays put;
     /// - [`Walk::Split`]: each singular pair's split (one joint turned by δ, the other back),
@@ -615,7 +616,7 @@ enum RivalRound<'a> {
     TipTurns(&'a [bool]),
 }
 
-/// What a step of the polish's walks ([`Refiner::rivals_challenge`], round 2) turns.
+/// What a step of a walk ([`Refiner::half_step`]) turns.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Walk {
     /// The gauge joint, the camera turned back (an unknown camera only).
