@@ -239,11 +239,7 @@ impl Refiner {
             return Ok(won);
         }
         for walk in [Walk::Gauge, Walk::Split] {
-            for _ in 0..self.config.walk_steps {
-                if !self.half_step(obs, cam, q, pose, w, current, walk)? {
-                    break;
-                }
-            }
+            self.walk(obs, cam, q, pose, w, current, walk)?;
         }
         let tip = n - 1;
         if !self.unobserved.contains(&tip) {
@@ -294,6 +290,29 @@ impl Refiner {
         Ok(won)
     }
 
+    /// A walk: [`Self::half_step`] again after each win, at most
+    /// [`RefineConfig::walk_steps`] times. Returns whether any step took over.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn walk(
+        &mut self,
+        obs: &RefineEvidence,
+        cam: &PinholeIntrinsics,
+        q: &mut [f64],
+        pose: &mut Isometry3<f64>,
+        w: Weights,
+        current: &mut f64,
+        walk: Walk,
+    ) -> Result<bool, RefineError> {
+        let mut moved = false;
+        for _ in 0..self.config.walk_steps {
+            if !self.half_step(obs, cam, q, pose, w, current, walk)? {
+                break;
+            }
+            moved = true;
+        }
+        Ok(moved)
+    }
+
     /// One step of a walk (round 2 of [`Self::rivals_challenge`], and with a calibrated
     /// camera the estimate's own split walk after its challenges): (`q`, `pose`) turned by
     /// half the sweeps' step ([`POLISH_GAUGE_TURN`]) either way, the better of the two turns
@@ -315,24 +334,26 @@ impl Refiner {
         current: &mut f64,
         walk: Walk,
     ) -> Result<bool, RefineError> {
+        let gauge = match walk {
+            Walk::Gauge => match self.gauges.first().filter(|_| !obs.camera_known) {
+                Some(&g) => Some(g),
+                None => return Ok(false),
+            },
+            Walk::Split => None,
+        };
+        if gauge.is_some() {
+            forward_kinematics(&self.model, &mut self.data, q)?;
+        }
         let n = q.len();
         let mut cands = std::mem::take(&mut self.cands);
         cands.reset(n);
         let turns = [-POLISH_GAUGE_TURN, POLISH_GAUGE_TURN];
-        let filled = match walk {
-            Walk::Gauge => match self.gauges.first().filter(|_| !obs.camera_known) {
-                Some(&g) => match forward_kinematics(&self.model, &mut self.data, q) {
-                    Ok(()) => {
-                        self.push_gauge_turns_by(g, q, pose, turns.into_iter(), &mut cands);
-                        Ok(())
-                    }
-                    Err(e) => Err(e.into()),
-                },
-                None => Ok(()),
-            },
-            Walk::Split => {
-                self.push_singular_splits_by(q, pose, &mut cands, SplitReach::Stepped, &turns)
+        let filled = match gauge {
+            Some(g) => {
+                self.push_gauge_turns_by(g, q, pose, turns.into_iter(), &mut cands);
+                Ok(())
             }
+            None => self.push_singular_splits_by(q, pose, &mut cands, SplitReach::Stepped, &turns),
         };
         if filled.is_err() || cands.is_empty() {
             self.cands = cands;

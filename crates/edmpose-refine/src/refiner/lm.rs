@@ -383,14 +383,12 @@ impl Refiner {
             // from the wrong shoulder. Not with an unknown camera, where joint 1 is also the
             // gauge that the gauge's searches set: there the coarse split walk moved it against
             // them and measured worse (README, "The polish's walks").
-            if iterations > 0 && obs.camera_known {
-                for _ in 0..self.config.walk_steps {
-                    if !self.half_step(obs, &cam, q, &mut pose, w, &mut current, Walk::Split)? {
-                        break;
-                    }
-                    if let Some(last) = objective.last_mut() {
-                        *last = current;
-                    }
+            if iterations > 0
+                && obs.camera_known
+                && self.walk(obs, &cam, q, &mut pose, w, &mut current, Walk::Split)?
+            {
+                if let Some(last) = objective.last_mut() {
+                    *last = current;
                 }
             }
             meter.charge(&self.renderer, &mut stages, Stage::Challenges);
