@@ -275,9 +275,9 @@ pub struct InitArgs {
     #[arg(long, value_name = "N", default_value_t = edmpose::POLISH_ITERATIONS)]
     pub polish: usize,
     /// `on`: with the polish, the estimate's listed ambiguities (the hand's twin, the
-    /// shoulder's other elbow or split, the gauge's turn) polished too, and the best taken
-    /// where the objective at the image's resolution prefers it by more than the frame's
-    /// noise; then the walks by half sweep steps (`--walk-steps`: with an unknown
+    /// shoulder's other elbow or split, the gauge's turn) and the estimates its challenges
+    /// replaced polished too, and the best taken where the objective at the image's
+    /// resolution prefers it by more than the frame's noise; then the walks by half sweep steps (`--walk-steps`: with an unknown
     /// camera the gauge's, then each singular split's), and the hand's turns by eighths of a
     /// turn (when the keypoints do not observe it), each
     /// weighed the same way; `off`: the estimate alone is polished.

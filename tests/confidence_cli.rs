@@ -131,7 +131,9 @@ fn the_nearly_symmetric_hand_reports_its_twin() {
 /// 320×240 refinement's answer, which the confidence describes: since the twenty-fourth
 /// session the polish then walks the split by half steps (`--walk-steps`, README
 /// "The polish's walks") to 10 / 5° off (measured), so the confidence is checked with the
-/// walks off, and the walk itself with them on.
+/// walks off, and the walk itself with them on. The walked estimate's confidence is computed
+/// again where the walk left it (since the twenty-fifth session): σ's 18.7 / 18.2° (measured),
+/// the errors inside 2σ there too.
 #[test]
 fn a_near_miss_competitor_widens_the_sigma() {
     let frame = fixture("azure-spread/000088.json");
@@ -148,7 +150,7 @@ fn a_near_miss_competitor_widens_the_sigma() {
         );
     }
     assert_not_observed(&json, &["panda_joint1", "panda_joint3"]);
-    // The walk of the split (measured 10.1 / 4.7°), its σ's the refinement's.
+    // The walk of the split (measured 10.1 / 4.7°), its σ's computed where it ended.
     let walked = estimate(&frame, None, false);
     let ws = errors_and_sigmas(&walked, &frame);
     for (i, name) in [(0, "panda_joint1"), (2, "panda_joint3")] {
@@ -157,7 +159,10 @@ fn a_near_miss_competitor_widens_the_sigma() {
             walked_e < 15.0 && walked_e < 0.5 * e,
             "{name}: {walked_e:.1}° off after the split's walk, {e:.1}° without"
         );
-        assert_eq!(s, walked_s, "{name}: the σ is the refinement's");
+        assert!(
+            walked_e <= 2.0 * walked_s && walked_s != s,
+            "{name}: walked {walked_e:.1}° off with σ {walked_s:.1}° (before the walk {s:.1}°)"
+        );
     }
     assert_not_observed(&walked, &["panda_joint1", "panda_joint3"]);
 }
@@ -170,8 +175,10 @@ fn a_near_miss_competitor_widens_the_sigma() {
 /// called observed. Now the stepped alias is the listed competitor, nearer the truth than the
 /// estimate, and joints 1–3 are not observed (`--polish-rivals off`: the refinement's own
 /// answer). By default the polish then decides the listed rivals at the image's resolution:
-/// the alias wins there (joints 1 / 3 8.8 / 3.4° off, measured 2026-12-20), and the elbow it
-/// replaced is listed in its place, so joints 1–3 stay not observed.
+/// the alias wins there (joints 1 / 3 8.4 / 3.1° off, measured 2026-12-22), and the
+/// confidence is computed again at that elbow (since the twenty-fifth session; before, the
+/// elbow it replaced was listed in its place with the coarser view's gap): joints 1 and 3
+/// at σ 4.5 / 3.0° (measured), their errors inside 2σ, neither observed.
 #[test]
 fn a_stepped_challenger_is_listed_as_a_competitor() {
     let frame = fixture("kinect-settled/000007.json");
@@ -214,15 +221,11 @@ fn a_stepped_challenger_is_listed_as_a_competitor() {
         es[0].0 < 20.0 && es[2].0 < 20.0,
         "the polish keeps the wrong elbow: {es:?}"
     );
-    let shoulder = shoulder_of(&json);
-    for name in ["panda_joint1", "panda_joint3"] {
-        let off = off_truth(&shoulder["alternative"], name);
-        assert!(
-            off > 90.0,
-            "{name}: the replaced elbow is {off:.1}° from the truth"
-        );
+    for (i, name) in [(0, "panda_joint1"), (2, "panda_joint3")] {
+        let (e, s) = es[i];
+        assert!(e <= 2.0 * s, "{name}: error {e:.1}° outside 2σ, σ {s:.1}°");
     }
-    assert_not_observed(&json, &["panda_joint1", "panda_joint2", "panda_joint3"]);
+    assert_not_observed(&json, &["panda_joint1", "panda_joint3"]);
 }
 
 /// A noisy frame (Kinect set, frame 80) whose unknown-camera gauge (joint 1) ends 10° off.
@@ -572,4 +575,36 @@ fn tracking_does_not_carry_a_wrong_hand_twin() {
     );
     assert!(mean < 16.0, "joint 7 mean error {mean:.1}°");
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The confidence is the estimate's where the polish left it. Noisy Kinect dev frame 39
+/// (`tests/fixtures/kinect-gauge-walk/`, an unknown camera): the 320×240 searches leave joint
+/// 1 33° off and the polish's gauge walk takes it to the truth (0.6°, measured). Before the
+/// twenty-fifth session the confidence stayed the 320×240 estimate's, its competitors moved
+/// along with the walk: joint 1 at σ 39.5° with a competitor listed at a gap of 0.0σ, about a
+/// state neither refinement had scored. Computed again where the walk ended: σ 1.8°, no
+/// competitor, joint 1 observed (measured), the error inside 2σ.
+#[test]
+fn the_confidence_is_computed_where_the_polish_ends() {
+    let frame = fixture("kinect-gauge-walk/000039.json");
+    let json = estimate(&frame, None, false);
+    let (e, s) = errors_and_sigmas(&json, &frame)[0];
+    assert!(e < 3.0, "joint 1 {e:.1}° off: the fixture's walk");
+    assert!(
+        e <= 2.0 * s && s < 5.0,
+        "joint 1 {e:.1}° off with σ {s:.1}°"
+    );
+    let on_joint_1 = json["ambiguities"].as_array().unwrap().iter().any(|a| {
+        a["joints"]
+            .as_array()
+            .unwrap()
+            .contains(&serde_json::json!("panda_joint1"))
+    });
+    assert!(
+        !on_joint_1,
+        "a competitor on joint 1: {}",
+        json["ambiguities"]
+    );
+    let observed = json["observed_joints"].as_array().unwrap();
+    assert!(observed.contains(&serde_json::json!("panda_joint1")));
 }

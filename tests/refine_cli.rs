@@ -905,9 +905,11 @@ fn the_estimate_is_polished_at_the_images_resolution() {
 /// search puts the shoulder on the other elbow with the wrist 12° off, and at 320×240 the
 /// challenge keeps it; the confidence lists the right elbow. Polished too, it explains the
 /// mask at 640×480 clearly better and replaces the estimate: joints 1–3 179.8 / 147.2 /
-/// 174.3° → 0.1 / 0.2 / 0.5° off, and the replaced elbow is listed in its place (measured
-/// 2026-12-20). With an unknown camera (the default path), noisy Kinect frame 7
-/// (`tests/fixtures/kinect-settled/`): joints 1 / 3 169.3 / 174.7° → 8.8 / 3.4° off.
+/// 174.3° → 0.1 / 0.0 / 0.6° off (measured 2026-12-22). The confidence is then computed
+/// again at that elbow (since the twenty-fifth session; before, the replaced elbow was
+/// listed in its place with the coarser view's gap): every error inside 2σ. With an unknown
+/// camera (the default path), noisy Kinect frame 7 (`tests/fixtures/kinect-settled/`):
+/// joints 1 / 3 169.3 / 174.7° → 8.4 / 3.1° off.
 #[test]
 fn the_listed_rivals_are_decided_at_the_images_resolution() {
     let frame = fixture("azure-rival/000060.json");
@@ -921,21 +923,13 @@ fn the_listed_rivals_are_decided_at_the_images_resolution() {
     let (e_off, e_on) = (joint_errors(&off, &frame), joint_errors(&on, &frame));
     assert!(e_off[..3].iter().all(|&x| x > 140.0), "without: {e_off:?}");
     assert!(e_on[..3].iter().all(|&x| x < 2.0), "with: {e_on:?}");
-    // The trace stays the refinement's; the replaced elbow is the listed competitor.
+    // The trace stays the refinement's; the confidence is the chosen elbow's.
     assert_eq!(objective(&off), objective(&on));
-    let shoulder = on["ambiguities"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|a| a["joints"][0] == "panda_joint1")
-        .unwrap_or_else(|| panic!("no shoulder competitor: {}", on["ambiguities"]));
-    let alt = shoulder["alternative"]["panda_joint1"].as_f64().unwrap();
-    let est = on["joints"]["panda_joint1"].as_f64().unwrap();
-    let turn = (alt - est).rem_euclid(std::f64::consts::TAU).to_degrees();
-    assert!(
-        (turn - 180.0).abs() < 5.0,
-        "competitor {turn:.1}° from the estimate"
-    );
+    for (i, e) in e_on.iter().enumerate() {
+        let name = format!("panda_joint{}", i + 1);
+        let s = on["uncertainty_deg"][&name].as_f64().unwrap();
+        assert!(*e <= 2.0 * s, "{name}: {e:.2}° off with σ {s:.2}°");
+    }
     let frame = fixture("kinect-settled/000007.json");
     let run = |rivals: &str| cpu_estimate(&frame, &["--polish-rivals", rivals]);
     let (e_off, e_on) = (
@@ -1253,6 +1247,39 @@ fn the_polish_walks_the_gauge() {
     assert!(
         (15.0..30.0).contains(&j1_one),
         "joint 1 {j1_one:.1}° off after one half step"
+    );
+}
+
+/// The estimates the 320×240 challenges replaced are weighed again by the polish at the
+/// mask's resolution. Noisy Kinect dev frame 42 (`tests/fixtures/kinect-challenge-loser/`, an
+/// unknown camera): after its iterations the estimate is within 7° of the truth on joints
+/// 1–3, but the shoulder challenge steps its alias (the other elbow) and not the estimate,
+/// and the alias wins by 474 to 517 where the truth's basin settles to 233; the estimate
+/// lists no competitor on joints 1–3, so the polish's listed rivals cannot undo it
+/// (`--polish 0`: joints 1–3 174–176° off, measured). Weighed again at 640×480, the
+/// replaced estimate wins: every joint within 5.4° (measured).
+#[test]
+fn the_polish_weighs_what_the_challenges_replaced() {
+    let frame = fixture("kinect-challenge-loser/000042.json");
+    let polished = cpu_estimate(&frame, &[]);
+    let shoulder = worst(&polished, &frame, 1..=3);
+    assert!(shoulder < 8.0, "joints 1–3 {shoulder:.1}° off");
+    let coarse = cpu_estimate(&frame, &["--polish", "0"]);
+    let coarse_shoulder = worst(&coarse, &frame, 1..=3);
+    assert!(
+        coarse_shoulder > 150.0,
+        "joints 1–3 {coarse_shoulder:.1}° off without the polish"
+    );
+    let listed = coarse["ambiguities"].as_array().unwrap();
+    assert!(
+        listed.iter().all(|a| {
+            let joints = a["joints"].as_array().unwrap();
+            !["panda_joint1", "panda_joint2", "panda_joint3"]
+                .iter()
+                .any(|n| joints.contains(&serde_json::json!(n)))
+        }),
+        "a listed shoulder competitor: {}",
+        coarse["ambiguities"]
     );
 }
 

@@ -94,11 +94,11 @@ pub struct EstimatorConfig {
     /// on every joint at the mask's. Not in [`Estimator::track`].
     pub polish_iterations: usize,
     /// With the polish: the estimate's ambiguities (the competitors its confidence could not
-    /// rule out) polished too and the best of them taken where the objective at the mask's
-    /// resolution prefers it by more than the frame's noise; then the walks by half steps
-    /// (with an unknown camera the gauge's, then the singular splits'), and the tip joint's turns (when the keypoints do not observe it),
-    /// each weighed the same way
-    /// ([`edmpose_refine::Refiner::polish_into`]).
+    /// rule out) and the estimates its challenges replaced polished too, and the best of them
+    /// taken where the objective at the mask's resolution prefers it by more than the frame's
+    /// noise; then the walks by half steps (with an unknown camera the gauge's, then the
+    /// singular splits'), and the tip joint's turns (when the keypoints do not observe it),
+    /// each weighed the same way ([`edmpose_refine::Refiner::polish_into`]).
     pub polish_rivals: bool,
     /// Local iterations per frame of [`Estimator::track`].
     pub track_iterations: usize,
@@ -346,6 +346,9 @@ pub struct Estimator {
     /// The refinement's settings the polisher was built from.
     polish_source: RefineConfig,
     polish_report: RefineReport,
+    /// The confidence of an estimate the polish moved by a discrete step, computed again at
+    /// the refinement's resolution where it now is.
+    jumped_report: RefineReport,
     config: EstimatorConfig,
     data: KinematicsData,
     /// Per-call buffers, kept: a warm estimator allocates nothing in
@@ -468,6 +471,7 @@ impl Estimator {
             polisher: None,
             polish_source: RefineConfig::default(),
             polish_report: RefineReport::default(),
+            jumped_report: RefineReport::default(),
             config,
             data,
         };
@@ -812,9 +816,13 @@ impl Estimator {
         let report = &self.report;
         est.stages = report.stages;
         est.stages.charge(Stage::Starts, starts_ms, starts_renders);
-        if let Some((ms, r)) = polish {
-            est.stages.charge(Stage::Polish, ms, r);
-            renders += r;
+        if let Some(p) = polish {
+            est.stages.charge(Stage::Polish, p.ms, p.renders);
+            renders += p.renders;
+            if let Some((ms, r)) = p.confidence {
+                est.stages.charge(Stage::Confidence, ms, r);
+                renders += r;
+            }
         }
         est.renders = renders;
         est.joints.clear();
@@ -846,13 +854,16 @@ impl Estimator {
     /// held joints replace the report's, which keeps its confidence, objective trace and IoU
     /// (at the refinement's resolution). Why: the objective at the mask's resolution holds
     /// the truth better than at 320×240 on every dev set, but the searches were made for the
-    /// coarser view (README, "The estimate polished at the mask's resolution"). Returns its
-    /// time and renders, `None` when it did not run.
+    /// coarser view (README, "The estimate polished at the mask's resolution"). Where the
+    /// polish moved the estimate by a discrete step (a rival, a walk, a turn of the hand),
+    /// the confidence is computed again at the refinement's resolution where the estimate
+    /// now is ([`Refiner::confidence_into`]). Returns its time and renders, `None` when it
+    /// did not run.
     fn polish(
         &mut self,
         obs: &Observation,
         robs: &edmpose_refine::RefineEvidence,
-    ) -> Result<Option<(f64, RenderCount)>, Error> {
+    ) -> Result<Option<PolishCost>, Error> {
         let size = (obs.intrinsics.width, obs.intrinsics.height);
         let refine_size = (self.config.refine.width, self.config.refine.height);
         if self.config.polish_iterations == 0
@@ -879,11 +890,12 @@ impl Estimator {
         polisher.reset_render_count();
         let r = &self.report;
         // The rivals: every competitor the estimate's confidence could not rule out.
+        let losers = self.refiner.as_ref().expect("built").challenge_losers();
         let rivals = self
             .config
             .polish_rivals
-            .then_some(r.confidence.ambiguities.as_slice());
-        let won = polisher.polish_into(
+            .then_some((r.confidence.ambiguities.as_slice(), losers));
+        let jumped = polisher.polish_into(
             robs,
             &r.joints,
             &r.camera_from_base,
@@ -894,37 +906,59 @@ impl Estimator {
             &mut self.polish_report,
         )?;
         let p = &self.polish_report;
-        // The competitors move with the estimate (each stays the same discrete step from it):
-        // the polish's change of every joint and of the camera applied to them too; a rival
-        // that replaced the estimate lists the polished estimate it replaced instead, its gap
-        // the coarser refinement's seen from the other side (the confidence is that
-        // refinement's, where the two were within its noise: listed whatever the sign).
+        let polish_ms = t.elapsed().as_secs_f64() * 1e3;
+        let polish_renders = polisher.render_count();
+        if jumped {
+            // Another configuration than the one the confidence was computed at: computed
+            // again there (its competitors from there, the noise as the estimate measured it).
+            let t = Instant::now();
+            let refiner = self.refiner.as_mut().expect("built");
+            let before = refiner.render_count();
+            let noise = self.report.confidence.noise;
+            refiner.confidence_into(
+                robs,
+                &p.joints,
+                &p.camera_from_base,
+                &p.held,
+                noise.start_keypoint_px,
+                noise.keypoint_weight,
+                &mut self.jumped_report,
+            )?;
+            std::mem::swap(
+                &mut self.report.confidence,
+                &mut self.jumped_report.confidence,
+            );
+            self.report.joints.clone_from(&p.joints);
+            self.report.camera_from_base = p.camera_from_base;
+            self.report.held.clone_from(&p.held);
+            return Ok(Some(PolishCost {
+                ms: polish_ms,
+                renders: polish_renders,
+                confidence: Some((
+                    t.elapsed().as_secs_f64() * 1e3,
+                    refiner.render_count().since(before),
+                )),
+            }));
+        }
+        // Only the local iterations moved it: the competitors move with the estimate (each
+        // stays the same discrete step from it), the polish's change of every joint and of
+        // the camera applied to them too.
         let moved = p.camera_from_base * self.report.camera_from_base.inverse();
-        let replaced = won.and_then(|k| polisher.replaced_estimate().map(|e| (k, e)));
-        for (k, a) in self.report.confidence.ambiguities.iter_mut().enumerate() {
-            match replaced {
-                Some((w, (q, pose))) if w == k => {
-                    a.alternative.clear();
-                    a.alternative.extend_from_slice(q);
-                    a.camera_from_base = pose;
-                    a.objective_gap = -a.objective_gap;
-                }
-                _ => {
-                    for (i, v) in a.alternative.iter_mut().enumerate() {
-                        let limits = self.robot.model.joints()[i].limits;
-                        *v = limits.clamp(*v + (p.joints[i] - self.report.joints[i]));
-                    }
-                    a.camera_from_base = moved * a.camera_from_base;
-                }
+        for a in self.report.confidence.ambiguities.iter_mut() {
+            for (i, v) in a.alternative.iter_mut().enumerate() {
+                let limits = self.robot.model.joints()[i].limits;
+                *v = limits.clamp(*v + (p.joints[i] - self.report.joints[i]));
             }
+            a.camera_from_base = moved * a.camera_from_base;
         }
         self.report.joints.clone_from(&p.joints);
         self.report.camera_from_base = p.camera_from_base;
         self.report.held.clone_from(&p.held);
-        Ok(Some((
-            t.elapsed().as_secs_f64() * 1e3,
-            polisher.render_count(),
-        )))
+        Ok(Some(PolishCost {
+            ms: polish_ms,
+            renders: polish_renders,
+            confidence: None,
+        }))
     }
 
     /// Track: refine locally from `previous` (`config.track_iterations` iterations, no
@@ -1280,6 +1314,14 @@ const UNDETERMINED_FRACTION: f64 = 0.5;
 
 /// The default of [`EstimatorConfig::observed_max_sigma_deg`].
 pub const OBSERVED_MAX_SIGMA_DEG: f64 = 2.0;
+
+/// What [`Estimator::polish`] cost: its own time (ms) and renders, and those of the
+/// confidence computed again where it moved the estimate by a discrete step.
+struct PolishCost {
+    ms: f64,
+    renders: RenderCount,
+    confidence: Option<(f64, RenderCount)>,
+}
 
 /// Local iterations of an estimate polished at the mask's own resolution (the default of
 /// [`EstimatorConfig::polish_iterations`]): on the noisy dev sets with a calibrated camera a

@@ -183,11 +183,15 @@ impl Refiner {
     /// objective `current` under `w`; `mask` the observed one), in two rounds, each taken by
     /// [`Self::rivals_round`] (`q`, `pose`, held joints and `current` updated where a rival
     /// wins):
-    /// 1. `polish_rivals`, the estimate's ambiguities from the coarser refinement (the polished
-    ///    estimate saved in `polish_replaced` first). Why: at the mask's own resolution the
+    /// 1. `polish_rivals`: the estimate's ambiguities from the coarser refinement, and the
+    ///    estimates its challenges replaced there. Why: at the mask's own resolution the
     ///    objective holds the truth better than at 320×240 (README, "The estimate polished at
-    ///    the mask's resolution"), and a listed competitor is one the coarser view could not
-    ///    rule out.
+    ///    the mask's resolution"); a listed competitor is one the coarser view could not rule
+    ///    out, and a challenge at 320×240 steps its challenger but not the estimate, so it
+    ///    favours the challenger where the estimate has not settled (noisy Kinect frame 42
+    ///    with an unknown camera: an estimate 5° from the truth lost to its alias, 176° off,
+    ///    by 474 to 517, where the truth's basin settles to 233; README, "The challenges'
+    ///    losers weighed again").
     /// 2. The walks ([`Self::half_step`]), each at most [`RefineConfig::walk_steps`]
     ///    half steps of the sweeps at 320×240 ([`POLISH_GAUGE_TURN`]), the next tried only
     ///    after a win, first the gauge's, then the splits':
@@ -216,7 +220,7 @@ impl Refiner {
     ///    searches at 320×240 and never listed (README, "The hand's turns at the mask's
     ///    resolution").
     ///
-    /// Returns the index of round 1's winner, if one won.
+    /// `polish_jumped` says whether any round took over.
     #[allow(clippy::too_many_arguments)]
     pub(super) fn rivals_challenge(
         &mut self,
@@ -227,23 +231,22 @@ impl Refiner {
         pose: &mut Isometry3<f64>,
         w: Weights,
         current: &mut f64,
-    ) -> Result<Option<usize>, RefineError> {
+    ) -> Result<(), RefineError> {
         let n = q.len();
-        self.polish_replaced.save(q, pose, &self.held);
         let rivals = std::mem::take(&mut self.polish_rivals);
         let listed = RivalRound::Listed;
         let won = self.rivals_round(obs, cam, q, pose, w, current, &rivals, listed);
         self.polish_rivals = rivals;
-        let won = won?;
+        self.polish_jumped = won?.is_some();
         if !self.polish_turns {
-            return Ok(won);
+            return Ok(());
         }
         for walk in [Walk::Gauge, Walk::Split] {
-            self.walk(obs, cam, q, pose, w, current, walk)?;
+            self.polish_jumped |= self.walk(obs, cam, q, pose, w, current, walk)?;
         }
         let tip = n - 1;
         if !self.unobserved.contains(&tip) {
-            return Ok(won);
+            return Ok(());
         }
         // The tip's turns, scored raw (every other joint as the estimate has it).
         let mut cands = std::mem::take(&mut self.cands);
@@ -273,21 +276,8 @@ impl Refiner {
             self.rivals_round(obs, cam, q, pose, w, current, &turned, tip_round)
         });
         self.bases = turned;
-        // Where round 1's winner kept the hand (the other shoulder or gauge turn) and round 3
-        // turned it, the loser takes the answer's hand: it stays that one discrete step from
-        // the answer.
-        let half_step = std::f64::consts::PI / POLISH_TIP_TURNS as f64;
-        let kept_hand = won.is_some_and(|k| {
-            let (rival, replaced) = (
-                self.polish_rivals.joints(k)[tip],
-                self.polish_replaced.joints[tip],
-            );
-            edmpose_robot::angle_difference(rival, replaced).abs() < half_step
-        });
-        if round?.is_some() && kept_hand {
-            self.polish_replaced.joints[tip] = q[tip];
-        }
-        Ok(won)
+        self.polish_jumped |= round?.is_some();
+        Ok(())
     }
 
     /// A walk: [`Self::half_step`] again after each win, at most
@@ -574,6 +564,7 @@ impl Refiner {
             Ok((f, margin)) if f < *current - margin => {
                 if by_noise {
                     self.settled_rivals.push(&self.challenge_q, pose0);
+                    self.challenge_losers.push(&self.challenge_q, pose0);
                 }
                 *current = f;
                 Ok((true, f))

@@ -197,7 +197,7 @@ impl Refiner {
         run: Run,
         report: &mut RefineReport,
     ) -> Result<(), RefineError> {
-        let global = run == Run::Estimate;
+        let global = matches!(run, Run::Estimate | Run::Confidence(..));
         let start_chosen = self.start_chosen.take();
         report.held.clear();
         report.held.extend_from_slice(&self.held);
@@ -217,6 +217,9 @@ impl Refiner {
         let iou_initial = self.iou(0);
         self.twin_counts.clear();
         self.settled_rivals.reset(q0.len());
+        if run == Run::Estimate {
+            self.challenge_losers.reset(q0.len());
+        }
         self.gauge_align = None;
         self.probed.objective = f64::NAN;
         let RefineReport {
@@ -237,7 +240,6 @@ impl Refiner {
         let mut damping = Damping::new(1e-2, 1.0, 100.0, 1e-6, 1e6);
         // Where the final state's silhouette is: slot 0, or the last accepted trial's slot.
         let mut final_slot = 0;
-        let n = q.len();
         // The global searches over what keypoints cannot tell (gauge, singular splits, aliases,
         // unobserved joints) run first, before an alignment biases the comparison towards the
         // start; the tip search after one alignment (its zoomed view is centred on the
@@ -402,12 +404,18 @@ impl Refiner {
             self.uncertainty_at_slot0(obs, &cam, q, &pose, w, confidence)?;
             self.competitors(obs, &cam, q, &pose, 0, true, confidence)?;
             meter.charge(&self.renderer, &mut stages, Stage::Confidence);
+            if matches!(run, Run::Confidence(..)) {
+                // A state the estimate's twin decision did not see: its twins weighed at
+                // the image's resolution, as the estimate's were (listed or not, they widen
+                // the tip's σ by their likelihood).
+                self.weigh_twins(obs, mask, q, &pose, confidence, true)?;
+                meter.charge(&self.renderer, &mut stages, Stage::NativeTwins);
+            }
         } else if let Run::Polish(_) = run {
             report.iou_final = self.iou(final_slot);
             // The rivals, then the answer's own render for the IoU if they moved it.
             let polished = current;
-            self.polish_won =
-                self.rivals_challenge(obs, &cam, mask, q, &mut pose, w, &mut current)?;
+            self.rivals_challenge(obs, &cam, mask, q, &mut pose, w, &mut current)?;
             if current != polished {
                 if let Some(last) = objective.last_mut() {
                     *last = current;
@@ -427,18 +435,9 @@ impl Refiner {
             // is decided again at the image's resolution.
             self.competitors(obs, &cam, q, &pose, final_slot, false, confidence)?;
             meter.charge(&self.renderer, &mut stages, Stage::Confidence);
-            let tip_joint = n - 1;
-            let twin_open = confidence
-                .ambiguities
-                .iter()
-                .any(|a| a.joints == [tip_joint]);
-            if twin_open && self.config.native_twins {
-                // Weighed at the image's resolution (not decided: the tracker does that over
-                // frames; `q` stays), then the twins' gaps again from that evidence.
-                self.native_twin_choice(obs, mask, q, &pose, true)?;
-                self.select_ambiguities(q, confidence);
-                meter.charge(&self.renderer, &mut stages, Stage::NativeTwins);
-            }
+            // Weighed, not decided: the tracker does that over frames.
+            self.weigh_twins(obs, mask, q, &pose, confidence, false)?;
+            meter.charge(&self.renderer, &mut stages, Stage::NativeTwins);
         }
         report.stages = stages;
         report.held.clear();
@@ -446,6 +445,33 @@ impl Refiner {
         report.camera_from_base = pose;
         report.iou_initial = iou_initial;
         report.used_mask = true;
+        Ok(())
+    }
+}
+
+impl Refiner {
+    /// Where the twins are decided at the image's resolution and the last competitors list
+    /// the tip joint's twin (one within the noise), or `always`: the twins weighed there (`q`
+    /// stays), then the competitors selected again from that evidence.
+    fn weigh_twins(
+        &mut self,
+        obs: &RefineEvidence,
+        mask: &[bool],
+        q: &mut [f64],
+        pose: &Isometry3<f64>,
+        confidence: &mut Confidence,
+        always: bool,
+    ) -> Result<(), RefineError> {
+        let tip_joint = q.len() - 1;
+        let twin_open = always
+            || confidence
+                .ambiguities
+                .iter()
+                .any(|a| a.joints == [tip_joint]);
+        if twin_open && self.config.native_twins {
+            self.native_twin_choice(obs, mask, q, pose, true)?;
+            self.select_ambiguities(q, confidence);
+        }
         Ok(())
     }
 }

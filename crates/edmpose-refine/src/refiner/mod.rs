@@ -92,11 +92,11 @@ pub struct Refiner {
     /// This estimate's gauge and shoulder challengers as their steps left them, and the
     /// estimates they replaced: competitors at their own alignment, for the confidence.
     settled_rivals: States,
-    /// The rivals a polish challenges the estimate with ([`Self::polish_into`]), the one
-    /// that replaced it, and the polished estimate it replaced.
+    /// The estimates this estimate's challenges replaced (by the noise margin at this
+    /// resolution), for the polish to weigh again at the mask's own ([`Self::challenge_losers`]).
+    challenge_losers: States,
+    /// The rivals a polish challenges the estimate with ([`Self::polish_into`]).
     polish_rivals: States,
-    polish_won: Option<usize>,
-    polish_replaced: SavedState,
     /// The best settled rival of a round so far, and the round's start (restored after
     /// each rival).
     rival_best: SavedState,
@@ -106,6 +106,9 @@ pub struct Refiner {
     /// Whether this polish also weighs the turns after its listed rivals (the gauge's half
     /// steps, the tip joint's turns): with the rivals on.
     polish_turns: bool,
+    /// Whether the last polish took a discrete step: a rival, a walk's half step or a turn
+    /// of the tip ([`Self::polish_jumped`]).
+    polish_jumped: bool,
     /// What this estimate's stepped gauge turn gained by its steps over its raw score
     /// (objective units) and the objective's silhouette weight `n_ref` then.
     gauge_align: Option<(f64, f64)>,
@@ -354,6 +357,9 @@ enum Run {
     /// keypoints at the given share of their weight (the estimate's), a stalled step probed,
     /// no confidence (the estimate's stands).
     Polish(f64),
+    /// The confidence alone at a given state (no iterations, no search), the keypoints at
+    /// the given noise and share of their weight (an estimate's, measured at its start).
+    Confidence(f64, f64),
 }
 
 impl Refiner {
@@ -552,13 +558,13 @@ impl Refiner {
             },
             settled_held: Vec::with_capacity(model.held_joints().len()),
             settled_rivals: States::default(),
+            challenge_losers: States::default(),
             polish_rivals: States::default(),
-            polish_won: None,
-            polish_replaced: SavedState::with_capacity(dof, model.held_joints().len()),
             rival_best: SavedState::with_capacity(dof, model.held_joints().len()),
             round_start: SavedState::with_capacity(dof, model.held_joints().len()),
             rival_order: Vec::with_capacity(challenges::POLISH_TIP_TURNS),
             polish_turns: false,
+            polish_jumped: false,
             gauge_align: None,
             sigma_base: Vec::with_capacity(dof),
             rival_gaps: Vec::with_capacity(RIVALS_MAX),
@@ -832,6 +838,7 @@ impl Refiner {
                 }
             }
             Run::Polish(share) => self.kp_noise = (f64::NAN, share),
+            Run::Confidence(sigma, share) => self.kp_noise = (sigma, share),
             _ => {}
         }
         let w = Weights::new(n_c, self.config.keypoint_balance * self.kp_noise.1, n_kp);
@@ -899,15 +906,16 @@ impl Refiner {
     /// their measured noise), a stalled step probed: for a refiner at the observed mask's own
     /// resolution after the searches ran at a coarser one. With `rivals` (the estimate's
     /// ambiguities: discrete competitors its confidence could not rule out at the coarser
-    /// resolution), each takes as many Levenberg–Marquardt steps from its own state, and the
-    /// best of them replaces the polished estimate if its objective here is lower by more
-    /// than the frame's noise allows ([`AMBIGUOUS_SIGMAS`] of it, as the searches' challenges
-    /// demand); then, when the keypoints do not observe the tip joint, its turns by eighths
-    /// of a turn are weighed the same way, a winner also winning the tip's pixels (`None`:
-    /// neither). `report` gets the joints, camera, held joints, objective trace and IoU of
-    /// the result; its confidence is left empty (the estimate's stands). Returns the index
-    /// of the listed rival that replaced the estimate, if one did
-    /// ([`Self::replaced_estimate`] then holds the polished estimate it replaced).
+    /// resolution; and the estimates its challenges replaced there,
+    /// [`Self::challenge_losers`]), each takes as many Levenberg–Marquardt steps from its
+    /// own state, and the best of them replaces the polished estimate if its objective here
+    /// is lower by more than the frame's noise allows ([`AMBIGUOUS_SIGMAS`] of it, as the
+    /// searches' challenges demand); then the walks, and when the keypoints do not observe
+    /// the tip joint its turns by eighths of a turn, weighed the same way, a winner also
+    /// winning the tip's pixels (`None`: neither). `report` gets the joints, camera, held
+    /// joints, objective trace and IoU of the result; its confidence is left empty. Returns
+    /// whether a discrete step took over ([`Self::polish_jumped`]): then the estimate's
+    /// confidence is of another configuration ([`Self::confidence_into`]).
     #[allow(clippy::too_many_arguments)]
     pub fn polish_into(
         &mut self,
@@ -917,19 +925,29 @@ impl Refiner {
         held0: &[f64],
         keypoint_weight: f64,
         iterations: usize,
-        rivals: Option<&[Ambiguity]>,
+        rivals: Option<(&[Ambiguity], &States)>,
         report: &mut RefineReport,
-    ) -> Result<Option<usize>, RefineError> {
+    ) -> Result<bool, RefineError> {
         self.polish_rivals.reset(q0.len());
         self.polish_turns = rivals.is_some();
-        for a in rivals.unwrap_or_default() {
+        let (listed, losers) = rivals.unzip();
+        for a in listed.unwrap_or_default() {
             self.model.check_joints(&a.alternative)?;
             let r = self.polish_rivals.push(&a.alternative, a.camera_from_base);
             for (v, j) in r.iter_mut().zip(self.model.joints()) {
                 *v = j.limits.clamp(*v);
             }
         }
-        self.polish_won = None;
+        if let Some(losers) = losers {
+            for k in 0..losers.len() {
+                self.model.check_joints(losers.joints(k))?;
+                let r = self.polish_rivals.push(losers.joints(k), losers.pose(k));
+                for (v, j) in r.iter_mut().zip(self.model.joints()) {
+                    *v = j.limits.clamp(*v);
+                }
+            }
+        }
+        self.polish_jumped = false;
         self.refine_with(
             obs,
             q0,
@@ -939,18 +957,41 @@ impl Refiner {
             Run::Polish(keypoint_weight),
             report,
         )?;
-        Ok(self.polish_won)
+        Ok(self.polish_jumped)
     }
 
-    /// After [`Self::polish_into`] returned a rival: the polished estimate it replaced
-    /// (joints, camera).
-    pub fn replaced_estimate(&self) -> Option<(&[f64], Isometry3<f64>)> {
-        self.polish_won.map(|_| {
-            (
-                self.polish_replaced.joints.as_slice(),
-                self.polish_replaced.pose,
-            )
-        })
+    /// Whether the last [`Self::polish_into`] took a discrete step (a rival, a walk's half
+    /// step or a turn of the tip) rather than only its local iterations: then the estimate's
+    /// confidence is of another configuration ([`Self::confidence_into`]).
+    pub fn polish_jumped(&self) -> bool {
+        self.polish_jumped
+    }
+
+    /// The confidence of a given state (joints `q`, camera `pose`, held joints `held`) as an
+    /// estimate's is computed ([`Self::refine_held_into`] with no iterations: the σ's, the
+    /// competitors and their gaps at this refiner's resolution), the keypoints at the noise
+    /// `keypoint_px` and weight share `keypoint_weight` an estimate measured at its start
+    /// ([`NoiseModel::start_keypoint_px`], [`NoiseModel::keypoint_weight`]). For an
+    /// estimate a polish moved by a discrete step: its confidence was of the state before.
+    #[allow(clippy::too_many_arguments)]
+    pub fn confidence_into(
+        &mut self,
+        obs: &RefineEvidence,
+        q: &[f64],
+        pose: &Isometry3<f64>,
+        held: &[f64],
+        keypoint_px: f64,
+        keypoint_weight: f64,
+        report: &mut RefineReport,
+    ) -> Result<(), RefineError> {
+        let run = Run::Confidence(keypoint_px, keypoint_weight);
+        self.refine_with(obs, q, pose, held, 0, run, report)
+    }
+
+    /// The estimates the last estimate's challenges replaced, in the order they were
+    /// replaced (each by the frame's noise margin at this refiner's resolution).
+    pub fn challenge_losers(&self) -> &States {
+        &self.challenge_losers
     }
 
     /// Render (`q`, `pose`) with the current held joints through `cam` fully (every target:
