@@ -145,7 +145,18 @@ fn the_initializer_path_allocates_nothing_after_warm_up() {
 
 #[test]
 fn the_refine_path_allocates_nothing_after_warm_up() {
-    assert_no_allocation_after_warm_up(asset("panda/panda.urdf"), &["realsense/000007.json"], 3);
+    assert_no_allocation_after_warm_up(
+        asset("panda/panda.urdf"),
+        // The last two: with an unknown camera their polish takes discrete steps (the
+        // gauge's walk; the estimate a challenge replaced, weighed again), so the
+        // confidence is computed a second time.
+        &[
+            "realsense/000007.json",
+            "kinect-gauge-walk/000039.json",
+            "kinect-challenge-loser/000042.json",
+        ],
+        3,
+    );
 }
 
 #[test]
