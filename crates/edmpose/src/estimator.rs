@@ -851,8 +851,9 @@ impl Estimator {
     /// The finished estimate in `self.report` polished at the observed mask's own resolution
     /// (`config.polish_iterations` local iterations, the keypoints at the share of their
     /// weight the estimate measured; see [`Refiner::polish_into`]): its joints, camera and
-    /// held joints replace the report's, which keeps its confidence, objective trace and IoU
-    /// (at the refinement's resolution). Why: the objective at the mask's resolution holds
+    /// held joints replace the report's, which keeps its objective trace and IoU (at the
+    /// refinement's resolution) and, where only the local iterations moved it, its
+    /// confidence. Why: the objective at the mask's resolution holds
     /// the truth better than at 320×240 on every dev set, but the searches were made for the
     /// coarser view (README, "The estimate polished at the mask's resolution"). Where the
     /// polish moved the estimate by a discrete step (a rival, a walk, a turn of the hand),

@@ -912,7 +912,7 @@ impl Refiner {
     /// is lower by more than the frame's noise allows ([`AMBIGUOUS_SIGMAS`] of it, as the
     /// searches' challenges demand); then the walks, and when the keypoints do not observe
     /// the tip joint its turns by eighths of a turn, weighed the same way, a winner also
-    /// winning the tip's pixels (`None`: neither). `report` gets the joints, camera, held
+    /// winning the tip's pixels. `report` gets the joints, camera, held
     /// joints, objective trace and IoU of the result; its confidence is left empty. Returns
     /// whether a discrete step took over ([`Self::polish_jumped`]): then the estimate's
     /// confidence is of another configuration ([`Self::confidence_into`]).
