@@ -932,19 +932,11 @@ impl Refiner {
         self.polish_turns = rivals.is_some();
         let (listed, losers) = rivals.unzip();
         for a in listed.unwrap_or_default() {
-            self.model.check_joints(&a.alternative)?;
-            let r = self.polish_rivals.push(&a.alternative, a.camera_from_base);
-            for (v, j) in r.iter_mut().zip(self.model.joints()) {
-                *v = j.limits.clamp(*v);
-            }
+            self.push_polish_rival(&a.alternative, a.camera_from_base)?;
         }
         if let Some(losers) = losers {
             for k in 0..losers.len() {
-                self.model.check_joints(losers.joints(k))?;
-                let r = self.polish_rivals.push(losers.joints(k), losers.pose(k));
-                for (v, j) in r.iter_mut().zip(self.model.joints()) {
-                    *v = j.limits.clamp(*v);
-                }
+                self.push_polish_rival(losers.joints(k), losers.pose(k))?;
             }
         }
         self.polish_jumped = false;
@@ -958,6 +950,16 @@ impl Refiner {
             report,
         )?;
         Ok(self.polish_jumped)
+    }
+
+    /// A rival of the next polish (checked, brought inside the limits).
+    fn push_polish_rival(&mut self, q: &[f64], pose: Isometry3<f64>) -> Result<(), RefineError> {
+        self.model.check_joints(q)?;
+        let r = self.polish_rivals.push(q, pose);
+        for (v, j) in r.iter_mut().zip(self.model.joints()) {
+            *v = j.limits.clamp(*v);
+        }
+        Ok(())
     }
 
     /// Whether the last [`Self::polish_into`] took a discrete step (a rival, a walk's half
