@@ -314,6 +314,46 @@ fn the_rescue_starts_find_the_exact_fit_from_the_best_fits_camera() {
     assert_eq!(with.hypotheses, without.hypotheses + config.rescue_starts);
 }
 
+/// The rescue runs above the keypoints' noise floor (0.5 px), not only above 1 px: a clean
+/// frame of a held-out set (`tests/fixtures/realsense-rescue/`, exact keypoints, an unknown
+/// camera) whose best first fit misses at 0.73 px (measured), in a basin whose refinement
+/// ended 152° off on joint 1; the rescue finds the exact fit (0.00 px, measured). With the
+/// old 1 px trigger the fit stays at its miss.
+#[test]
+fn the_rescue_runs_above_the_keypoints_noise_floor() {
+    let robot = edmpose::Robot::load(&default_robot_urdf(), None).unwrap();
+    let frame = LoadedFrame::read(&robot, &fixture("realsense-rescue/000039.json"), None).unwrap();
+    let input = edmpose::regress::KeypointInput {
+        pixels: &frame.pixels,
+        intrinsics: &frame.intrinsics,
+        camera_from_base: None,
+    };
+    let config = edmpose::regress::InitializerConfig::default();
+    let fit = |config: edmpose::regress::InitializerConfig| {
+        robot
+            .initializer(None, config)
+            .unwrap()
+            .estimate(&input)
+            .unwrap()
+    };
+    let old = fit(edmpose::regress::InitializerConfig {
+        rescue_rms_px: 1.0,
+        ..config.clone()
+    });
+    assert!(
+        (config.rescue_rms_px..1.0).contains(&old.reprojection_rms_px),
+        "the fixture's first fits should miss by less than a pixel: {} px",
+        old.reprojection_rms_px
+    );
+    let new = fit(config.clone());
+    assert!(
+        new.reprojection_rms_px < 0.05,
+        "the rescue should find the exact fit: {} px",
+        new.reprojection_rms_px
+    );
+    assert_eq!(new.hypotheses, old.hypotheses + config.rescue_starts);
+}
+
 /// The initializer's batches of hypotheses (the starts' poses and fits, the rescue's fits)
 /// spread over helper threads give the estimate one thread gives, bit for bit: the joints,
 /// camera, RMS, hypothesis count and every alternative. The frames include a rescue that

@@ -1250,6 +1250,19 @@ fn the_polish_walks_the_gauge() {
     );
 }
 
+/// A clean held-out frame (`tests/fixtures/realsense-rescue/`, an unknown camera) whose
+/// initializer's first fits miss the exact keypoints by 0.73 px: below the rescue's old 1 px
+/// trigger, the estimate ended with joint 1 152° and joint 2 74° off (measured). The rescue
+/// now runs above the keypoints' noise floor (0.5 px) and every joint is within 1.5°
+/// (measured 1.4° on joint 1).
+#[test]
+fn a_fit_that_misses_exact_keypoints_is_rescued() {
+    let frame = fixture("realsense-rescue/000039.json");
+    let json = cpu_estimate(&frame, &[]);
+    let all = worst(&json, &frame, 1..=7);
+    assert!(all < 3.0, "{all:.1}° off");
+}
+
 /// The estimates the 320×240 challenges replaced are weighed again by the polish at the
 /// mask's resolution. Noisy Kinect dev frame 42 (`tests/fixtures/kinect-challenge-loser/`, an
 /// unknown camera): after its iterations the estimate is within 7° of the truth on joints

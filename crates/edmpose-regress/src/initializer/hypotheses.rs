@@ -414,6 +414,7 @@ impl Initializer {
         // later starts (an unknown camera moves; the held joints never do), the fits after it
         // in its batch are dropped and fitted again from it: the fits one thread gives, in
         // its order.
+        let pool_rescue = br > self.config.rescue_alternatives_px;
         if br > self.config.rescue_rms_px {
             let mut best = Best {
                 q: best_q,
@@ -436,7 +437,9 @@ impl Initializer {
                 },
                 |fitted, k, best| {
                     let (q, fp, rms) = (fitted.joints(k), fitted.pose(k), fitted.score(k));
-                    pool.push_scored(q, fp, rms);
+                    if pool_rescue {
+                        pool.push_scored(q, fp, rms);
+                    }
                     if rms < best.rms * 0.8 && admissible(&fp) {
                         // The later starts are the best's held joints (which no fit moves)
                         // at its camera.

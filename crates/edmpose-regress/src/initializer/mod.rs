@@ -47,9 +47,19 @@ pub struct InitializerConfig {
     /// mirror, keeps what fits better; stops early when nothing does).
     pub hop_rounds: usize,
     /// When the best fit still reprojects worse than this (pixels RMS), it is in a wrong
-    /// basin or the keypoints are noisy: try `rescue_starts` spread-out starts too.
+    /// basin or the keypoints are noisy: try `rescue_starts` spread-out starts too, a clearly
+    /// better fit (0.8× the RMS) replacing the best. The default is the keypoints' noise
+    /// floor (0.5 px, as precise as annotations and detectors get: the refiner's
+    /// `KEYPOINT_NOISE_FLOOR_PX`): a fit worse than exact keypoints can give may have missed.
     pub rescue_rms_px: f64,
     pub rescue_starts: usize,
+    /// Above this best-fit RMS (pixels) the rescue's fits also join the pool the
+    /// [`InitialEstimate::alternatives`] are chosen from: keypoints this noisy leave several
+    /// basins within their noise, which the refinement's mask chooses among. Below it (a
+    /// fit between the noise floor and this) only a clearly better rescue fit counts: as
+    /// alternatives there they moved noisy frames both ways (README, "The challenges' losers
+    /// weighed again": unknown-camera Azure 9.12 → 9.54°).
+    pub rescue_alternatives_px: f64,
     /// How many [`InitialEstimate::alternatives`] to keep with a calibrated camera, with an
     /// unknown one, and how close to the best fit they must be (also within the keypoints'
     /// noise as the best fit implies it: `hypotheses::noise_consistent_rms`). An unknown
@@ -84,8 +94,9 @@ impl Default for InitializerConfig {
             polish_iterations: 25,
             flip_hypotheses: true,
             hop_rounds: 3,
-            rescue_rms_px: 1.0,
+            rescue_rms_px: 0.5,
             rescue_starts: 96,
+            rescue_alternatives_px: 1.0,
             max_alternatives: 4,
             max_alternatives_unknown_camera: 8,
             alternative_rms_ratio: 1.5,
