@@ -909,7 +909,7 @@ impl Estimator {
         let p = &self.polish_report;
         let polish_ms = t.elapsed().as_secs_f64() * 1e3;
         let polish_renders = polisher.render_count();
-        if jumped {
+        let confidence = if jumped {
             // Another configuration than the one the confidence was computed at: computed
             // again there (its competitors from there, the noise as the estimate measured it).
             let t = Instant::now();
@@ -929,36 +929,31 @@ impl Estimator {
                 &mut self.report.confidence,
                 &mut self.jumped_report.confidence,
             );
-            self.report.joints.clone_from(&p.joints);
-            self.report.camera_from_base = p.camera_from_base;
-            self.report.held.clone_from(&p.held);
-            return Ok(Some(PolishCost {
-                ms: polish_ms,
-                renders: polish_renders,
-                confidence: Some((
-                    t.elapsed().as_secs_f64() * 1e3,
-                    refiner.render_count().since(before),
-                )),
-            }));
-        }
-        // Only the local iterations moved it: the competitors move with the estimate (each
-        // stays the same discrete step from it), the polish's change of every joint and of
-        // the camera applied to them too.
-        let moved = p.camera_from_base * self.report.camera_from_base.inverse();
-        for a in self.report.confidence.ambiguities.iter_mut() {
-            for (i, v) in a.alternative.iter_mut().enumerate() {
-                let limits = self.robot.model.joints()[i].limits;
-                *v = limits.clamp(*v + (p.joints[i] - self.report.joints[i]));
+            Some((
+                t.elapsed().as_secs_f64() * 1e3,
+                refiner.render_count().since(before),
+            ))
+        } else {
+            // Only the local iterations moved it: the competitors move with the estimate
+            // (each stays the same discrete step from it), the polish's change of every joint
+            // and of the camera applied to them too.
+            let moved = p.camera_from_base * self.report.camera_from_base.inverse();
+            for a in self.report.confidence.ambiguities.iter_mut() {
+                for (i, v) in a.alternative.iter_mut().enumerate() {
+                    let limits = self.robot.model.joints()[i].limits;
+                    *v = limits.clamp(*v + (p.joints[i] - self.report.joints[i]));
+                }
+                a.camera_from_base = moved * a.camera_from_base;
             }
-            a.camera_from_base = moved * a.camera_from_base;
-        }
+            None
+        };
         self.report.joints.clone_from(&p.joints);
         self.report.camera_from_base = p.camera_from_base;
         self.report.held.clone_from(&p.held);
         Ok(Some(PolishCost {
             ms: polish_ms,
             renders: polish_renders,
-            confidence: None,
+            confidence,
         }))
     }
 

@@ -399,7 +399,10 @@ impl Refiner {
                 meter.charge(&self.renderer, &mut stages, Stage::NativeTwins);
             }
 
-            self.render_slot0(&cam, q, &pose)?;
+            // With no iterations slot 0 still holds the start's full render (`begin`).
+            if iterations > 0 {
+                self.render_slot0(&cam, q, &pose)?;
+            }
             report.iou_final = self.iou(0);
             self.uncertainty_at_slot0(obs, &cam, q, &pose, w, confidence)?;
             self.competitors(obs, &cam, q, &pose, 0, true, confidence)?;
